@@ -394,6 +394,28 @@ class Airframe:
         spin = np.asarray(self.spin_directions, dtype=float)
         return np.vstack([np.full(4, kf), kf * pos[:, 1], -kf * pos[:, 0], -km * spin])
 
+    def hover_rotor_speeds_rad_s(self, payload_kg: float = 0.0) -> np.ndarray:
+        """(4,) rotor speeds that hover the airframe with zero torque about its centre of mass.
+
+        Unlike :meth:`hover_rotor_speed_rad_s` (equal speeds), this accounts for a centre of mass off the hub
+        centre: it solves ``[W, 0, 0, 0] = A_c @ w**2`` with ``A_c`` the mixer about the centre of mass.
+        """
+        mp = self.with_payload_mass_properties(payload_kg)
+        kf, km = self.propulsion.thrust_coefficient, self.propulsion.drag_torque_coefficient
+        arm = self.rotor_positions_m - mp.com
+        spin = np.asarray(self.spin_directions, dtype=float)
+        mixer_c = np.vstack([np.full(4, kf), kf * arm[:, 1], -kf * arm[:, 0], -km * spin])
+        w2 = np.linalg.solve(mixer_c, np.array([mp.mass_kg * GRAVITY_M_S2, 0.0, 0.0, 0.0]))
+        if np.any(w2 <= 0.0):
+            raise ValueError("the centre of mass lies outside the rotor polygon: no hover solution")
+        return np.sqrt(w2)
+
+    def to_sdf(self, *, model_name: str = "quadrotor") -> str:
+        """The SDF model of this airframe (see :func:`swarm.world.sdf.airframe_to_sdf`)."""
+        from swarm.world.sdf import airframe_to_sdf
+
+        return airframe_to_sdf(self, model_name=model_name)
+
     def replace(self, **changes: Any) -> Airframe:
         """A copy with some fields changed (the dataclass is frozen)."""
         return dataclasses.replace(self, **changes)

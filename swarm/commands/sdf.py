@@ -1,0 +1,25 @@
+"""``swarm sdf --airframe seed|quad_sim|PATH``: print the generated SDF of an airframe."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--airframe",
+        default="seed",
+        help="preset name (seed, quad_sim) or path to an airframe .toml (default seed)",
+    )
+    parser.add_argument(
+        "--model-name", default="quadrotor", help="name of the SDF <model> (default quadrotor)"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from swarm.world.airframe import Airframe
+
+    airframe = Airframe.load(args.airframe)
+    sys.stdout.write(airframe.to_sdf(model_name=args.model_name))
+    return 0
