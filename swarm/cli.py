@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("sweep", "run seeded Monte Carlo missions (Ray or local processes)"),
     "sdf": ("sdf", "print the generated SDF of an airframe"),
     "airframe": ("airframe", "print an airframe's mass properties, propulsion and section 2 requirements"),
+    "scenario": ("scenario", "validate a scenario TOML file, or print the embedded default"),
 }
 
 

@@ -57,9 +57,13 @@ def _as_vec(value: Any, n: int, where: str) -> tuple[float, ...]:
     try:
         arr = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
-        raise SwarmInputError(where, f"expected {n} numbers, got {value!r}", "write a list of numbers") from None
+        raise SwarmInputError(
+            where, f"expected {n} numbers, got {value!r}", "write a list of numbers"
+        ) from None
     if arr.size != n or not np.all(np.isfinite(arr)):
-        raise SwarmInputError(where, f"expected {n} finite numbers, got {value!r}", f"give exactly {n} numbers")
+        raise SwarmInputError(
+            where, f"expected {n} finite numbers, got {value!r}", f"give exactly {n} numbers"
+        )
     return tuple(float(x) for x in arr)
 
 
@@ -369,7 +373,9 @@ class Airframe:
         if payload_kg <= 0.0:
             return base
         below = base.com + np.array([0.0, 0.0, -0.05])
-        return compute_mass_properties([(base.mass_kg, base.com, base.inertia), (payload_kg, below, np.zeros((3, 3)))])
+        return compute_mass_properties(
+            [(base.mass_kg, base.com, base.inertia), (payload_kg, below, np.zeros((3, 3)))]
+        )
 
     # ----- propulsion ---------------------------------------------------------------------------------
     def hover_rotor_speed_rad_s(self, payload_kg: float = 0.0) -> float:
@@ -457,7 +463,15 @@ def _check_keys(table: Mapping[str, Any], allowed: set[str], where: str) -> None
             )
 
 
-def _num(table: Mapping[str, Any], key: str, where: str, *, default: float | None = None, positive=False, nonneg=False):
+def _num(
+    table: Mapping[str, Any],
+    key: str,
+    where: str,
+    *,
+    default: float | None = None,
+    positive=False,
+    nonneg=False,
+):
     if key not in table:
         if default is None:
             raise SwarmInputError(f"{where}.{key}", "missing", "add it")
@@ -498,7 +512,9 @@ def _parse_propulsion(p: Mapping[str, Any]) -> tuple[Propulsion, tuple[float, fl
         w_max = 0.0  # derived from the motor model once the battery voltage is known
     throttle_map = p.get("throttle_map", "speed_linear")
     if throttle_map not in ("speed_linear", "thrust_linear"):
-        raise SwarmInputError(f"{w}.throttle_map", f"unknown map {throttle_map!r}", "use speed_linear or thrust_linear")
+        raise SwarmInputError(
+            f"{w}.throttle_map", f"unknown map {throttle_map!r}", "use speed_linear or thrust_linear"
+        )
     return Propulsion(
         thrust_coefficient=kf,
         drag_torque_coefficient=km,
@@ -522,7 +538,9 @@ def _parse_propulsion(p: Mapping[str, Any]) -> tuple[Propulsion, tuple[float, fl
     )
 
 
-def motor_max_speed_rad_s(kv_rpm_per_v: float, resistance_ohm: float, no_load_current_a: float, km: float, volts: float):
+def motor_max_speed_rad_s(
+    kv_rpm_per_v: float, resistance_ohm: float, no_load_current_a: float, km: float, volts: float
+):
     """Steady speed of a DC motor at full voltage driving a propeller of drag-torque coefficient ``km``.
 
     Solves ``V = R (km w^2 Kt^-1 + I0) + w Kt`` with ``Kt = 1/Kv`` (SI, V s/rad).
@@ -539,20 +557,29 @@ def motor_max_speed_rad_s(kv_rpm_per_v: float, resistance_ohm: float, no_load_cu
 def _placements(comp: Mapping[str, Any], where: str, arm_length: float, rotor_height: float):
     placement = comp.get("placement", "point")
     if placement not in PLACEMENTS:
-        raise SwarmInputError(f"{where}.placement", f"unknown placement {placement!r}", f"use one of {PLACEMENTS}")
+        raise SwarmInputError(
+            f"{where}.placement", f"unknown placement {placement!r}", f"use one of {PLACEMENTS}"
+        )
     offset = np.array(_as_vec(comp.get("offset_m", [0, 0, 0]), 3, f"{where}.offset_m"))
     yaw_of = [0.0, 0.5 * math.pi, math.pi, -0.5 * math.pi]
     if placement == "point":
         if "positions_m" in comp:
-            pos = [np.array(_as_vec(v, 3, f"{where}.positions_m[{k}]")) for k, v in enumerate(comp["positions_m"])]
+            pos = [
+                np.array(_as_vec(v, 3, f"{where}.positions_m[{k}]"))
+                for k, v in enumerate(comp["positions_m"])
+            ]
         else:
             pos = [np.array(_as_vec(comp.get("position_m", [0, 0, 0]), 3, f"{where}.position_m"))]
         return [tuple(p.tolist()) for p in pos], [0.0] * len(pos)
     if placement == "rotors":
-        pts = [np.array([dx * arm_length, dy * arm_length, rotor_height]) + offset for dx, dy in ROTOR_DIRECTIONS]
+        pts = [
+            np.array([dx * arm_length, dy * arm_length, rotor_height]) + offset for dx, dy in ROTOR_DIRECTIONS
+        ]
         return [tuple(p.tolist()) for p in pts], yaw_of
     if placement == "arms":
-        pts = [np.array([dx * arm_length / 2, dy * arm_length / 2, 0.0]) + offset for dx, dy in ROTOR_DIRECTIONS]
+        pts = [
+            np.array([dx * arm_length / 2, dy * arm_length / 2, 0.0]) + offset for dx, dy in ROTOR_DIRECTIONS
+        ]
         return [tuple(p.tolist()) for p in pts], yaw_of
     count = int(comp.get("count", 1))
     radius = _num(comp, "ring_radius_m", where, positive=True)
@@ -561,7 +588,9 @@ def _placements(comp: Mapping[str, Any], where: str, arm_length: float, rotor_he
     return [tuple(p.tolist()) for p in pts], [0.0] * count
 
 
-def _parse_component(comp: Mapping[str, Any], where: str, arm_length: float, rotor_height: float) -> Component:
+def _parse_component(
+    comp: Mapping[str, Any], where: str, arm_length: float, rotor_height: float
+) -> Component:
     _check_keys(comp, _COMP_KEYS, where)
     name = comp.get("name")
     if not isinstance(name, str) or not name:
@@ -573,12 +602,17 @@ def _parse_component(comp: Mapping[str, Any], where: str, arm_length: float, rot
     n_size = {"box": 3, "cylinder": 2, "sphere": 1}[shape]
     size = _as_vec(comp.get("size_m"), n_size, f"{where}.size_m")
     if min(size) <= 0.0:
-        raise SwarmInputError(f"{where}.size_m", "sizes must be positive", "give positive dimensions in metres")
+        raise SwarmInputError(
+            f"{where}.size_m", "sizes must be positive", "give positive dimensions in metres"
+        )
     positions, yaws = _placements(comp, where, arm_length, rotor_height)
     count = comp.get("count", len(positions))
     if count != len(positions):
-        raise SwarmInputError(f"{where}.count", f"is {count} but {len(positions)} positions follow from placement",
-                              "make count match the placement (4 for rotors/arms) or list positions_m")
+        raise SwarmInputError(
+            f"{where}.count",
+            f"is {count} but {len(positions)} positions follow from placement",
+            "make count match the placement (4 for rotors/arms) or list positions_m",
+        )
     return Component(
         name=name,
         table3=str(comp.get("table3", "")),
@@ -621,9 +655,15 @@ def _parse_airframe(data: Mapping[str, Any], source: str) -> Airframe:
     )
     if propulsion.max_rotor_speed_rad_s == 0.0:
         if propulsion.motor_kv_rpm_per_v <= 0.0:
-            raise SwarmInputError("propulsion.max_rotor_speed_rad_s", "missing", "give it, or motor_kv_rpm_per_v")
+            raise SwarmInputError(
+                "propulsion.max_rotor_speed_rad_s", "missing", "give it, or motor_kv_rpm_per_v"
+            )
         w_max = motor_max_speed_rad_s(
-            propulsion.motor_kv_rpm_per_v, r_motor, i0, propulsion.drag_torque_coefficient, battery.nominal_voltage_v
+            propulsion.motor_kv_rpm_per_v,
+            r_motor,
+            i0,
+            propulsion.drag_torque_coefficient,
+            battery.nominal_voltage_v,
         )
         propulsion = dataclasses.replace(propulsion, max_rotor_speed_rad_s=w_max)
     drag = data.get("drag", {})
@@ -633,12 +673,16 @@ def _parse_airframe(data: Mapping[str, Any], source: str) -> Airframe:
         raise SwarmInputError("drag.linear_drag_n_s_per_m", "must not be negative", "give values >= 0")
     comps_raw = data.get("component", [])
     if not comps_raw:
-        raise SwarmInputError("component", "no components", "list the bill of materials as [[component]] tables")
+        raise SwarmInputError(
+            "component", "no components", "list the bill of materials as [[component]] tables"
+        )
     comps = tuple(_parse_component(c, f"component[{k}]", arm, rotor_h) for k, c in enumerate(comps_raw))
     names = [c.name for c in comps]
     dup = {n for n in names if names.count(n) > 1}
     if dup:
-        raise SwarmInputError(f"component[{sorted(dup)[0]}].name", "appears twice", "give each component a unique name")
+        raise SwarmInputError(
+            f"component[{sorted(dup)[0]}].name", "appears twice", "give each component a unique name"
+        )
     measured = None
     measured_source = ""
     if "measured" in data:
@@ -647,8 +691,11 @@ def _parse_airframe(data: Mapping[str, Any], source: str) -> Airframe:
         inertia_raw = np.asarray(m.get("inertia_kg_m2"), dtype=float)
         inertia = np.diag(inertia_raw) if inertia_raw.shape == (3,) else inertia_raw
         if inertia.shape != (3, 3) or np.any(np.linalg.eigvalsh(0.5 * (inertia + inertia.T)) <= 0):
-            raise SwarmInputError("measured.inertia_kg_m2", "must be 3 positive moments or a positive-definite 3x3",
-                                  "fix the inertia")
+            raise SwarmInputError(
+                "measured.inertia_kg_m2",
+                "must be 3 positive moments or a positive-definite 3x3",
+                "fix the inertia",
+            )
         measured = MassProperties(
             _num(m, "mass_kg", "measured", positive=True),
             _as_vec(m.get("com_m", [0, 0, 0]), 3, "measured.com_m"),

@@ -65,9 +65,13 @@ def pack_current_a(spec: BatterySpec, soc: np.ndarray | float, power_w: np.ndarr
     return (voc - np.sqrt(disc)) / (2.0 * r)
 
 
-def terminal_voltage_v(spec: BatterySpec, soc: np.ndarray | float, current_a: np.ndarray | float) -> np.ndarray:
+def terminal_voltage_v(
+    spec: BatterySpec, soc: np.ndarray | float, current_a: np.ndarray | float
+) -> np.ndarray:
     """Terminal voltage under a load current."""
-    return open_circuit_voltage_v(spec, soc) - np.asarray(current_a, dtype=float) * spec.internal_resistance_ohm
+    return (
+        open_circuit_voltage_v(spec, soc) - np.asarray(current_a, dtype=float) * spec.internal_resistance_ohm
+    )
 
 
 def solar_power_w(spec: BatterySpec, irradiance_w_m2: float) -> float:

@@ -132,5 +132,7 @@ def requirements_markdown(rows: list[Requirement]) -> str:
     """A Markdown table of the rows."""
     lines = ["| requirement | value | limit | pass | detail |", "|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r.name} | {r.value:.4g} {r.unit} | {r.limit} | {'yes' if r.passed else 'NO'} | {r.detail} |")
+        lines.append(
+            f"| {r.name} | {r.value:.4g} {r.unit} | {r.limit} | {'yes' if r.passed else 'NO'} | {r.detail} |"
+        )
     return "\n".join(lines) + "\n"
