@@ -1,0 +1,1 @@
+"""What runs on a drone: control, vision, SLAM, navigation and policies."""
