@@ -1,0 +1,323 @@
+"""Construction plus local search for instances no MILP proves (and warm starts for the MILP).
+
+A drone's plan is a sequence of requests, optionally with explicit station tokens; :class:`Decoder` turns it
+into a route by flying it in order and inserting a station wherever the battery or the load requires one:
+before flying to the next request it checks that the drone could still reach its nearest station afterwards
+(so a station can always be inserted later) and that the segment's load fits (the least load taken at the
+segment's station, or the initial load on the start segment). After the last request the drone flies to the
+nearest reachable station. Station-to-station hops are never used, so the heuristic can fail (return
+``None``) where only such hops make an instance feasible; the MILP then decides.
+
+The local search moves requests between and within routes (relocate, swap, 2-opt) and inserts or removes
+explicit station visits, accepting a move when the makespan (then the total length) decreases. A seeded
+perturbation restarts it a few times. Deterministic for a given seed and round budget.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.planning.instance import Instance
+
+EPS = 1e-9
+
+
+@dataclass
+class _State:
+    cur: int
+    battery: float
+    start_segment: bool
+    vec: list[float]  # start segment: carried counts; station segment: cumulative counts since the station
+    need: list[float]  # station segment: least load to take (prefix max of vec, >= 0)
+    min_wcum: float
+    length: float
+    nodes: list[int]
+
+
+class Decoder:
+    """Flies request sequences for the drones of an instance (see the module docstring)."""
+
+    def __init__(self, instance: Instance) -> None:
+        self.inst = instance
+        self.D = instance.distances().tolist()
+        self.n_r = len(instance.requests)
+        self.stations = list(instance.station_nodes())
+        self.station_set = set(self.stations)
+        self.w = instance.weights().tolist()
+        self.n_s = len(self.w)
+        self.demand = instance.demand().tolist()
+        self.loads = instance.initial_load().tolist()
+        self.back = [min(self.D[i][v] for v in self.stations) for i in range(instance.n_nodes)]
+
+    def start(self, h: int) -> _State:
+        d = self.inst.drones[h]
+        s = self.inst.start_node(h)
+        load = [float(c) for c in self.loads[h]]
+        return _State(s, d.charge, True, load, [0.0] * self.n_s, 0.0, 0.0, [s])
+
+    def _weight(self, vec: list[float]) -> float:
+        return sum(a * b for a, b in zip(self.w, vec))
+
+    def _to_request(self, st: _State, h: int, r: int) -> _State | None:
+        d = self.inst.drones[h]
+        leg = self.D[st.cur][r]
+        b = st.battery - leg / d.max_range_m
+        if b < self.back[r] / d.max_range_m - EPS:
+            return None
+        dem = self.demand[r]
+        if st.start_segment:
+            vec = [c - q for c, q in zip(st.vec, dem)]
+            if any(c < -EPS for c in vec) or self._weight(vec) > d.capacity_kg + EPS:
+                return None
+            need, mw = st.need, st.min_wcum
+        else:
+            vec = [c + q for c, q in zip(st.vec, dem)]
+            need = [max(a, c) for a, c in zip(st.need, vec)]
+            mw = min(st.min_wcum, self._weight(vec))
+            if self._weight(need) - mw > d.capacity_kg + EPS:
+                return None
+        return _State(r, b, st.start_segment, vec, need, mw, st.length + leg, st.nodes + [r])
+
+    def _to_station(self, st: _State, h: int, v: int) -> _State | None:
+        d = self.inst.drones[h]
+        leg = self.D[st.cur][v]
+        if st.battery - leg / d.max_range_m < -EPS:
+            return None
+        zero = [0.0] * self.n_s
+        return _State(v, 1.0, False, zero, zero, 0.0, st.length + leg, st.nodes + [v])
+
+    def extend(self, st: _State, h: int, node: int) -> _State | None:
+        """Fly to ``node`` (a request, inserting a station first when needed, or an explicit station)."""
+        if node in self.station_set:
+            if st.cur in self.station_set:
+                return st  # already at a station; no station-to-station hops
+            return self._to_station(st, h, node)
+        direct = self._to_request(st, h, node)
+        if direct is not None:
+            return direct
+        if st.cur in self.station_set:
+            return None  # would need a station-to-station hop
+        best = None
+        for v in self.stations:
+            via = self._to_station(st, h, v)
+            if via is None:
+                continue
+            nxt = self._to_request(via, h, node)
+            if nxt is not None and (best is None or nxt.length < best.length):
+                best = nxt
+        return best
+
+    def finish(self, st: _State, h: int) -> _State | None:
+        """Fly to the nearest reachable station (or stay, when the route already moved and sits at one)."""
+        if st.cur in self.station_set and len(st.nodes) > 1:
+            return st
+        best = None
+        for v in self.stations:
+            end = self._to_station(st, h, v)
+            if end is not None and (best is None or end.length < best.length):
+                best = end
+        return best
+
+    def route(self, h: int, seq: list[int]) -> tuple[list[int], float] | None:
+        """The route (node indices) and its length for drone h flying ``seq``, or ``None`` if infeasible."""
+        st = self.start(h)
+        for node in seq:
+            st = self.extend(st, h, node)
+            if st is None:
+                return None
+        st = self.finish(st, h)
+        if st is None:
+            return None
+        return st.nodes, st.length
+
+
+@dataclass(frozen=True)
+class HeuristicResult:
+    """Routes (node names per drone), makespan (m) and the sequences the search ended with."""
+
+    routes: dict[str, tuple[str, ...]]
+    makespan: float
+    total_length_m: float
+    seconds: float
+
+
+def _objective(lengths: list[float]) -> tuple[float, float]:
+    return (max(lengths), sum(lengths))
+
+
+def _better(a: tuple[float, float], b: tuple[float, float]) -> bool:
+    return a[0] < b[0] - 1e-9 or (abs(a[0] - b[0]) <= 1e-9 and a[1] < b[1] - 1e-9)
+
+
+def construct(dec: Decoder) -> list[list[int]] | None:
+    """Greedy min-max construction: repeatedly append the request whose closed route is shortest."""
+    inst = dec.inst
+    n_h = len(inst.drones)
+    states = [dec.start(h) for h in range(n_h)]
+    seqs: list[list[int]] = [[] for _ in range(n_h)]
+    todo = set(range(dec.n_r))
+    while todo:
+        best = None
+        for h in range(n_h):
+            for r in sorted(todo):
+                nxt = dec.extend(states[h], h, r)
+                if nxt is None:
+                    continue
+                score = nxt.length + dec.back[r]
+                if best is None or score < best[0] - 1e-12:
+                    best = (score, h, r, nxt)
+        if best is None:
+            return None
+        _, h, r, nxt = best
+        states[h] = nxt
+        seqs[h].append(r)
+        todo.discard(r)
+    return seqs
+
+
+class _Search:
+    def __init__(self, dec: Decoder, seqs: list[list[int]], deadline: float) -> None:
+        self.dec = dec
+        self.seqs = seqs
+        self.deadline = deadline
+        self.lengths = []
+        for h, s in enumerate(seqs):
+            res = dec.route(h, s)
+            if res is None:
+                raise ValueError("initial sequences infeasible")
+            self.lengths.append(res[1])
+
+    def value(self) -> tuple[float, float]:
+        return _objective(self.lengths)
+
+    def _try(self, changes: dict[int, list[int]]) -> bool:
+        lengths = list(self.lengths)
+        for h, s in changes.items():
+            res = self.dec.route(h, s)
+            if res is None:
+                return False
+            lengths[h] = res[1]
+        if _better(_objective(lengths), self.value()):
+            for h, s in changes.items():
+                self.seqs[h] = s
+            self.lengths = lengths
+            return True
+        return False
+
+    def improve(self) -> None:
+        improved = True
+        while improved and time.perf_counter() < self.deadline:
+            improved = self._pass()
+
+    def _pass(self) -> bool:
+        n_h = len(self.seqs)
+        order = sorted(range(n_h), key=lambda h: -self.lengths[h])
+        stations = self.dec.stations
+        for a in order:
+            sa = self.seqs[a]
+            # relocate a request of route a to any position of any route
+            for i in range(len(sa)):
+                if time.perf_counter() > self.deadline:
+                    return False
+                node = sa[i]
+                rest = sa[:i] + sa[i + 1 :]
+                for b in range(n_h):
+                    base = rest if b == a else self.seqs[b]
+                    for p in range(len(base) + 1):
+                        if b == a and p == i:
+                            continue
+                        new = base[:p] + [node] + base[p:]
+                        changes = {a: new} if b == a else {a: rest, b: new}
+                        if self._try(changes):
+                            return True
+            # swap with another route
+            for i in range(len(sa)):
+                for b in range(n_h):
+                    if b == a:
+                        continue
+                    sb = self.seqs[b]
+                    for j in range(len(sb)):
+                        na, nb = list(sa), list(sb)
+                        na[i], nb[j] = sb[j], sa[i]
+                        if self._try({a: na, b: nb}):
+                            return True
+            # 2-opt within the route
+            for i in range(len(sa) - 1):
+                for j in range(i + 2, len(sa) + 1):
+                    new = sa[:i] + sa[i:j][::-1] + sa[j:]
+                    if self._try({a: new}):
+                        return True
+            # station insertion / removal
+            for p in range(len(sa) + 1):
+                if p < len(sa) and sa[p] in self.dec.station_set:
+                    if self._try({a: sa[:p] + sa[p + 1 :]}):
+                        return True
+                    continue
+                for v in stations:
+                    if self._try({a: sa[:p] + [v] + sa[p:]}):
+                        return True
+        return False
+
+
+def solve_heuristic(
+    instance: Instance, *, time_limit_s: float = 30.0, rounds: int = 20, seed: int = 0
+) -> HeuristicResult | None:
+    """Plan with construction + local search (+ ``rounds`` seeded perturbations). ``None`` if it finds nothing."""
+    t0 = time.perf_counter()
+    deadline = t0 + time_limit_s
+    dec = Decoder(instance)
+    seqs = construct(dec)
+    if seqs is None:
+        return None
+    search = _Search(dec, seqs, deadline)
+    search.improve()
+    best_seqs = [list(s) for s in search.seqs]
+    best_val = search.value()
+    rng = np.random.default_rng(seed)
+    n_h = len(seqs)
+    for _ in range(rounds):
+        if time.perf_counter() > deadline or dec.n_r < 2:
+            break
+        trial = [list(s) for s in best_seqs]
+        k = max(1, min(4, dec.n_r // 4))
+        for _ in range(k):
+            donors = [h for h in range(n_h) if any(x < dec.n_r for x in trial[h])]
+            a = donors[int(rng.integers(len(donors)))]
+            reqs = [i for i, x in enumerate(trial[a]) if x < dec.n_r]
+            node = trial[a].pop(reqs[int(rng.integers(len(reqs)))])
+            b = int(rng.integers(n_h))
+            trial[b].insert(int(rng.integers(len(trial[b]) + 1)), node)
+        if any(dec.route(h, s) is None for h, s in enumerate(trial)):
+            continue
+        search = _Search(dec, trial, deadline)
+        search.improve()
+        if _better(search.value(), best_val):
+            best_val = search.value()
+            best_seqs = [list(s) for s in search.seqs]
+    names = instance.node_names
+    routes = {}
+    lengths = []
+    for h, d in enumerate(instance.drones):
+        nodes, length = dec.route(h, best_seqs[h])
+        routes[d.name] = tuple(names[v] for v in nodes)
+        lengths.append(length)
+    return HeuristicResult(routes, max(lengths), sum(lengths), time.perf_counter() - t0)
+
+
+def lower_bound(instance: Instance) -> float:
+    """A cheap valid lower bound on the makespan (metres).
+
+    Every drone flies from its start to some station, and the drone serving request r flies from its start
+    to r and on to a station; straight lines are shortest.
+    """
+    dist = instance.distances()
+    stations = list(instance.station_nodes())
+    starts = [instance.start_node(h) for h in range(len(instance.drones))]
+    bound = max(min(dist[s, v] for v in stations) for s in starts)
+    for r in instance.request_nodes():
+        back = min(dist[r, v] for v in stations)
+        bound = max(bound, min(dist[s, r] for s in starts) + back)
+    return float(bound)
