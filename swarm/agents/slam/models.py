@@ -1,0 +1,181 @@
+"""Planar SLAM models shared by every estimator: odometry motion, range-bearing observation, configuration.
+
+State convention: a pose is ``[x, y, yaw]`` (m, m, rad) in the world frame; a landmark is ``[x, y]`` (m).
+Odometry is the body-frame ``[vx, vy, yaw_rate]`` (m/s, m/s, rad/s) held over a step ``dt`` (s), integrated as
+the composition ``pose ⊕ (vx dt, vy dt, yaw_rate dt)`` (exactly GTSAM's ``Pose2.compose``). An observation is
+``[range, bearing]`` (m, rad) with the bearing in the body frame, counter-clockwise. Every angle is wrapped to
+``[-pi, pi)``. Covariances are in world-frame additive coordinates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+
+from swarm.errors import SwarmInputError
+
+Association = Literal["known", "nn", "jcbb"]
+ASSOCIATIONS: tuple[str, ...] = ("known", "nn", "jcbb")
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
+    """Wrap an angle (or array of angles) to ``[-pi, pi)``."""
+    out = (np.asarray(angle, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+    return out if np.ndim(angle) else float(out)
+
+
+def rot2(yaw: float) -> np.ndarray:
+    """The 2x2 rotation matrix of ``yaw``."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+def motion(pose: np.ndarray, odometry: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Propagate ``pose`` by body-frame odometry over ``dt``.
+
+    Returns:
+        ``(new_pose, F, G)``: the new pose, the Jacobian with respect to the pose (3x3) and with respect to
+        the odometry vector ``[vx, vy, yaw_rate]`` (3x3).
+    """
+    x, y, yaw = pose
+    vx, vy, w = odometry
+    c, s = np.cos(yaw), np.sin(yaw)
+    dx, dy = vx * dt, vy * dt
+    new = np.array([x + c * dx - s * dy, y + s * dx + c * dy, wrap_angle(yaw + w * dt)])
+    F = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
+    G = dt * np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return new, F, G
+
+
+def observe(pose: np.ndarray, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Predicted range-bearing of landmarks ``(n, 2)`` from ``pose``.
+
+    Returns:
+        ``(z_hat (n,2), Hx (n,2,3), Hl (n,2,2))``: the prediction and its Jacobians with respect to the pose
+        and to the landmark.
+    """
+    lm = np.atleast_2d(np.asarray(landmarks, dtype=float))
+    d = lm - pose[:2]
+    q = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+    r = np.sqrt(q)
+    z = np.stack([r, wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[2])], axis=1)
+    dx, dy = d[:, 0], d[:, 1]
+    zero = np.zeros_like(r)
+    Hx = np.stack(
+        [np.stack([-dx / r, -dy / r, zero], axis=1), np.stack([dy / q, -dx / q, zero - 1.0], axis=1)], axis=1
+    )
+    Hl = np.stack([np.stack([dx / r, dy / r], axis=1), np.stack([-dy / q, dx / q], axis=1)], axis=1)
+    return z, Hx, Hl
+
+
+def inverse_observe(pose: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World position of detections ``z`` ``(m, 2)`` seen from ``pose``.
+
+    Returns:
+        ``(points (m,2), Gx (m,2,3), Gz (m,2,2))``: the points and their Jacobians with respect to the pose
+        and to the measurement.
+    """
+    z = np.atleast_2d(np.asarray(z, dtype=float))
+    r, b = z[:, 0], z[:, 1]
+    a = pose[2] + b
+    c, s = np.cos(a), np.sin(a)
+    pts = np.stack([pose[0] + r * c, pose[1] + r * s], axis=1)
+    one, zero = np.ones_like(r), np.zeros_like(r)
+    Gx = np.stack([np.stack([one, zero, -r * s], axis=1), np.stack([zero, one, r * c], axis=1)], axis=1)
+    Gz = np.stack([np.stack([c, -r * s], axis=1), np.stack([s, r * c], axis=1)], axis=1)
+    return pts, Gx, Gz
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """Noise models and data-association settings shared by the EKF and iSAM2 estimators.
+
+    Attributes:
+        odometry_sigma: Standard deviations of the measured ``[vx, vy, yaw_rate]`` (m/s, m/s, rad/s).
+        range_sigma_m: Range noise (m).
+        bearing_sigma_rad: Bearing noise (rad).
+        association: ``"known"`` (ids given), ``"nn"`` or ``"jcbb"``.
+        gate_prob: Chi-square probability of the individual/joint compatibility gates.
+        new_landmark_prob: A detection starts a landmark only if its Mahalanobis distance to every landmark
+            exceeds this chi-square quantile (2 dof): no landmark explains it.
+        min_hits: A new landmark enters the map after this many sightings (tentative rule against clutter);
+            1 disables the rule.
+        tentative_window_steps: A tentative landmark not seen again within this many steps is dropped.
+        tentative_radius_m: Distance within which a detection re-observes a tentative landmark.
+        candidate_radius_m: Only landmarks within this distance of a detection's projected position are
+            considered for association (a cheap pre-filter; the gates decide).
+        initial_pose_sigma: Standard deviations of the initial pose ``[x, y, yaw]``.
+    """
+
+    odometry_sigma: tuple[float, float, float] = (0.05, 0.05, 0.02)
+    range_sigma_m: float = 0.1
+    bearing_sigma_rad: float = 0.02
+    association: Association = "known"
+    gate_prob: float = 0.99
+    new_landmark_prob: float = 0.9999
+    min_hits: int = 3
+    tentative_window_steps: int = 10
+    tentative_radius_m: float = 1.0
+    candidate_radius_m: float = 5.0
+    initial_pose_sigma: tuple[float, float, float] = (1e-3, 1e-3, 1e-4)
+
+    def __post_init__(self) -> None:
+        if self.association not in ASSOCIATIONS:
+            raise SwarmInputError(
+                "association", f"unknown method {self.association!r}", f"use one of {', '.join(ASSOCIATIONS)}"
+            )
+        sig = np.asarray(self.odometry_sigma, dtype=float)
+        if sig.shape != (3,) or not np.all(sig > 0) or not np.all(np.isfinite(sig)):
+            raise SwarmInputError("odometry_sigma", f"must be 3 positive numbers, got {self.odometry_sigma}")
+        for name in ("range_sigma_m", "bearing_sigma_rad"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise SwarmInputError(name, f"must be a positive number, got {v}")
+        if not 0.0 < self.gate_prob < 1.0 or not self.gate_prob <= self.new_landmark_prob < 1.0:
+            raise SwarmInputError(
+                "gate_prob", "need 0 < gate_prob <= new_landmark_prob < 1", "e.g. 0.99 and 0.9999"
+            )
+        if self.min_hits < 1:
+            raise SwarmInputError("min_hits", f"must be >= 1, got {self.min_hits}")
+
+    @property
+    def R(self) -> np.ndarray:
+        """Measurement covariance of ``[range, bearing]``."""
+        return np.diag([self.range_sigma_m**2, self.bearing_sigma_rad**2])
+
+    @property
+    def Q(self) -> np.ndarray:
+        """Covariance of the odometry vector."""
+        return np.diag(np.square(self.odometry_sigma))
+
+    @property
+    def P0(self) -> np.ndarray:
+        """Initial pose covariance."""
+        return np.diag(np.square(self.initial_pose_sigma))
+
+
+class SlamEstimator(Protocol):
+    """What the env and the CLI need from a planar SLAM estimator (EKF or iSAM2)."""
+
+    def predict(self, odometry: np.ndarray, dt: float) -> None:
+        """Move by body-frame odometry ``[vx, vy, yaw_rate]`` held for ``dt`` seconds."""
+
+    def update(self, ranges: np.ndarray, bearings: np.ndarray, ids: np.ndarray | None = None) -> np.ndarray:
+        """Fuse detections; return, per detection, the map index it was associated with (-1: none)."""
+
+    @property
+    def pose(self) -> np.ndarray:
+        """Current pose estimate ``[x, y, yaw]``."""
+
+    @property
+    def pose_cov(self) -> np.ndarray:
+        """Current pose covariance (3x3, world frame)."""
+
+    @property
+    def landmarks(self) -> np.ndarray:
+        """Map ``(M, 2)``."""
+
+    def trajectory(self) -> np.ndarray:
+        """Best estimate of every pose so far ``(k+1, 3)`` (filtered for the EKF, smoothed for iSAM2)."""
