@@ -1,0 +1,103 @@
+"""Action and observation spaces of the delivery env, built once per env with explicit dtypes.
+
+Action modes (one per env, chosen at construction), all ``Box(float32)``:
+
+============  =====  ==========================================================================================
+mode          shape  meaning and bounds
+============  =====  ==========================================================================================
+``rotor``     (4,)   normalised rotor commands, 0..1 throttle of each rotor (front, left, back, right) through
+                     the airframe's throttle map
+``attitude``  (4,)   collective thrust 0..1 of the maximum, roll and pitch -0.5..0.5 rad, yaw rate
+                     -2..2 rad/s
+``velocity``  (4,)   vx, vy -5..5 m/s, vz -2..2 m/s, yaw rate -1.5..1.5 rad/s (world frame, or the body
+                     heading frame with ``velocity_frame="body"``)
+``waypoint``  (4,)   x, y within the world, z 0..ceiling m, yaw -pi..pi rad (a position setpoint)
+============  =====  ==========================================================================================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+from swarm.scenario import Scenario
+
+ACTION_MODES = ("rotor", "attitude", "velocity", "waypoint")
+MAX_TILT_RAD = 0.5
+MAX_YAW_RATE_ATTITUDE = 2.0
+MAX_XY_SPEED = 5.0
+MAX_Z_SPEED = 2.0
+MAX_YAW_RATE_VELOCITY = 1.5
+
+
+def action_bounds(mode: str, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of a mode's action box."""
+    if mode == "rotor":
+        return np.zeros(4), np.ones(4)
+    if mode == "attitude":
+        return (
+            np.array([0.0, -MAX_TILT_RAD, -MAX_TILT_RAD, -MAX_YAW_RATE_ATTITUDE]),
+            np.array([1.0, MAX_TILT_RAD, MAX_TILT_RAD, MAX_YAW_RATE_ATTITUDE]),
+        )
+    if mode == "velocity":
+        return (
+            np.array([-MAX_XY_SPEED, -MAX_XY_SPEED, -MAX_Z_SPEED, -MAX_YAW_RATE_VELOCITY]),
+            np.array([MAX_XY_SPEED, MAX_XY_SPEED, MAX_Z_SPEED, MAX_YAW_RATE_VELOCITY]),
+        )
+    if mode == "waypoint":
+        sx, sy = scenario.world.size_m
+        return np.array([0.0, 0.0, 0.0, -math.pi]), np.array([sx, sy, scenario.world.ceiling_m, math.pi])
+    raise ValueError(mode)
+
+
+def action_space(mode: str, scenario: Scenario) -> spaces.Box:
+    low, high = action_bounds(mode, scenario)
+    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Where each part sits in the flat observation vector (float32).
+
+    Slots for requests and neighbours are filled nearest first and zero-padded; their ``valid`` entries are 1
+    for a filled slot.
+    """
+
+    items: tuple[str, ...]
+    max_requests: int
+    max_neighbors: int
+
+    OWN = (
+        "x_est_m", "y_est_m", "yaw_est_rad", "x_std_m", "y_std_m", "yaw_std_rad", "altitude_m",
+        "vx_body_m_s", "vy_body_m_s", "vz_m_s", "roll_rad", "pitch_rad", "gyro_x", "gyro_y", "gyro_z",
+        "accel_x", "accel_y", "accel_z", "state_of_charge", "load_fraction", "time_fraction",
+        "station_dx_m", "station_dy_m", "landed",
+    )  # fmt: skip
+    REQUEST = ("dx_m", "dy_m", "deliver_kg", "pickup_kg", "servable", "valid")
+    NEIGHBOR = ("dx_m", "dy_m", "dz_m", "vx_m_s", "vy_m_s", "valid")
+
+    @property
+    def size(self) -> int:
+        return (
+            len(self.OWN)
+            + len(self.items)
+            + self.max_requests * len(self.REQUEST)
+            + self.max_neighbors * len(self.NEIGHBOR)
+        )
+
+    def names(self) -> list[str]:
+        out = list(self.OWN) + [f"cargo_{k}" for k in self.items]
+        out += [f"request{i}_{f}" for i in range(self.max_requests) for f in self.REQUEST]
+        out += [f"neighbor{i}_{f}" for i in range(self.max_neighbors) for f in self.NEIGHBOR]
+        return out
+
+
+def observation_space(layout: ObservationLayout, camera_shape: tuple[int, int] | None) -> spaces.Space:
+    vec = spaces.Box(-np.inf, np.inf, shape=(layout.size,), dtype=np.float32)
+    if camera_shape is None:
+        return vec
+    h, w = camera_shape
+    return spaces.Dict({"vector": vec, "image": spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8)})
