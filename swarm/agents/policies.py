@@ -1,0 +1,297 @@
+"""Policies for the delivery env: a scripted swarm pilot (plans with the PDP planner) and a random policy.
+
+:class:`ScriptedSwarm` is the ground station plus each drone's pilot:
+
+1. **Plan**: from what the drones broadcast (:meth:`DeliveryEnv.fleet_report`: estimated position, charge,
+   cargo) and the open requests on the board, build a PDP instance (paper section 3.3) and solve it
+   (:func:`swarm.planning.solve`, ``auto`` by default). Replan when a request arrives, a drone is lost, or a
+   drone's charge falls below what its remaining route needs.
+2. **Route to waypoints**: each drone's route (sites in order) becomes waypoints at the drone's cruise layer
+   (``cruise_altitude_m + layer_spacing_m * (i mod 3 - 1)``: 1.5, 1.8, 2.1 m by default) through the
+   visibility graph around the buildings (:mod:`swarm.agents.navigation`).
+3. **Fly** them in ``waypoint`` action mode with the cascaded controller; at a request site hover until the
+   board shows it served; at a station hover until loaded with the items the route needs next, and land to
+   charge when the next leg needs more charge than the battery holds.
+4. **Separation**: altitude layers, plus a yield rule: of two airborne drones closer than ``separation_m``
+   horizontally and within 0.5 m vertically, the one with the higher index steps away from the other.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from swarm.agents.navigation import Roadmap, waypoints_for_route
+from swarm.env.perception import footprints
+
+
+@dataclass
+class _Pilot:
+    """One drone's flight plan."""
+
+    route: list[str] = field(default_factory=list)  # node names after the start
+    waypoints: list[tuple[np.ndarray, int]] = field(default_factory=list)
+    index: int = 0
+    wait_s: float = 0.0
+    charging: bool = False
+    charge_target: float = 0.0
+    done: bool = False
+
+
+class ScriptedSwarm:
+    """Scripted delivery pilots for every drone of a :class:`~swarm.env.delivery.DeliveryEnv` (waypoint mode).
+
+    Args:
+        env: The env (its ``action_mode`` must be ``"waypoint"``).
+        solver: Planner backend (``auto``, ``highs``, ``heuristic``, ``drake-bnb``).
+        time_limit_s: Planner time limit per (re)plan.
+        separation_m: Horizontal separation the yield rule keeps.
+        low_charge_margin: Replan when the charge exceeds the remaining route's need by less than this.
+    """
+
+    def __init__(
+        self,
+        env,
+        *,
+        solver: str = "auto",
+        time_limit_s: float = 5.0,
+        separation_m: float = 2.0,
+        low_charge_margin: float = 0.05,
+    ) -> None:
+        if env.action_mode != "waypoint":
+            raise ValueError("ScriptedSwarm flies in waypoint mode: make the env with action_mode='waypoint'")
+        self.env = env
+        self.solver = solver
+        self.time_limit_s = time_limit_s
+        self.separation_m = separation_m
+        self.low_charge_margin = low_charge_margin
+        sc = env.scenario
+        self.roadmap = Roadmap.build(footprints(sc), margin_m=2.0)
+        self.layers = np.array(
+            [sc.world.cruise_altitude_m + sc.world.layer_spacing_m * ((i % 3) - 1) for i in range(env.n)]
+        )
+        self.pilots = [_Pilot() for _ in range(env.n)]
+        self.plans: list[Any] = []
+        self.replans = 0
+        self._known_requests: set[str] = set()
+        self._alive: set[str] = set()
+        self.planned_makespan_m: float | None = None
+
+    # ----- planning ----------------------------------------------------------------------------------
+    def instance(self):
+        """The PDP instance of the current situation (alive drones, open requests)."""
+        from swarm.planning import Instance
+
+        env = self.env
+        sc = env.scenario
+        report = env.fleet_report()
+        drones = []
+        for r in report:
+            if not r["alive"] or r["agent"] not in env.agents:
+                continue
+            drones.append(
+                {
+                    "name": r["agent"],
+                    "start": [float(r["position_m"][0]), float(r["position_m"][1])],
+                    "capacity": float(r["capacity_kg"]),
+                    "max_range": float(r["max_range_m"]),
+                    "charge": float(min(max(r["soc"], 1e-3), 1.0)),
+                    "load": {k: int(v) for k, v in r["cargo"].items() if v > 0},
+                }
+            )
+        requests = [
+            {
+                "name": q.name,
+                "position": [float(q.position_m[0]), float(q.position_m[1])],
+                "items": dict(q.items),
+            }
+            for q in env.board.open_requests()
+        ]
+        data = {
+            "name": sc.name,
+            "items": {k: {"weight": v.weight_kg} for k, v in sc.items.items()},
+            "drones": drones,
+            "stations": [
+                {"name": s.name, "position": [s.position_m[0], s.position_m[1]]} for s in sc.stations
+            ],
+            "requests": requests,
+        }
+        return Instance.from_dict(data)
+
+    def plan(self) -> None:
+        """(Re)plan every alive drone's route."""
+        from swarm.planning import solve
+
+        env = self.env
+        inst = self.instance()
+        if not inst.drones:
+            return
+        plan = solve(inst, solver=self.solver, time_limit_s=self.time_limit_s)
+        self.plans.append(plan)
+        if self.planned_makespan_m is None and plan.makespan is not None:
+            self.planned_makespan_m = float(plan.makespan)
+        positions = {n: np.asarray(p, dtype=float) for n, p in self._site_positions().items()}
+        report = {r["agent"]: r for r in env.fleet_report()}
+        for i, agent in enumerate(env.possible_agents):
+            if agent not in plan.routes:
+                continue
+            route = list(plan.routes[agent][1:])
+            start = report[agent]["position_m"][:2]
+            sites = [start] + [positions[n] for n in route]
+            wps = waypoints_for_route(self.roadmap, sites, float(self.layers[i]))
+            if report[agent]["position_m"][2] < 0.5 * self.layers[i]:  # on the ground: climb first
+                wps.insert(0, (np.array([start[0], start[1], self.layers[i]]), -1))
+            self.pilots[i] = _Pilot(route=route, waypoints=wps)
+        self.replans += 1
+        self._known_requests = {r.name for r in env.board.visible()}
+        self._alive = set(env.agents)
+
+    def _site_positions(self) -> dict[str, np.ndarray]:
+        env = self.env
+        out = {s.name: np.asarray(s.position_m[:2], dtype=float) for s in env.scenario.stations}
+        for r in env.board.requests:
+            out[r.name] = np.asarray(r.position_m, dtype=float)
+        return out
+
+    def _needs_replan(self) -> bool:
+        env = self.env
+        if {r.name for r in env.board.visible()} - self._known_requests:
+            return True
+        return bool(self._alive - set(env.agents))
+
+    # ----- acting ------------------------------------------------------------------------------------
+    def actions(self, observations: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+        """Waypoint actions for every live agent (observations are not needed: the pilots use the broadcasts)."""
+        env = self.env
+        if not self.plans or self._needs_replan():
+            self.plan()
+        report = env.fleet_report()
+        stations = {s.name: s for s in env.scenario.stations}
+        positions = self._site_positions()
+        acts: dict[str, np.ndarray] = {}
+        for i, agent in enumerate(env.possible_agents):
+            if agent not in env.agents:
+                continue
+            me = report[i]
+            pilot = self.pilots[i]
+            pos = me["position_m"]
+            if pilot.done or not pilot.waypoints:
+                target = self._park(i, me, stations)
+                acts[agent] = np.array([*target, me["yaw_rad"]], dtype=np.float32)
+                continue
+            wp, tag = pilot.waypoints[pilot.index]
+            target = wp.copy()
+            site = pilot.route[tag - 1] if tag > 0 else None
+            reached = np.hypot(*(pos[:2] - wp[:2])) < 0.7 and abs(pos[2] - wp[2]) < 0.4
+            if site is not None and np.hypot(*(pos[:2] - wp[:2])) < 0.7:
+                if site in stations:
+                    reached = self._station_stop(i, me, pilot, site, stations, positions, target)
+                else:
+                    req = env.board.get(site)
+                    pilot.wait_s += env.dt_s
+                    reached = (not req.open) or pilot.wait_s > 15.0
+            if reached:
+                pilot.index += 1
+                pilot.wait_s = 0.0
+                pilot.charging = False
+                if pilot.index >= len(pilot.waypoints):
+                    pilot.done = True
+            target = self._separate(i, report, target)
+            acts[agent] = np.array([target[0], target[1], target[2], 0.0], dtype=np.float32)
+        return acts
+
+    def _station_stop(self, i, me, pilot: _Pilot, site, stations, positions, target: np.ndarray) -> bool:
+        """At a station on the route: load what the next legs need; land and charge if the battery is short."""
+        env = self.env
+        need = self._charge_needed(i, pilot, positions)
+        env.set_loading_order(env.possible_agents[i], self._order_after(pilot, positions))
+        last = pilot.index == len(pilot.waypoints) - 1
+        if last:
+            target[:] = self._pad_spot(i, stations[site])
+            return False  # final stop: land and stay
+        if pilot.charging or me["soc"] < need + self.low_charge_margin:
+            pilot.charging = True
+            pilot.charge_target = min(0.98, need + 0.15)
+            target[:] = self._pad_spot(i, stations[site])
+            return me["soc"] >= pilot.charge_target and me["at_station"] == site
+        return me["at_station"] == site
+
+    def _pad_spot(self, i: int, station) -> np.ndarray:
+        """Landing spot near the pad, one per drone (rings of 1 m)."""
+        k = i % 6
+        ang = 2 * math.pi * k / 6
+        r = 0.0 if i == 0 else 1.0
+        return np.array(
+            [station.position_m[0] + r * math.cos(ang), station.position_m[1] + r * math.sin(ang), 0.12]
+        )
+
+    def _park(self, i, me, stations) -> np.ndarray:
+        if not stations:
+            return np.array(me["position_m"], dtype=float)
+        p = me["position_m"]
+        nearest = min(
+            stations.values(), key=lambda s: math.hypot(s.position_m[0] - p[0], s.position_m[1] - p[1])
+        )
+        spot = self._pad_spot(i, nearest)
+        if math.hypot(spot[0] - p[0], spot[1] - p[1]) > 1.0:  # fly over it first
+            spot[2] = self.layers[i]
+        return spot
+
+    def _order_after(self, pilot: _Pilot, positions) -> dict[str, int]:
+        """Items the route delivers between this station and the next one."""
+        env = self.env
+        stations = {s.name for s in env.scenario.stations}
+        current_site_idx = pilot.waypoints[pilot.index][1]
+        order: dict[str, int] = {}
+        for name in pilot.route[current_site_idx:]:
+            if name in stations:
+                break
+            for item, n in env.board.get(name).items.items():
+                if n > 0:
+                    order[item] = order.get(item, 0) + n
+        return order
+
+    def _charge_needed(self, i: int, pilot: _Pilot, positions) -> float:
+        """Charge the legs up to the next station need (flown path length over the range)."""
+        env = self.env
+        stations = {s.name for s in env.scenario.stations}
+        k = pilot.waypoints[pilot.index][1]
+        here = positions[pilot.route[k - 1]]
+        length = 0.0
+        for name in pilot.route[k:]:
+            nxt = positions[name]
+            length += self.roadmap.path_length(here, nxt)
+            here = nxt
+            if name in stations:
+                break
+        return length / env.max_range_m(i)
+
+    def _separate(self, i: int, report, target: np.ndarray) -> np.ndarray:
+        me = report[i]["position_m"]
+        if me[2] < 0.5:
+            return target
+        for j in range(i):
+            other = report[j]
+            if not other["alive"]:
+                continue
+            o = other["position_m"]
+            d = np.hypot(me[0] - o[0], me[1] - o[1])
+            if d < self.separation_m and abs(me[2] - o[2]) < 0.5 and o[2] > 0.5:
+                away = (me[:2] - o[:2]) / max(d, 1e-3)
+                return np.array([me[0] + away[0] * 1.0, me[1] + away[1] * 1.0, target[2]])
+        return target
+
+
+class RandomPolicy:
+    """Uniformly random actions from each agent's action space (seeded)."""
+
+    def __init__(self, env, seed: int | None = None) -> None:
+        self.env = env
+        for k, agent in enumerate(env.possible_agents):
+            env.action_space(agent).seed(None if seed is None else seed + k)
+
+    def actions(self, observations=None) -> dict[str, np.ndarray]:
+        return {a: self.env.action_space(a).sample() for a in self.env.agents}
