@@ -1,0 +1,247 @@
+"""Scripted (or random) swarm missions: run an episode, log it, write the summary, plots and replay.
+
+``run_mission`` is what ``swarm run`` and ``swarm demo`` call. Outputs in ``out_dir`` (each written atomically):
+
+* ``summary.json``: requests served, planned and flown makespan, energy per drone, SLAM ATE per drone,
+  collisions, crashes, replans, simulated and wall time;
+* ``trajectories.png`` (paths over the city map), ``battery.png`` (state of charge over time),
+  ``slam_error.png`` (each drone's position error);
+* ``replay.html``: the meshcat recording as a self-contained page (opens without a server);
+* ``log.npz``: the time series behind the plots.
+
+An interrupted run (Ctrl-C) still writes all of these for the part that ran, with ``"interrupted": true``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm import io
+
+
+@dataclass
+class MissionLog:
+    """Time series of one episode."""
+
+    t: list[float]
+    position: list[np.ndarray]  # (N, 3) truth
+    estimate: list[np.ndarray]  # (N, 3) x, y, yaw estimates
+    soc: list[np.ndarray]  # (N,)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "t": np.asarray(self.t),
+            "position": np.asarray(self.position),
+            "estimate": np.asarray(self.estimate),
+            "soc": np.asarray(self.soc),
+        }
+
+
+def run_mission(
+    scenario=None,
+    *,
+    policy: str = "scripted",
+    seed: int = 0,
+    out_dir: str | Path | None = None,
+    meshcat: bool = False,
+    replay: bool = True,
+    progress: bool = True,
+    solver: str = "auto",
+    env_kwargs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Fly one mission and return its summary (also written to ``out_dir`` when given).
+
+    Args:
+        scenario: Scenario object, TOML path, or ``None`` for the embedded default.
+        policy: ``scripted`` (PDP planner + cascaded control) or ``random``.
+        seed: Episode seed.
+        out_dir: Where to write the outputs (``None``: nothing is written).
+        meshcat: Keep the live meshcat view open while flying (prints its URL).
+        replay: Record the meshcat animation and write ``replay.html``.
+        progress: Show a progress bar.
+        solver: Planner backend for the scripted policy.
+        env_kwargs: Extra :class:`~swarm.env.delivery.DeliveryEnv` arguments.
+    """
+    from swarm.agents.policies import RandomPolicy, ScriptedSwarm
+    from swarm.env.delivery import DeliveryEnv
+
+    if policy not in ("scripted", "random"):
+        from swarm.errors import SwarmInputError
+
+        raise SwarmInputError("--policy", f"unknown policy {policy!r}", "use scripted or random")
+    kwargs = dict(env_kwargs or {})
+    kwargs.setdefault("action_mode", "waypoint")
+    env = DeliveryEnv(scenario, record=meshcat or (replay and out_dir is not None), **kwargs)
+    wall0 = time.perf_counter()
+    env.reset(seed=seed)
+    if env.record:
+        env.render_mode = env.render_mode or "human"
+        env.render()
+        if meshcat and env._renderer is not None:
+            print(f"meshcat: {env._renderer.url}", flush=True)
+    pilot = ScriptedSwarm(env, solver=solver) if policy == "scripted" else RandomPolicy(env, seed=seed)
+    log = MissionLog([], [], [], [])
+    interrupted = False
+    steps = int(round(env.scenario.max_duration_s / env.dt_s))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=steps, unit="step", desc=f"{env.scenario.name} ({policy})", leave=False)
+    collisions = 0
+    try:
+        _record(env, log)
+        while env.agents:
+            actions = pilot.actions()
+            if policy == "scripted" and env._renderer is not None:
+                env._renderer.set_routes(_route_lines(pilot))
+            _, _, _, _, infos = env.step(actions)
+            collisions += sum(1 for a in infos.values() if a["reason"] == "collision")
+            _record(env, log)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(served=sum(not r.open for r in env.board.requests), agents=len(env.agents))
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if bar is not None:
+            bar.close()
+    summary = summarize(env, pilot if policy == "scripted" else None, log, time.perf_counter() - wall0)
+    summary.update(policy=policy, seed=seed, interrupted=interrupted, collisions=collisions)
+    if out_dir is not None:
+        write_outputs(Path(out_dir), env, log, summary, replay=replay)
+    env.close()
+    if interrupted:
+        raise KeyboardInterrupt
+    return summary
+
+
+def _route_lines(pilot) -> dict[str, np.ndarray]:
+    out = {}
+    for i, p in enumerate(pilot.pilots):
+        if p.waypoints:
+            out[f"drone_{i}"] = np.array([w for w, _ in p.waypoints[p.index :]])
+    return out
+
+
+def _record(env, log: MissionLog) -> None:
+    states = env._physics.states()
+    log.t.append(env.time_s)
+    log.position.append(states[:, 0:3].copy())
+    log.estimate.append(np.array([env.perception.pose_estimate(i) for i in range(env.n)]))
+    log.soc.append(np.array([s.soc for s in env.status]))
+
+
+def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
+    """The mission's figures (see the module docstring)."""
+    arr = log.arrays()
+    pos, est = arr["position"], arr["estimate"]
+    served = [r for r in env.board.requests if not r.open]
+    ate = np.sqrt(np.mean(np.sum((est[:, :, :2] - pos[:, :, :2]) ** 2, axis=2), axis=0)) if len(pos) else []
+    flown = np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=2), axis=0) if len(pos) > 1 else np.zeros(env.n)
+    drones = {}
+    for i, agent in enumerate(env.possible_agents):
+        st = env.status[i]
+        drones[agent] = {
+            "energy_j": st.energy_j,
+            "energy_wh": st.energy_j / 3600.0,
+            "final_soc": st.soc,
+            "deliveries": st.deliveries,
+            "pickups": st.pickups,
+            "distance_flown_m": float(flown[i]),
+            "slam_ate_m": float(ate[i]) if len(ate) else None,
+            "status": st.reason or ("alive" if st.alive else "terminated"),
+        }
+    crashes = {
+        a: d["status"]
+        for a, d in drones.items()
+        if d["status"].startswith(("crash", "rotor", "battery", "out"))
+    }
+    return {
+        "scenario": env.scenario.name,
+        "num_drones": env.n,
+        "requests_total": len(env.board.requests),
+        "requests_served": len(served),
+        "requests_served_names": [r.name for r in served],
+        "all_served": env.board.all_served(),
+        "planned_makespan_m": None if pilot is None else pilot.planned_makespan_m,
+        "flown_makespan_s": max((r.served_s for r in served), default=None),
+        "sim_time_s": env.time_s,
+        "wall_time_s": wall_s,
+        "real_time_factor": env.time_s / max(wall_s, 1e-9),
+        "replans": 0 if pilot is None else pilot.replans,
+        "crashes": crashes,
+        "drones": drones,
+        "mean_slam_ate_m": float(np.mean(ate)) if len(ate) else None,
+    }
+
+
+def write_outputs(
+    out: Path, env, log: MissionLog, summary: dict[str, Any], *, replay: bool = True
+) -> list[Path]:
+    """Write summary, plots, log and replay into ``out`` (atomically, file by file)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon
+
+    out.mkdir(parents=True, exist_ok=True)
+    arr = log.arrays()
+    written = [io.write_npz(out / "log.npz", **arr)]
+    t, pos, est, soc = arr["t"], arr["position"], arr["estimate"], arr["soc"]
+    sc = env.scenario
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for b in sc.buildings:
+        ax.add_patch(Polygon(b.corners_m(), closed=True, color=b.color, alpha=0.8))
+    for s in sc.stations:
+        ax.plot(*s.position_m[:2], "ks", ms=10)
+        ax.annotate(s.name, s.position_m[:2], textcoords="offset points", xytext=(5, 5), fontsize=8)
+    for r in env.board.requests:
+        ax.plot(*r.position_m, "D", color="tab:green" if not r.open else "tab:orange", ms=8)
+        ax.annotate(r.name, r.position_m, textcoords="offset points", xytext=(5, -10), fontsize=8)
+    for i in range(env.n):
+        ax.plot(pos[:, i, 0], pos[:, i, 1], "-", lw=1.2, label=f"drone_{i}")
+        ax.plot(est[:, i, 0], est[:, i, 1], ":", lw=0.8, color=ax.lines[-1].get_color())
+    ax.set_xlim(0, sc.world.size_m[0])
+    ax.set_ylim(0, sc.world.size_m[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(
+        f"{sc.name}: {summary['requests_served']}/{summary['requests_total']} served (solid truth, dotted SLAM)"
+    )
+    if env.n <= 12:
+        ax.legend(fontsize=7, loc="upper right")
+    written.append(io.save_figure(fig, out / "trajectories.png", dpi=110))
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for i in range(env.n):
+        ax.plot(t, 100 * soc[:, i], label=f"drone_{i}")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("state of charge (%)")
+    ax.grid(alpha=0.3)
+    if env.n <= 12:
+        ax.legend(fontsize=7)
+    written.append(io.save_figure(fig, out / "battery.png", dpi=110))
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    err = np.linalg.norm(est[:, :, :2] - pos[:, :, :2], axis=2) if len(pos) else np.zeros((0, env.n))
+    for i in range(env.n):
+        ax.plot(t, err[:, i], label=f"drone_{i}")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("SLAM position error (m)")
+    ax.grid(alpha=0.3)
+    if env.n <= 12:
+        ax.legend(fontsize=7)
+    written.append(io.save_figure(fig, out / "slam_error.png", dpi=110))
+    plt.close(fig)
+    if replay and env._renderer is not None and env._renderer.meshcat is not None:
+        written.append(io.write_text(out / "replay.html", env._renderer.replay_html()))
+    written.append(io.write_json(out / "summary.json", summary))
+    return written
