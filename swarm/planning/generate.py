@@ -44,7 +44,8 @@ def random_instance(
                 }
             )
         stations = [
-            {"name": f"v{k + 1}", "position": pts[n_requests + n_drones + k].tolist()} for k in range(n_stations)
+            {"name": f"v{k + 1}", "position": pts[n_requests + n_drones + k].tolist()}
+            for k in range(n_stations)
         ]
         inst = Instance.from_dict(
             {

@@ -50,6 +50,7 @@ class Decoder:
         self.n_s = len(self.w)
         self.demand = instance.demand().tolist()
         self.loads = instance.initial_load().tolist()
+        self.has_items = [any(c != 0 for c in row) for row in self.demand]
         self.back = [min(self.D[i][v] for v in self.stations) for i in range(instance.n_nodes)]
 
     def start(self, h: int) -> _State:
@@ -68,15 +69,20 @@ class Decoder:
         if b < self.back[r] / d.max_range_m - EPS:
             return None
         dem = self.demand[r]
+        if not self.has_items[r]:
+            return _State(
+                r, b, st.start_segment, st.vec, st.need, st.min_wcum, st.length + leg, st.nodes + [r]
+            )
         if st.start_segment:
             vec = [c - q for c, q in zip(st.vec, dem)]
-            if any(c < -EPS for c in vec) or self._weight(vec) > d.capacity_kg + EPS:
+            if min(vec) < -EPS or self._weight(vec) > d.capacity_kg + EPS:
                 return None
             need, mw = st.need, st.min_wcum
         else:
             vec = [c + q for c, q in zip(st.vec, dem)]
-            need = [max(a, c) for a, c in zip(st.need, vec)]
-            mw = min(st.min_wcum, self._weight(vec))
+            need = [a if a >= c else c for a, c in zip(st.need, vec)]
+            wv = self._weight(vec)
+            mw = st.min_wcum if st.min_wcum <= wv else wv
             if self._weight(need) - mw > d.capacity_kg + EPS:
                 return None
         return _State(r, b, st.start_segment, vec, need, mw, st.length + leg, st.nodes + [r])

@@ -87,12 +87,16 @@ def _check_keys(obj: Any, where: str, allowed: set[str], required: set[str]) -> 
     return data
 
 
-def _number(value: Any, where: str, *, lo: float | None = None, lo_open: bool = False, hi: float | None = None):
+def _number(
+    value: Any, where: str, *, lo: float | None = None, lo_open: bool = False, hi: float | None = None
+):
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise SwarmInputError(where, f"expected a finite number, got {value!r}", "write a number")
     value = float(value)
     if lo is not None and (value < lo or (lo_open and value == lo)):
-        raise SwarmInputError(where, f"{value:g} is out of range", f"use a value {'>' if lo_open else '>='} {lo:g}")
+        raise SwarmInputError(
+            where, f"{value:g} is out of range", f"use a value {'>' if lo_open else '>='} {lo:g}"
+        )
     if hi is not None and value > hi:
         raise SwarmInputError(where, f"{value:g} is out of range", f"use a value <= {hi:g}")
     return value
@@ -106,7 +110,9 @@ def _name(value: Any, where: str) -> str:
 
 def _position(value: Any, where: str) -> tuple[float, ...]:
     if not isinstance(value, list | tuple) or len(value) not in (2, 3):
-        raise SwarmInputError(where, f"expected [x, y] or [x, y, z] in metres, got {value!r}", "write 2 or 3 numbers")
+        raise SwarmInputError(
+            where, f"expected [x, y] or [x, y, z] in metres, got {value!r}", "write 2 or 3 numbers"
+        )
     return tuple(_number(v, f"{where}[{i}]") for i, v in enumerate(value))
 
 
@@ -118,9 +124,13 @@ def _counts(value: Any, where: str, items: Mapping[str, Item], *, nonneg: bool) 
         if isinstance(key, str) and key.startswith("_"):
             continue
         if key not in items:
-            raise SwarmInputError(f"{where}.{key}", "unknown item", f"declare it under 'items' (known: {sorted(items)})")
+            raise SwarmInputError(
+                f"{where}.{key}", "unknown item", f"declare it under 'items' (known: {sorted(items)})"
+            )
         if isinstance(count, bool) or not isinstance(count, int | float) or float(count) != int(count):
-            raise SwarmInputError(f"{where}.{key}", f"expected a whole number, got {count!r}", "write an integer")
+            raise SwarmInputError(
+                f"{where}.{key}", f"expected a whole number, got {count!r}", "write an integer"
+            )
         if nonneg and count < 0:
             raise SwarmInputError(f"{where}.{key}", f"negative count {count}", "a drone's load is >= 0")
         if int(count) != 0:
@@ -146,13 +156,17 @@ class Instance:
         name = _name(data.get("name", "instance"), "instance.name")
         raw_items = data.get("items", {})
         if not isinstance(raw_items, Mapping):
-            raise SwarmInputError("items", "expected an object name -> {weight}", 'write {"medkit": {"weight": 0.5}}')
+            raise SwarmInputError(
+                "items", "expected an object name -> {weight}", 'write {"medkit": {"weight": 0.5}}'
+            )
         items: dict[str, Item] = {}
         for key, spec in raw_items.items():
             if isinstance(key, str) and key.startswith("_"):
                 continue
             spec = _check_keys(spec, f"items.{key}", {"weight"}, {"weight"})
-            items[key] = Item(_name(key, "items"), _number(spec["weight"], f"items.{key}.weight", lo=0, lo_open=True))
+            items[key] = Item(
+                _name(key, "items"), _number(spec["weight"], f"items.{key}.weight", lo=0, lo_open=True)
+            )
         drones = []
         raw = data["drones"]
         if not isinstance(raw, list) or not raw:
@@ -160,7 +174,10 @@ class Instance:
         for i, d in enumerate(raw):
             w = f"drones[{i}]"
             d = _check_keys(
-                d, w, {"name", "start", "capacity", "max_range", "charge", "load"}, {"name", "start", "capacity", "max_range"}
+                d,
+                w,
+                {"name", "start", "capacity", "max_range", "charge", "load"},
+                {"name", "start", "capacity", "max_range"},
             )
             drones.append(
                 Drone(
@@ -175,7 +192,9 @@ class Instance:
         stations = []
         raw = data.get("stations", [])
         if not isinstance(raw, list) or not raw:
-            raise SwarmInputError("stations", "expected a non-empty list", "add at least one station (routes end there)")
+            raise SwarmInputError(
+                "stations", "expected a non-empty list", "add at least one station (routes end there)"
+            )
         for i, s in enumerate(raw):
             w = f"stations[{i}]"
             s = _check_keys(s, w, {"name", "position"}, {"name", "position"})
@@ -200,12 +219,16 @@ class Instance:
             for i, obj in enumerate(objs):
                 if obj.name in seen:
                     raise SwarmInputError(
-                        f"{kind}[{i}].name", f"{obj.name!r} is already used by {seen[obj.name]}", "give every node a unique name"
+                        f"{kind}[{i}].name",
+                        f"{obj.name!r} is already used by {seen[obj.name]}",
+                        "give every node a unique name",
                     )
                 seen[obj.name] = f"{kind}[{i}]"
         dims = {len(p) for p in inst.positions}
         if len(dims) != 1:
-            raise SwarmInputError("positions", "mixes 2-D and 3-D coordinates", "use the same dimension everywhere")
+            raise SwarmInputError(
+                "positions", "mixes 2-D and 3-D coordinates", "use the same dimension everywhere"
+            )
         return inst
 
     @classmethod
@@ -216,14 +239,18 @@ class Instance:
             try:
                 text = path.read_text(encoding="utf-8")
             except OSError as exc:
-                raise SwarmInputError(str(path), f"cannot read the instance ({exc.strerror})", "check the path") from exc
+                raise SwarmInputError(
+                    str(path), f"cannot read the instance ({exc.strerror})", "check the path"
+                ) from exc
         else:
             text, path = source, None
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise SwarmInputError(
-                str(path) if path else "instance", f"invalid JSON at line {exc.lineno} column {exc.colno}", "fix the JSON"
+                str(path) if path else "instance",
+                f"invalid JSON at line {exc.lineno} column {exc.colno}",
+                "fix the JSON",
             ) from exc
         return cls.from_dict(data)
 
@@ -244,13 +271,19 @@ class Instance:
                 for d in self.drones
             ],
             "stations": [{"name": s.name, "position": list(s.position)} for s in self.stations],
-            "requests": [{"name": r.name, "position": list(r.position), "items": dict(r.items)} for r in self.requests],
+            "requests": [
+                {"name": r.name, "position": list(r.position), "items": dict(r.items)} for r in self.requests
+            ],
         }
 
     # --- node bookkeeping (paper order: requests, drone starts, stations) --------------------------------
     @property
     def node_names(self) -> tuple[str, ...]:
-        return tuple(r.name for r in self.requests) + tuple(d.name for d in self.drones) + tuple(s.name for s in self.stations)
+        return (
+            tuple(r.name for r in self.requests)
+            + tuple(d.name for d in self.drones)
+            + tuple(s.name for s in self.stations)
+        )
 
     @property
     def positions(self) -> tuple[tuple[float, ...], ...]:
@@ -347,14 +380,18 @@ def precheck(instance: Instance) -> str | None:
         pick = float(np.clip(-demand[r], 0, None) @ weights) if len(weights) else 0.0
         need = max(deliver, pick)
         if need > max_cap + tol:
-            return f"request {req.name} needs {need:g} kg on board, over every drone's capacity ({max_cap:g} kg)"
+            return (
+                f"request {req.name} needs {need:g} kg on board, over every drone's capacity ({max_cap:g} kg)"
+            )
         back = min(dist[r, v] for v in stations)
         from_station = min(dist[v, r] for v in stations)
         ok = False
         for h, d in enumerate(instance.drones):
             if d.capacity_kg + tol < need:
                 continue
-            budget = max(d.charge * d.max_range_m - dist[instance.start_node(h), r], d.max_range_m - from_station)
+            budget = max(
+                d.charge * d.max_range_m - dist[instance.start_node(h), r], d.max_range_m - from_station
+            )
             if budget >= back - tol:
                 ok = True
                 break
@@ -423,7 +460,9 @@ class Plan:
         """Read a Plan JSON object (as written by :meth:`to_dict`)."""
         routes = data.get("routes") or {}
         if not isinstance(routes, Mapping):
-            raise SwarmInputError("plan.routes", "expected an object drone -> list of node names", "fix the plan")
+            raise SwarmInputError(
+                "plan.routes", "expected an object drone -> list of node names", "fix the plan"
+            )
         status = data.get("status")
         if status not in PLAN_STATUSES:
             raise SwarmInputError("plan.status", f"{status!r} is not a status", f"use one of {PLAN_STATUSES}")
@@ -445,5 +484,6 @@ def route_lengths(instance: Instance, routes: Mapping[str, tuple[str, ...]]) -> 
     index = {n: i for i, n in enumerate(instance.node_names)}
     dist = instance.distances()
     return {
-        name: float(sum(dist[index[a], index[b]] for a, b in zip(route[:-1], route[1:]))) for name, route in routes.items()
+        name: float(sum(dist[index[a], index[b]] for a, b in zip(route[:-1], route[1:])))
+        for name, route in routes.items()
     }

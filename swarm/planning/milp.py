@@ -83,7 +83,13 @@ class Layout:
     @property
     def block_sizes(self) -> dict[str, int]:
         e = self.edges
-        return {"x": e * self.n_drones, "q": e * self.n_items, "z": e * self.n_drones, "t": e * self.n_drones, "T": 1}
+        return {
+            "x": e * self.n_drones,
+            "q": e * self.n_items,
+            "z": e * self.n_drones,
+            "t": e * self.n_drones,
+            "T": 1,
+        }
 
     @property
     def num_vars(self) -> int:
@@ -155,7 +161,9 @@ class PdpModel:
         return self.layout.variable_index(block, i, j, k)
 
     # -- helpers used by the restriction functions -------------------------------------------------------
-    def _add_rows(self, group: str, rows: list[dict[int, float]], lb: Iterable[float], ub: Iterable[float]) -> None:
+    def _add_rows(
+        self, group: str, rows: list[dict[int, float]], lb: Iterable[float], ub: Iterable[float]
+    ) -> None:
         """Add ``lb <= A v <= ub`` for the given sparse rows (dicts index -> coefficient) under ``group``."""
         lb = np.asarray(list(lb), dtype=float)
         ub = np.asarray(list(ub), dtype=float)
@@ -368,7 +376,10 @@ def add_type8(m: PdpModel) -> None:
     """Type 8: z[e, h] <= x[e, h] * maxcharge(h) (maxcharge = 1, the battery being normalised)."""
     n = m.layout.n_nodes
     rows = [
-        {m.z(i, j, h): 1.0, m.x(i, j, h): -1.0} for h in range(m.layout.n_drones) for j in range(n) for i in range(n)
+        {m.z(i, j, h): 1.0, m.x(i, j, h): -1.0}
+        for h in range(m.layout.n_drones)
+        for j in range(n)
+        for i in range(n)
     ]
     m._add_rows("type8", rows, [-INF] * len(rows), [0.0] * len(rows))
 
@@ -394,7 +405,10 @@ def add_type10(m: PdpModel) -> None:
     """Type 10: t[e, h] <= x[e, h] M with M = :func:`leg_bound` (t lives on flown edges only)."""
     n, big_m = m.layout.n_nodes, float(m.leg_bound)
     rows = [
-        {m.t(i, j, h): 1.0, m.x(i, j, h): -big_m} for h in range(m.layout.n_drones) for j in range(n) for i in range(n)
+        {m.t(i, j, h): 1.0, m.x(i, j, h): -big_m}
+        for h in range(m.layout.n_drones)
+        for j in range(n)
+        for i in range(n)
     ]
     m._add_rows("type10", rows, [-INF] * len(rows), [0.0] * len(rows))
 
@@ -546,8 +560,13 @@ ADDERS: Mapping[str, Callable[[PdpModel], None]] = {
 }
 
 
-def build_model(instance: Instance, *, skip: Iterable[str] = ()) -> PdpModel:
-    """Build the MILP of ``instance``; ``skip`` names restriction groups to leave out (for tests).
+def build_model(instance: Instance, *, skip: Iterable[str] = (), big_m: int | None = None) -> PdpModel:
+    """Build the MILP of ``instance``.
+
+    Args:
+        instance: The instance.
+        skip: Restriction groups (names in :data:`RESTRICTIONS`) to leave out, for tests.
+        big_m: Override the type 10 bound (default :func:`leg_bound`), for tests.
 
     Returns:
         The :class:`PdpModel`; ``model.prog`` minimises T.
@@ -577,7 +596,7 @@ def build_model(instance: Instance, *, skip: Iterable[str] = ()) -> PdpModel:
         prog=prog,
         variables=variables,
         dist=instance.distances(),
-        leg_bound=leg_bound(instance),
+        leg_bound=leg_bound(instance) if big_m is None else int(big_m),
         skipped=skip,
         integer_indices=np.arange(qs, qs + lay.block_sizes["q"]),
     )

@@ -21,7 +21,9 @@ class PlanningError(RuntimeError):
     """A backend produced a plan the independent validator rejects (a bug, never a result)."""
 
 
-def _plan(instance: Instance, status: str, routes, solver: str, t0: float, *, bound=None, nodes=None, reason=None):
+def _plan(
+    instance: Instance, status: str, routes, solver: str, t0: float, *, bound=None, nodes=None, reason=None
+):
     makespan = max(route_lengths(instance, routes).values()) if routes else None
     gap = None
     if status == "optimal":
@@ -79,7 +81,9 @@ def solve(
     if solver not in SOLVERS:
         raise SwarmInputError("solver", f"unknown solver {solver!r}", f"use one of {', '.join(SOLVERS)}")
     if not time_limit_s > 0:
-        raise SwarmInputError("time_limit_s", f"{time_limit_s!r} is not positive", "give a positive number of seconds")
+        raise SwarmInputError(
+            "time_limit_s", f"{time_limit_s!r} is not positive", "give a positive number of seconds"
+        )
     if not 0 <= mip_rel_gap < 1:
         raise SwarmInputError("mip_rel_gap", f"{mip_rel_gap!r} is out of range", "use a value in [0, 1)")
     t0 = time.perf_counter()
@@ -102,7 +106,12 @@ def solve(
         if polish:
             return _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, None, seed)
         return _plan(
-            instance, "unknown", None, "heuristic", t0, reason="the heuristic found no plan; try --solver highs"
+            instance,
+            "unknown",
+            None,
+            "heuristic",
+            t0,
+            reason="the heuristic found no plan; try --solver highs",
         )
     if polish and instance.n_nodes <= POLISH_MAX_NODES:
         remaining = time_limit_s - (time.perf_counter() - t0)
@@ -138,12 +147,22 @@ def _solve_milp(instance, backend, t0, time_limit_s, mip_rel_gap, heur, seed) ->
         if heur is not None:
             raise PlanningError("HiGHS reports the MILP infeasible although the heuristic found a valid plan")
         return _plan(
-            instance, "infeasible", None, backend, t0, nodes=raw.nodes, reason=f"the MILP is infeasible ({backend})"
+            instance,
+            "infeasible",
+            None,
+            backend,
+            t0,
+            nodes=raw.nodes,
+            reason=f"the MILP is infeasible ({backend})",
         )
     if raw.values is None:
         if heur is not None:
-            return _plan(instance, "feasible", heur.routes, backend, t0, bound=raw.dual_bound, nodes=raw.nodes)
-        return _plan(instance, "unknown", None, backend, t0, nodes=raw.nodes, reason="no plan found in the time limit")
+            return _plan(
+                instance, "feasible", heur.routes, backend, t0, bound=raw.dual_bound, nodes=raw.nodes
+            )
+        return _plan(
+            instance, "unknown", None, backend, t0, nodes=raw.nodes, reason="no plan found in the time limit"
+        )
     routes = routes_from_solution(model, raw.values)
     status = raw.status
     bound = raw.dual_bound

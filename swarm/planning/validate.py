@@ -42,7 +42,9 @@ def validate_plan(instance: Instance, plan: Plan) -> None:
     if set(plan.routes) != set(drones):
         missing = sorted(set(drones) - set(plan.routes))
         extra = sorted(set(plan.routes) - set(drones))
-        raise PlanValidationError(f"routes must be given for exactly the drones (missing {missing}, unknown {extra})")
+        raise PlanValidationError(
+            f"routes must be given for exactly the drones (missing {missing}, unknown {extra})"
+        )
     visited: dict[str, str] = {}
     edges: dict[tuple[str, str], str] = {}
     longest = 0.0
@@ -52,10 +54,15 @@ def validate_plan(instance: Instance, plan: Plan) -> None:
         if not route or route[0] != name:
             raise PlanValidationError(f"route of {name} must begin with its start node {name!r}")
         if len(route) < 2:
-            raise PlanValidationError(f"drone {name} does not move (every drone flies at least one leg to a station)")
+            raise PlanValidationError(
+                f"drone {name} does not move (every drone flies at least one leg to a station)"
+            )
         if route[-1] not in stations:
             raise PlanValidationError(f"route of {name} ends at {route[-1]!r}, not at a station")
-        position = {**{r: requests[r].position for r in requests}, **{s: stations[s].position for s in stations}}
+        position = {
+            **{r: requests[r].position for r in requests},
+            **{s: stations[s].position for s in stations},
+        }
         position[name] = d.start
         for k, node in enumerate(route[1:], start=1):
             if node not in requests and node not in stations:
@@ -107,7 +114,9 @@ def validate_plan(instance: Instance, plan: Plan) -> None:
                     )
                 if b in requests:
                     if b in visited:
-                        raise PlanValidationError(f"request {b} is visited twice (by {visited[b]} and {name})")
+                        raise PlanValidationError(
+                            f"request {b} is visited twice (by {visited[b]} and {name})"
+                        )
                     visited[b] = name
                     for it, c in requests[b].items.items():
                         carried[it] = carried.get(it, 0.0) - c
@@ -122,4 +131,6 @@ def validate_plan(instance: Instance, plan: Plan) -> None:
     if unvisited:
         raise PlanValidationError(f"requests never visited: {unvisited}")
     if plan.makespan is None or abs(plan.makespan - longest) > 1e-6 * max(1.0, longest) + 1e-6:
-        raise PlanValidationError(f"plan makespan {plan.makespan} differs from its longest route {longest:.6f} m")
+        raise PlanValidationError(
+            f"plan makespan {plan.makespan} differs from its longest route {longest:.6f} m"
+        )
