@@ -27,7 +27,7 @@ from swarm.world.airframe import Airframe
 #: Hover altitude used for linearisation (m); the dynamics do not depend on it (no ground in the model).
 HOVER_ALTITUDE_M = 5.0
 #: Names of the six loop break points, the order of the injections.
-BREAK_POINTS = ("x (roll command)", "y (pitch command)", "altitude", "roll", "pitch", "yaw")
+BREAK_POINTS = ("y position (roll command)", "x position (pitch command)", "altitude", "roll", "pitch", "yaw")
 BREAK_KEYS = ("roll_command", "pitch_command", "altitude", "roll", "pitch", "yaw")
 
 

@@ -97,7 +97,7 @@ class ControlGains:
     position_kp: float = 0.32
     position_kd: float = 0.10
     max_tilt_rad: float = math.radians(12.0)
-    derivative_filter_s: float = 0.02
+    derivative_filter_s: float = 0.01
     rate_hz: float = 100.0
     notes: str = ""
 
