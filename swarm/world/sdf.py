@@ -77,20 +77,21 @@ def _is_propeller(comp: Component) -> bool:
     return comp.name.startswith("propeller") and comp.name != "propeller_screw"
 
 
-def _elements(comp: Component, prop_diameter_m: float, collision: bool) -> list[str]:
+def _elements(comp: Component, prop_diameter_m: float, collision: bool, visual: bool = True) -> list[str]:
     geometry = _geometry(comp, prop_diameter_m)
     rgba = _vec(component_colour(comp.name))
     lines: list[str] = []
     for k, (pos, yaw) in enumerate(zip(comp.positions_m, comp.yaws_rad, strict=True)):
         name = escape(f"{comp.name}_{k + 1}" if comp.count > 1 else comp.name)
         pose = f"<pose>{_vec(pos)} 0 0 {_fmt(math.remainder(yaw, 2.0 * math.pi))}</pose>"
-        lines += [
-            f'      <visual name="{name}_visual">',
-            f"        {pose}",
-            f"        <geometry>{geometry}</geometry>",
-            f"        <material><diffuse>{rgba}</diffuse><ambient>{rgba}</ambient></material>",
-            "      </visual>",
-        ]
+        if visual:
+            lines += [
+                f'      <visual name="{name}_visual">',
+                f"        {pose}",
+                f"        <geometry>{geometry}</geometry>",
+                f"        <material><diffuse>{rgba}</diffuse><ambient>{rgba}</ambient></material>",
+                "      </visual>",
+            ]
         if collision:
             lines += [
                 f'      <collision name="{name}_collision">',
@@ -101,13 +102,16 @@ def _elements(comp: Component, prop_diameter_m: float, collision: bool) -> list[
     return lines
 
 
-def airframe_to_sdf(airframe: Airframe, *, model_name: str = "quadrotor", collision: bool = True) -> str:
+def airframe_to_sdf(
+    airframe: Airframe, *, model_name: str = "quadrotor", collision: bool = True, visual: bool = True
+) -> str:
     """The SDF text of ``airframe``.
 
     Args:
         airframe: The airframe.
         model_name: Name of the ``<model>`` (the Drake model instance name after parsing).
         collision: Whether to emit collision geometry (one element per drawn component instance).
+        visual: Whether to emit visual geometry (a simulation without a viewer runs faster without it).
 
     Returns:
         An SDFormat 1.9 document with one model of one link ``body``.
@@ -134,7 +138,7 @@ def airframe_to_sdf(airframe: Airframe, *, model_name: str = "quadrotor", collis
     for comp in airframe.components:
         if not comp.visual:
             continue
-        lines += _elements(comp, diameter, collision)
+        lines += _elements(comp, diameter, collision, visual)
     if not any(_is_propeller(c) for c in airframe.components):  # draw the rotor discs anyway
         disc = Component(
             name="propeller_disc", table3="", mass_kg=1.0, shape="cylinder",
@@ -142,7 +146,7 @@ def airframe_to_sdf(airframe: Airframe, *, model_name: str = "quadrotor", collis
             positions_m=tuple(tuple(p) for p in airframe.rotor_positions_m.tolist()),
             yaws_rad=(0.0,) * 4, source="",
         )  # fmt: skip
-        lines += _elements(disc, diameter, collision)
+        lines += _elements(disc, diameter, collision, visual)
     lines += ["    </link>", "  </model>", "</sdf>", ""]
     return "\n".join(lines)
 

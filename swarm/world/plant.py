@@ -1,0 +1,780 @@
+"""The Drake world: one ``MultibodyPlant`` with N quadrotors, their rotors, motors, drag, wind and the scene.
+
+:func:`make_swarm_diagram` builds one diagram:
+
+* **Plant.** One continuous ``MultibodyPlant`` (``time_step=0``; a discrete SAP plant is available with
+  ``time_step > 0`` but measured 3-4x slower for 100 free bodies, see ``benchmarks/physics.py``) with one
+  model instance ``drone_i`` per airframe, parsed from :func:`swarm.world.sdf.airframe_to_sdf`. Each drone is
+  a free body (quaternion floating joint) or, with ``floating_joint="rpy"``, has a ``RpyFloatingJoint`` to the
+  world (for linearisation; singular at pitch +-90 deg).
+* **Rotors.** One Drake ``Propeller`` system holding all 4N rotors at the airframes' rotor positions (body
+  frame, rotors 1 front, 2 left, 3 back, 4 right). Its command is the rotor speed squared, ``w**2``
+  ((rad/s)^2), with ``thrust_ratio = k_f`` (N/(rad/s)^2), so the thrust along body +z is ``k_f w^2``, and
+  ``moment_ratio = -spin * k_m`` so the reaction torque about body +z is ``-spin k_m w^2``: a clockwise
+  rotor (spin -1, front and back) yaws the body counter-clockwise, giving
+  ``tau_z = k_m (w1^2 - w2^2 + w3^2 - w4^2)`` as in :mod:`swarm.world.airframe`.
+* **Motors.** A vectorised first-order lag with saturation, :class:`MotorBank`: the commanded speed is clipped
+  to ``[min_rotor_speed, max_rotor_speed]`` and held over each ``motor_period_s``; the lag
+  ``dw/dt = (u - w) / tau_m`` is solved exactly over the period and the Propeller is fed the exact *mean* of
+  ``w**2`` over it, so the rotor impulse per period is exact (no integration error from the motor).
+* **Aerodynamics.** Linear drag ``F_B = -diag(c) R^T (v - v_wind)`` at the centre of mass, body axes per the
+  airframe's ``linear_drag_n_s_per_m``, applied as generalized forces; see :class:`AeroForces`. Wind is a steady
+  world-frame vector plus per-drone gusts from a first-order Gauss-Markov process (Dryden-like low-pass noise)
+  sampled every ``wind.sample_period_s``; drag is evaluated with it at the same period and held (zero-order
+  hold). The gust noise of sample ``k`` is drawn from ``numpy.random.default_rng([seed, k])``, so a seed fixes
+  the whole wind history regardless of the integrator or of how the simulation is advanced.
+* **Scene.** A ground half space at z = 0 and static boxes (buildings, walls) welded to the world, with point
+  contact (penalty method; hydroelastic off). By default each drone collides through a few proxy shapes
+  (``collision="proxy"``: a sphere at each landing-leg tip, a sphere of the propeller radius at each rotor,
+  a box for the hub); ``collision="components"`` uses the SDF's per-component geometry (slower).
+
+Ports of the diagram (``N`` drones, ``nx = 13`` for free bodies, ``12`` with ``floating_joint="rpy"``):
+
+* inputs: ``drone_i.rotor_speed_command`` (4, rad/s) per drone, or one stacked ``rotor_speed_command`` (4N)
+  with ``command_ports="stacked"``;
+* outputs: ``drone_i.state`` (nx) and ``state`` (N*nx, the per-drone blocks one after the other), in the
+  plant's layout: free body ``[qw, qx, qy, qz, x, y, z, wx, wy, wz, vx, vy, vz]`` (angular velocity in the
+  *world* frame; :func:`unpack_states` converts to body rates and roll-pitch-yaw), rpy joint
+  ``[roll, pitch, yaw, x, y, z, wx, wy, wz, vx, vy, vz]``; ``rotor_speed`` (4N, actual rad/s);
+  ``wind_velocity`` (3N, m/s, world) when aerodynamics are on; ``query_object`` (SceneGraph, for cameras).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import AddContactMaterial, Box, HalfSpace, ProximityProperties, SceneGraph, Sphere
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import (
+    AddMultibodyPlant,
+    CoulombFriction,
+    MultibodyPlant,
+    MultibodyPlantConfig,
+    Propeller,
+    PropellerInfo,
+)
+from pydrake.multibody.tree import BodyIndex, ModelInstanceIndex, RpyFloatingJoint
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Multiplexer
+
+from swarm.errors import SwarmInputError
+from swarm.world.airframe import GRAVITY_M_S2, Airframe
+from swarm.world.sdf import airframe_to_sdf
+
+#: Default fixed integration step (s). 4 ms is PyBullet's 240 Hz class; see ``make_simulator``.
+DEFAULT_STEP_S = 0.004
+
+
+# ------------------------------------------------------------------------------------------------------
+# parameters
+# ------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BoxObstacle:
+    """A static box (building, wall) welded to the world.
+
+    Attributes:
+        center_m: Centre (x, y, z) in the world frame (z up; a building standing on the ground has
+            ``z = height / 2``).
+        size_m: Edge lengths (x, y, z) before the yaw rotation.
+        yaw_rad: Rotation about world z.
+        name: Geometry name (unique).
+    """
+
+    center_m: tuple[float, float, float]
+    size_m: tuple[float, float, float]
+    yaw_rad: float = 0.0
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class WindParams:
+    """Steady wind plus gusts (first-order Gauss-Markov per drone and axis).
+
+    The gust ``g`` of each drone follows ``g[k+1] = phi g[k] + sigma sqrt(1 - phi^2) n[k+1]`` with
+    ``phi = exp(-sample_period / time_constant)`` and ``n`` standard normal: a stationary process of standard
+    deviation ``sigma`` and autocorrelation ``exp(-|dt| / time_constant)`` (the Dryden model's first-order
+    form with ``time_constant = L / V``).
+
+    Attributes:
+        steady_m_s: Mean wind (world frame).
+        gust_std_m_s: Gust standard deviation per axis (x, y, z).
+        gust_time_constant_s: Correlation time of the gusts.
+        sample_period_s: Period at which gusts are sampled and drag is evaluated (then held).
+    """
+
+    steady_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_std_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_time_constant_s: float = 2.0
+    sample_period_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.gust_time_constant_s <= 0.0:
+            raise SwarmInputError("wind.gust_time_constant_s", "must be positive", "give a value > 0 s")
+        if self.sample_period_s <= 0.0:
+            raise SwarmInputError("wind.sample_period_s", "must be positive", "give a value > 0 s")
+        if min(self.gust_std_m_s) < 0.0:
+            raise SwarmInputError("wind.gust_std_m_s", "must not be negative", "give values >= 0")
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """Penalty point contact, tuned to stay stable under fixed explicit steps of a few milliseconds.
+
+    Attributes:
+        static_sink_m: How far a drone resting on its four legs sinks into the ground (sets the stiffness
+            ``m g / (4 sink)`` per contact point; the ground and buildings are given a stiffness 100 times
+            higher, so Drake's series combination is the drone's).
+        dissipation_s_per_m: Hunt-Crossley dissipation.
+        friction: Coulomb friction of all surfaces.
+        stiction_tolerance_m_s: Regularised friction's stiction speed.
+    """
+
+    static_sink_m: float = 0.005
+    dissipation_s_per_m: float = 1.0
+    friction: CoulombFriction = field(default_factory=lambda: CoulombFriction(0.6, 0.5))
+    stiction_tolerance_m_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class SwarmDiagram:
+    """What :func:`make_swarm_diagram` built.
+
+    Attributes:
+        diagram: The diagram (ports named as in the module docstring).
+        plant: The MultibodyPlant.
+        scene_graph: The SceneGraph.
+        airframes: The drones' airframes.
+        model_instances: Model instance of ``drone_i``.
+        body_indices: Body index of ``drone_i``'s body.
+        floating_joint: ``"quaternion"`` or ``"rpy"``.
+        state_size: Per-drone state size (13 or 12).
+        command_ports: Input port names (one per drone, or one stacked).
+        state_ports: Per-drone state output names.
+        motor_bank: The motor system (``None`` when motor dynamics are bypassed).
+        aero: The drag and wind system (``None`` when off).
+    """
+
+    diagram: Diagram
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    airframes: tuple[Airframe, ...]
+    model_instances: tuple[ModelInstanceIndex, ...]
+    body_indices: tuple[BodyIndex, ...]
+    floating_joint: str
+    state_size: int
+    command_ports: tuple[str, ...]
+    state_ports: tuple[str, ...]
+    motor_bank: LeafSystem | None = None
+    aero: LeafSystem | None = None
+    hover_rotor_speeds_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def num_drones(self) -> int:
+        return len(self.airframes)
+
+    def plant_context(self, root_context):
+        """The plant's context inside ``root_context`` (the root diagram's context)."""
+        return self.plant.GetMyMutableContextFromRoot(root_context)
+
+    def set_rotor_speeds(self, root_context, rotor_speed_rad_s: np.ndarray) -> None:
+        """Set every rotor's actual (and held commanded) speed, shape (4N,)."""
+        if self.motor_bank is None:
+            return
+        w = np.asarray(rotor_speed_rad_s, dtype=float).reshape(-1)
+        self.motor_bank.set_speeds(self.motor_bank.GetMyMutableContextFromRoot(root_context), w)
+
+    def set_drone_state(
+        self,
+        root_context,
+        i: int,
+        *,
+        position_m=None,
+        rpy_rad=None,
+        velocity_m_s=None,
+        body_rates_rad_s=None,
+    ) -> None:
+        """Set drone ``i``'s pose and velocity (world-frame velocity, body-frame angular rates)."""
+        ctx = self.plant_context(root_context)
+        body = self.plant.get_body(self.body_indices[i])
+        x_wb = self.plant.EvalBodyPoseInWorld(ctx, body)
+        p = x_wb.translation() if position_m is None else np.asarray(position_m, dtype=float)
+        rot = x_wb.rotation() if rpy_rad is None else RotationMatrix(RollPitchYaw(np.asarray(rpy_rad, float)))
+        v_old = self.plant.EvalBodySpatialVelocityInWorld(ctx, body)
+        v = v_old.translational() if velocity_m_s is None else np.asarray(velocity_m_s, dtype=float)
+        w_world = (
+            v_old.rotational() if body_rates_rad_s is None else rot @ np.asarray(body_rates_rad_s, float)
+        )
+        if self.floating_joint == "quaternion":
+            self.plant.SetFreeBodyPose(ctx, body, RigidTransform(rot, p))
+            from pydrake.multibody.math import SpatialVelocity
+
+            self.plant.SetFreeBodySpatialVelocity(ctx, body, SpatialVelocity(w_world, v))
+        else:
+            joint = self.plant.GetJointByName(f"drone_{i}_floating", self.model_instances[i])
+            joint.set_angles(ctx, RollPitchYaw(rot).vector())
+            joint.set_translation(ctx, p)
+            joint.set_angular_velocity(ctx, w_world)
+            joint.set_translational_velocity(ctx, v)
+
+    def states(self, root_context) -> np.ndarray:
+        """(N, nx) per-drone states (the ``state`` output port reshaped)."""
+        port = self.diagram.GetOutputPort("state")
+        return port.Eval(root_context).reshape(self.num_drones, self.state_size)
+
+
+# ------------------------------------------------------------------------------------------------------
+# pure functions
+# ------------------------------------------------------------------------------------------------------
+def motor_step(
+    speed: np.ndarray, command: np.ndarray, period_s: float, time_constant_s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact solution of ``dw/dt = (u - w) / tau`` over one period with ``u`` held.
+
+    Returns:
+        The speed at the end of the period and the mean of ``w**2`` over it:
+        ``u^2 + 2 u d (tau/T)(1 - e) + d^2 (tau/2T)(1 - e^2)`` with ``d = w0 - u`` and ``e = exp(-T/tau)``.
+    """
+    e = np.exp(-period_s / time_constant_s)
+    d = speed - command
+    end = command + d * e
+    r = time_constant_s / period_s
+    mean_sq = command**2 + 2.0 * command * d * r * (1.0 - e) + d**2 * 0.5 * r * (1.0 - e * e)
+    return end, mean_sq
+
+
+def quaternion_to_rotation(quat_wxyz: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices (body to world) from (N, 4) quaternions (w, x, y, z), normalised here."""
+    q = np.asarray(quat_wxyz, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def rpy_to_rotation(rpy: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) from (N, 3) roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll))."""
+    r, p, y = (np.asarray(rpy, dtype=float)[..., k] for k in range(3))
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
+            np.stack([-sp, cp * sr, cp * cr], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def rotation_to_rpy(rot: np.ndarray) -> np.ndarray:
+    """(N, 3) ZYX roll-pitch-yaw of (N, 3, 3) rotation matrices."""
+    rot = np.asarray(rot, dtype=float)
+    roll = np.arctan2(rot[..., 2, 1], rot[..., 2, 2])
+    pitch = np.arcsin(np.clip(-rot[..., 2, 0], -1.0, 1.0))
+    yaw = np.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+@dataclass(frozen=True)
+class DroneKinematics:
+    """Per-drone kinematics unpacked from states: arrays with a leading drone axis."""
+
+    position_m: np.ndarray  # (N, 3)
+    rotation: np.ndarray  # (N, 3, 3) body to world
+    rpy_rad: np.ndarray  # (N, 3)
+    velocity_m_s: np.ndarray  # (N, 3) world
+    angular_velocity_world_rad_s: np.ndarray  # (N, 3)
+    body_rates_rad_s: np.ndarray  # (N, 3) body frame
+
+
+def unpack_states(states: np.ndarray, floating_joint: str = "quaternion") -> DroneKinematics:
+    """Convert (N, nx) plant-layout states (``state`` port reshaped) to positions, attitudes and rates."""
+    x = np.atleast_2d(np.asarray(states, dtype=float))
+    if floating_joint == "quaternion":
+        rot = quaternion_to_rotation(x[:, 0:4])
+        pos, w_world, vel = x[:, 4:7], x[:, 7:10], x[:, 10:13]
+        rpy = rotation_to_rpy(rot)
+    else:
+        rpy = x[:, 0:3]
+        rot = rpy_to_rotation(rpy)
+        pos, w_world, vel = x[:, 3:6], x[:, 6:9], x[:, 9:12]
+    body_rates = np.einsum("nji,nj->ni", rot, w_world)
+    return DroneKinematics(pos, rot, rpy, vel, w_world, body_rates)
+
+
+def drag_forces(
+    rotation: np.ndarray,
+    velocity_m_s: np.ndarray,
+    wind_m_s: np.ndarray,
+    drag_n_s_per_m: np.ndarray,
+    com_body_m: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Linear drag on N bodies: world force at the centre of mass, and its moment about the body origin.
+
+    ``F_W = -R diag(c) R^T (v - v_wind)`` (``c`` per body axis), moment ``(R p_com) x F_W``.
+    """
+    v_rel_body = np.einsum("nji,nj->ni", rotation, velocity_m_s - wind_m_s)
+    force = -np.einsum("nij,nj->ni", rotation, drag_n_s_per_m * v_rel_body)
+    moment = np.cross(np.einsum("nij,nj->ni", rotation, com_body_m), force)
+    return force, moment
+
+
+def gust_noise(seed: int, k: int, n_drones: int) -> np.ndarray:
+    """Standard normal (N, 3) for gust sample ``k`` (a pure function of ``seed`` and ``k``)."""
+    return np.random.default_rng([int(seed), int(k)]).standard_normal((n_drones, 3))
+
+
+# ------------------------------------------------------------------------------------------------------
+# systems
+# ------------------------------------------------------------------------------------------------------
+class MotorBank(LeafSystem):
+    """First-order motors with saturation for 4N rotors, solved exactly per period (see :func:`motor_step`).
+
+    Input ``rotor_speed_command`` (4N, rad/s). Outputs (C++ state ports, no Python per evaluation):
+    ``rotor_speed`` (4N, rad/s, at the last update) and ``mean_square_speed`` (4N, (rad/s)^2, the mean of
+    ``w**2`` over the current period; the Propeller command).
+    """
+
+    def __init__(self, airframes: Sequence[Airframe], period_s: float, initial_speed_rad_s: np.ndarray):
+        super().__init__()
+        n = 4 * len(airframes)
+        self._period = float(period_s)
+        self._tau = np.repeat([a.propulsion.motor_time_constant_s for a in airframes], 4)
+        self._lo = np.repeat([a.propulsion.min_rotor_speed_rad_s for a in airframes], 4)
+        self._hi = np.repeat([a.propulsion.max_rotor_speed_rad_s for a in airframes], 4)
+        w0 = np.asarray(initial_speed_rad_s, dtype=float)
+        self._cmd = self.DeclareVectorInputPort("rotor_speed_command", n)
+        self._speed = self.DeclareDiscreteState(w0)
+        self._held = self.DeclareDiscreteState(w0)
+        self._mean_sq = self.DeclareDiscreteState(w0**2)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
+        self.DeclareStateOutputPort("rotor_speed", self._speed)
+        self.DeclareStateOutputPort("mean_square_speed", self._mean_sq)
+
+    def _update(self, context, discrete_state) -> None:
+        speed = context.get_discrete_state(self._speed).get_value()
+        held = context.get_discrete_state(self._held).get_value()
+        # Speed now: the previous period's held command applied to the previous speed.
+        now, _ = motor_step(speed, held, self._period, self._tau)
+        command = np.clip(self._cmd.Eval(context), self._lo, self._hi)
+        _, mean_sq = motor_step(now, command, self._period, self._tau)
+        discrete_state.get_mutable_vector(self._speed).set_value(now)
+        discrete_state.get_mutable_vector(self._held).set_value(command)
+        discrete_state.get_mutable_vector(self._mean_sq).set_value(mean_sq)
+
+    def set_speeds(self, context, speed: np.ndarray) -> None:
+        """Set actual and held speeds (no transient)."""
+        context.get_mutable_discrete_state(self._speed).set_value(speed)
+        context.get_mutable_discrete_state(self._held).set_value(speed)
+        context.get_mutable_discrete_state(self._mean_sq).set_value(speed**2)
+
+
+class Square(LeafSystem):
+    """Elementwise square ``y = u**2`` (rotor speed to Propeller command when motor dynamics are bypassed)."""
+
+    def __init__(self, size: int):
+        super().__init__()
+        self._u = self.DeclareVectorInputPort("u", size)
+        self.DeclareVectorOutputPort("y", size, self._calc)
+
+    def _calc(self, context, output: BasicVector) -> None:
+        u = self._u.Eval(context)
+        output.SetFromVector(u * u)
+
+
+class AeroForces(LeafSystem):
+    """Wind (steady plus Gauss-Markov gusts) and linear drag for all drones, sampled and held.
+
+    Input ``state`` (the plant's full state). Outputs: ``generalized_force`` (nv; to the plant's applied
+    generalized force input) and ``wind_velocity`` (3N, world). Both are state output ports: Python runs
+    once per sample period only.
+    """
+
+    def __init__(
+        self,
+        plant: MultibodyPlant,
+        airframes: Sequence[Airframe],
+        q_starts: Sequence[int],
+        v_starts: Sequence[int],
+        floating_joint: str,
+        wind: WindParams,
+        seed: int,
+        drag: bool,
+    ):
+        super().__init__()
+        n = len(airframes)
+        self._n = n
+        self._nq, self._nv = plant.num_positions(), plant.num_velocities()
+        self._q0 = np.asarray(q_starts, dtype=int)
+        self._v0 = np.asarray(v_starts, dtype=int)
+        self._joint = floating_joint
+        self._wind = wind
+        self._seed = int(seed)
+        self._phi = math.exp(-wind.sample_period_s / wind.gust_time_constant_s)
+        self._sigma = np.asarray(wind.gust_std_m_s, dtype=float)
+        self._steady = np.asarray(wind.steady_m_s, dtype=float)
+        c = np.array([a.linear_drag_n_s_per_m for a in airframes], dtype=float)
+        self._drag = c if drag else np.zeros_like(c)
+        self._com = np.array([a.mass_properties.com for a in airframes], dtype=float)
+        self._state = self.DeclareVectorInputPort("state", self._nq + self._nv)
+        gust0 = self._sigma * gust_noise(self._seed, 0, n)
+        self._wind_idx = self.DeclareDiscreteState((self._steady + gust0).reshape(-1))
+        self._gust_idx = self.DeclareDiscreteState(gust0.reshape(-1))
+        self._force_idx = self.DeclareDiscreteState(np.zeros(self._nv))
+        self.DeclarePeriodicDiscreteUpdateEvent(wind.sample_period_s, 0.0, self._update)
+        self.DeclareStateOutputPort("generalized_force", self._force_idx)
+        self.DeclareStateOutputPort("wind_velocity", self._wind_idx)
+
+    def _kinematics(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        q, v = x[: self._nq], x[self._nq :]
+        if self._joint == "quaternion":
+            rot = quaternion_to_rotation(q[self._q0[:, None] + np.arange(4)])
+        else:
+            rot = rpy_to_rotation(q[self._q0[:, None] + np.arange(3)])
+        vel = v[self._v0[:, None] + np.arange(3, 6)]
+        return rot, vel
+
+    def _update(self, context, discrete_state) -> None:
+        k = int(round(context.get_time() / self._wind.sample_period_s)) + 1
+        gust = context.get_discrete_state(self._gust_idx).get_value().reshape(self._n, 3)
+        noise = gust_noise(self._seed, k, self._n)
+        gust = self._phi * gust + self._sigma * math.sqrt(1.0 - self._phi**2) * noise
+        wind = self._steady + gust
+        rot, vel = self._kinematics(self._state.Eval(context))
+        force, moment = drag_forces(rot, vel, wind, self._drag, self._com)
+        gen = np.zeros(self._nv)
+        gen[self._v0[:, None] + np.arange(3)] = moment
+        gen[self._v0[:, None] + np.arange(3, 6)] = force
+        discrete_state.get_mutable_vector(self._gust_idx).set_value(gust.reshape(-1))
+        discrete_state.get_mutable_vector(self._wind_idx).set_value(wind.reshape(-1))
+        discrete_state.get_mutable_vector(self._force_idx).set_value(gen)
+
+
+# ------------------------------------------------------------------------------------------------------
+# the factory
+# ------------------------------------------------------------------------------------------------------
+def _pose(value) -> RigidTransform:
+    if isinstance(value, RigidTransform):
+        return value
+    v = np.asarray(value, dtype=float).reshape(-1)
+    if v.size == 3:
+        return RigidTransform(v)
+    if v.size == 4:
+        return RigidTransform(RollPitchYaw(0.0, 0.0, v[3]), v[:3])
+    if v.size == 6:
+        return RigidTransform(RollPitchYaw(v[3:6]), v[:3])
+    raise SwarmInputError(
+        "start_poses", f"a pose needs 3, 4 or 6 numbers, got {v.size}", "give (x, y, z, yaw)"
+    )
+
+
+def _contact_properties(stiffness_n_per_m: float, dissipation_s_per_m: float, friction: CoulombFriction):
+    props = ProximityProperties()
+    AddContactMaterial(dissipation_s_per_m, stiffness_n_per_m, friction, props)
+    return props
+
+
+def _register_proxy_collision(
+    plant: MultibodyPlant, body, airframe: Airframe, contact: ContactParams
+) -> None:
+    """Leg-tip spheres, rotor-disc spheres and a hub box (fast, stable resting contact on four points)."""
+    rotors = airframe.rotor_positions_m
+    # Lowest point of the airframe below each rotor (landing legs), from the components' geometry.
+    bottom = 0.0
+    half_height = {"box": lambda s: s[2] / 2, "cylinder": lambda s: s[1] / 2, "sphere": lambda s: s[0]}
+    for comp in airframe.components:
+        if comp.visual:
+            for pos in comp.positions_m:
+                bottom = min(bottom, pos[2] - half_height[comp.shape](comp.size_m))
+    leg_r = 0.006
+    hub = max(0.05, 0.6 * airframe.arm_length_m)
+    # Stiffness per contact point such that the weight on four points sinks by `static_sink_m`.
+    k = airframe.mass_kg * GRAVITY_M_S2 / (4.0 * contact.static_sink_m)
+    props = _contact_properties(k, contact.dissipation_s_per_m, contact.friction)
+    for i, p in enumerate(rotors):
+        plant.RegisterCollisionGeometry(
+            body, RigidTransform([p[0], p[1], bottom + leg_r]), Sphere(leg_r), f"leg_{i + 1}", props
+        )
+        radius = 0.5 * airframe.propulsion.prop_diameter_m
+        plant.RegisterCollisionGeometry(body, RigidTransform(p), Sphere(radius), f"rotor_{i + 1}", props)
+    plant.RegisterCollisionGeometry(body, RigidTransform(), Box(hub, hub, 0.06), "hub", props)
+
+
+def make_swarm_diagram(
+    airframes: Sequence[Airframe],
+    start_poses: Sequence,
+    *,
+    buildings: Sequence[BoxObstacle | tuple] = (),
+    wind: WindParams | None = None,
+    seed: int = 0,
+    floating_joint: str = "quaternion",
+    ground: bool = True,
+    drag: bool = True,
+    motor_dynamics: bool = True,
+    motor_period_s: float = DEFAULT_STEP_S,
+    command_ports: str = "per_drone",
+    collision: str = "proxy",
+    visual: bool = False,
+    time_step: float = 0.0,
+    contact: ContactParams | None = None,
+) -> SwarmDiagram:
+    """Build the swarm's Drake diagram (see the module docstring for the model and the ports).
+
+    Args:
+        airframes: One airframe per drone.
+        start_poses: One pose per drone: (x, y, z), (x, y, z, yaw), (x, y, z, roll, pitch, yaw) or a
+            RigidTransform.
+        buildings: Static boxes: :class:`BoxObstacle` or ``(center_m, size_m, yaw_rad)`` tuples.
+        wind: Wind parameters; ``None`` for still air.
+        seed: Seeds the gusts (the only randomness in the world).
+        floating_joint: ``"quaternion"`` (free bodies) or ``"rpy"`` (``RpyFloatingJoint``, for linearisation).
+        ground: Add the ground half space at z = 0.
+        drag: Apply the airframes' linear drag (relative to the wind).
+        motor_dynamics: ``False`` bypasses the motors: the commanded speeds act at once (open-loop checks).
+        motor_period_s: Period of the exact motor solution (the command is sampled at this rate).
+        command_ports: ``"per_drone"`` (``drone_i.rotor_speed_command``) or ``"stacked"``
+            (``rotor_speed_command``, 4N).
+        collision: ``"proxy"``, ``"components"`` (the SDF's geometry) or ``"none"``.
+        visual: Register the SDF's visual geometry (for Meshcat; costs speed).
+        time_step: 0 for a continuous plant (default), > 0 for a discrete SAP plant.
+        contact: Contact parameters (defaults: :class:`ContactParams`).
+
+    Returns:
+        The :class:`SwarmDiagram`.
+    """
+    airframes = tuple(airframes)
+    n = len(airframes)
+    if n == 0:
+        raise SwarmInputError("airframes", "no drones", "give at least one airframe")
+    if len(start_poses) != n:
+        raise SwarmInputError(
+            "start_poses", f"{len(start_poses)} poses for {n} drones", "give one pose per drone"
+        )
+    if floating_joint not in ("quaternion", "rpy"):
+        raise SwarmInputError("floating_joint", f"unknown {floating_joint!r}", "use 'quaternion' or 'rpy'")
+    if command_ports not in ("per_drone", "stacked"):
+        raise SwarmInputError("command_ports", f"unknown {command_ports!r}", "use 'per_drone' or 'stacked'")
+    if collision not in ("proxy", "components", "none"):
+        raise SwarmInputError("collision", f"unknown {collision!r}", "use 'proxy', 'components' or 'none'")
+
+    contact = contact or ContactParams()
+    builder = DiagramBuilder()
+    config = MultibodyPlantConfig(
+        time_step=time_step,
+        contact_model="point",
+        stiction_tolerance=contact.stiction_tolerance_m_s,
+        discrete_contact_approximation="sap" if time_step > 0 else "",
+    )
+    plant, scene_graph = AddMultibodyPlant(config, builder)
+    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -GRAVITY_M_S2])
+    parser = Parser(plant)
+    instances, bodies = [], []
+    sdf_cache: dict[int, str] = {}
+    for i, airframe in enumerate(airframes):
+        key = id(airframe)
+        if key not in sdf_cache:
+            sdf_cache[key] = airframe_to_sdf(
+                airframe, model_name="__drone__", collision=collision == "components", visual=visual
+            )
+        (instance,) = parser.AddModelsFromString(sdf_cache[key].replace("__drone__", f"drone_{i}", 1), "sdf")
+        body = plant.GetBodyByName("body", instance)
+        if collision == "proxy":
+            _register_proxy_collision(plant, body, airframe, contact)
+        pose = _pose(start_poses[i])
+        if floating_joint == "rpy":
+            joint = plant.AddJoint(
+                RpyFloatingJoint(f"drone_{i}_floating", plant.world_frame(), body.body_frame())
+            )
+            joint.set_default_angles(RollPitchYaw(pose.rotation()).vector())
+            joint.set_default_translation(pose.translation())
+        else:
+            plant.SetDefaultFloatingBaseBodyPose(body, pose)
+        instances.append(instance)
+        bodies.append(body)
+    hard = _contact_properties(
+        100.0 * max(a.mass_kg for a in airframes) * GRAVITY_M_S2 / contact.static_sink_m,
+        contact.dissipation_s_per_m,
+        contact.friction,
+    )
+    if ground:
+        plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "ground", hard)
+        if visual:
+            plant.RegisterVisualGeometry(
+                plant.world_body(),
+                RigidTransform([0, 0, -0.05]),
+                Box(200, 200, 0.1),
+                "ground",
+                [0.55, 0.6, 0.5, 1],
+            )
+    for k, b in enumerate(buildings):
+        if not isinstance(b, BoxObstacle):
+            b = BoxObstacle(tuple(b[0]), tuple(b[1]), float(b[2]) if len(b) > 2 else 0.0)
+        size = np.asarray(b.size_m, dtype=float)
+        if np.any(size <= 0):
+            raise SwarmInputError(
+                f"buildings[{k}].size_m", "sizes must be positive", "give positive edge lengths"
+            )
+        x_wb = RigidTransform(RollPitchYaw(0, 0, b.yaw_rad), np.asarray(b.center_m, dtype=float))
+        name = b.name or f"building_{k}"
+        plant.RegisterCollisionGeometry(plant.world_body(), x_wb, Box(*size), name, hard)
+        if visual:
+            plant.RegisterVisualGeometry(plant.world_body(), x_wb, Box(*size), name, [0.7, 0.7, 0.72, 1.0])
+    plant.Finalize()
+
+    if floating_joint == "quaternion":
+        q_starts = [b.floating_positions_start() for b in bodies]
+        v_starts = [b.floating_velocities_start_in_v() for b in bodies]
+    else:
+        joints = [plant.GetJointByName(f"drone_{i}_floating", instances[i]) for i in range(n)]
+        q_starts = [j.position_start() for j in joints]
+        v_starts = [j.velocity_start() for j in joints]
+
+    # Rotors: one Propeller system for all 4N rotors, command = w^2.
+    infos = []
+    for airframe, body in zip(airframes, bodies, strict=True):
+        kf, km = airframe.propulsion.thrust_coefficient, airframe.propulsion.drag_torque_coefficient
+        for pos, spin in zip(airframe.rotor_positions_m, airframe.spin_directions, strict=True):
+            infos.append(PropellerInfo(body.index(), RigidTransform(pos), kf, -float(spin) * km))
+    propeller = builder.AddNamedSystem("propellers", Propeller(infos))
+    builder.Connect(plant.get_body_poses_output_port(), propeller.get_body_poses_input_port())
+    builder.Connect(propeller.get_spatial_forces_output_port(), plant.get_applied_spatial_force_input_port())
+
+    hover = np.concatenate([a.hover_rotor_speeds_rad_s() for a in airframes])
+    motor_bank = None
+    if motor_dynamics:
+        motor_bank = builder.AddNamedSystem("motors", MotorBank(airframes, motor_period_s, hover))
+        builder.Connect(motor_bank.GetOutputPort("mean_square_speed"), propeller.get_command_input_port())
+        command_sink = motor_bank.get_input_port(0)
+        builder.ExportOutput(motor_bank.GetOutputPort("rotor_speed"), "rotor_speed")
+    else:
+        square = builder.AddNamedSystem("rotor_square", Square(4 * n))
+        builder.Connect(square.get_output_port(0), propeller.get_command_input_port())
+        command_sink = square.get_input_port(0)
+
+    if command_ports == "stacked":
+        builder.ExportInput(command_sink, "rotor_speed_command")
+        cmd_names: tuple[str, ...] = ("rotor_speed_command",)
+    else:
+        mux = builder.AddNamedSystem("command_mux", Multiplexer([4] * n))
+        builder.Connect(mux.get_output_port(0), command_sink)
+        cmd_names = tuple(f"drone_{i}.rotor_speed_command" for i in range(n))
+        for i, name in enumerate(cmd_names):
+            builder.ExportInput(mux.get_input_port(i), name)
+
+    aero = None
+    any_drag = drag and any(max(a.linear_drag_n_s_per_m) > 0 for a in airframes)
+    if wind is not None or any_drag:
+        aero = builder.AddNamedSystem(
+            "aero",
+            AeroForces(plant, airframes, q_starts, v_starts, floating_joint, wind or WindParams(), seed, drag),
+        )  # fmt: skip
+        builder.Connect(plant.get_state_output_port(), aero.get_input_port(0))
+        builder.Connect(
+            aero.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port()
+        )
+        builder.ExportOutput(aero.GetOutputPort("wind_velocity"), "wind_velocity")
+
+    nx = 13 if floating_joint == "quaternion" else 12
+    state_mux = builder.AddNamedSystem("state_mux", Multiplexer([nx] * n))
+    state_names = tuple(f"drone_{i}.state" for i in range(n))
+    for i, instance in enumerate(instances):
+        port = plant.get_state_output_port(instance)
+        builder.Connect(port, state_mux.get_input_port(i))
+        builder.ExportOutput(port, state_names[i])
+    builder.ExportOutput(state_mux.get_output_port(0), "state")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+    diagram = builder.Build()
+    diagram.set_name("swarm")
+    return SwarmDiagram(
+        diagram=diagram,
+        plant=plant,
+        scene_graph=scene_graph,
+        airframes=airframes,
+        model_instances=tuple(instances),
+        body_indices=tuple(b.index() for b in bodies),
+        floating_joint=floating_joint,
+        state_size=nx,
+        command_ports=cmd_names,
+        state_ports=state_names,
+        motor_bank=motor_bank,
+        aero=aero,
+        hover_rotor_speeds_rad_s=hover,
+    )
+
+
+def make_simulator(
+    swarm: SwarmDiagram,
+    *,
+    integrator: str = "semi_explicit_euler",
+    step_s: float = DEFAULT_STEP_S,
+    accuracy: float | None = None,
+    initial_rotor_speeds: str | np.ndarray = "hover",
+    diagram: Diagram | None = None,
+) -> Simulator:
+    """A Simulator for ``swarm`` (or for ``diagram``, a larger diagram containing it).
+
+    The default is a fixed-step semi-explicit (symplectic) Euler integrator at 4 ms, which
+    ``benchmarks/physics.py`` measured as the fastest setting whose hover and manoeuvre trajectories stay
+    within a few millimetres of an error-controlled RK3 reference. Pass ``accuracy`` for an error-controlled
+    integrator (``integrator="runge_kutta3"`` or ``"runge_kutta5"``; ``step_s`` is then the maximum step).
+
+    Args:
+        swarm: The swarm diagram.
+        integrator: A ``ResetIntegratorFromFlags`` scheme name.
+        step_s: Fixed step (or maximum step with ``accuracy``).
+        accuracy: Target accuracy for error control; ``None`` for fixed steps.
+        initial_rotor_speeds: ``"hover"`` (each drone's hover speeds), ``"zero"`` or a (4N,) array.
+        diagram: The root diagram if ``swarm.diagram`` is a subsystem of a larger one.
+    """
+    root = diagram or swarm.diagram
+    simulator = Simulator(root)
+    ResetIntegratorFromFlags(simulator, integrator, step_s)
+    integ = simulator.get_mutable_integrator()
+    if accuracy is None:
+        integ.set_fixed_step_mode(True)
+    else:
+        integ.set_target_accuracy(accuracy)
+    context = simulator.get_mutable_context()
+    if isinstance(initial_rotor_speeds, str):
+        if initial_rotor_speeds not in ("hover", "zero"):
+            raise SwarmInputError(
+                "initial_rotor_speeds", f"unknown {initial_rotor_speeds!r}", "use hover or zero"
+            )
+        w0 = (
+            swarm.hover_rotor_speeds_rad_s
+            if initial_rotor_speeds == "hover"
+            else np.zeros(4 * swarm.num_drones)
+        )
+    else:
+        w0 = np.asarray(initial_rotor_speeds, dtype=float)
+    swarm.set_rotor_speeds(context, w0)
+    return simulator
+
+
+__all__ = [
+    "BoxObstacle",
+    "DroneKinematics",
+    "MotorBank",
+    "SwarmDiagram",
+    "WindParams",
+    "AeroForces",
+    "drag_forces",
+    "gust_noise",
+    "make_simulator",
+    "make_swarm_diagram",
+    "motor_step",
+    "quaternion_to_rotation",
+    "rotation_to_rpy",
+    "rpy_to_rotation",
+    "unpack_states",
+]
