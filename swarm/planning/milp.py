@@ -641,9 +641,10 @@ def routes_from_solution(model: PdpModel, values: np.ndarray) -> dict[str, tuple
             else:
                 walk.append(stack.pop())
         walk.reverse()
-        if len(walk) - 1 != total:
+        flown = sorted(zip(walk[:-1], walk[1:]))
+        if len(walk) - 1 != total or flown != sorted((int(i), int(j)) for i, j in zip(*np.nonzero(xh))):
             raise RouteExtractionError(
-                f"drone {d.name}: {total} flown edges but only {len(walk) - 1} form a walk from its start"
+                f"drone {d.name}: its {total} flown edges do not form one walk from its start"
             )
         routes[d.name] = tuple(names[v] for v in walk)
     return routes
