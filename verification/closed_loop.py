@@ -224,10 +224,11 @@ def build_closed_loop(
 
 
 def set_hover(handles: PlantHandles, context, states: np.ndarray, rotor_speeds: np.ndarray) -> None:
-    """Write (N, 12) drone states and (N, 4) rotor speeds into a diagram context."""
-    plant_ctx = handles.plant.GetMyMutableContextFromRoot(context)
+    """Write (N, 12) drone states and (N, 4) rotor speeds into the context of ``handles.diagram``."""
+    diagram = handles.diagram
+    plant_ctx = diagram.GetMutableSubsystemContext(handles.plant, context)
     handles.plant.SetPositionsAndVelocities(plant_ctx, handles.plant_state(states))
-    motor_ctx = handles.motors.GetMyMutableContextFromRoot(context)
+    motor_ctx = diagram.GetMutableSubsystemContext(handles.motors, context)
     motor_ctx.SetContinuousState(np.asarray(rotor_speeds, dtype=float).reshape(-1))
 
 

@@ -80,7 +80,7 @@ def drake_closed_loop(
     handles = build_closed_loop(airframe, gains, continuous=True, setpoint=hp.setpoint)
     context = handles.diagram.CreateDefaultContext()
     set_hover(handles, context, hp.states, hp.rotors)
-    ctrl_ctx = handles.controller.GetMyMutableContextFromRoot(context)
+    ctrl_ctx = handles.diagram.GetMutableSubsystemContext(handles.controller, context)
     ctrl_ctx.SetContinuousState(np.concatenate([hp.integrator, hp.filtered], axis=1).reshape(-1))
     residual = np.abs(handles.diagram.EvalTimeDerivatives(context).CopyToVector()).max()
     if residual > 1e-6:
