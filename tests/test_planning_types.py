@@ -88,7 +88,7 @@ def test_cuts_keep_the_optimum_and_tighten_the_relaxation(cuts):
     rises = 0
     for case in CUT_CASES:
         inst = Instance.from_json(case) if isinstance(case, Path) else TINY[case]
-        base = PAPER - {cuts} if cuts == "extra_cuts" else PAPER | {cuts}
+        base = PAPER - {cuts}
         without = build_model(inst, skip=base | {cuts})
         with_cuts = build_model(inst, skip=base)
         a, b = solve_highs(without), solve_highs(with_cuts)
