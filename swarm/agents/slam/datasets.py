@@ -268,9 +268,11 @@ def victoria_park(path: str | os.PathLike[str] | None = None, *, strip_ids: bool
     Lines ``ODOMETRY i j dx dy dtheta c11 c12 c13 c22 c23 c33`` (relative pose of ``j`` in ``i``, covariance
     upper triangle) become one step each with ``dt = 1`` and odometry ``[dx, dy, dtheta]`` (the composition
     ``Pose2(i) * Pose2(dx, dy, dtheta)`` is exactly the motion model). Lines ``LANDMARK i j dx dy v1 v2 v3``
-    (the tree's offset in the robot frame) become range ``hypot(dx, dy)`` and bearing ``atan2(dy, dx)``;
-    as GTSAM's ``load2D`` does, the isotropic x-y variance ``v1`` is read as the uncertainty at 10 m:
-    ``range_sigma = sqrt(v1)``, ``bearing_sigma = sqrt(v1 / 10)``. Node ids are shared by poses and trees;
+    (the tree's offset in the robot frame) become range ``hypot(dx, dy)`` and bearing ``atan2(dy, dx)``.
+    The file's x-y covariance is isotropic, ``v1 I`` (m^2); its first-order range-bearing equivalent is
+    ``range_sigma = sqrt(v1)`` and ``bearing_sigma = sqrt(v1) / r``, taken at the median range ``r`` of the
+    sightings (about 12.5 m, giving 0.05 rad; GTSAM's ``load2D`` instead assumes 10 m and ``sqrt(v1 / 10)``).
+    Node ids are shared by poses and trees;
     landmark ids are renumbered ``0..N-1`` in order of first sighting.
     """
     if path is None:
@@ -321,7 +323,7 @@ def victoria_park(path: str | os.PathLike[str] | None = None, *, strip_ids: bool
         obs_bearing=wrap_angle(np.array(bearings)),
         obs_landmark=np.array(lids, dtype=int),
         range_sigma=float(np.sqrt(v1)),
-        bearing_sigma=float(np.sqrt(v1 / 10.0)),
+        bearing_sigma=float(np.sqrt(v1) / np.median(ranges)),
         initial_pose=np.zeros(3),
     )
     ds = validate(ds, "victoria_park")

@@ -1,0 +1,114 @@
+"""``swarm slam``: run EKF-SLAM or iSAM2 on a dataset ``.npz`` or on Victoria Park.
+
+Examples::
+
+    swarm slam data.npz --method ekf --association jcbb --out est.npz
+    swarm slam --victoria-park --method isam2 --association known --out vp.npz
+    swarm slam --victoria-park --strip-ids --method isam2 --association jcbb --out vp_jcbb.npz
+
+The output ``.npz`` holds ``poses`` (T+1, 3), ``landmarks`` (M, 2), ``pose_cov`` (T+1, 3, 3) (each pose's
+marginal when it was the newest), ``associations`` (K,) (map index per observation, -1 none) and
+``landmark_ids`` (M,) (the dataset id of each landmark with ``--association known``, else -1). It is written
+atomically, after the run, so a failed run leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+#: Odometry noise inflation used on Victoria Park without ids (the file's odometry covariance is too optimistic
+#: to predict loop closures; with ids it is not needed). See the README section on SLAM.
+VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE = 3.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("data", nargs="?", type=Path, help="dataset .npz (see swarm.agents.slam.datasets)")
+    parser.add_argument("--victoria-park", action="store_true", help="use GTSAM's Victoria Park dataset")
+    parser.add_argument("--strip-ids", action="store_true", help="drop the landmark ids (Victoria Park)")
+    parser.add_argument("--steps", type=int, default=None, help="use only the first N steps")
+    parser.add_argument("--method", choices=("ekf", "isam2"), default="ekf")
+    parser.add_argument("--association", choices=("known", "nn", "jcbb"), default="known")
+    parser.add_argument(
+        "--mode", choices=("smoothing", "ekf"), default="smoothing", help="iSAM2 mode (default smoothing)"
+    )
+    parser.add_argument("--gate-prob", type=float, default=0.99, help="chi-square gate probability")
+    parser.add_argument("--min-hits", type=int, default=None, help="sightings before a new landmark is kept")
+    parser.add_argument(
+        "--odometry-sigma-scale",
+        type=float,
+        default=None,
+        help=f"inflate the odometry noise (default 1; {VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE:g} on Victoria Park "
+        "without ids)",
+    )
+    parser.add_argument("--out", type=Path, required=True, help="output .npz")
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+    from dataclasses import replace
+
+    import numpy as np
+
+    from swarm.agents.slam.datasets import load_dataset, victoria_park
+    from swarm.agents.slam.metrics import ate, map_rmse
+    from swarm.agents.slam.models import SlamConfig
+    from swarm.agents.slam.runner import config_for, make_estimator, run_slam
+    from swarm.errors import SwarmInputError
+    from swarm.io import write_npz
+
+    if args.victoria_park == (args.data is not None):
+        raise SwarmInputError("DATA", "give exactly one of DATA.npz or --victoria-park")
+    if args.strip_ids and args.association == "known":
+        raise SwarmInputError(
+            "--association", "'known' needs ids but --strip-ids drops them", "use nn or jcbb"
+        )
+    if args.out.suffix != ".npz":
+        raise SwarmInputError("--out", f"must end in .npz, got {str(args.out)!r}")
+    if args.steps is not None and args.steps < 1:
+        raise SwarmInputError("--steps", f"must be >= 1, got {args.steps}")
+    ds = victoria_park(strip_ids=args.strip_ids) if args.victoria_park else load_dataset(args.data)
+    if args.steps is not None:
+        ds = ds.prefix(min(args.steps, ds.n_steps))
+    if args.association == "known" and ds.obs_step.size and np.all(ds.obs_landmark < 0):
+        raise SwarmInputError("--association", "'known' but every obs_landmark is -1", "use nn or jcbb")
+    scale = args.odometry_sigma_scale
+    if scale is None:
+        scale = (
+            VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE
+            if args.victoria_park and args.association != "known"
+            else 1.0
+        )
+    if not scale > 0:
+        raise SwarmInputError("--odometry-sigma-scale", f"must be positive, got {scale}")
+    ds = replace(ds, odometry_sigma=ds.odometry_sigma * scale)
+    base = SlamConfig(gate_prob=args.gate_prob, new_landmark_prob=max(0.9999, args.gate_prob))
+    if args.min_hits is not None:
+        base = replace(base, min_hits=args.min_hits)
+    elif args.victoria_park:
+        base = replace(base, min_hits=1, candidate_radius_m=10.0)
+    cfg = config_for(ds, args.association, base)
+    kwargs = {"mode": args.mode} if args.method == "isam2" else {}
+    t0 = time.perf_counter()
+    est = make_estimator(args.method, cfg, ds.initial_pose, **kwargs)
+    res = run_slam(ds, est, use_ids=args.association == "known")
+    elapsed = time.perf_counter() - t0
+    write_npz(
+        args.out,
+        poses=res.poses,
+        landmarks=res.landmarks,
+        pose_cov=res.pose_cov,
+        associations=res.associations,
+        landmark_ids=res.landmark_ids,
+    )
+    line = (
+        f"{args.method}/{args.association}: {ds.n_steps} steps, {len(ds.obs_step)} observations, "
+        f"{len(res.landmarks)} landmarks in {elapsed:.2f} s"
+    )
+    if ds.true_poses is not None:
+        line += f"; ATE {ate(res.poses, ds.true_poses):.3f} m"
+    if ds.true_landmarks is not None:
+        line += f"; map RMSE {map_rmse(res.landmarks, ds.true_landmarks):.3f} m"
+    print(line)
+    print(f"wrote {args.out}")
+    return 0
