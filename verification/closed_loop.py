@@ -65,7 +65,10 @@ def _motors(rb: RigidBodyParams, n: int) -> SymbolicVectorSystem:
     w = MakeVectorVariable(4 * n, "w")
     u = MakeVectorVariable(4 * n, "u")
     tau = rb.motor_time_constant_s
-    return SymbolicVectorSystem(state=w, input=u, dynamics=(u - w) / tau, output=[*w, *(w * w)])
+    with np.errstate(invalid="ignore"):  # numpy probes object arrays of symbolic expressions
+        dynamics = (u - w) / tau
+        squared = w * w
+    return SymbolicVectorSystem(state=w, input=u, dynamics=dynamics, output=[*w, *squared])
 
 
 @TemplateSystem.define("PlantAdapter_", T_list=(float, AutoDiffXd))

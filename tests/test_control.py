@@ -1,0 +1,247 @@
+"""Flight control: gains as data, the pure vectorised law, the Drake wrapper's parity, the AC scenario."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm.agents import control as law
+from swarm.agents import rigid_body as rb
+from swarm.agents.step_metrics import overshoot_pct, settling_time, steady_state_error
+from swarm.errors import SwarmInputError
+from swarm.world.airframe import Airframe
+
+DATA = Path(__file__).parent / "data" / "control"
+PRESETS = ["seed", "quad_sim"]
+
+
+def test_quad_sim_inner_gains_are_reference_7s():
+    g = law.ControlGains.preset("quad_sim")
+    assert (g.altitude.kp, g.altitude.ki, g.altitude.kd) == (2.0, 1.1, 3.3)
+    assert (g.roll.kp, g.roll.ki, g.roll.kd) == (2.0, 1.1, 1.2) == (g.pitch.kp, g.pitch.ki, g.pitch.kd)
+    assert (g.yaw.kp, g.yaw.ki, g.yaw.kd) == (4.0, 0.5, 3.5)
+    assert g.integrator_limit == 1.0 and math.isclose(math.degrees(g.max_tilt_rad), 12.0)
+    published = law.ControlGains.preset("quad_sim_published")
+    assert (published.position_kp, published.position_kd) == (0.32, 0.10)
+
+
+def test_seed_gains_are_the_authority_matched_quad_sim_gains():
+    expected = law.match_authority(
+        law.ControlGains.preset("quad_sim"), Airframe.preset("quad_sim"), Airframe.preset("seed"), "seed"
+    )
+    shipped = law.ControlGains.preset("seed")
+    np.testing.assert_allclose(shipped.loop_array(), expected.loop_array(), rtol=1e-3)
+    # the point of the tuning: equal loop gain (authority x gain) on both airframes
+    ratio_seed = law.channel_authority(Airframe.preset("seed")) * shipped.loop_array()[0]
+    ratio_qs = (
+        law.channel_authority(Airframe.preset("quad_sim"))
+        * law.ControlGains.preset("quad_sim").loop_array()[0]
+    )
+    np.testing.assert_allclose(ratio_seed, ratio_qs, rtol=1e-3)
+
+
+def test_gains_round_trip_and_bad_file(tmp_path):
+    g = law.ControlGains.preset("seed")
+    path = tmp_path / "g.toml"
+    path.write_text(g.to_toml())
+    assert law.ControlGains.from_file(path).loop_array().tolist() == g.loop_array().tolist()
+    path.write_text(g.to_toml().replace("[loops.yaw]", "[loops.yawn]"))
+    with pytest.raises(SwarmInputError, match=r"loops\.yaw: missing"):
+        law.ControlGains.from_file(path)
+    with pytest.raises(SwarmInputError, match="no gains for preset"):
+        law.ControlGains.preset("nope")
+
+
+@pytest.mark.parametrize("name", PRESETS, ids=PRESETS)
+def test_hover_is_an_equilibrium_of_law_and_dynamics(name):
+    af = Airframe.preset(name)
+    params = law.ControlParams.from_airframe(af)
+    g = law.ControlGains.preset(name)
+    states = rb.hover_state(3, np.array([1.0, -2.0, 4.0]))
+    sp = law.Setpoint.position(states[:, :3])
+    cs, cmd = law.step(g, params, law.ControllerState.zeros(3), states, sp)
+    np.testing.assert_allclose(cmd, np.tile(params.trim_rotor_speed_rad_s, (3, 1)), rtol=1e-12)
+    deriv = rb.state_derivative(rb.RigidBodyParams.from_airframe(af), states, cmd)
+    assert np.abs(deriv).max() < 1e-9
+    assert math.isclose(
+        float(np.mean(np.array(params.trim_rotor_speed_rad_s) ** 2)),
+        af.hover_rotor_speed_rad_s() ** 2,
+        rel_tol=1e-9,
+    )
+
+
+@pytest.mark.parametrize("name", PRESETS, ids=PRESETS)
+def test_throttle_map_matches_the_airframes(name):
+    af = Airframe.preset(name)
+    params = law.ControlParams.from_airframe(af)
+    u = np.linspace(-10, 110, 241)
+    np.testing.assert_allclose(
+        params.speed_for_throttle(u), af.propulsion.speed_for_throttle(u / 100), rtol=1e-12
+    )
+
+
+def test_mixing_signs_follow_the_physics():
+    """A positive roll/pitch/yaw channel must produce a positive torque about that axis (about the CoM)."""
+    af = Airframe.preset("seed")
+    params = law.ControlParams.from_airframe(af)
+    alloc = rb.RigidBodyParams.from_airframe(af).allocation_about_com()
+    sp = law.Setpoint.position(np.zeros((1, 3)))
+    for ch in range(1, 4):
+        v = np.zeros((1, 4))
+        v[0, ch] = 1.0
+        w = params.speed_for_throttle(law.mix(params, v, sp))
+        w0 = np.array([params.trim_rotor_speed_rad_s])
+        wrench = alloc @ (w[0] ** 2 - w0[0] ** 2)
+        assert wrench[ch] > 0 and np.abs(np.delete(wrench[1:], ch - 1)).max() < 0.05 * wrench[ch]
+
+
+def test_commands_stay_within_motor_limits_and_raw_mode_passes_through():
+    af = Airframe.preset("quad_sim")
+    params = law.ControlParams.from_airframe(af)
+    g = law.ControlGains.preset("quad_sim")
+    states = rb.hover_state(2, np.zeros(3))
+    states[:, 3] = [1.2, -1.2]  # large roll errors saturate the mixer
+    sp = law.Setpoint.position(np.array([[0, 0, 50.0], [0, 0, -50.0]]))
+    _, cmd = law.step(g, params, law.ControllerState.zeros(2), states, sp)
+    assert cmd.min() >= 0 and cmd.max() <= af.propulsion.max_rotor_speed_rad_s
+    raw = law.Setpoint.rotor_speeds(np.array([[100.0, -5.0, 5000.0, 300.0]]))
+    _, cmd = law.step(g, params, law.ControllerState.zeros(1), states[:1], raw)
+    np.testing.assert_allclose(cmd, [[100.0, 0.0, af.propulsion.max_rotor_speed_rad_s, 300.0]])
+
+
+def test_integrators_clamp_and_freeze_under_saturation():
+    af = Airframe.preset("quad_sim")
+    params = law.ControlParams.from_airframe(af)
+    g = law.ControlGains.preset("quad_sim")
+    states = rb.hover_state(1, np.zeros(3))
+    cs = law.ControllerState.zeros(1)
+    sp = law.Setpoint.position(np.array([[0.0, 0.0, 0.3]]))  # small altitude error: no saturation
+    for _ in range(400):
+        cs, _ = law.step(g, params, cs, states, sp)
+    assert math.isclose(cs.integrator[0, 0], 1.0)  # 0.3 m x 4 s would be 1.2: clamped at +-1
+    sp_big = law.Setpoint.position(np.array([[0.0, 0.0, 100.0]]))  # saturates the motors: no integration
+    cs2, _ = law.step(g, params, law.ControllerState.zeros(1), states, sp_big)
+    cs2, _ = law.step(g, params, cs2, states, sp_big)
+    assert cs2.integrator[0, 0] == 0.0
+
+
+def test_setpoint_vector_round_trip_and_validation():
+    sp = law.Setpoint.velocity(np.array([[1.0, 2.0, 0.5], [0, 0, 0]]), 0.3, body_frame=True)
+    back = law.Setpoint.from_vector(sp.to_vector(), 2)
+    for name, _ in law.SETPOINT_FIELDS:
+        np.testing.assert_array_equal(
+            np.asarray(getattr(back, name), float), np.asarray(getattr(sp, name), float)
+        )
+    bad = law.Setpoint.from_vector(np.where(np.arange(law.SETPOINT_SIZE) == 0, 9.0, 0.0), 1)
+    with pytest.raises(SwarmInputError, match=r"setpoint\.mode\[0\]: unknown mode"):
+        bad.validate()
+
+
+def test_velocity_mode_tracks_velocity():
+    af = Airframe.preset("seed")
+    g = law.ControlGains.preset("seed")
+    from verification.stability import simulate_nonlinear
+
+    states = rb.hover_state(1, np.array([0.0, 0.0, 10.0]))
+    sp = law.Setpoint.velocity(np.array([[0.5, 0.0, 0.2]]))
+    final, _ = simulate_nonlinear(af, g, states, sp, 40.0)
+    np.testing.assert_allclose(final[0, 6:9], [0.5, 0.0, 0.2], atol=0.03)
+
+
+def test_vectorised_law_equals_per_drone_calls():
+    af = Airframe.preset("seed")
+    params = law.ControlParams.from_airframe(af)
+    g = law.ControlGains.preset("seed")
+    rng = np.random.default_rng(3)
+    states = rb.hover_state(4, np.array([0, 0, 3.0])) + rng.normal(scale=0.1, size=(4, 12))
+    sp = law.Setpoint.position(rng.normal(size=(4, 3)), rng.normal(size=4))
+    sp = law.Setpoint(**{**sp.__dict__, "mode": np.array([0, 0, 3, 4])})
+    cs_all, cmd_all = law.step(g, params, law.ControllerState.zeros(4), states, sp)
+    for i in range(4):
+        one = law.Setpoint(**{k: np.asarray(v)[i : i + 1] for k, v in sp.__dict__.items()})
+        cs_i, cmd_i = law.step(g, params, law.ControllerState.zeros(1), states[i : i + 1], one)
+        np.testing.assert_allclose(cmd_all[i], cmd_i[0], rtol=1e-12)
+        np.testing.assert_allclose(cs_all.integrator[i], cs_i.integrator[0], rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", PRESETS, ids=PRESETS)
+def test_pure_dynamics_equal_drakes_multibody_plant(name):
+    from verification.closed_loop import build_plant, set_hover
+
+    af = Airframe.preset(name)
+    handles = build_plant(af)
+    ctx = handles.diagram.CreateDefaultContext()
+    rng = np.random.default_rng(1)
+    states = rb.hover_state(1, np.array([0, 0, 5.0])) + rng.normal(scale=0.3, size=(1, 12))
+    w = np.array([law.ControlParams.from_airframe(af).trim_rotor_speed_rad_s]) + rng.normal(
+        scale=30, size=(1, 4)
+    )
+    set_hover(handles, ctx, states, w)
+    handles.diagram.GetInputPort("rotor_speed_commands").FixValue(ctx, w[0])
+    plant_ctx = handles.diagram.GetSubsystemContext(handles.plant, ctx)
+    xdot = handles.plant.EvalTimeDerivatives(plant_ctx).CopyToVector()
+    mine = rb.state_derivative(rb.RigidBodyParams.from_airframe(af), states, w)[0]
+    rot = rb.rotation_matrix(states[:, 3:6])[0]
+    np.testing.assert_allclose(xdot[9:12], mine[6:9], rtol=1e-6, atol=1e-6)  # origin acceleration
+    np.testing.assert_allclose(xdot[6:9], rot @ mine[9:12], rtol=1e-6, atol=1e-6)  # angular acceleration
+    np.testing.assert_allclose(xdot[0:3], mine[3:6], rtol=1e-9, atol=1e-12)  # Euler rates
+
+
+def test_leaf_system_equals_pure_law():
+    from swarm.agents.control_system import DiscreteCascadedController
+
+    af = Airframe.preset("seed")
+    params = law.ControlParams.from_airframe(af)
+    g = law.ControlGains.preset("seed")
+    n = 3
+    system = DiscreteCascadedController(g, params, n)
+    ctx = system.CreateDefaultContext()
+    rng = np.random.default_rng(7)
+    cs = law.ControllerState.zeros(n)
+    sp = law.Setpoint.position(rng.normal(size=(n, 3)), rng.normal(size=n))
+    system.GetInputPort("setpoint").FixValue(ctx, sp.to_vector())
+    for _ in range(5):
+        states = rb.hover_state(n, np.array([0, 0, 2.0])) + rng.normal(scale=0.2, size=(n, 12))
+        system.GetInputPort("drone_states").FixValue(ctx, states.reshape(-1))
+        update = system.EvalUniquePeriodicDiscreteUpdate(ctx)
+        ctx.SetDiscreteState(update.get_vector().CopyToVector())
+        cs, cmd = law.step(g, params, cs, states, sp)
+        out = system.GetOutputPort("rotor_speed_commands").Eval(ctx)
+        np.testing.assert_allclose(out, cmd.reshape(-1), rtol=1e-13)
+        np.testing.assert_allclose(system.controller_state(ctx).to_vector(), cs.to_vector(), rtol=1e-13)
+
+
+def test_step_metrics_on_a_known_response():
+    t = np.linspace(0, 10, 10001)
+    y = 1 - np.exp(-t)  # first order, tau = 1 s: 2 % settling at ln(50) = 3.912 s, no overshoot
+    assert abs(settling_time(t, y, 1.0, 0.0) - math.log(50)) < 2e-3
+    assert overshoot_pct(y, 1.0, 0.0) == 0.0
+    zeta, wn = 0.5, 2.0
+    wd = wn * math.sqrt(1 - zeta**2)
+    y2 = 1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / math.sqrt(1 - zeta**2) * np.sin(wd * t))
+    assert abs(overshoot_pct(y2, 1.0, 0.0) - 100 * math.exp(-math.pi * zeta / math.sqrt(1 - zeta**2))) < 0.01
+    assert steady_state_error(y2, 1.0) < 1e-3
+
+
+def test_quad_sim_attitude_scenario_settles_within_the_stated_time():
+    from swarm.agents.control_figures import attitude_scenario
+
+    stated = json.loads((DATA / "ac_quad_sim_settling.json").read_text())["settling_time_s"]
+    af = Airframe.preset("quad_sim")
+    g = law.ControlGains.preset("quad_sim")
+    run, rows = attitude_scenario(af, g)
+    by_name = {r.signal: r for r in rows}
+    for angle in ("roll", "pitch", "yaw"):
+        ts = by_name[angle].settling_time_s
+        assert not math.isnan(ts), f"{angle} did not settle to 2 %"
+        assert ts <= stated[angle] + g.period_s + 1e-9, (
+            f"{angle} settled in {ts} s, report states {stated[angle]}"
+        )
+        final = np.degrees(run["drone_states"][-1, 3 + ("roll", "pitch", "yaw").index(angle)])
+        assert abs(final) <= 0.02 * abs(by_name[angle].initial)
+    cmd = run["rotor_speed_commands"]
+    assert cmd.min() >= 0.0 and cmd.max() <= af.propulsion.max_rotor_speed_rad_s + 1e-9

@@ -1,0 +1,156 @@
+"""Stability verification: Drake linearisation parity, unstable controllers caught, swarm verify, HTML report."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm.agents import control as law
+from swarm.cli import main
+from swarm.world.airframe import Airframe
+from verification import linearise as lin
+from verification import stability as stab
+
+PRESETS = ["seed", "quad_sim"]
+
+
+@pytest.mark.parametrize("name", PRESETS, ids=PRESETS)
+def test_closed_loop_stable_and_drake_equals_finite_differences(name):
+    af = Airframe.preset(name)
+    g = law.ControlGains.preset(name)
+    ev_drake = np.linalg.eigvals(lin.drake_closed_loop(af, g))
+    ev_fd = np.linalg.eigvals(lin.finite_difference_closed_loop(af, g))
+    assert ev_drake.size == 24
+    assert ev_drake.real.max() < 0
+    assert lin.eigenvalue_mismatch(ev_drake, ev_fd) < 1e-6
+    loop = lin.sampled_data_closed_loop(lin.drake_plant(af), af, g)
+    assert np.abs(np.linalg.eigvals(loop.A)).max() < 1
+
+
+def _flipped_kd(tmp_path: Path) -> Path:
+    g = law.ControlGains.preset("quad_sim")
+    bad = g.replace(
+        name="flipped",
+        roll=law.LoopGains(g.roll.kp, g.roll.ki, -g.roll.kd),
+        pitch=law.LoopGains(g.pitch.kp, g.pitch.ki, -g.pitch.kd),
+    )
+    path = tmp_path / "flipped.toml"
+    path.write_text(bad.to_toml())
+    return path
+
+
+def test_sign_flipped_attitude_derivative_is_unstable_and_verify_exits_1(tmp_path, capsys):
+    gains = law.ControlGains.from_file(_flipped_kd(tmp_path))
+    assert np.linalg.eigvals(lin.drake_closed_loop(Airframe.preset("quad_sim"), gains)).real.max() > 0
+    code = main(
+        [
+            "verify",
+            "--airframe",
+            "quad_sim",
+            "--gains-file",
+            str(tmp_path / "flipped.toml"),
+            "--no-roa",
+            "--out",
+            str(tmp_path / "out"),
+        ]
+    )
+    assert code == 1
+    printed = capsys.readouterr().out
+    assert "FAIL  continuous-time closed loop stable" in printed
+    doc = json.loads((tmp_path / "out" / "verification.json").read_text())
+    assert doc["stable"] is False and doc["passed"] is False
+
+
+def test_gains_ten_times_too_high_fail_the_sampled_loop(tmp_path, capsys):
+    af = Airframe.preset("quad_sim")
+    hot = law.ControlGains.preset("quad_sim").scaled(10.0)
+    loop = lin.sampled_data_closed_loop(lin.drake_plant(af), af, hot)
+    assert np.abs(np.linalg.eigvals(loop.A)).max() > 1
+    code = main(
+        ["verify", "--airframe", "quad_sim", "--gain-scale", "10", "--no-roa", "--out", str(tmp_path)]
+    )
+    assert code == 1
+    assert "FAIL  sampled-data closed loop stable" in capsys.readouterr().out
+
+
+def test_bad_gain_scale_is_an_input_error(tmp_path, capsys):
+    assert main(["verify", "--gain-scale", "-1", "--out", str(tmp_path)]) == 2
+    assert "--gain-scale: must be a positive number" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+def test_margins_of_a_known_loop():
+    """L(s) = k / (s (s + 1)^2): phase crossover at 1 rad/s with |L| = k / 2, so GM = 20 log10(2 / k)."""
+    k = 0.5
+    om = np.logspace(-3, 2, 20000)
+    s = 1j * om
+    lw = k / (s * (s + 1) ** 2)
+    m = stab.margins_of("test", om, lw)
+    # phase crossover at w = 1 where |L| = k / 2: GM = 20 log10(2 / k)
+    assert abs(m.gain_margin_db - 20 * np.log10(2 / k)) < 0.01
+    assert abs(m.gain_margin_freq_rad_s - 1.0) < 1e-3
+    wc = om[np.argmin(np.abs(np.abs(lw) - 1))]
+    pm = 180 + np.degrees(-np.pi / 2 - 2 * np.arctan(wc))
+    assert abs(m.phase_margin_deg - pm) < 0.1
+    assert abs(m.delay_margin_s - np.radians(pm) / wc) < 0.01
+
+
+def test_lyapunov_detects_an_unstable_matrix():
+    assert stab.lyapunov(np.array([[-1.0, 2.0], [0.0, -3.0]]))["positive_definite"]
+    assert not stab.lyapunov(np.array([[0.5, 0.0], [0.0, -3.0]]))["positive_definite"]
+
+
+def _chromium() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def test_swarm_verify_quad_sim_passes_and_its_html_shows_the_figures(tmp_path):
+    out = tmp_path / "report"
+    assert main(["verify", "--airframe", "quad_sim", "--out", str(out)]) == 0
+    doc = json.loads((out / "verification.json").read_text())
+    assert doc["stable"] is True and doc["passed"] is True
+    assert len(doc["continuous"]["eigenvalues"]) == 24
+    assert {m["loop"] for m in doc["margins"]} == set(lin.BREAK_POINTS)
+    assert all(m["gain_margin_db"] >= 6 and m["phase_margin_deg"] >= 45 for m in doc["margins"])
+    assert doc["region_of_attraction"]["estimate_deg"] >= 12
+    rows = doc["requirements"]
+    assert rows and all({"name", "value", "limit", "pass"} <= set(r) for r in rows)
+    assert "LQR" in (out / "report.md").read_text()
+    browser = _chromium()
+    if browser is None:
+        pytest.skip("chromium not installed (.ci/run installs it)")
+    probe = tmp_path / "probe.html"
+    html_text = (out / "report.html").read_text()
+    script = (
+        "<script>window.addEventListener('load',()=>{const imgs=[...document.images];"
+        "document.body.setAttribute('data-imgs',imgs.length);"
+        "document.body.setAttribute('data-broken',imgs.filter(i=>!(i.complete&&i.naturalWidth>0)).length);});</script>"
+    )
+    probe.write_text(html_text.replace("</body>", script + "</body>"))
+    dom = subprocess.run(
+        [
+            browser,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--no-first-run",
+            f"--user-data-dir={tmp_path / 'chrome'}",
+            "--virtual-time-budget=5000",
+            "--dump-dom",
+            probe.as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
+    assert 'data-imgs="3"' in dom, dom[:300]
+    assert 'data-broken="0"' in dom
