@@ -25,7 +25,7 @@
   the whole wind history regardless of the integrator or of how the simulation is advanced.
 * **Scene.** A ground half space at z = 0 and static boxes (buildings, walls) welded to the world, with point
   contact (penalty method; hydroelastic off). By default each drone collides through a few proxy shapes
-  (``collision="proxy"``: a sphere at each landing-leg tip, a sphere of the propeller radius at each rotor,
+  (``collision="proxy"``: a sphere at each landing-leg tip, a disc of the propeller radius at each rotor,
   a box for the hub); ``collision="components"`` uses the SDF's per-component geometry (slower).
 
 Ports of the diagram (``N`` drones, ``nx = 13`` for free bodies, ``12`` with ``floating_joint="rpy"``):
@@ -46,7 +46,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.geometry import AddContactMaterial, Box, HalfSpace, ProximityProperties, SceneGraph, Sphere
+from pydrake.geometry import (
+    AddContactMaterial,
+    Box,
+    Cylinder,
+    HalfSpace,
+    ProximityProperties,
+    SceneGraph,
+    Sphere,
+)
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
@@ -134,8 +142,8 @@ class ContactParams:
         stiction_tolerance_m_s: Regularised friction's stiction speed.
     """
 
-    static_sink_m: float = 0.005
-    dissipation_s_per_m: float = 1.0
+    static_sink_m: float = 0.002
+    dissipation_s_per_m: float = 3.0
     friction: CoulombFriction = field(default_factory=lambda: CoulombFriction(0.6, 0.5))
     stiction_tolerance_m_s: float = 0.5
 
@@ -341,7 +349,7 @@ class MotorBank(LeafSystem):
     """First-order motors with saturation for 4N rotors, solved exactly per period (see :func:`motor_step`).
 
     Input ``rotor_speed_command`` (4N, rad/s). Outputs (C++ state ports, no Python per evaluation):
-    ``rotor_speed`` (4N, rad/s, at the last update) and ``mean_square_speed`` (4N, (rad/s)^2, the mean of
+    ``rotor_speed`` (4N, rad/s, at the latest update, at most one period old) and ``mean_square_speed`` (4N, (rad/s)^2, the mean of
     ``w**2`` over the current period; the Propeller command).
     """
 
@@ -371,6 +379,10 @@ class MotorBank(LeafSystem):
         discrete_state.get_mutable_vector(self._speed).set_value(now)
         discrete_state.get_mutable_vector(self._held).set_value(command)
         discrete_state.get_mutable_vector(self._mean_sq).set_value(mean_sq)
+
+    @property
+    def period_s(self) -> float:
+        return self._period
 
     def set_speeds(self, context, speed: np.ndarray) -> None:
         """Set actual and held speeds (no transient)."""
@@ -487,7 +499,7 @@ def _contact_properties(stiffness_n_per_m: float, dissipation_s_per_m: float, fr
 def _register_proxy_collision(
     plant: MultibodyPlant, body, airframe: Airframe, contact: ContactParams
 ) -> None:
-    """Leg-tip spheres, rotor-disc spheres and a hub box (fast, stable resting contact on four points)."""
+    """Leg-tip spheres, rotor discs and a hub box above the leg tips (fast; rests stably on four points)."""
     rotors = airframe.rotor_positions_m
     # Lowest point of the airframe below each rotor (landing legs), from the components' geometry.
     bottom = 0.0
@@ -506,8 +518,10 @@ def _register_proxy_collision(
             body, RigidTransform([p[0], p[1], bottom + leg_r]), Sphere(leg_r), f"leg_{i + 1}", props
         )
         radius = 0.5 * airframe.propulsion.prop_diameter_m
-        plant.RegisterCollisionGeometry(body, RigidTransform(p), Sphere(radius), f"rotor_{i + 1}", props)
-    plant.RegisterCollisionGeometry(body, RigidTransform(), Box(hub, hub, 0.06), "hub", props)
+        disc = Cylinder(radius, 0.01)
+        plant.RegisterCollisionGeometry(body, RigidTransform(p), disc, f"rotor_{i + 1}", props)
+    hub_height = min(0.06, 2.0 * (-bottom) - 0.004)
+    plant.RegisterCollisionGeometry(body, RigidTransform(), Box(hub, hub, hub_height), "hub", props)
 
 
 def make_swarm_diagram(
@@ -763,6 +777,7 @@ def make_simulator(
 
 __all__ = [
     "BoxObstacle",
+    "ContactParams",
     "DroneKinematics",
     "MotorBank",
     "SwarmDiagram",

@@ -1,0 +1,364 @@
+"""Physics of the Drake world against hand calculations and independent implementations."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad, solve_ivp
+
+from swarm.world import simulate_open_loop
+from swarm.world.airframe import GRAVITY_M_S2, RPM_PER_RAD_S, Airframe, compute_mass_properties, shape_inertia
+from swarm.world.plant import (
+    BoxObstacle,
+    WindParams,
+    make_simulator,
+    make_swarm_diagram,
+    motor_step,
+    unpack_states,
+)
+
+PRESETS = ["seed", "quad_sim"]
+
+
+def _hover_rpm(airframe: Airframe) -> np.ndarray:
+    return airframe.hover_rotor_speeds_rad_s() * RPM_PER_RAD_S
+
+
+# ------------------------------------------------------------------------------------------------------
+# mass properties
+# ------------------------------------------------------------------------------------------------------
+def test_two_component_mass_properties_match_hand_calculation() -> None:
+    # A 1 kg box 0.2 x 0.1 x 0.05 m at (0.1, 0, 0) and a 0.5 kg sphere of radius 0.05 m at (-0.2, 0, 0.1).
+    box = (1.0, np.array([0.1, 0.0, 0.0]), shape_inertia("box", 1.0, (0.2, 0.1, 0.05)))
+    ball = (0.5, np.array([-0.2, 0.0, 0.1]), shape_inertia("sphere", 0.5, (0.05,)))
+    mp = compute_mass_properties([box, ball])
+    # Hand calculation: com = (1*0.1 - 0.5*0.2, 0, 0.5*0.1) / 1.5 = (0, 0, 1/30).
+    assert mp.mass_kg == pytest.approx(1.5)
+    np.testing.assert_allclose(mp.com, [0.0, 0.0, 1.0 / 30.0], atol=1e-15)
+    # Own inertias: box diag(m(b^2+c^2)/12, m(a^2+c^2)/12, m(a^2+b^2)/12); sphere 2/5 m r^2 = 0.0005.
+    box_own = np.array([0.0125 / 12, 0.0425 / 12, 0.05 / 12])
+    # Offsets from the com: box d1 = (0.1, 0, -1/30), sphere d2 = (-0.2, 0, 1/15).
+    d1, d2 = np.array([0.1, 0.0, -1 / 30]), np.array([-0.2, 0.0, 1 / 15])
+    ixx = box_own[0] + 1.0 * (d1[2] ** 2) + 0.0005 + 0.5 * (d2[2] ** 2)
+    iyy = box_own[1] + 1.0 * (d1[0] ** 2 + d1[2] ** 2) + 0.0005 + 0.5 * (d2[0] ** 2 + d2[2] ** 2)
+    izz = box_own[2] + 1.0 * (d1[0] ** 2) + 0.0005 + 0.5 * (d2[0] ** 2)
+    ixz = -(1.0 * d1[0] * d1[2] + 0.5 * d2[0] * d2[2])  # = -(-1/300 - 1/150) = +0.01
+    assert ixz == pytest.approx(0.01)
+    expected = np.array([[ixx, 0.0, ixz], [0.0, iyy, 0.0], [ixz, 0.0, izz]])
+    np.testing.assert_allclose(mp.inertia, expected, rtol=1e-12, atol=1e-15)
+
+
+def test_airframe_from_two_components_uses_the_same_mass_properties() -> None:
+    seed = Airframe.preset("seed")
+    data = {
+        "name": "two_parts",
+        "geometry": {"arm_length_m": 0.2},
+        "propulsion": {
+            "thrust_coefficient_n_per_rad2_s2": 1e-5,
+            "drag_torque_coefficient_nm_per_rad2_s2": 2e-7,
+            "max_rotor_speed_rad_s": 1000.0,
+            "motor_time_constant_s": 0.05,
+            "rotor_inertia_kg_m2": 1e-5,
+            "prop_diameter_m": 0.2,
+        },
+        "battery": {"cells_series": 3, "capacity_ah": 2.0, "internal_resistance_ohm": 0.02},
+        "component": [
+            {
+                "name": "plate",
+                "mass_kg": 1.0,
+                "shape": "box",
+                "size_m": [0.2, 0.1, 0.05],
+                "position_m": [0.1, 0, 0],
+            },
+            {
+                "name": "ball",
+                "mass_kg": 0.5,
+                "shape": "sphere",
+                "size_m": [0.05],
+                "position_m": [-0.2, 0, 0.1],
+            },
+        ],
+    }
+    airframe = Airframe.from_dict(data)
+    mp = airframe.mass_properties
+    assert mp.mass_kg == pytest.approx(1.5)
+    assert mp.inertia[0, 2] == pytest.approx(0.01)
+    assert seed.measured is None  # the seed preset is computed, not typed in
+    # And Drake reads the same numbers back from the generated SDF.
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModelsFromString(airframe.to_sdf(), "sdf")
+    plant.Finalize()
+    si = plant.GetBodyByName("body").default_spatial_inertia()
+    np.testing.assert_allclose(
+        si.Shift(si.get_com()).CalcRotationalInertia().CopyToFullMatrix3(), mp.inertia, atol=1e-9
+    )
+
+
+# ------------------------------------------------------------------------------------------------------
+# open loop: hover, free fall, Euler's equations, signs
+# ------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("preset", PRESETS, ids=PRESETS)
+def test_hover_at_hover_rotor_speeds_stays_within_1_mm_for_10_s(preset: str) -> None:
+    airframe = Airframe.preset(preset)
+    result = simulate_open_loop(
+        airframe, _hover_rpm(airframe), 10.0, initial_state={"position": [1.0, 2.0, 3.0]}
+    )
+    assert result.t[0] == 0.0 and result.t[-1] == pytest.approx(10.0)
+    assert np.max(np.diff(result.t)) <= 0.01 + 1e-12
+    drift = np.linalg.norm(result.position - [1.0, 2.0, 3.0], axis=1)
+    assert drift.max() < 1e-3
+
+
+def test_equal_speeds_hover_only_without_com_offset() -> None:
+    # The seed's centre of mass is 2.5 mm forward of the hub: equal speeds pitch it, per-rotor speeds don't.
+    airframe = Airframe.preset("seed")
+    equal = np.full(4, airframe.hover_rotor_speed_rad_s() * RPM_PER_RAD_S)
+    result = simulate_open_loop(airframe, equal, 1.0)
+    assert abs(result.rpy[-1, 1]) > 0.1
+
+
+@pytest.mark.parametrize("preset", PRESETS, ids=PRESETS)
+def test_free_fall_is_g(preset: str) -> None:
+    result = simulate_open_loop(
+        Airframe.preset(preset), np.zeros(4), 2.0, initial_state={"velocity": [1.0, 0, 2.0]}
+    )
+    t = result.t
+    np.testing.assert_allclose(result.position[:, 2], 2.0 * t - 0.5 * GRAVITY_M_S2 * t**2, atol=1e-7)
+    np.testing.assert_allclose(result.position[:, 0], t, atol=1e-9)
+    np.testing.assert_allclose(result.velocity[:, 2], 2.0 - GRAVITY_M_S2 * t, atol=1e-7)
+
+
+def _body_torque_about_com(airframe: Airframe, w_rad_s: np.ndarray) -> np.ndarray:
+    """Independent of the code under test: r x F per rotor about the com, plus the reaction torques."""
+    kf, km = airframe.propulsion.thrust_coefficient, airframe.propulsion.drag_torque_coefficient
+    com = airframe.mass_properties.com
+    torque = np.zeros(3)
+    for k in range(4):
+        thrust = np.array([0.0, 0.0, kf * w_rad_s[k] ** 2])
+        torque += np.cross(airframe.rotor_positions_m[k] - com, thrust)
+        torque[2] += -airframe.spin_directions[k] * km * w_rad_s[k] ** 2
+    return torque
+
+
+@pytest.mark.parametrize("preset", PRESETS, ids=PRESETS)
+def test_torque_step_follows_eulers_equations_with_gyroscopic_term(preset: str) -> None:
+    airframe = Airframe.preset(preset)
+    w = airframe.hover_rotor_speeds_rad_s() * np.array([1.03, 1.05, 0.98, 0.97])
+    omega0 = np.array([1.5, -1.0, 2.0])
+    result = simulate_open_loop(airframe, w * RPM_PER_RAD_S, 1.0, initial_state={"body_rates": omega0})
+    inertia = airframe.mass_properties.inertia
+    torque = _body_torque_about_com(airframe, w)
+
+    def euler(_t, omega):  # J dw/dt = tau - w x J w (body frame)
+        return np.linalg.solve(inertia, torque - np.cross(omega, inertia @ omega))
+
+    ref = solve_ivp(euler, (0.0, 1.0), omega0, t_eval=result.t, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(result.body_rates, ref.y.T, atol=2e-6)
+    # The gyroscopic term matters here: without it the answer is far off.
+    no_gyro = omega0 + np.linalg.solve(inertia, torque) * result.t[-1]
+    assert np.linalg.norm(no_gyro - ref.y.T[-1]) > 0.1
+    # Initial angular acceleration, from a central difference of the first samples.
+    alpha = (result.body_rates[1] - result.body_rates[0]) / (result.t[1] - result.t[0])
+    np.testing.assert_allclose(alpha, euler(0.0, omega0 + 0.5 * alpha * result.t[1]), rtol=2e-3, atol=1e-3)
+
+
+SIGN_CASES = [
+    ((0, 1.05, 0, 0), 0, +1),  # rotor 2 (left) faster -> positive roll
+    ((0, 0, 0, 1.05), 0, -1),  # rotor 4 (right) faster -> negative roll
+    ((1.05, 0, 0, 0), 1, -1),  # rotor 1 (front) faster -> nose up = negative pitch about +y
+    ((0, 0, 1.05, 0), 1, +1),  # rotor 3 (back) faster -> positive pitch
+    ((1.05, 0, 1.05, 0), 2, +1),  # clockwise rotors faster -> counter-clockwise (positive) yaw
+    ((0, 1.05, 0, 1.05), 2, -1),  # counter-clockwise rotors faster -> negative yaw
+]
+
+
+@pytest.mark.parametrize(
+    ("scale", "axis", "sign"),
+    SIGN_CASES,
+    ids=["roll+_rotor2", "roll-_rotor4", "pitch-_rotor1", "pitch+_rotor3", "yaw+_cw", "yaw-_ccw"],
+)
+def test_thrust_and_yaw_torque_signs(scale, axis, sign) -> None:
+    airframe = Airframe.preset("quad_sim")  # centre of mass at the hub: the sign is the mixer's alone
+    factors = np.where(np.array(scale) > 0, scale, 1.0)
+    result = simulate_open_loop(airframe, _hover_rpm(airframe) * factors, 0.1)
+    rates = result.body_rates[-1]
+    assert np.sign(rates[axis]) == sign
+    assert abs(rates[axis]) > 10 * np.max(np.abs(np.delete(rates, axis)))
+    # Magnitude: the mixer row of the airframe.
+    dw2 = (airframe.hover_rotor_speeds_rad_s() * factors) ** 2
+    expected_torque = airframe.mixer[1 + axis] @ dw2
+    alpha = expected_torque / airframe.mass_properties.inertia[axis, axis]
+    assert rates[axis] == pytest.approx(alpha * 0.1, rel=0.02)
+
+
+def test_callable_rotor_speeds_and_bad_input() -> None:
+    airframe = Airframe.preset("quad_sim")
+    hover = _hover_rpm(airframe)
+    result = simulate_open_loop(airframe, lambda t: hover * (0.0 if t < 0.5 else 1.0), 1.0)
+    # Falls for 0.5 s, then hovers at the velocity reached: -g * 0.5.
+    assert result.velocity[-1, 2] == pytest.approx(-0.5 * GRAVITY_M_S2, rel=1e-3)
+    from swarm.errors import SwarmInputError
+
+    with pytest.raises(SwarmInputError, match="initial_state.attitude"):
+        simulate_open_loop(airframe, hover, 1.0, initial_state={"attitude": [0, 0, 0]})
+    with pytest.raises(SwarmInputError, match="rotor_speed_rpm"):
+        simulate_open_loop(airframe, hover[:3], 1.0)
+
+
+# ------------------------------------------------------------------------------------------------------
+# the swarm diagram: motors, contact, drag, wind
+# ------------------------------------------------------------------------------------------------------
+def test_motor_step_mean_square_is_exact() -> None:
+    w0, u, period, tau = np.array([300.0]), np.array([900.0]), 0.004, np.array([0.04])
+    end, mean_sq = motor_step(w0, u, period, tau)
+    speed = lambda s: u[0] + (w0[0] - u[0]) * math.exp(-s / tau[0])  # noqa: E731
+    assert end[0] == pytest.approx(speed(period), rel=1e-12)
+    assert mean_sq[0] == pytest.approx(quad(lambda s: speed(s) ** 2, 0.0, period)[0] / period, rel=1e-12)
+
+
+def _run(swarm, command, duration, **sim_kwargs):
+    simulator = make_simulator(swarm, **sim_kwargs)
+    context = simulator.get_mutable_context()
+    for name in swarm.command_ports:
+        swarm.diagram.GetInputPort(name).FixValue(context, command)
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    return simulator, context
+
+
+def test_motor_lag_reaches_63_percent_at_the_time_constant() -> None:
+    airframe = Airframe.preset("seed")
+    swarm = make_swarm_diagram([airframe], [(0, 0, 50.0)], drag=False)
+    tau = airframe.propulsion.motor_time_constant_s
+    target = np.full(4, 1000.0)
+    # The rotor_speed port shows the speed at the latest motor update (updates every motor_period_s).
+    _, context = _run(swarm, target, tau + 0.5 * swarm.motor_bank.period_s, initial_rotor_speeds="zero")
+    speed = swarm.diagram.GetOutputPort("rotor_speed").Eval(context)
+    np.testing.assert_allclose(speed, 1000.0 * (1.0 - math.exp(-1.0)), rtol=1e-9)
+    # Saturation: a command above the maximum is clipped.
+    _, context = _run(swarm, np.full(4, 1e5), 1.0)
+    np.testing.assert_allclose(
+        swarm.diagram.GetOutputPort("rotor_speed").Eval(context),
+        airframe.propulsion.max_rotor_speed_rad_s,
+        rtol=1e-6,
+    )
+
+
+@pytest.mark.parametrize("preset", PRESETS, ids=PRESETS)
+def test_swarm_hover_with_motors_and_drag_stays_within_1_mm(preset: str) -> None:
+    airframe = Airframe.preset(preset)
+    swarm = make_swarm_diagram([airframe, airframe], [(0, 0, 2.0, 0.3), (5.0, 0, 3.0, -1.0)])
+    hover = airframe.hover_rotor_speeds_rad_s()
+    _, context = _run(swarm, hover, 10.0)
+    kin = unpack_states(swarm.states(context))
+    np.testing.assert_allclose(kin.position_m, [[0, 0, 2.0], [5.0, 0, 3.0]], atol=1e-3)
+    np.testing.assert_allclose(kin.rpy_rad[:, 2], [0.3, -1.0], atol=1e-4)
+
+
+@pytest.mark.parametrize("preset", PRESETS, ids=PRESETS)
+def test_dropped_drone_rests_on_the_ground(preset: str) -> None:
+    airframe = Airframe.preset(preset)
+    swarm = make_swarm_diagram([airframe], [(0, 0, 1.0)])
+    simulator = make_simulator(swarm, initial_rotor_speeds="zero")
+    context = simulator.get_mutable_context()
+    swarm.diagram.GetInputPort(swarm.command_ports[0]).FixValue(context, np.zeros(4))
+    simulator.Initialize()
+    lowest = np.inf
+    for t in np.arange(0.01, 4.0, 0.01):
+        simulator.AdvanceTo(t)
+        lowest = min(lowest, unpack_states(swarm.states(context)).position_m[0, 2])
+    kin = unpack_states(swarm.states(context))
+    # The legs' tips (proxy spheres) end at the lowest point of the drawn components.
+    leg_depth = -min(
+        p[2] - {"box": c.size_m[-1] / 2, "cylinder": c.size_m[-1] / 2, "sphere": c.size_m[0]}[c.shape]
+        for c in airframe.components
+        if c.visual
+        for p in c.positions_m
+    )
+    assert kin.position_m[0, 2] == pytest.approx(leg_depth - 0.002, abs=0.003)  # on its legs, 2 mm sink
+    assert np.linalg.norm(kin.velocity_m_s[0]) < 1e-2
+    assert lowest > 0.0  # the hub never went below the ground
+    assert np.max(np.abs(kin.rpy_rad[0, :2])) < 0.02  # level
+
+
+def test_drone_lands_on_a_building_roof() -> None:
+    airframe = Airframe.preset("quad_sim")
+    roof = 3.0
+    swarm = make_swarm_diagram(
+        [airframe],
+        [(1.0, 1.0, roof + 0.5)],
+        buildings=[BoxObstacle((0.0, 0.0, roof / 2), (6.0, 4.0, roof), 0.4)],
+    )
+    _, context = _run(swarm, np.zeros(4), 2.0, initial_rotor_speeds="zero")
+    z = unpack_states(swarm.states(context)).position_m[0, 2]
+    assert roof < z < roof + 0.2
+
+
+@pytest.mark.parametrize("preset", ["seed"], ids=["seed"])
+def test_steady_wind_drag_approaches_wind_speed_analytically(preset: str) -> None:
+    airframe = Airframe.preset(preset)
+    wind = WindParams(steady_m_s=(3.0, -1.0, 0.0))
+    swarm = make_swarm_diagram([airframe], [(0, 0, 20.0)], wind=wind)
+    _, context = _run(swarm, airframe.hover_rotor_speeds_rad_s(), 4.0)
+    kin = unpack_states(swarm.states(context))
+    m = airframe.mass_kg
+    c = np.array(airframe.linear_drag_n_s_per_m)
+    t = 4.0
+    # m dv/dt = -c (v - w): v = w (1 - exp(-c t / m)), x = w (t - m/c (1 - exp(-c t / m))).
+    v_ref = np.array(wind.steady_m_s[:2]) * (1.0 - np.exp(-c[:2] * t / m))
+    x_ref = np.array(wind.steady_m_s[:2]) * (t - m / c[:2] * (1.0 - np.exp(-c[:2] * t / m)))
+    np.testing.assert_allclose(kin.velocity_m_s[0, :2], v_ref, rtol=0.01)
+    np.testing.assert_allclose(kin.position_m[0, :2], x_ref, rtol=0.01)
+    assert abs(kin.position_m[0, 2] - 20.0) < 0.01
+
+
+def _wind_after(seed: int, duration: float = 1.0, n: int = 3) -> np.ndarray:
+    airframe = Airframe.preset("quad_sim")
+    wind = WindParams(steady_m_s=(1.0, 0.0, 0.0), gust_std_m_s=(1.0, 1.0, 0.5), gust_time_constant_s=0.5)
+    swarm = make_swarm_diagram(
+        [airframe] * n, [(4.0 * i, 0, 10.0) for i in range(n)], wind=wind, seed=seed, collision="none"
+    )
+    _, context = _run(swarm, airframe.hover_rotor_speeds_rad_s(), duration)
+    return np.concatenate(
+        [swarm.diagram.GetOutputPort("wind_velocity").Eval(context), swarm.states(context).ravel()]
+    )
+
+
+def test_seeded_wind_is_reproducible_and_seeds_differ() -> None:
+    a, b, c = _wind_after(7), _wind_after(7), _wind_after(8)
+    np.testing.assert_array_equal(a, b)
+    assert np.max(np.abs(a[:9] - c[:9])) > 0.1
+    # Gusts are per drone: drones see different wind.
+    assert np.max(np.abs(a[0:3] - a[3:6])) > 0.05
+
+
+def test_rpy_joint_matches_free_body() -> None:
+    airframe = Airframe.preset("seed")
+    w = airframe.hover_rotor_speeds_rad_s() * np.array([1.0, 1.02, 1.0, 0.99])
+    results = []
+    for joint in ("quaternion", "rpy"):
+        swarm = make_swarm_diagram([airframe], [(0, 0, 5.0, 0.5)], floating_joint=joint, drag=False)
+        _, context = _run(swarm, w, 1.0)
+        assert swarm.diagram.GetOutputPort("drone_0.state").size() == swarm.state_size
+        results.append(unpack_states(swarm.states(context), joint))
+    np.testing.assert_allclose(results[0].position_m, results[1].position_m, atol=1e-4)
+    np.testing.assert_allclose(results[0].rpy_rad, results[1].rpy_rad, atol=1e-4)
+    np.testing.assert_allclose(results[0].body_rates_rad_s, results[1].body_rates_rad_s, atol=1e-3)
+
+
+def test_fixed_step_default_is_close_to_error_controlled_reference() -> None:
+    airframe = Airframe.preset("seed")
+    w = airframe.hover_rotor_speeds_rad_s() * np.array([1.01, 1.02, 1.0, 0.99])
+    out = []
+    for kwargs in ({}, {"integrator": "runge_kutta3", "accuracy": 1e-8, "step_s": 0.004}):
+        swarm = make_swarm_diagram([airframe], [(0, 0, 20.0)])
+        _, context = _run(swarm, w, 2.0, **kwargs)
+        out.append(unpack_states(swarm.states(context)).position_m[0])
+    travelled = np.linalg.norm(out[1] - [0.0, 0.0, 20.0])
+    assert travelled > 5.0  # a real manoeuvre
+    assert np.linalg.norm(out[0] - out[1]) < 0.005 * travelled  # measured 0.2 % (2.5 cm over 12 m)
