@@ -1,0 +1,222 @@
+"""The drone's forward camera: its mount description and a minimal Drake scene that renders a frame.
+
+:class:`CameraConfig` describes the camera (resolution, vertical field of view, rate and the mount on the drone
+body); :meth:`CameraConfig.color_camera` gives the Drake ``ColorRenderCamera`` and :meth:`CameraConfig.X_BC` the
+pose of the optical frame in the body frame, so the world builder can attach one ``RgbdSensor`` per drone.
+
+:func:`make_camera_scene` builds a tiny diagram (``MultibodyPlant`` + ``SceneGraph`` with ``RenderEngineVtk``,
+a ground plane and a coloured wall box in front of a world-fixed ``RgbdSensor``); :func:`render_frame` renders
+it headless. Tests and figures use it to produce frames at a known wall distance and camera height.
+
+Drake's camera optical frame ``C`` has +x right, +y down, +z forward (out of the lens). The body frame ``B`` of
+the mount is the drone's FLU frame (+x forward, +y left, +z up).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.errors import SwarmInputError
+
+RENDERER_NAME = "swarm_vtk"
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """A forward-looking camera on the drone.
+
+    Attributes:
+        width: Image width (pixels).
+        height: Image height (pixels).
+        fov_y_rad: Vertical field of view.
+        rate_hz: Frame rate.
+        mount_xyz_m: Position of the camera in the drone body frame (FLU).
+        mount_pitch_rad: Downward tilt of the optical axis (positive looks down).
+        near_m: Near clipping plane.
+        far_m: Far clipping plane.
+    """
+
+    width: int = 320
+    height: int = 240
+    fov_y_rad: float = float(np.deg2rad(60.0))
+    rate_hz: float = 10.0
+    mount_xyz_m: tuple[float, float, float] = (0.1, 0.0, 0.0)
+    mount_pitch_rad: float = 0.0
+    near_m: float = 0.05
+    far_m: float = 100.0
+
+    def __post_init__(self) -> None:
+        if self.width < 8 or self.height < 8:
+            raise SwarmInputError(
+                "camera.width/height", f"must be >= 8 pixels, got {self.width}x{self.height}"
+            )
+        if not 0.0 < self.fov_y_rad < np.pi:
+            raise SwarmInputError("camera.fov_y_rad", f"must be in (0, pi), got {self.fov_y_rad}")
+        if not self.rate_hz > 0:
+            raise SwarmInputError("camera.rate_hz", f"must be positive, got {self.rate_hz}")
+        if not 0 < self.near_m < self.far_m:
+            raise SwarmInputError("camera.near_m", "need 0 < near_m < far_m")
+        if abs(self.mount_pitch_rad) >= 0.5 * np.pi:
+            raise SwarmInputError("camera.mount_pitch_rad", "must be within (-pi/2, pi/2)")
+
+    @property
+    def focal_px(self) -> float:
+        """Focal length in pixels (square pixels)."""
+        return 0.5 * self.height / np.tan(0.5 * self.fov_y_rad)
+
+    @property
+    def center_px(self) -> tuple[float, float]:
+        """Principal point ``(c_x, c_y)`` in pixels (Drake's convention: ``size / 2 - 0.5``)."""
+        return 0.5 * self.width - 0.5, 0.5 * self.height - 0.5
+
+    def R_BC(self) -> np.ndarray:
+        """Rotation of the optical frame in the body frame (forward-looking, tilted down by the pitch)."""
+        t = self.mount_pitch_rad
+        cz = np.array([np.cos(t), 0.0, -np.sin(t)])  # optical axis
+        cy = np.array([-np.sin(t), 0.0, -np.cos(t)])  # image down
+        cx = np.cross(cy, cz)  # image right
+        return np.column_stack([cx, cy, cz])
+
+    def X_BC(self):
+        """Pose of the optical frame in the body frame as a Drake ``RigidTransform``."""
+        from pydrake.math import RigidTransform, RotationMatrix
+
+        return RigidTransform(RotationMatrix(self.R_BC()), np.array(self.mount_xyz_m, dtype=float))
+
+    def color_camera(self, renderer_name: str = RENDERER_NAME):
+        """The Drake ``ColorRenderCamera`` of this camera (sensor frame = optical frame)."""
+        from pydrake.geometry import ClippingRange, ColorRenderCamera, RenderCameraCore
+        from pydrake.math import RigidTransform
+        from pydrake.systems.sensors import CameraInfo
+
+        core = RenderCameraCore(
+            renderer_name,
+            CameraInfo(self.width, self.height, self.fov_y_rad),
+            ClippingRange(self.near_m, self.far_m),
+            RigidTransform(),
+        )
+        return ColorRenderCamera(core, False)
+
+    def depth_camera(self, renderer_name: str = RENDERER_NAME):
+        """The Drake ``DepthRenderCamera`` matching :meth:`color_camera`."""
+        from pydrake.geometry import ClippingRange, DepthRange, DepthRenderCamera, RenderCameraCore
+        from pydrake.math import RigidTransform
+        from pydrake.systems.sensors import CameraInfo
+
+        core = RenderCameraCore(
+            renderer_name,
+            CameraInfo(self.width, self.height, self.fov_y_rad),
+            ClippingRange(self.near_m, self.far_m),
+            RigidTransform(),
+        )
+        return DepthRenderCamera(core, DepthRange(self.near_m * 1.01, min(self.far_m * 0.99, 65.0)))
+
+
+@dataclass(frozen=True)
+class WallScene:
+    """A wall in front of a camera over a ground plane.
+
+    Attributes:
+        wall_distance_m: Horizontal distance from the camera to the wall face.
+        camera_height_m: Height of the camera above the ground.
+        wall_rgba: Wall colour.
+        ground_rgba: Ground colour.
+        wall_height_m: Wall height.
+        wall_width_m: Wall width (across the view).
+    """
+
+    wall_distance_m: float = 3.0
+    camera_height_m: float = 1.0
+    wall_rgba: tuple[float, float, float, float] = (0.95, 0.88, 0.75, 1.0)
+    ground_rgba: tuple[float, float, float, float] = (0.22, 0.32, 0.22, 1.0)
+    wall_height_m: float = 8.0
+    wall_width_m: float = 60.0
+    #: Panels on the wall face: ``(y_centre_m, z_bottom_m, width_m, height_m, rgba)`` (doors, windows).
+    panels: tuple[tuple[float, float, float, float, tuple[float, float, float, float]], ...] = (
+        (-0.9, 0.0, 0.9, 2.0, (0.35, 0.22, 0.12, 1.0)),
+        (1.2, 1.2, 1.0, 0.9, (0.55, 0.75, 0.9, 1.0)),
+        (3.2, 1.2, 1.0, 0.9, (0.55, 0.75, 0.9, 1.0)),
+    )
+
+    def __post_init__(self) -> None:
+        if not self.wall_distance_m > 0:
+            raise SwarmInputError("scene.wall_distance_m", f"must be positive, got {self.wall_distance_m}")
+        if not self.camera_height_m > 0:
+            raise SwarmInputError("scene.camera_height_m", f"must be positive, got {self.camera_height_m}")
+
+
+def make_camera_scene(scene: WallScene, camera: CameraConfig):
+    """Build ``(diagram, sensor)``: a world-fixed ``RgbdSensor`` at ``camera_height_m`` looking at the wall.
+
+    The camera's body frame sits at the world origin lifted to the camera height, facing +x; the wall face is
+    the plane ``x = wall_distance_m``; the ground is the plane ``z = 0``.
+    """
+    from pydrake.geometry import Box as DrakeBox
+    from pydrake.geometry import LightParameter, MakeRenderEngineVtk, RenderEngineVtkParams
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.sensors import RgbdSensor
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    params = RenderEngineVtkParams()
+    params.default_clear_color = np.array([0.75, 0.85, 0.95])
+    # A sun from above and behind the camera so the ground (seen at a grazing angle) is lit too.
+    params.lights = [
+        LightParameter(
+            type="directional", direction=np.array([0.6, 0.3, -1.0]), frame="world", intensity=0.9
+        ),
+        LightParameter(
+            type="directional", direction=np.array([1.0, 0.0, 0.0]), frame="camera", intensity=0.4
+        ),
+    ]
+    scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(params))
+    world = plant.world_body()
+    d, thick = scene.wall_distance_m, 0.2
+    ground_len = 200.0
+    plant.RegisterVisualGeometry(
+        world,
+        RigidTransform([0.0, 0.0, -0.05]),
+        DrakeBox(ground_len, ground_len, 0.1),
+        "ground",
+        np.array(scene.ground_rgba),
+    )
+    plant.RegisterVisualGeometry(
+        world,
+        RigidTransform([d + 0.5 * thick, 0.0, 0.5 * scene.wall_height_m]),
+        DrakeBox(thick, scene.wall_width_m, scene.wall_height_m),
+        "wall",
+        np.array(scene.wall_rgba),
+    )
+    for k, (yc, zb, w, h, rgba) in enumerate(scene.panels):
+        plant.RegisterVisualGeometry(
+            world,
+            RigidTransform([d - 0.01, yc, zb + 0.5 * h]),
+            DrakeBox(0.02, w, h),
+            f"panel_{k}",
+            np.array(rgba),
+        )
+    plant.Finalize()
+    mx, my, mz = camera.mount_xyz_m
+    X_WB = RigidTransform([-mx, -my, scene.camera_height_m - mz])  # puts the optical centre at (0, 0, h)
+    X_WC = X_WB.multiply(camera.X_BC())
+    sensor = builder.AddSystem(
+        RgbdSensor(scene_graph.world_frame_id(), X_WC, camera.color_camera(), camera.depth_camera())
+    )
+    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+    builder.ExportOutput(sensor.color_image_output_port(), "color_image")
+    builder.ExportOutput(sensor.depth_image_32F_output_port(), "depth_image")
+    return builder.Build(), sensor
+
+
+def render_frame(scene: WallScene, camera: CameraConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Render ``(rgb uint8 (H, W, 3), depth float32 (H, W) in m)`` of :func:`make_camera_scene`."""
+    diagram, _ = make_camera_scene(scene, camera)
+    context = diagram.CreateDefaultContext()
+    color = diagram.GetOutputPort("color_image").Eval(context)
+    depth = diagram.GetOutputPort("depth_image").Eval(context)
+    rgb = np.array(color.data, copy=True)[:, :, :3]
+    return rgb, np.array(depth.data, copy=True)[:, :, 0]
