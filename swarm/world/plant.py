@@ -230,9 +230,10 @@ class SwarmDiagram:
             joint.set_translational_velocity(ctx, v)
 
     def states(self, root_context) -> np.ndarray:
-        """(N, nx) per-drone states (the ``state`` output port reshaped)."""
+        """(N, nx) per-drone states (the ``state`` output port reshaped); any root context containing it."""
+        context = self.diagram.GetMyContextFromRoot(root_context)
         port = self.diagram.GetOutputPort("state")
-        return port.Eval(root_context).reshape(self.num_drones, self.state_size)
+        return port.Eval(context).reshape(self.num_drones, self.state_size)
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -257,17 +258,20 @@ def motor_step(
 
 def quaternion_to_rotation(quat_wxyz: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotation matrices (body to world) from (N, 4) quaternions (w, x, y, z), normalised here."""
-    q = np.asarray(quat_wxyz, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-        ],
-        axis=-2,
-    )
+    q = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
+    q = q / np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
+    w, x, y, z = q.T
+    rot = np.empty((q.shape[0], 3, 3))
+    rot[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    rot[:, 0, 1] = 2 * (x * y - w * z)
+    rot[:, 0, 2] = 2 * (x * z + w * y)
+    rot[:, 1, 0] = 2 * (x * y + w * z)
+    rot[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    rot[:, 1, 2] = 2 * (y * z - w * x)
+    rot[:, 2, 0] = 2 * (x * z - w * y)
+    rot[:, 2, 1] = 2 * (y * z + w * x)
+    rot[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return rot
 
 
 def rpy_to_rotation(rpy: np.ndarray) -> np.ndarray:
@@ -333,13 +337,36 @@ def drag_forces(
     """
     v_rel_body = np.einsum("nji,nj->ni", rotation, velocity_m_s - wind_m_s)
     force = -np.einsum("nij,nj->ni", rotation, drag_n_s_per_m * v_rel_body)
-    moment = np.cross(np.einsum("nij,nj->ni", rotation, com_body_m), force)
+    moment = _cross(np.einsum("nij,nj->ni", rotation, com_body_m), force)
     return force, moment
 
 
-def gust_noise(seed: int, k: int, n_drones: int) -> np.ndarray:
-    """Standard normal (N, 3) for gust sample ``k`` (a pure function of ``seed`` and ``k``)."""
-    return np.random.default_rng([int(seed), int(k)]).standard_normal((n_drones, 3))
+#: Gust noise is drawn in blocks of this many samples (one generator per block).
+GUST_BLOCK = 1024
+
+
+def gust_noise(seed: int, k: int, n_drones: int, _cache: dict | None = None) -> np.ndarray:
+    """Standard normal (N, 3) for gust sample ``k``: a pure function of ``seed``, ``k`` and ``n_drones``.
+
+    Samples come in blocks of :data:`GUST_BLOCK` from ``numpy.random.default_rng([seed, k // GUST_BLOCK])``
+    (``_cache`` keeps the current block so a simulation draws one generator per block).
+    """
+    block = int(k) // GUST_BLOCK
+    if _cache is not None and _cache.get("key") == (seed, block, n_drones):
+        values = _cache["values"]
+    else:
+        values = np.random.default_rng([int(seed), block]).standard_normal((GUST_BLOCK, n_drones, 3))
+        if _cache is not None:
+            _cache.update(key=(seed, block, n_drones), values=values)
+    return values[int(k) % GUST_BLOCK]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.empty_like(b)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -361,6 +388,9 @@ class MotorBank(LeafSystem):
         self._lo = np.repeat([a.propulsion.min_rotor_speed_rad_s for a in airframes], 4)
         self._hi = np.repeat([a.propulsion.max_rotor_speed_rad_s for a in airframes], 4)
         w0 = np.asarray(initial_speed_rad_s, dtype=float)
+        e = np.exp(-self._period / self._tau)
+        r = self._tau / self._period
+        self._e, self._a1, self._a2 = e, 2.0 * r * (1.0 - e), 0.5 * r * (1.0 - e * e)
         self._cmd = self.DeclareVectorInputPort("rotor_speed_command", n)
         self._speed = self.DeclareDiscreteState(w0)
         self._held = self.DeclareDiscreteState(w0)
@@ -372,10 +402,11 @@ class MotorBank(LeafSystem):
     def _update(self, context, discrete_state) -> None:
         speed = context.get_discrete_state(self._speed).get_value()
         held = context.get_discrete_state(self._held).get_value()
-        # Speed now: the previous period's held command applied to the previous speed.
-        now, _ = motor_step(speed, held, self._period, self._tau)
+        # Speed now: the previous period's held command applied to the previous speed (motor_step, inlined).
+        now = held + (speed - held) * self._e
         command = np.clip(self._cmd.Eval(context), self._lo, self._hi)
-        _, mean_sq = motor_step(now, command, self._period, self._tau)
+        d = now - command
+        mean_sq = command * command + self._a1 * command * d + self._a2 * d * d
         discrete_state.get_mutable_vector(self._speed).set_value(now)
         discrete_state.get_mutable_vector(self._held).set_value(command)
         discrete_state.get_mutable_vector(self._mean_sq).set_value(mean_sq)
@@ -439,6 +470,9 @@ class AeroForces(LeafSystem):
         self._drag = c if drag else np.zeros_like(c)
         self._com = np.array([a.mass_properties.com for a in airframes], dtype=float)
         self._state = self.DeclareVectorInputPort("state", self._nq + self._nv)
+        self._noise_cache: dict = {}
+        self._rows_w = (self._v0[:, None] + np.arange(3)).reshape(-1)
+        self._rows_v = (self._v0[:, None] + np.arange(3, 6)).reshape(-1)
         gust0 = self._sigma * gust_noise(self._seed, 0, n)
         self._wind_idx = self.DeclareDiscreteState((self._steady + gust0).reshape(-1))
         self._gust_idx = self.DeclareDiscreteState(gust0.reshape(-1))
@@ -446,6 +480,14 @@ class AeroForces(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(wind.sample_period_s, 0.0, self._update)
         self.DeclareStateOutputPort("generalized_force", self._force_idx)
         self.DeclareStateOutputPort("wind_velocity", self._wind_idx)
+
+    def reseed(self, context, seed: int) -> None:
+        """Restart the gust process from ``seed`` (its state in ``context`` is set to sample 0)."""
+        self._seed = int(seed)
+        gust0 = self._sigma * gust_noise(self._seed, 0, self._n)
+        context.get_mutable_discrete_state(self._gust_idx).set_value(gust0.reshape(-1))
+        context.get_mutable_discrete_state(self._wind_idx).set_value((self._steady + gust0).reshape(-1))
+        context.get_mutable_discrete_state(self._force_idx).set_value(np.zeros(self._nv))
 
     def _kinematics(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q, v = x[: self._nq], x[self._nq :]
@@ -459,14 +501,14 @@ class AeroForces(LeafSystem):
     def _update(self, context, discrete_state) -> None:
         k = int(round(context.get_time() / self._wind.sample_period_s)) + 1
         gust = context.get_discrete_state(self._gust_idx).get_value().reshape(self._n, 3)
-        noise = gust_noise(self._seed, k, self._n)
+        noise = gust_noise(self._seed, k, self._n, self._noise_cache)
         gust = self._phi * gust + self._sigma * math.sqrt(1.0 - self._phi**2) * noise
         wind = self._steady + gust
         rot, vel = self._kinematics(self._state.Eval(context))
         force, moment = drag_forces(rot, vel, wind, self._drag, self._com)
         gen = np.zeros(self._nv)
-        gen[self._v0[:, None] + np.arange(3)] = moment
-        gen[self._v0[:, None] + np.arange(3, 6)] = force
+        gen[self._rows_w] = moment.reshape(-1)
+        gen[self._rows_v] = force.reshape(-1)
         discrete_state.get_mutable_vector(self._gust_idx).set_value(gust.reshape(-1))
         discrete_state.get_mutable_vector(self._wind_idx).set_value(wind.reshape(-1))
         discrete_state.get_mutable_vector(self._force_idx).set_value(gen)
