@@ -47,7 +47,12 @@ def _controller(n: int, hover: np.ndarray, z_ref: np.ndarray, period_s: float = 
 
 
 def run_case(
-    n: int, sim_seconds: float, *, time_step: float = 0.0, integrator: str = "semi_explicit_euler"
+    n: int,
+    sim_seconds: float,
+    *,
+    time_step: float = 0.0,
+    integrator: str = "semi_explicit_euler",
+    collision: str = "proxy",
 ) -> dict:
     from pydrake.systems.framework import DiagramBuilder
 
@@ -65,6 +70,7 @@ def run_case(
         seed=0,
         command_ports="stacked",
         time_step=time_step,
+        collision=collision,
     )
     builder = DiagramBuilder()
     builder.AddSystem(swarm.diagram)
@@ -83,6 +89,7 @@ def run_case(
     return {
         "drones": n,
         "plant": "discrete SAP" if time_step > 0 else "continuous",
+        "collision": collision,
         "integrator": integrator if time_step == 0 else f"discrete {time_step * 1e3:g} ms",
         "step_s": 0.004 if time_step == 0 else time_step,
         "sim_seconds": sim_seconds,

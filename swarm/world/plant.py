@@ -705,7 +705,11 @@ def make_swarm_diagram(
     builder.Connect(plant.get_body_poses_output_port(), propeller.get_body_poses_input_port())
     builder.Connect(propeller.get_spatial_forces_output_port(), plant.get_applied_spatial_force_input_port())
 
-    hover = np.concatenate([a.hover_rotor_speeds_rad_s() for a in airframes])
+    hover_of: dict[int, np.ndarray] = {}
+    for a in airframes:  # mass properties are recomputed on every access: once per distinct airframe
+        if id(a) not in hover_of:
+            hover_of[id(a)] = a.hover_rotor_speeds_rad_s()
+    hover = np.concatenate([hover_of[id(a)] for a in airframes])
     motor_bank = None
     if motor_dynamics:
         motor_bank = builder.AddNamedSystem("motors", MotorBank(airframes, motor_period_s, hover))
