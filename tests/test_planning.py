@@ -166,12 +166,12 @@ def test_highs_matches_brute_force(inst):
 
 
 def test_brute_force_needs_station_hops():
-    """The battery-tight tiny instance is solvable only by hopping v2 -> v3 (the heuristic never hops)."""
+    """The battery-tight tiny instance is solvable only by hopping v2 -> v3; the heuristic hops too."""
     inst = TINY[-1]
     assert brute_force(inst) == pytest.approx(150 + 150 + 10 + 10)
     plan = solve(inst, "highs")
     assert plan.routes["q1"] == ("q1", "v2", "v3", "far", "v3")
-    assert solve_heuristic(inst) is None
+    assert solve_heuristic(inst).routes == plan.routes
 
 
 @pytest.mark.parametrize("k", [0, 1, 4], ids=["tiny0", "tiny1", "tiny4"])

@@ -4,9 +4,11 @@ A drone's plan is a sequence of requests, optionally with explicit station token
 into a route by flying it in order and inserting a station wherever the battery or the load requires one:
 before flying to the next request it checks that the drone could still reach its nearest station afterwards
 (so a station can always be inserted later) and that the segment's load fits (the least load taken at the
-segment's station, or the initial load on the start segment). After the last request the drone flies to the
-nearest reachable station. Station-to-station hops are never used, so the heuristic can fail (return
-``None``) where only such hops make an instance feasible; the MILP then decides.
+segment's station, or the initial load on the start segment). When the next request is out of reach it goes
+to a station first, hopping on along the shortest chain of station-to-station legs within range if needed
+(each such edge at most once in the whole plan). After the last request the drone flies to the nearest
+reachable station. The heuristic can still fail (return ``None``), e.g. when a request is reachable only on
+the start segment with items picked up elsewhere; the MILP then decides.
 
 The local search moves requests between and within routes (relocate, swap, 2-opt) and inserts or removes
 explicit station visits, accepting a move when the makespan (then the total length) decreases. A seeded
@@ -23,6 +25,7 @@ import numpy as np
 from swarm.planning.instance import Instance
 
 EPS = 1e-9
+INF = float("inf")
 
 
 @dataclass
@@ -35,6 +38,7 @@ class _State:
     min_wcum: float
     length: float
     nodes: list[int]
+    hops: tuple[tuple[int, int], ...] = ()  # station-to-station legs flown (each may be flown once per plan)
 
 
 class Decoder:
@@ -50,8 +54,39 @@ class Decoder:
         self.n_s = len(self.w)
         self.demand = instance.demand().tolist()
         self.loads = instance.initial_load().tolist()
+        self.forbidden: frozenset[tuple[int, int]] = frozenset()
+        self.hop_paths = [self._hop_paths(d.max_range_m) for d in instance.drones]
         self.has_items = [any(c != 0 for c in row) for row in self.demand]
         self.back = [min(self.D[i][v] for v in self.stations) for i in range(instance.n_nodes)]
+
+    def _hop_paths(self, max_range_m: float) -> dict[tuple[int, int], tuple[float, list[int]]]:
+        """Shortest station-to-station chains flown on full batteries (Floyd-Warshall over the stations)."""
+        st = self.stations
+        k = len(st)
+        dist = [
+            [
+                0.0 if a == b else (self.D[st[a]][st[b]] if self.D[st[a]][st[b]] <= max_range_m else INF)
+                for b in range(k)
+            ]
+            for a in range(k)
+        ]
+        nxt = [[b for b in range(k)] for _ in range(k)]
+        for m in range(k):
+            for a in range(k):
+                for b in range(k):
+                    if dist[a][m] + dist[m][b] < dist[a][b] - 1e-12:
+                        dist[a][b] = dist[a][m] + dist[m][b]
+                        nxt[a][b] = nxt[a][m]
+        out = {}
+        for a in range(k):
+            for b in range(k):
+                if a != b and dist[a][b] < INF:
+                    path, c = [a], a
+                    while c != b:
+                        c = nxt[c][b]
+                        path.append(c)
+                    out[(st[a], st[b])] = (dist[a][b], [st[i] for i in path])
+        return out
 
     def start(self, h: int) -> _State:
         d = self.inst.drones[h]
@@ -85,7 +120,7 @@ class Decoder:
             mw = st.min_wcum if st.min_wcum <= wv else wv
             if self._weight(need) - mw > d.capacity_kg + EPS:
                 return None
-        return _State(r, b, st.start_segment, vec, need, mw, st.length + leg, st.nodes + [r])
+        return _State(r, b, st.start_segment, vec, need, mw, st.length + leg, st.nodes + [r], st.hops)
 
     def _to_station(self, st: _State, h: int, v: int) -> _State | None:
         d = self.inst.drones[h]
@@ -93,7 +128,8 @@ class Decoder:
         if st.battery - leg / d.max_range_m < -EPS:
             return None
         zero = [0.0] * self.n_s
-        return _State(v, 1.0, False, zero, zero, 0.0, st.length + leg, st.nodes + [v])
+        hops = st.hops + ((st.cur, v),) if st.cur in self.station_set else st.hops
+        return _State(v, 1.0, False, zero, zero, 0.0, st.length + leg, st.nodes + [v], hops)
 
     def extend(self, st: _State, h: int, node: int) -> _State | None:
         """Fly to ``node`` (a request, inserting a station first when needed, or an explicit station)."""
@@ -104,17 +140,37 @@ class Decoder:
         direct = self._to_request(st, h, node)
         if direct is not None:
             return direct
-        if st.cur in self.station_set:
-            return None  # would need a station-to-station hop
-        best = None
-        for v in self.stations:
-            via = self._to_station(st, h, v)
+        # via a station, possibly hopping on between stations (each hop edge once per plan)
+        d = self.inst.drones[h]
+        firsts = [st.cur] if st.cur in self.station_set else self.stations
+        options = []
+        for v in firsts:
+            to_v = self.D[st.cur][v]
+            if st.battery - to_v / d.max_range_m < -EPS:
+                continue
+            for u in self.stations:
+                if u == v:
+                    options.append((to_v + self.D[u][node], v, [v]))
+                elif (v, u) in self.hop_paths[h]:
+                    hop, path = self.hop_paths[h][(v, u)]
+                    options.append((to_v + hop + self.D[u][node], v, path))
+        options.sort(key=lambda o: o[0])
+        used = set(st.hops) | self.forbidden
+        for _, v, path in options:
+            edges = list(zip(path[:-1], path[1:]))
+            if any(e in used for e in edges) or len(set(edges)) < len(edges):
+                continue
+            via = st if v == st.cur else self._to_station(st, h, v)
+            for w in path[1:]:
+                if via is None:
+                    break
+                via = self._to_station(via, h, w)
             if via is None:
                 continue
             nxt = self._to_request(via, h, node)
-            if nxt is not None and (best is None or nxt.length < best.length):
-                best = nxt
-        return best
+            if nxt is not None:
+                return nxt
+        return None
 
     def finish(self, st: _State, h: int) -> _State | None:
         """Fly to the nearest reachable station (or stay, when the route already moved and sits at one)."""
@@ -127,8 +183,12 @@ class Decoder:
                 best = end
         return best
 
-    def route(self, h: int, seq: list[int]) -> tuple[list[int], float] | None:
-        """The route (node indices) and its length for drone h flying ``seq``, or ``None`` if infeasible."""
+    def route(
+        self, h: int, seq: list[int], forbidden: frozenset[tuple[int, int]] = frozenset()
+    ) -> tuple[list[int], float, tuple[tuple[int, int], ...]] | None:
+        """Route (node indices), length and station hops of drone h flying ``seq`` without using the
+        ``forbidden`` station-to-station edges (other routes' hops); ``None`` if infeasible."""
+        self.forbidden = forbidden
         st = self.start(h)
         for node in seq:
             st = self.extend(st, h, node)
@@ -137,7 +197,7 @@ class Decoder:
         st = self.finish(st, h)
         if st is None:
             return None
-        return st.nodes, st.length
+        return st.nodes, st.length, st.hops
 
 
 @dataclass(frozen=True)
@@ -168,6 +228,7 @@ def construct(dec: Decoder) -> list[list[int]] | None:
     while todo:
         best = None
         for h in range(n_h):
+            dec.forbidden = frozenset(e for g in range(n_h) if g != h for e in states[g].hops)
             for r in sorted(todo):
                 nxt = dec.extend(states[h], h, r)
                 if nxt is None:
@@ -184,32 +245,47 @@ def construct(dec: Decoder) -> list[list[int]] | None:
     return seqs
 
 
+def decode_all(dec: Decoder, seqs: list[list[int]]):
+    """Decode every drone's sequence in turn, each avoiding the station hops of the routes before it."""
+    out = []
+    used: set[tuple[int, int]] = set()
+    for h, seq in enumerate(seqs):
+        res = dec.route(h, seq, frozenset(used))
+        if res is None:
+            return None
+        used.update(res[2])
+        out.append(res)
+    return out
+
+
 class _Search:
     def __init__(self, dec: Decoder, seqs: list[list[int]], deadline: float) -> None:
         self.dec = dec
         self.seqs = seqs
         self.deadline = deadline
-        self.lengths = []
-        for h, s in enumerate(seqs):
-            res = dec.route(h, s)
-            if res is None:
-                raise ValueError("initial sequences infeasible")
-            self.lengths.append(res[1])
+        decoded = decode_all(dec, seqs)
+        if decoded is None:
+            raise ValueError("initial sequences infeasible")
+        self.lengths = [r[1] for r in decoded]
+        self.hops = [r[2] for r in decoded]
 
     def value(self) -> tuple[float, float]:
         return _objective(self.lengths)
 
     def _try(self, changes: dict[int, list[int]]) -> bool:
         lengths = list(self.lengths)
+        hops = list(self.hops)
         for h, s in changes.items():
-            res = self.dec.route(h, s)
+            forbidden = frozenset(e for g in range(len(hops)) if g != h for e in hops[g])
+            res = self.dec.route(h, s, forbidden)
             if res is None:
                 return False
-            lengths[h] = res[1]
+            lengths[h], hops[h] = res[1], res[2]
         if _better(_objective(lengths), self.value()):
             for h, s in changes.items():
                 self.seqs[h] = s
             self.lengths = lengths
+            self.hops = hops
             return True
         return False
 
@@ -296,7 +372,7 @@ def solve_heuristic(
             node = trial[a].pop(reqs[int(rng.integers(len(reqs)))])
             b = int(rng.integers(n_h))
             trial[b].insert(int(rng.integers(len(trial[b]) + 1)), node)
-        if any(dec.route(h, s) is None for h, s in enumerate(trial)):
+        if decode_all(dec, trial) is None:
             continue
         search = _Search(dec, trial, deadline)
         search.improve()
@@ -306,8 +382,7 @@ def solve_heuristic(
     names = instance.node_names
     routes = {}
     lengths = []
-    for h, d in enumerate(instance.drones):
-        nodes, length = dec.route(h, best_seqs[h])
+    for (nodes, length, _), d in zip(decode_all(dec, best_seqs), instance.drones):
         routes[d.name] = tuple(names[v] for v in nodes)
         lengths.append(length)
     return HeuristicResult(routes, max(lengths), sum(lengths), time.perf_counter() - t0)

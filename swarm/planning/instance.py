@@ -348,8 +348,10 @@ def precheck(instance: Instance) -> str | None:
     * a request heavier than every drone's capacity: a drone arrives carrying all its deliveries and leaves
       carrying all its pickups;
     * a request no station can serve within range: the drone arriving at r last charged at its start (charge c)
-      or at a station (full), and after r it must reach a station, so some drone needs
-      ``max(c*R - |start r|, R - min_v |v r|) >= min_v |r v|`` (triangle inequality).
+      or at a station (full), and after r it must reach a station, so some drone able to lift it needs
+      ``R - min_v |v r| >= min_v |r v|``, or ``c*R - |start r| >= min_v |r v|`` and enough of r's deliveries
+      from its initial load plus the other requests' pickups (nothing else is on board before its first
+      station); straight lines are shortest.
     """
     dist = instance.distances()
     stations = list(instance.station_nodes())
@@ -375,6 +377,7 @@ def precheck(instance: Instance) -> str | None:
                 f"item {item.name} ({item.weight_kg:g} kg) is heavier than every drone's capacity "
                 f"({max_cap:g} kg): no drone or station can supply it"
             )
+    pickups = np.clip(-demand, 0, None).sum(axis=0)
     for r, req in enumerate(instance.requests):
         deliver = float(np.clip(demand[r], 0, None) @ weights) if len(weights) else 0.0
         pick = float(np.clip(-demand[r], 0, None) @ weights) if len(weights) else 0.0
@@ -389,10 +392,15 @@ def precheck(instance: Instance) -> str | None:
         for h, d in enumerate(instance.drones):
             if d.capacity_kg + tol < need:
                 continue
-            budget = max(
-                d.charge * d.max_range_m - dist[instance.start_node(h), r], d.max_range_m - from_station
-            )
-            if budget >= back - tol:
+            if d.max_range_m - from_station >= back - tol:  # served on a segment leaving a station
+                ok = True
+                break
+            # else only on the start segment: its items come from the initial load and pickups on the way
+            on_hand = loads[h] + pickups - np.clip(-demand[r], 0, None)
+            if (
+                d.charge * d.max_range_m - dist[instance.start_node(h), r] >= back - tol
+                and (on_hand >= np.clip(demand[r], 0, None)).all()
+            ):
                 ok = True
                 break
         if not ok:
