@@ -197,6 +197,8 @@ class SimConfig:
         n_landmarks: Landmarks scattered around the loop.
         landmark_band_m: Landmarks lie within this distance of the loop.
         min_separation_m: Minimum distance between landmarks.
+        path_clearance_m: Landmarks keep at least this distance from the path (nothing stands on the road;
+            range-bearing is very nonlinear at short range).
         odometry_sigma: Odometry noise ``[vx, vy, yaw_rate]``.
         detector: Range-bearing detector (noise, field of view, misses, clutter).
     """
@@ -208,6 +210,7 @@ class SimConfig:
     n_landmarks: int = 30
     landmark_band_m: float = 6.0
     min_separation_m: float = 2.0
+    path_clearance_m: float = 1.5
     odometry_sigma: tuple[float, float, float] = (0.1, 0.05, 0.02)
     detector: LandmarkDetectorConfig = field(default_factory=LandmarkDetectorConfig)
 
@@ -225,7 +228,10 @@ def simulate_dataset(config: SimConfig, rng: np.random.Generator) -> SlamDataset
     while len(lms) < c.n_landmarks and tries < 100000:
         tries += 1
         ang = rng.uniform(0, 2 * np.pi)
-        rad = radius + rng.uniform(-c.landmark_band_m, c.landmark_band_m)
+        off = rng.uniform(-c.landmark_band_m, c.landmark_band_m)
+        if abs(off) < c.path_clearance_m:
+            continue
+        rad = radius + off
         p = centre + rad * np.array([np.sin(ang), -np.cos(ang)])
         if all(np.hypot(*(p - q)) >= c.min_separation_m for q in lms):
             lms.append(p)
