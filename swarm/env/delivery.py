@@ -135,8 +135,11 @@ class DeliveryEnv(ParallelEnv):
             )
             gains = dataclasses.replace(gains, rate_hz=sc.rates.control_hz)
             self._controllers[name] = CascadedPID.for_airframe(af, gains)
+        ranges = {name: max_range_m(af) for name, af in airframes.items()}
+        self._max_range = [d.max_range_m or ranges[d.airframe] for d in sc.drones]
         self.items = tuple(sorted(sc.items))
         self.item_weights = {k: v.weight_kg for k, v in sc.items.items()}
+        self._charge_power = {s.name: s.charge_power_w for s in sc.stations}
         self.layout = ObservationLayout(self.items, max_visible_requests, max_neighbors)
         cam = (sc.camera.height_px, sc.camera.width_px) if sc.camera.enabled else None
         self._obs_space = observation_space(self.layout, cam)
@@ -234,9 +237,8 @@ class DeliveryEnv(ParallelEnv):
             self._control_period(acts, active)
         states = self._physics.states()
         self.board.advance(self.time_s)
-        for i in range(self.n):
-            if self.status[i].alive:
-                self.perception.slam_update(i, np.array([states[i, 0], states[i, 1], states[i, 5]]))
+        alive = np.array([st.alive for st in self.status])
+        self.perception.slam_update_all(states[:, [0, 1, 5]], alive)
         self._site_events(states)
         crashed, collided = self._safety(states)
         emptied = np.array([s.battery_empty for s in self.status]) & ~empty_before
@@ -336,7 +338,7 @@ class DeliveryEnv(ParallelEnv):
             out.append(
                 {
                     "agent": self.possible_agents[i],
-                    "position_m": np.array([pose[0], pose[1], self.perception.drones[i].altitude_m]),
+                    "position_m": np.array([pose[0], pose[1], self.perception.altitude_m[i]]),
                     "yaw_rad": float(pose[2]),
                     "soc": st.soc,
                     "cargo": dict(st.cargo),
@@ -353,13 +355,9 @@ class DeliveryEnv(ParallelEnv):
         i = self.possible_agents.index(agent)
         self.status[i].loading_order = None if items is None else dict(items)
 
-    def max_range_m(self, i: int, cruise_speed_m_s: float = 4.0, reserve: float = 0.7) -> float:
-        """Range on a full battery at cruise (hover power, with a reserve), unless the scenario states it."""
-        given = self.scenario.drones[i].max_range_m
-        if given:
-            return given
-        af = self.airframes[i]
-        return reserve * bt.hover_endurance_s(af, af.design_payload_kg, dt_s=2.0) * cruise_speed_m_s
+    def max_range_m(self, i: int) -> float:
+        """Range on a full battery (see :func:`max_range_m`), unless the scenario states it."""
+        return self._max_range[i]
 
     # ----- internals ---------------------------------------------------------------------------------
     def _build_physics(self):
@@ -418,10 +416,8 @@ class DeliveryEnv(ParallelEnv):
         if self.controller_feedback == "truth":
             return states
         fb = states.copy()
-        for i in range(self.n):
-            d = self.perception.drones[i]
-            fb[i, 0], fb[i, 1], fb[i, 5] = d.nav_pose
-            fb[i, 2] = d.altitude_m
+        fb[:, [0, 1, 5]] = self.perception.nav_pose
+        fb[:, 2] = self.perception.altitude_m
         return fb
 
     def _control_period(self, acts: np.ndarray, active: np.ndarray) -> None:
@@ -447,25 +443,32 @@ class DeliveryEnv(ParallelEnv):
         w = self._physics.rotor_speeds()
         self._accel = (new_states[:, 6:9] - self._last_velocity) / self.control_dt_s
         self._last_velocity = new_states[:, 6:9].copy()
-        for i in range(self.n):
-            st = self.status[i]
-            af = self.airframes[i]
-            power = float(bt.electrical_power_w(af, w[i])) if st.soc > 0 else 0.0
-            landed_at = (
-                st.at_station
-                and new_states[i, 2] < AIRBORNE_Z_M
-                and np.linalg.norm(new_states[i, 6:9]) < LANDED_SPEED_M_S
+        soc = np.array([st.soc for st in self.status])
+        alive = np.array([st.alive for st in self.status])
+        speed = np.linalg.norm(new_states[:, 6:9], axis=1)
+        landed = (new_states[:, 2] < AIRBORNE_Z_M) & (speed < LANDED_SPEED_M_S)
+        charge = np.array(
+            [
+                self._charge_power[st.at_station] if (st.at_station and landed[i]) else 0.0
+                for i, st in enumerate(self.status)
+            ]
+        )
+        power = np.zeros(self.n)
+        new_soc = np.zeros(self.n)
+        for idx in self._groups.values():
+            af = self.airframes[idx[0]]
+            power[idx] = np.where(soc[idx] > 0, bt.electrical_power_w(af, w[idx]), 0.0)
+            sun = bt.solar_power_w(af.battery, self.scenario.solar_irradiance_w_m2)
+            new_soc[idx] = bt.soc_step(
+                af.battery, soc[idx], power[idx], self.control_dt_s, charge_power_w=charge[idx] + sun
             )
-            charge = self._station(st.at_station).charge_power_w if landed_at else 0.0
-            charge += bt.solar_power_w(af.battery, self.scenario.solar_irradiance_w_m2)
+        for i, st in enumerate(self.status):
             if st.alive:
-                st.energy_j += power * self.control_dt_s
-            before = st.soc
-            st.soc = float(bt.soc_step(af.battery, st.soc, power, self.control_dt_s, charge_power_w=charge))
-            if before > 0.0 and st.soc <= 0.0:
+                st.energy_j += float(power[i]) * self.control_dt_s
+            if st.soc > 0.0 and new_soc[i] <= 0.0:
                 st.battery_empty = True
-            if st.alive:
-                self.perception.integrate(i, new_states[i], self._accel[i], self.control_dt_s, self.time_s)
+            st.soc = float(new_soc[i])
+        self.perception.integrate_all(new_states, self._accel, self.control_dt_s, self.time_s, alive)
 
     def _station(self, name: str):
         for s in self.scenario.stations:
@@ -561,19 +564,19 @@ class DeliveryEnv(ParallelEnv):
     def _observe(self, i: int, states: np.ndarray):
         lay = self.layout
         st = self.status[i]
-        d = self.perception.drones[i]
+        per = self.perception
         truth = states[i]
         if self.observe_truth:
             x, y, yaw = truth[0], truth[1], truth[5]
             alt, rp = truth[2], truth[3:5]
         else:
-            x, y, yaw = d.nav_pose
-            alt, rp = d.altitude_m, d.roll_pitch
+            x, y, yaw = per.nav_pose[i]
+            alt, rp = per.altitude_m[i], per.roll_pitch[i]
         std = self.perception.pose_std(i)
         c, s = math.cos(yaw), math.sin(yaw)
         v = truth[6:9]  # odometry measures the body velocity (its noise enters the SLAM; here the mean)
         vb = np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
-        accel, gyro = d.last_imu
+        accel, gyro = per.accel[i], per.gyro[i]
         stations = self.scenario.stations
         if stations:
             sp = min(
@@ -606,8 +609,7 @@ class DeliveryEnv(ParallelEnv):
             if self.observe_truth:
                 oj, vj = states[j, 0:3], states[j, 6:9]
             else:  # what drone j broadcasts: its navigation solution and odometry velocity
-                dj = self.perception.drones[j]
-                oj = np.array([dj.nav_pose[0], dj.nav_pose[1], dj.altitude_m])
+                oj = np.array([per.nav_pose[j, 0], per.nav_pose[j, 1], per.altitude_m[j]])
                 vj = states[j, 6:9]
             rel = oj - np.array([x, y, alt])
             dist = float(np.linalg.norm(rel))
@@ -637,6 +639,11 @@ class DeliveryEnv(ParallelEnv):
             "clipped_actions": clipped,
             "at_station": st.at_station,
         }
+
+
+def max_range_m(airframe: Airframe, cruise_speed_m_s: float = 4.0, reserve: float = 0.7) -> float:
+    """Range on a full battery: hover endurance at the design payload times a cruise speed, with a reserve."""
+    return reserve * bt.hover_endurance_s(airframe, airframe.design_payload_kg, dt_s=2.0) * cruise_speed_m_s
 
 
 def _rebuild(kwargs: dict[str, Any]) -> DeliveryEnv:

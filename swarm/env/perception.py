@@ -18,7 +18,6 @@ small white error). All noise is drawn from the Generators passed in.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,7 +25,7 @@ from swarm.agents.navigation import Footprint, visible
 from swarm.agents.slam.ekf import EkfSlam
 from swarm.agents.slam.models import SlamConfig
 from swarm.scenario import Scenario
-from swarm.world.sensors import ImuConfig, ImuModel, LandmarkDetector, LandmarkDetectorConfig
+from swarm.world.sensors import ImuConfig, LandmarkDetector, LandmarkDetectorConfig, specific_force
 
 BARO_SIGMA_M = 0.05
 AHRS_SIGMA_RAD = 0.005
@@ -46,29 +45,22 @@ def footprints(scenario: Scenario) -> list[Footprint]:
     ]
 
 
-@dataclass
-class DronePerception:
-    """One drone's sensors, SLAM estimator and navigation solution."""
-
-    imu: ImuModel
-    slam: object  # EkfSlam | Isam2Slam (SlamEstimator protocol)
-    nav_pose: np.ndarray  # (3,) x, y, yaw
-    odo_sum: np.ndarray  # (3,) accumulated odometry over the current step
-    odo_time_s: float
-    last_imu: tuple[np.ndarray, np.ndarray]
-    altitude_m: float = 0.0
-    roll_pitch: np.ndarray | None = None
-
-
 class SwarmPerception:
-    """Sensors and SLAM of every drone of a scenario.
+    """Sensors and SLAM of every drone of a scenario (vectorised over drones; one SLAM estimator each).
 
     Args:
         scenario: The world (landmarks, sensor noise, rates).
         start_poses: (N, 3) known start poses ``[x, y, yaw]`` (the SLAM's origin).
-        rng: Source of every sensor's noise (child generators are spawned from it).
+        rng: Source of every sensor's noise.
         slam: ``"ekf"``, ``"isam2"`` or ``"none"`` (dead reckoning only).
         association: ``"known"``, ``"nn"`` or ``"jcbb"``.
+
+    Attributes:
+        nav_pose: (N, 3) navigation solution x, y, yaw.
+        altitude_m: (N,) barometric altitude.
+        roll_pitch: (N, 2) attitude estimate.
+        accel: (N, 3) last accelerometer sample (body, m/s^2).
+        gyro: (N, 3) last gyroscope sample (body, rad/s).
     """
 
     def __init__(
@@ -103,23 +95,23 @@ class SwarmPerception:
             bearing_sigma_rad=math.radians(s.bearing_sigma_deg),
             association=association,
         )
-        n = len(start_poses)
-        self.rngs = rng.spawn(n)
-        imu_cfg = ImuConfig(rate_hz=scenario.rates.imu_hz)
-        self.drones: list[DronePerception] = []
-        for i in range(n):
-            pose = np.asarray(start_poses[i], dtype=float)
-            self.drones.append(
-                DronePerception(
-                    imu=ImuModel(imu_cfg, self.rngs[i]),
-                    slam=self._make_slam(pose),
-                    nav_pose=pose.copy(),
-                    odo_sum=np.zeros(3),
-                    odo_time_s=0.0,
-                    last_imu=(np.zeros(3), np.zeros(3)),
-                    roll_pitch=np.zeros(2),
-                )
-            )
+        start = np.asarray(start_poses, dtype=float).reshape(-1, 3)
+        n = len(start)
+        self.n = n
+        self.rng, self.rng_detect = rng.spawn(2)
+        self.imu_config = ImuConfig(rate_hz=scenario.rates.imu_hz)
+        c = self.imu_config
+        self.accel_bias = c.accel_bias_sigma * self.rng.standard_normal((n, 3))
+        self.gyro_bias = c.gyro_bias_sigma * self.rng.standard_normal((n, 3))
+        self._imu_next_t = 0.0
+        self.slams = [self._make_slam(p) for p in start]
+        self.nav_pose = start.copy()
+        self.odo_sum = np.zeros((n, 3))
+        self.odo_time_s = 0.0
+        self.altitude_m = np.zeros(n)
+        self.roll_pitch = np.zeros((n, 2))
+        self.accel = np.zeros((n, 3))
+        self.gyro = np.zeros((n, 3))
 
     def _make_slam(self, pose: np.ndarray):
         if self.slam_kind == "none":
@@ -130,95 +122,106 @@ class SwarmPerception:
             return Isam2Slam(self.config, pose)
         return EkfSlam(self.config, pose)
 
-    # ----- high rate: odometry + IMU -----------------------------------------------------------------
-    def integrate(self, i: int, state: np.ndarray, accel_world: np.ndarray, dt_s: float, t_s: float) -> None:
-        """Called every controller period with the true (12,) state of drone ``i``."""
-        d = self.drones[i]
-        rng = self.rngs[i]
-        yaw = state[5]
-        c, s = math.cos(yaw), math.sin(yaw)
-        v = state[6:9]
-        v_body = np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], _yaw_rate(state)])
-        odo = v_body + self.odometry_sigma * rng.standard_normal(3)
-        d.odo_sum += odo * dt_s
-        d.odo_time_s += dt_s
-        # dead reckoning of the navigation solution
-        cy, sy = math.cos(d.nav_pose[2]), math.sin(d.nav_pose[2])
-        d.nav_pose = d.nav_pose + dt_s * np.array(
-            [cy * odo[0] - sy * odo[1], sy * odo[0] + cy * odo[1], odo[2]]
+    # ----- high rate: odometry, barometer, attitude, IMU ---------------------------------------------
+    def integrate_all(
+        self, states: np.ndarray, accel_world: np.ndarray, dt_s: float, t_s: float, alive: np.ndarray
+    ) -> None:
+        """Called every controller period with the true (N, 12) states and (N, 3) world accelerations."""
+        n = self.n
+        rng = self.rng
+        yaw = states[:, 5]
+        c, s = np.cos(yaw), np.sin(yaw)
+        v = states[:, 6:9]
+        v_body = np.column_stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], yaw_rates(states)])
+        odo = v_body + self.odometry_sigma * rng.standard_normal((n, 3))
+        odo[~alive] = 0.0
+        self.odo_sum += odo * dt_s
+        self.odo_time_s += dt_s
+        cy, sy = np.cos(self.nav_pose[:, 2]), np.sin(self.nav_pose[:, 2])
+        self.nav_pose[:, 0] += dt_s * (cy * odo[:, 0] - sy * odo[:, 1])
+        self.nav_pose[:, 1] += dt_s * (sy * odo[:, 0] + cy * odo[:, 1])
+        self.nav_pose[:, 2] = np.arctan2(
+            np.sin(self.nav_pose[:, 2] + dt_s * odo[:, 2]), np.cos(self.nav_pose[:, 2] + dt_s * odo[:, 2])
         )
-        d.nav_pose[2] = math.atan2(math.sin(d.nav_pose[2]), math.cos(d.nav_pose[2]))
-        d.altitude_m = float(state[2] + BARO_SIGMA_M * rng.standard_normal())
-        d.roll_pitch = state[3:5] + AHRS_SIGMA_RAD * rng.standard_normal(2)
-        if d.imu.due(t_s):
-            r = _rpy_to_matrix(state[3:6])
-            sample = d.imu.measure(accel_world, r, state[9:12], rng, t_s)
-            d.last_imu = (sample.accel, sample.gyro)
+        self.altitude_m = states[:, 2] + BARO_SIGMA_M * rng.standard_normal(n)
+        self.roll_pitch = states[:, 3:5] + AHRS_SIGMA_RAD * rng.standard_normal((n, 2))
+        if t_s + 1e-12 >= self._imu_next_t:
+            cfg = self.imu_config
+            rot = rpy_to_matrices(states[:, 3:6])
+            sq = math.sqrt(cfg.rate_hz)
+            self.accel = (
+                specific_force(accel_world, rot)
+                + self.accel_bias
+                + cfg.accel_noise_density * sq * rng.standard_normal((n, 3))
+            )
+            self.gyro = (
+                states[:, 9:12] + self.gyro_bias + cfg.gyro_noise_density * sq * rng.standard_normal((n, 3))
+            )
+            sdt = math.sqrt(cfg.period_s)
+            self.accel_bias += cfg.accel_bias_random_walk * sdt * rng.standard_normal((n, 3))
+            self.gyro_bias += cfg.gyro_bias_random_walk * sdt * rng.standard_normal((n, 3))
+            self._imu_next_t = t_s + cfg.period_s
 
     # ----- low rate: SLAM ----------------------------------------------------------------------------
-    def slam_update(self, i: int, true_pose: np.ndarray) -> int:
-        """Predict with the step's odometry and fuse one landmark scan; return the number of detections."""
-        d = self.drones[i]
-        rng = self.rngs[i]
-        if d.odo_time_s <= 0.0:
-            return 0
-        u = d.odo_sum / d.odo_time_s
-        dt = d.odo_time_s
-        d.odo_sum = np.zeros(3)
-        d.odo_time_s = 0.0
-        if d.slam is None:
-            return 0
-        d.slam.predict(u, dt)
-        det = self.detector.detect(true_pose, rng)
-        keep = self._line_of_sight(true_pose, det)
-        ranges, bearings, ids = det.ranges[keep], det.bearings[keep], det.ids[keep]
-        d.slam.update(ranges, bearings, ids if self.config.association == "known" else None)
-        d.nav_pose = np.asarray(d.slam.pose, dtype=float).copy()
-        return int(len(ranges))
+    def slam_update_all(self, true_poses: np.ndarray, alive: np.ndarray) -> None:
+        """Predict every live drone's SLAM with the step's mean odometry and fuse one landmark scan each."""
+        if self.odo_time_s <= 0.0:
+            return
+        u_all = self.odo_sum / self.odo_time_s
+        dt = self.odo_time_s
+        self.odo_sum[:] = 0.0
+        self.odo_time_s = 0.0
+        for i, slam in enumerate(self.slams):
+            if slam is None or not alive[i]:
+                continue
+            slam.predict(u_all[i], dt)
+            det = self.detector.detect(true_poses[i], self.rng_detect)
+            keep = self._line_of_sight(true_poses[i], det)
+            ids = det.ids[keep] if self.config.association == "known" else None
+            slam.update(det.ranges[keep], det.bearings[keep], ids)
+            self.nav_pose[i] = np.asarray(slam.pose, dtype=float)
 
     def _line_of_sight(self, pose: np.ndarray, det) -> np.ndarray:
         keep = np.ones(len(det.ranges), dtype=bool)
         for k, lid in enumerate(det.ids):
-            if lid < 0:
-                continue
-            target = self.landmarks[lid]
-            # a corner sits on its building's boundary: test against slightly shrunk footprints
-            keep[k] = visible(pose[:2], target, self.footprints, -0.05)
+            if lid >= 0:  # a corner sits on its building's boundary: test against slightly shrunk footprints
+                keep[k] = visible(pose[:2], self.landmarks[lid], self.footprints, -0.05)
         return keep
 
-    # ----- what the drone believes ------------------------------------------------------------------
+    # ----- what a drone believes ---------------------------------------------------------------------
     def pose_estimate(self, i: int) -> np.ndarray:
-        return self.drones[i].nav_pose.copy()
+        return self.nav_pose[i].copy()
 
     def pose_std(self, i: int) -> np.ndarray:
-        d = self.drones[i]
-        if d.slam is None:
+        slam = self.slams[i]
+        if slam is None:
             return np.full(3, np.nan)
-        return np.sqrt(np.maximum(np.diag(d.slam.pose_cov), 0.0))
+        return np.sqrt(np.maximum(np.diag(slam.pose_cov), 0.0))
 
     def map_estimate(self, i: int) -> np.ndarray:
-        d = self.drones[i]
-        return np.zeros((0, 2)) if d.slam is None else np.asarray(d.slam.landmarks).reshape(-1, 2)
+        slam = self.slams[i]
+        return np.zeros((0, 2)) if slam is None else np.asarray(slam.landmarks).reshape(-1, 2)
 
 
-def _yaw_rate(state: np.ndarray) -> float:
-    """World yaw rate from body rates and roll/pitch (ZYX Euler kinematics)."""
-    roll, pitch = state[3], state[4]
-    q, r = state[10], state[11]
-    cp = math.cos(pitch)
-    if abs(cp) < 1e-6:
-        return float(r)
-    return float((math.sin(roll) * q + math.cos(roll) * r) / cp)
+def yaw_rates(states: np.ndarray) -> np.ndarray:
+    """(N,) world yaw rate from body rates and roll/pitch (ZYX Euler kinematics)."""
+    roll, pitch = states[:, 3], states[:, 4]
+    q, r = states[:, 10], states[:, 11]
+    cp = np.cos(pitch)
+    safe = np.where(np.abs(cp) < 1e-6, 1e-6, cp)
+    return (np.sin(roll) * q + np.cos(roll) * r) / safe
 
 
-def _rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
-    cr, sr = math.cos(rpy[0]), math.sin(rpy[0])
-    cp, sp = math.cos(rpy[1]), math.sin(rpy[1])
-    cy, sy = math.cos(rpy[2]), math.sin(rpy[2])
-    return np.array(
+def rpy_to_matrices(rpy: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) body-to-world rotations ``Rz(yaw) Ry(pitch) Rx(roll)``."""
+    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
+    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
+    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
+    return np.stack(
         [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
+            np.stack([-sp, cp * sr, cp * cr], axis=-1),
+        ],
+        axis=1,
     )

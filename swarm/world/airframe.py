@@ -28,6 +28,7 @@ gives either the propeller's dimensionless static coefficients (``C_T``, ``C_P``
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from collections.abc import Mapping
@@ -345,7 +346,7 @@ class Airframe:
         return 2.0 * self.arm_length_m + self.propulsion.prop_diameter_m
 
     # ----- mass properties ----------------------------------------------------------------------------
-    @property
+    @functools.cached_property
     def computed_mass_properties(self) -> MassProperties:
         """From the bill of materials (shape inertias plus the parallel-axis theorem)."""
         parts = []

@@ -2,10 +2,14 @@
 
 :func:`make_swarm_diagram` builds one diagram:
 
-* **Plant.** One continuous ``MultibodyPlant`` (``time_step=0``; a discrete SAP plant is available with
-  ``time_step > 0`` but measured 3-4x slower for 100 free bodies, see ``benchmarks/physics.py``) with one
-  model instance ``drone_i`` per airframe, parsed from :func:`swarm.world.sdf.airframe_to_sdf`. Each drone is
-  a free body (quaternion floating joint) or, with ``floating_joint="rpy"``, has a ``RpyFloatingJoint`` to the
+* **Plant.** One discrete ``MultibodyPlant`` (SAP contact solver, ``time_step`` 4 ms by default, PyBullet's
+  240 Hz class) with one model instance ``drone_i`` per airframe, parsed from
+  :func:`swarm.world.sdf.airframe_to_sdf`. SAP's implicit contact is stable at this step for any impact (a
+  continuous plant with penalty contact and fixed explicit steps, ``time_step=0``, is as fast in flight and
+  kept as an option, but tilted drops from 1-3 m made it diverge). Free flight is first order in the step:
+  2 cm off an error-controlled RK3 reference after a 2 s, 11 m tumbling manoeuvre (0.2 %).
+  :func:`swarm.world.open_loop.simulate_open_loop` uses the same builder with a continuous plant and RK3 at
+  1e-9 for reference trajectories. Each drone is a free body (quaternion floating joint) or, with ``floating_joint="rpy"``, has a ``RpyFloatingJoint`` to the
   world (for linearisation; singular at pitch +-90 deg).
 * **Rotors.** One Drake ``Propeller`` system holding all 4N rotors at the airframes' rotor positions (body
   frame, rotors 1 front, 2 left, 3 back, 4 right). Its command is the rotor speed squared, ``w**2``
@@ -24,7 +28,7 @@
   hold). The gust noise of sample ``k`` is drawn from ``numpy.random.default_rng([seed, k])``, so a seed fixes
   the whole wind history regardless of the integrator or of how the simulation is advanced.
 * **Scene.** A ground half space at z = 0 and static boxes (buildings, walls) welded to the world, with point
-  contact (penalty method; hydroelastic off). By default each drone collides through a few proxy shapes
+  contact (hydroelastic off; SAP, or a penalty method with the continuous plant). By default each drone collides through a few proxy shapes
   (``collision="proxy"``: a sphere at each landing-leg tip, a disc of the propeller radius at each rotor,
   a box for the hub); ``collision="components"`` uses the SDF's per-component geometry (slower).
 
@@ -400,16 +404,17 @@ class MotorBank(LeafSystem):
         self.DeclareStateOutputPort("mean_square_speed", self._mean_sq)
 
     def _update(self, context, discrete_state) -> None:
-        speed = context.get_discrete_state(self._speed).get_value()
-        held = context.get_discrete_state(self._held).get_value()
+        # ``discrete_state`` arrives holding the current values; update it in place.
+        speed = discrete_state.get_mutable_value(self._speed)
+        held = discrete_state.get_mutable_value(self._held)
         # Speed now: the previous period's held command applied to the previous speed (motor_step, inlined).
-        now = held + (speed - held) * self._e
+        speed[:] = held + (speed - held) * self._e
         command = np.clip(self._cmd.Eval(context), self._lo, self._hi)
-        d = now - command
-        mean_sq = command * command + self._a1 * command * d + self._a2 * d * d
-        discrete_state.get_mutable_vector(self._speed).set_value(now)
-        discrete_state.get_mutable_vector(self._held).set_value(command)
-        discrete_state.get_mutable_vector(self._mean_sq).set_value(mean_sq)
+        d = speed - command
+        held[:] = command
+        discrete_state.get_mutable_value(self._mean_sq)[:] = (
+            command * (command + self._a1 * d) + self._a2 * d * d
+        )
 
     @property
     def period_s(self) -> float:
@@ -471,6 +476,8 @@ class AeroForces(LeafSystem):
         self._com = np.array([a.mass_properties.com for a in airframes], dtype=float)
         self._state = self.DeclareVectorInputPort("state", self._nq + self._nv)
         self._noise_cache: dict = {}
+        self._gust_gain = np.tile(self._sigma * math.sqrt(1.0 - self._phi**2), n)
+        self._steady_flat = np.tile(self._steady, n)
         self._rows_w = (self._v0[:, None] + np.arange(3)).reshape(-1)
         self._rows_v = (self._v0[:, None] + np.arange(3, 6)).reshape(-1)
         gust0 = self._sigma * gust_noise(self._seed, 0, n)
@@ -500,18 +507,16 @@ class AeroForces(LeafSystem):
 
     def _update(self, context, discrete_state) -> None:
         k = int(round(context.get_time() / self._wind.sample_period_s)) + 1
-        gust = context.get_discrete_state(self._gust_idx).get_value().reshape(self._n, 3)
-        noise = gust_noise(self._seed, k, self._n, self._noise_cache)
-        gust = self._phi * gust + self._sigma * math.sqrt(1.0 - self._phi**2) * noise
-        wind = self._steady + gust
+        gust = discrete_state.get_mutable_value(self._gust_idx)
+        noise = gust_noise(self._seed, k, self._n, self._noise_cache).reshape(-1)
+        gust[:] = self._phi * gust + self._gust_gain * noise
+        wind = discrete_state.get_mutable_value(self._wind_idx)
+        wind[:] = self._steady_flat + gust
         rot, vel = self._kinematics(self._state.Eval(context))
-        force, moment = drag_forces(rot, vel, wind, self._drag, self._com)
-        gen = np.zeros(self._nv)
+        force, moment = drag_forces(rot, vel, wind.reshape(self._n, 3), self._drag, self._com)
+        gen = discrete_state.get_mutable_value(self._force_idx)
         gen[self._rows_w] = moment.reshape(-1)
         gen[self._rows_v] = force.reshape(-1)
-        discrete_state.get_mutable_vector(self._gust_idx).set_value(gust.reshape(-1))
-        discrete_state.get_mutable_vector(self._wind_idx).set_value(wind.reshape(-1))
-        discrete_state.get_mutable_vector(self._force_idx).set_value(gen)
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -577,11 +582,11 @@ def make_swarm_diagram(
     ground: bool = True,
     drag: bool = True,
     motor_dynamics: bool = True,
-    motor_period_s: float = DEFAULT_STEP_S,
+    motor_period_s: float | None = None,
     command_ports: str = "per_drone",
     collision: str = "proxy",
     visual: bool = False,
-    time_step: float = 0.0,
+    time_step: float = DEFAULT_STEP_S,
     contact: ContactParams | None = None,
 ) -> SwarmDiagram:
     """Build the swarm's Drake diagram (see the module docstring for the model and the ports).
@@ -597,12 +602,14 @@ def make_swarm_diagram(
         ground: Add the ground half space at z = 0.
         drag: Apply the airframes' linear drag (relative to the wind).
         motor_dynamics: ``False`` bypasses the motors: the commanded speeds act at once (open-loop checks).
-        motor_period_s: Period of the exact motor solution (the command is sampled at this rate).
+        motor_period_s: Period of the exact motor solution (the command is sampled at this rate); default
+            ``time_step`` (or 4 ms for a continuous plant).
         command_ports: ``"per_drone"`` (``drone_i.rotor_speed_command``) or ``"stacked"``
             (``rotor_speed_command``, 4N).
         collision: ``"proxy"``, ``"components"`` (the SDF's geometry) or ``"none"``.
         visual: Register the SDF's visual geometry (for Meshcat; costs speed).
-        time_step: 0 for a continuous plant (default), > 0 for a discrete SAP plant.
+        time_step: Step of the discrete SAP plant (default 4 ms); 0 for a continuous plant (penalty contact,
+            needs an integrator: see :func:`make_simulator`).
         contact: Contact parameters (defaults: :class:`ContactParams`).
 
     Returns:
@@ -624,6 +631,10 @@ def make_swarm_diagram(
         raise SwarmInputError("collision", f"unknown {collision!r}", "use 'proxy', 'components' or 'none'")
 
     contact = contact or ContactParams()
+    if time_step < 0:
+        raise SwarmInputError("time_step", "must not be negative", "give 0 (continuous) or a step in seconds")
+    if motor_period_s is None:
+        motor_period_s = time_step if time_step > 0 else DEFAULT_STEP_S
     builder = DiagramBuilder()
     config = MultibodyPlantConfig(
         time_step=time_step,
@@ -783,10 +794,11 @@ def make_simulator(
 ) -> Simulator:
     """A Simulator for ``swarm`` (or for ``diagram``, a larger diagram containing it).
 
-    The default is a fixed-step semi-explicit (symplectic) Euler integrator at 4 ms, which
-    ``benchmarks/physics.py`` measured as the fastest setting whose hover and manoeuvre trajectories stay
-    within a few millimetres of an error-controlled RK3 reference. Pass ``accuracy`` for an error-controlled
-    integrator (``integrator="runge_kutta3"`` or ``"runge_kutta5"``; ``step_s`` is then the maximum step).
+    With the default discrete plant every state is discrete and the integrator is idle. For a continuous
+    plant (``time_step=0``) the default is a fixed-step semi-explicit (symplectic) Euler integrator at 4 ms
+    (as accurate as the discrete plant in flight: 2 cm after an 11 m manoeuvre against RK3); pass
+    ``accuracy`` for an error-controlled integrator (``integrator="runge_kutta3"`` or ``"runge_kutta5"``;
+    ``step_s`` is then the maximum step).
 
     Args:
         swarm: The swarm diagram.

@@ -1,0 +1,146 @@
+"""The env's bridge to the Drake world: one diagram per scenario, stepped at the controller's rate.
+
+:func:`make_swarm_diagram_from_scenario` maps a :class:`~swarm.scenario.Scenario` onto
+:func:`swarm.world.plant.make_swarm_diagram` (buildings as boxes, wind, start poses resting on the ground);
+:class:`SwarmPhysics` owns the simulator and gives the env vectorised access: ``advance(t, commands)``,
+``states()`` (N, 12: position, roll-pitch-yaw, world velocity, body rates), ``rotor_speeds()``, payload
+masses and (with the camera on) each drone's forward camera frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from swarm.scenario import Scenario
+from swarm.world.airframe import Airframe
+from swarm.world.plant import BoxObstacle, WindParams, make_simulator, make_swarm_diagram, unpack_states
+
+#: Height of the body origin above the ground when a drone rests on its legs (plus the contact sink).
+REST_SINK_M = 0.002
+
+
+def bottom_z_m(airframe: Airframe) -> float:
+    """Lowest point of the airframe's drawn components below the body origin (negative, m)."""
+    half = {"box": lambda s: s[2] / 2, "cylinder": lambda s: s[1] / 2, "sphere": lambda s: s[0]}
+    bottom = 0.0
+    for comp in airframe.components:
+        if comp.visual:
+            for pos in comp.positions_m:
+                bottom = min(bottom, pos[2] - half[comp.shape](comp.size_m))
+    return bottom
+
+
+def start_poses(scenario: Scenario, airframes: Sequence[Airframe]) -> list[tuple[float, ...]]:
+    """(x, y, z, yaw) per drone; a drone whose start is below its resting height rests on its legs."""
+    out = []
+    for d, af in zip(scenario.drones, airframes, strict=True):
+        z = max(d.start_m[2], -bottom_z_m(af) + REST_SINK_M)
+        out.append((d.start_m[0], d.start_m[1], z, math.radians(d.yaw_deg)))
+    return out
+
+
+def make_swarm_diagram_from_scenario(
+    scenario: Scenario, airframes: Sequence[Airframe], *, seed: int = 0, **kwargs
+):
+    """The scenario's Drake world (see :func:`swarm.world.plant.make_swarm_diagram` for ``kwargs``)."""
+    buildings = [
+        BoxObstacle(
+            (b.center_m[0], b.center_m[1], b.size_m[2] / 2), tuple(b.size_m), math.radians(b.yaw_deg), b.name
+        )
+        for b in scenario.buildings
+    ]
+    w = scenario.wind
+    wind = WindParams(
+        steady_m_s=tuple(w.mean_m_s),
+        gust_std_m_s=(w.gust_std_m_s, w.gust_std_m_s, 0.5 * w.gust_std_m_s),
+        gust_time_constant_s=w.gust_time_constant_s,
+        sample_period_s=0.01,
+    )
+    return make_swarm_diagram(
+        airframes, start_poses(scenario, airframes), buildings=buildings, wind=wind, seed=seed, **kwargs
+    )
+
+
+class SwarmPhysics:
+    """The Drake simulation of a scenario's fleet (built once; :meth:`reset` rewinds it).
+
+    Args:
+        scenario: The scenario.
+        airframes: One airframe per drone.
+    """
+
+    def __init__(self, scenario: Scenario, airframes: Sequence[Airframe]) -> None:
+        self.scenario = scenario
+        self.airframes = tuple(airframes)
+        self.n = len(self.airframes)
+        self.swarm = make_swarm_diagram_from_scenario(scenario, self.airframes, command_ports="stacked")
+        self.simulator = make_simulator(self.swarm, initial_rotor_speeds="zero")
+        self.context = self.simulator.get_mutable_context()
+        self._cmd_port = self.swarm.diagram.GetInputPort("rotor_speed_command")
+        self._state_port = self.swarm.diagram.GetOutputPort("state")
+        self._rotor_port = self.swarm.diagram.GetOutputPort("rotor_speed")
+        self._plant_ctx = self.swarm.plant_context(self.context)
+        self._bodies = [self.swarm.plant.get_body(b) for b in self.swarm.body_indices]
+        self._base_mass = [af.mass_kg for af in self.airframes]
+        self._poses = start_poses(scenario, self.airframes)
+        self._cmd_port.FixValue(self.context, np.zeros(4 * self.n))
+        self._cache_t = -1.0
+        self._cache_states: np.ndarray | None = None
+        self.cameras = None
+
+    def reset(self, seed: int) -> None:
+        """Back to t = 0: drones at their start poses at rest, rotors stopped, gusts reseeded."""
+        ctx = self.context
+        ctx.SetTime(0.0)
+        self.simulator.Initialize()
+        for i, pose in enumerate(self._poses):
+            self.swarm.set_drone_state(
+                ctx, i, position_m=pose[:3], rpy_rad=(0.0, 0.0, pose[3]), velocity_m_s=np.zeros(3),
+                body_rates_rad_s=np.zeros(3),
+            )  # fmt: skip
+            self.set_payload_mass(i, 0.0)
+        self.swarm.set_rotor_speeds(ctx, np.zeros(4 * self.n))
+        aero = self.swarm.aero
+        if aero is not None:
+            aero.reseed(aero.GetMyMutableContextFromRoot(ctx), int(seed))
+        self._cmd_port.FixValue(ctx, np.zeros(4 * self.n))
+        self.simulator.Initialize()
+        self._cache_t = -1.0
+
+    def advance(self, t_end_s: float, rotor_speed_command_rad_s: np.ndarray) -> None:
+        """Hold the (N, 4) rotor speed commands and integrate to ``t_end_s``."""
+        self._cmd_port.FixValue(self.context, np.asarray(rotor_speed_command_rad_s, dtype=float).reshape(-1))
+        self.simulator.AdvanceTo(t_end_s)
+        self._cache_t = -1.0
+
+    @property
+    def time_s(self) -> float:
+        return float(self.context.get_time())
+
+    def states(self) -> np.ndarray:
+        """(N, 12): position (m), ZYX roll-pitch-yaw (rad), world velocity (m/s), body rates (rad/s)."""
+        t = self.time_s
+        if self._cache_t != t or self._cache_states is None:
+            raw = self._state_port.Eval(self.context).reshape(self.n, self.swarm.state_size)
+            k = unpack_states(raw, self.swarm.floating_joint)
+            self._cache_states = np.concatenate(
+                [k.position_m, k.rpy_rad, k.velocity_m_s, k.body_rates_rad_s], axis=1
+            )
+            self._cache_t = t
+        return self._cache_states.copy()
+
+    def rotor_speeds(self) -> np.ndarray:
+        """(N, 4) actual rotor speeds (rad/s)."""
+        return np.asarray(self._rotor_port.Eval(self.context)).reshape(self.n, 4)
+
+    def set_payload_mass(self, i: int, payload_kg: float) -> None:
+        """Carry ``payload_kg`` (added to the body's mass; its inertia scales with it)."""
+        self._bodies[i].SetMass(self._plant_ctx, self._base_mass[i] + float(payload_kg))
+        self._cache_t = -1.0
+
+    def camera_image(self, i: int) -> np.ndarray:
+        """Drone ``i``'s forward camera frame (H, W, 3) uint8 (the camera must be enabled)."""
+        raise NotImplementedError("camera frames in the env are not wired yet")
