@@ -6,13 +6,17 @@ Each drone is the ``seed`` airframe on a 3 m grid at 2 m altitude in gusty wind 
 gusts, drag on), with the ground, proxy collision geometry and the motor bank: the full world, no viewer.
 One Python ``LeafSystem`` reads every drone's state at once at 100 Hz and sets all rotor commands
 (``w = w_hover sqrt(1 + (kp (z_ref - z) - kd v_z) / g)``). The real-time factor is simulated seconds per
-wall-clock second after a 0.5 s warm-up. The bar: gym-pybullet-drones on this machine, 30x (1 drone), 4.3x
+wall-clock second after a 0.5 s warm-up (``RTF/cpu`` divides by the process's CPU time instead, which is
+less sensitive to other jobs on a shared machine; the 1-minute load average is recorded with each row).
+The default plant is the discrete SAP plant at 4 ms; ``--continuous`` adds the continuous plant with fixed
+semi-explicit Euler steps of 4 ms. The bar: gym-pybullet-drones on this machine, 30x (1 drone), 4.3x
 (10) and 1.7x (30), aim 10x that.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -50,9 +54,10 @@ def run_case(
     n: int,
     sim_seconds: float,
     *,
-    time_step: float = 0.0,
+    time_step: float = 0.004,
     integrator: str = "semi_explicit_euler",
     collision: str = "proxy",
+    step_s: float = 0.004,
 ) -> dict:
     from pydrake.systems.framework import DiagramBuilder
 
@@ -71,6 +76,7 @@ def run_case(
         command_ports="stacked",
         time_step=time_step,
         collision=collision,
+        motor_period_s=step_s,
     )
     builder = DiagramBuilder()
     builder.AddSystem(swarm.diagram)
@@ -78,24 +84,27 @@ def run_case(
     builder.Connect(swarm.diagram.GetOutputPort("state"), ctrl.get_input_port(0))
     builder.Connect(ctrl.get_output_port(0), swarm.diagram.GetInputPort("rotor_speed_command"))
     root = builder.Build()
-    simulator = make_simulator(swarm, diagram=root, integrator=integrator)
+    simulator = make_simulator(swarm, diagram=root, integrator=integrator, step_s=step_s)
     simulator.Initialize()
     build_s = time.perf_counter() - t0
     simulator.AdvanceTo(0.5)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     simulator.AdvanceTo(0.5 + sim_seconds)
-    wall = time.perf_counter() - t1
+    wall, cpu = time.perf_counter() - t1, time.process_time() - c1
     kin = unpack_states(swarm.states(simulator.get_context()))
     return {
         "drones": n,
         "plant": "discrete SAP" if time_step > 0 else "continuous",
+        "load_average_1min": os.getloadavg()[0],
         "collision": collision,
-        "integrator": integrator if time_step == 0 else f"discrete {time_step * 1e3:g} ms",
-        "step_s": 0.004 if time_step == 0 else time_step,
+        "integrator": integrator if time_step == 0 else "none (discrete)",
+        "step_s": step_s if time_step == 0 else time_step,
         "sim_seconds": sim_seconds,
         "wall_seconds": wall,
         "build_seconds": build_s,
+        "cpu_seconds": cpu,
         "real_time_factor": sim_seconds / wall,
+        "cpu_real_time_factor": sim_seconds / cpu,
         "pybullet_rtf": PYBULLET_RTF.get(n),
         "target_rtf": 10.0 * PYBULLET_RTF[n] if n in PYBULLET_RTF else None,
         "max_altitude_error_m": float(np.max(np.abs(kin.position_m[:, 2] - 2.0))),
@@ -105,7 +114,9 @@ def run_case(
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--drones", type=int, nargs="*", default=[1, 10, 30, 100])
-    parser.add_argument("--discrete", action="store_true", help="also time a discrete SAP plant at 4 ms")
+    parser.add_argument(
+        "--continuous", action="store_true", help="also time the continuous plant (semi-explicit Euler, 4 ms)"
+    )
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "physics.json")
     args = parser.parse_args(argv)
 
@@ -114,16 +125,20 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for n in args.drones:
         rows.append(run_case(n, SIM_SECONDS.get(n, 3.0)))
-        if args.discrete:
-            rows.append(run_case(n, min(SIM_SECONDS.get(n, 3.0), 2.0), time_step=0.004))
-    header = f"{'drones':>6} {'plant':>13} {'RTF':>8} {'pybullet':>8} {'target':>7} {'build s':>8} {'alt err m':>9}"
+        if args.continuous:
+            rows.append(run_case(n, SIM_SECONDS.get(n, 3.0), time_step=0.0))
+    header = (
+        f"{'drones':>6} {'plant':>13} {'RTF':>7} {'RTF/cpu':>7} {'pybullet':>8} {'target':>7} {'build s':>8} "
+        f"{'alt err m':>9} {'load':>5}"
+    )
     print(header)
     for r in rows:
         pb = f"{r['pybullet_rtf']:.1f}" if r["pybullet_rtf"] else "-"
         tg = f"{r['target_rtf']:.0f}" if r["target_rtf"] else "-"
         print(
-            f"{r['drones']:>6} {r['plant']:>13} {r['real_time_factor']:>8.1f} {pb:>8} {tg:>7} "
-            f"{r['build_seconds']:>8.2f} {r['max_altitude_error_m']:>9.4f}"
+            f"{r['drones']:>6} {r['plant']:>13} {r['real_time_factor']:>7.1f} {r['cpu_real_time_factor']:>7.1f} "
+            f"{pb:>8} {tg:>7} {r['build_seconds']:>8.2f} {r['max_altitude_error_m']:>9.4f} "
+            f"{r['load_average_1min']:>5.2f}"
         )
     import platform
 

@@ -351,14 +351,40 @@ def test_rpy_joint_matches_free_body() -> None:
     np.testing.assert_allclose(results[0].body_rates_rad_s, results[1].body_rates_rad_s, atol=1e-3)
 
 
-def test_fixed_step_default_is_close_to_error_controlled_reference() -> None:
+def test_fixed_steps_are_close_to_error_controlled_reference() -> None:
     airframe = Airframe.preset("seed")
     w = airframe.hover_rotor_speeds_rad_s() * np.array([1.01, 1.02, 1.0, 0.99])
     out = []
-    for kwargs in ({}, {"integrator": "runge_kutta3", "accuracy": 1e-8, "step_s": 0.004}):
-        swarm = make_swarm_diagram([airframe], [(0, 0, 20.0)])
+    reference = {"integrator": "runge_kutta3", "accuracy": 1e-9, "step_s": 0.004}
+    for time_step, kwargs in ((0.004, {}), (0.0, {}), (0.0, reference)):
+        swarm = make_swarm_diagram([airframe], [(0, 0, 20.0)], time_step=time_step)
         _, context = _run(swarm, w, 2.0, **kwargs)
         out.append(unpack_states(swarm.states(context)).position_m[0])
-    travelled = np.linalg.norm(out[1] - [0.0, 0.0, 20.0])
+    travelled = np.linalg.norm(out[2] - [0.0, 0.0, 20.0])
     assert travelled > 5.0  # a real manoeuvre
-    assert np.linalg.norm(out[0] - out[1]) < 0.005 * travelled  # measured 0.2 % (2.5 cm over 12 m)
+    # Discrete SAP plant (default) and continuous semi-explicit Euler, both at 4 ms: measured 0.2 % (2 cm / 11 m).
+    assert np.linalg.norm(out[0] - out[2]) < 0.005 * travelled
+    assert np.linalg.norm(out[1] - out[2]) < 0.005 * travelled
+
+
+TILTED_DROPS = [
+    ("seed", 0.0, 1.0, 0.4, -0.3),
+    ("quad_sim", 0.0, 3.0, -0.4, 0.35),
+    ("quad_sim", 3.0, 1.0, 0.3, 0.3),
+]
+
+
+@pytest.mark.parametrize(
+    ("preset", "roof", "height", "roll", "pitch"),
+    TILTED_DROPS,
+    ids=["seed_ground_1m", "quad_sim_ground_3m", "quad_sim_roof_1m"],
+)
+def test_tilted_drops_come_to_rest_on_ground_or_roof(preset, roof, height, roll, pitch) -> None:
+    # The default discrete SAP plant: an explicit continuous plant with penalty contact diverged on these.
+    airframe = Airframe.preset(preset)
+    buildings = [BoxObstacle((0.0, 0.0, roof / 2), (6.0, 6.0, roof), 0.3)] if roof > 0 else []
+    swarm = make_swarm_diagram([airframe], [(0.5, 0.2, roof + height, roll, pitch, 0.0)], buildings=buildings)
+    _, context = _run(swarm, np.zeros(4), 4.0, initial_rotor_speeds="zero")
+    kin = unpack_states(swarm.states(context))
+    assert roof < kin.position_m[0, 2] < roof + 0.3
+    assert np.linalg.norm(kin.velocity_m_s[0]) < 1e-3

@@ -101,6 +101,7 @@ def simulate_open_loop(
         wind=None,
         motor_dynamics=False,
         collision="none",
+        time_step=0.0,
     )
     builder = DiagramBuilder()
     builder.AddSystem(swarm.diagram)
