@@ -18,11 +18,18 @@ explains (its distance to every landmark exceeds the ``new_landmark_prob`` quant
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy.stats import chi2
 
 from swarm.agents.slam.models import wrap_angle
+
+
+@lru_cache(maxsize=512)
+def chi2_quantile(prob: float, dof: int) -> float:
+    """``chi2.ppf(prob, dof)``, cached (scipy's quantile is slow compared with one association)."""
+    return float(chi2.ppf(prob, dof))
 
 
 def innovations(z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:
@@ -99,7 +106,7 @@ class AssociationResult:
 
 
 def _result(assign: np.ndarray, d2: np.ndarray, new_landmark_prob: float) -> AssociationResult:
-    thresh = chi2.ppf(new_landmark_prob, 2)
+    thresh = chi2_quantile(new_landmark_prob, 2)
     unexplained = (assign < 0) & np.all(d2 > thresh, axis=1) if d2.size else assign < 0
     return AssociationResult(assign, unexplained, d2)
 
@@ -117,7 +124,7 @@ def nearest_neighbour(
 ) -> AssociationResult:
     """Greedy nearest neighbour: gated pairings taken in order of Mahalanobis distance, one landmark each."""
     d2 = individual_d2(z, z_hat, Hx, Hl, P, R)
-    gate = chi2.ppf(gate_prob, 2)
+    gate = chi2_quantile(gate_prob, 2)
     assign = np.full(len(z), -1, dtype=int)
     if d2.size:
         used: set[int] = set()
@@ -155,14 +162,14 @@ def jcbb(
     assign = np.full(m, -1, dtype=int)
     if d2.size == 0:
         return _result(assign, d2, new_landmark_prob)
-    gate = chi2.ppf(gate_prob, 2)
+    gate = chi2_quantile(gate_prob, 2)
     cands = [list(np.argsort(d2[i])[: int(np.sum(d2[i] <= gate))]) for i in range(m)]
     # Detections with any candidate, best-first order keeps the search small.
     order = [i for i in range(m) if cands[i]]
     remaining = np.zeros(len(order) + 1, dtype=int)
     for k in range(len(order) - 1, -1, -1):
         remaining[k] = remaining[k + 1] + 1
-    jgate = {k: chi2.ppf(gate_prob, 2 * k) for k in range(1, len(order) + 1)}
+    jgate = {k: chi2_quantile(gate_prob, 2 * k) for k in range(1, len(order) + 1)}
     best: dict = {"pairs": [], "d2": np.inf}
     nodes = 0
 
