@@ -48,7 +48,11 @@ def make_swarm_diagram_from_scenario(
     """The scenario's Drake world (see :func:`swarm.world.plant.make_swarm_diagram` for ``kwargs``)."""
     buildings = [
         BoxObstacle(
-            (b.center_m[0], b.center_m[1], b.size_m[2] / 2), tuple(b.size_m), math.radians(b.yaw_deg), b.name
+            (b.center_m[0], b.center_m[1], b.size_m[2] / 2),
+            tuple(b.size_m),
+            math.radians(b.yaw_deg),
+            b.name,
+            tuple(b.color),
         )
         for b in scenario.buildings
     ]
@@ -76,7 +80,22 @@ class SwarmPhysics:
         self.scenario = scenario
         self.airframes = tuple(airframes)
         self.n = len(self.airframes)
-        self.swarm = make_swarm_diagram_from_scenario(scenario, self.airframes, command_ports="stacked")
+        cam = scenario.camera
+        self.camera = None
+        extra = {}
+        if cam.enabled:
+            from swarm.world.camera import CameraConfig
+
+            self.camera = CameraConfig(
+                width=cam.width_px, height=cam.height_px, fov_y_rad=math.radians(cam.fov_y_deg),
+                rate_hz=scenario.rates.camera_hz, mount_xyz_m=(0.1, 0.0, -0.03), mount_pitch_rad=math.radians(10.0),
+                near_m=0.3,  # the front arm, rotor and leg are within 0.3 m of the lens: clip them
+            )  # fmt: skip
+            extra = {"visual": True, "camera": self.camera}
+        self.swarm = make_swarm_diagram_from_scenario(
+            scenario, self.airframes, command_ports="stacked", **extra
+        )
+        self._frames: dict[int, tuple[float, np.ndarray]] = {}
         self.simulator = make_simulator(self.swarm, initial_rotor_speeds="zero")
         self.context = self.simulator.get_mutable_context()
         self._cmd_port = self.swarm.diagram.GetInputPort("rotor_speed_command")
@@ -109,6 +128,7 @@ class SwarmPhysics:
         self._cmd_port.FixValue(ctx, np.zeros(4 * self.n))
         self.simulator.Initialize()
         self._cache_t = -1.0
+        self._frames = {}
 
     def advance(self, t_end_s: float, rotor_speed_command_rad_s: np.ndarray) -> None:
         """Hold the (N, 4) rotor speed commands and integrate to ``t_end_s``."""
@@ -142,5 +162,13 @@ class SwarmPhysics:
         self._cache_t = -1.0
 
     def camera_image(self, i: int) -> np.ndarray:
-        """Drone ``i``'s forward camera frame (H, W, 3) uint8 (the camera must be enabled)."""
-        raise NotImplementedError("camera frames in the env are not wired yet")
+        """Drone ``i``'s forward camera frame (H, W, 3) uint8, rendered at most at the camera's rate."""
+        if self.camera is None:
+            raise RuntimeError("the camera is off: enable it with camera=True or [camera] enabled = true")
+        t = self.time_s
+        last = self._frames.get(i)
+        if last is None or t - last[0] >= 1.0 / self.camera.rate_hz - 1e-9 or t < last[0]:
+            port = self.swarm.diagram.GetOutputPort(f"drone_{i}.camera_rgb")
+            rgba = port.Eval(self.context).data
+            self._frames[i] = (t, np.ascontiguousarray(rgba[:, :, :3]))
+        return self._frames[i][1].copy()

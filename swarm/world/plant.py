@@ -29,8 +29,8 @@
   the whole wind history regardless of the integrator or of how the simulation is advanced.
 * **Scene.** A ground half space at z = 0 and static boxes (buildings, walls) welded to the world, with point
   contact (hydroelastic off; SAP, or a penalty method with the continuous plant). By default each drone collides through a few proxy shapes
-  (``collision="proxy"``: a sphere at each landing-leg tip, a disc of the propeller radius at each rotor,
-  a box for the hub); ``collision="components"`` uses the SDF's per-component geometry (slower).
+  (``collision="proxy"``: a sphere at each landing-leg tip and two crossed boxes, one along each arm pair,
+  as wide as the propeller and spanning the rotor discs, above the legs); ``collision="components"`` uses the SDF's per-component geometry (slower).
 
 Ports of the diagram (``N`` drones, ``nx = 13`` for free bodies, ``12`` with ``floating_joint="rpy"``):
 
@@ -51,9 +51,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import (
+    AddCompliantHydroelasticProperties,
     AddContactMaterial,
+    AddRigidHydroelasticProperties,
     Box,
-    Cylinder,
     HalfSpace,
     ProximityProperties,
     SceneGraph,
@@ -78,6 +79,7 @@ from swarm.errors import SwarmInputError
 from swarm.world.airframe import GRAVITY_M_S2, Airframe
 from swarm.world.sdf import airframe_to_sdf
 
+COLLISION_MODES = ("proxy", "envelope", "components", "none")
 #: Default fixed integration step (s). 4 ms is PyBullet's 240 Hz class; see ``make_simulator``.
 DEFAULT_STEP_S = 0.004
 
@@ -101,6 +103,7 @@ class BoxObstacle:
     size_m: tuple[float, float, float]
     yaw_rad: float = 0.0
     name: str = ""
+    color: tuple[float, float, float] = (0.7, 0.7, 0.72)
 
 
 @dataclass(frozen=True)
@@ -142,12 +145,15 @@ class ContactParams:
             ``m g / (4 sink)`` per contact point; the ground and buildings are given a stiffness 100 times
             higher, so Drake's series combination is the drone's).
         dissipation_s_per_m: Hunt-Crossley dissipation.
+        envelope_sink_m: Static sink of the ``envelope`` collision box on its base (sets its hydroelastic
+            modulus; stiff so that a 10 m/s impact stays within the box).
         friction: Coulomb friction of all surfaces.
         stiction_tolerance_m_s: Regularised friction's stiction speed.
     """
 
     static_sink_m: float = 0.002
     dissipation_s_per_m: float = 3.0
+    envelope_sink_m: float = 1e-4
     friction: CoulombFriction = field(default_factory=lambda: CoulombFriction(0.6, 0.5))
     stiction_tolerance_m_s: float = 0.5
 
@@ -543,20 +549,52 @@ def _contact_properties(stiffness_n_per_m: float, dissipation_s_per_m: float, fr
     return props
 
 
-def _register_proxy_collision(
-    plant: MultibodyPlant, body, airframe: Airframe, contact: ContactParams
-) -> None:
-    """Leg-tip spheres, rotor discs and a hub box above the leg tips (fast; rests stably on four points)."""
-    rotors = airframe.rotor_positions_m
-    # Lowest point of the airframe below each rotor (landing legs), from the components' geometry.
-    bottom = 0.0
+def _add_cameras(builder, plant, scene_graph, bodies, camera) -> None:
+    """One forward ``RgbdSensor`` per drone (``RenderEngineVtk``, headless); exports ``drone_i.camera_rgb``."""
+    from pydrake.geometry import LightParameter, MakeRenderEngineVtk, RenderEngineVtkParams
+    from pydrake.systems.sensors import RgbdSensor
+
+    from swarm.world.camera import RENDERER_NAME
+
+    if not scene_graph.HasRenderer(RENDERER_NAME):
+        # a sun from above and the side (world frame) plus a dim headlight, so every face of a box has shading
+        lights = [
+            LightParameter(type="directional", frame="world", direction=[0.4, 0.3, -1.0], intensity=0.9),
+            LightParameter(type="directional", frame="camera", direction=[0.0, 0.0, 1.0], intensity=0.35),
+        ]
+        scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams(lights=lights)))
+    for i, body in enumerate(bodies):
+        sensor = builder.AddNamedSystem(
+            f"camera_{i}",
+            RgbdSensor(
+                plant.GetBodyFrameIdOrThrow(body.index()),
+                camera.X_BC(),
+                camera.color_camera(RENDERER_NAME),
+                camera.depth_camera(RENDERER_NAME),
+            ),
+        )
+        builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+        builder.ExportOutput(sensor.color_image_output_port(), f"drone_{i}.camera_rgb")
+
+
+def _lowest_point_m(airframe: Airframe) -> float:
+    """Lowest body-frame z of the drawn components (the landing legs' tips), at most 0."""
     half_height = {"box": lambda s: s[2] / 2, "cylinder": lambda s: s[1] / 2, "sphere": lambda s: s[0]}
+    bottom = 0.0
     for comp in airframe.components:
         if comp.visual:
             for pos in comp.positions_m:
                 bottom = min(bottom, pos[2] - half_height[comp.shape](comp.size_m))
+    return bottom
+
+
+def _register_proxy_collision(
+    plant: MultibodyPlant, body, airframe: Airframe, contact: ContactParams
+) -> None:
+    """Four leg-tip spheres and two crossed boxes above them (six shapes: fast; rests on four points)."""
+    rotors = airframe.rotor_positions_m
+    bottom = _lowest_point_m(airframe)
     leg_r = 0.006
-    hub = max(0.05, 0.6 * airframe.arm_length_m)
     # Stiffness per contact point such that the weight on four points sinks by `static_sink_m`.
     k = airframe.mass_kg * GRAVITY_M_S2 / (4.0 * contact.static_sink_m)
     props = _contact_properties(k, contact.dissipation_s_per_m, contact.friction)
@@ -564,11 +602,33 @@ def _register_proxy_collision(
         plant.RegisterCollisionGeometry(
             body, RigidTransform([p[0], p[1], bottom + leg_r]), Sphere(leg_r), f"leg_{i + 1}", props
         )
-        radius = 0.5 * airframe.propulsion.prop_diameter_m
-        disc = Cylinder(radius, 0.01)
-        plant.RegisterCollisionGeometry(body, RigidTransform(p), disc, f"rotor_{i + 1}", props)
-    hub_height = min(0.06, 2.0 * (-bottom) - 0.004)
-    plant.RegisterCollisionGeometry(body, RigidTransform(), Box(hub, hub, hub_height), "hub", props)
+    # Two crossed boxes cover the arms and the rotor discs (square ends of the propeller diameter) and the
+    # hub, from just above the leg tips to just above the propeller plane.
+    span = 2.0 * airframe.arm_length_m + airframe.propulsion.prop_diameter_m
+    z_lo = bottom + 2.0 * leg_r + 0.004
+    z_hi = max(airframe.rotor_height_m, 0.0) + 0.01
+    width = airframe.propulsion.prop_diameter_m
+    centre = RigidTransform([0.0, 0.0, 0.5 * (z_lo + z_hi)])
+    plant.RegisterCollisionGeometry(body, centre, Box(span, width, z_hi - z_lo), "cross_x", props)
+    plant.RegisterCollisionGeometry(body, centre, Box(width, span, z_hi - z_lo), "cross_y", props)
+
+
+def _register_envelope_collision(
+    plant: MultibodyPlant, body, airframe: Airframe, contact: ContactParams
+) -> None:
+    """One compliant-hydroelastic box per drone: the rotor discs' hull (a square turned 45 deg), legs to props."""
+    bottom = _lowest_point_m(airframe)
+    top = max(airframe.rotor_height_m, 0.0) + 0.01
+    top = max(top, bottom + 0.08)  # thick enough that a fast impact cannot tunnel through the pressure field
+    side = math.sqrt(2.0) * airframe.arm_length_m + airframe.propulsion.prop_diameter_m
+    height = top - bottom
+    props = ProximityProperties()
+    # Modulus such that the weight on the full base sinks by about `static_sink_m` (p = E d / (height / 2)).
+    modulus = airframe.mass_kg * GRAVITY_M_S2 / side**2 * (0.5 * height) / contact.envelope_sink_m
+    AddContactMaterial(contact.dissipation_s_per_m, None, contact.friction, props)
+    AddCompliantHydroelasticProperties(0.5 * height, modulus, props)
+    pose = RigidTransform(RollPitchYaw(0.0, 0.0, 0.25 * math.pi), [0.0, 0.0, 0.5 * (bottom + top)])
+    plant.RegisterCollisionGeometry(body, pose, Box(side, side, height), "envelope", props)
 
 
 def make_swarm_diagram(
@@ -586,6 +646,7 @@ def make_swarm_diagram(
     command_ports: str = "per_drone",
     collision: str = "proxy",
     visual: bool = False,
+    camera=None,
     time_step: float = DEFAULT_STEP_S,
     contact: ContactParams | None = None,
 ) -> SwarmDiagram:
@@ -607,7 +668,9 @@ def make_swarm_diagram(
         command_ports: ``"per_drone"`` (``drone_i.rotor_speed_command``) or ``"stacked"``
             (``rotor_speed_command``, 4N).
         collision: ``"proxy"``, ``"components"`` (the SDF's geometry) or ``"none"``.
-        visual: Register the SDF's visual geometry (for Meshcat; costs speed).
+        visual: Register the SDF's visual geometry (for Meshcat and cameras; costs speed).
+        camera: A :class:`swarm.world.camera.CameraConfig` to mount one forward ``RgbdSensor`` per drone
+            (``RenderEngineVtk``; output ``drone_i.camera_rgb``); needs ``visual=True`` to see the drones.
         time_step: Step of the discrete SAP plant (default 4 ms); 0 for a continuous plant (penalty contact,
             needs an integrator: see :func:`make_simulator`).
         contact: Contact parameters (defaults: :class:`ContactParams`).
@@ -627,8 +690,10 @@ def make_swarm_diagram(
         raise SwarmInputError("floating_joint", f"unknown {floating_joint!r}", "use 'quaternion' or 'rpy'")
     if command_ports not in ("per_drone", "stacked"):
         raise SwarmInputError("command_ports", f"unknown {command_ports!r}", "use 'per_drone' or 'stacked'")
-    if collision not in ("proxy", "components", "none"):
-        raise SwarmInputError("collision", f"unknown {collision!r}", "use 'proxy', 'components' or 'none'")
+    if collision not in COLLISION_MODES:
+        raise SwarmInputError(
+            "collision", f"unknown {collision!r}", f"use one of {', '.join(COLLISION_MODES)}"
+        )
 
     contact = contact or ContactParams()
     if time_step < 0:
@@ -638,7 +703,7 @@ def make_swarm_diagram(
     builder = DiagramBuilder()
     config = MultibodyPlantConfig(
         time_step=time_step,
-        contact_model="point",
+        contact_model="hydroelastic_with_fallback" if collision == "envelope" else "point",
         stiction_tolerance=contact.stiction_tolerance_m_s,
         discrete_contact_approximation="sap" if time_step > 0 else "",
     )
@@ -657,6 +722,8 @@ def make_swarm_diagram(
         body = plant.GetBodyByName("body", instance)
         if collision == "proxy":
             _register_proxy_collision(plant, body, airframe, contact)
+        elif collision == "envelope":
+            _register_envelope_collision(plant, body, airframe, contact)
         pose = _pose(start_poses[i])
         if floating_joint == "rpy":
             joint = plant.AddJoint(
@@ -673,6 +740,8 @@ def make_swarm_diagram(
         contact.dissipation_s_per_m,
         contact.friction,
     )
+    if collision == "envelope":
+        AddRigidHydroelasticProperties(hard)
     if ground:
         plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "ground", hard)
         if visual:
@@ -695,7 +764,7 @@ def make_swarm_diagram(
         name = b.name or f"building_{k}"
         plant.RegisterCollisionGeometry(plant.world_body(), x_wb, Box(*size), name, hard)
         if visual:
-            plant.RegisterVisualGeometry(plant.world_body(), x_wb, Box(*size), name, [0.7, 0.7, 0.72, 1.0])
+            plant.RegisterVisualGeometry(plant.world_body(), x_wb, Box(*size), name, [*b.color, 1.0])
     plant.Finalize()
 
     if floating_joint == "quaternion":
@@ -764,6 +833,8 @@ def make_swarm_diagram(
         builder.ExportOutput(port, state_names[i])
     builder.ExportOutput(state_mux.get_output_port(0), "state")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+    if camera is not None:
+        _add_cameras(builder, plant, scene_graph, bodies, camera)
     diagram = builder.Build()
     diagram.set_name("swarm")
     return SwarmDiagram(
