@@ -151,3 +151,37 @@ def test_bad_inputs_raise_swarm_input_error():
         canny_stages(img, 1.0, 30, 20)
     with pytest.raises(SwarmInputError, match="camera.fov_y_rad"):
         CameraConfig(fov_y_rad=4.0)
+
+
+def test_camera_on_a_drone_body_sees_what_the_world_fixed_camera_sees():
+    """add_camera on a floating body (as the world builder mounts it on each drone) renders the same frame."""
+    from pydrake.geometry import Box
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.multibody.tree import SpatialInertia
+    from pydrake.systems.framework import DiagramBuilder
+
+    from swarm.world.camera import add_camera
+
+    scene, cam = (
+        WallScene(2.5, 1.0, panels=()),
+        CameraConfig(mount_xyz_m=(0.1, 0.0, -0.05), mount_pitch_rad=0.1),
+    )
+    ref, _ = render_frame(scene, cam)
+    builder = DiagramBuilder()
+    plant, sg = AddMultibodyPlantSceneGraph(builder, 0.0)
+    body = plant.AddRigidBody("drone", SpatialInertia.SolidBoxWithMass(1.0, 0.3, 0.3, 0.1))
+    world = plant.world_body()
+    plant.RegisterVisualGeometry(
+        world, RigidTransform([0, 0, -0.05]), Box(200, 200, 0.1), "g", np.array(scene.ground_rgba)
+    )
+    plant.RegisterVisualGeometry(
+        world, RigidTransform([2.6, 0, 4.0]), Box(0.2, 60, 8), "w", np.array(scene.wall_rgba)
+    )
+    plant.Finalize()
+    sensor = add_camera(builder, sg, plant.GetBodyFrameIdOrThrow(body.index()), cam)
+    diagram = builder.Build()
+    ctx = diagram.CreateDefaultContext()
+    plant.SetFreeBodyPose(plant.GetMyContextFromRoot(ctx), body, RigidTransform([-0.1, 0.0, 1.05]))
+    img = np.array(sensor.color_image_output_port().Eval(sensor.GetMyContextFromRoot(ctx)).data)[:, :, :3]
+    assert np.mean(np.all(img == ref, axis=2)) > 0.995

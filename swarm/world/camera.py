@@ -147,21 +147,10 @@ class WallScene:
             raise SwarmInputError("scene.camera_height_m", f"must be positive, got {self.camera_height_m}")
 
 
-def make_camera_scene(scene: WallScene, camera: CameraConfig):
-    """Build ``(diagram, sensor)``: a world-fixed ``RgbdSensor`` at ``camera_height_m`` looking at the wall.
-
-    The camera's body frame sits at the world origin lifted to the camera height, facing +x; the wall face is
-    the plane ``x = wall_distance_m``; the ground is the plane ``z = 0``.
-    """
-    from pydrake.geometry import Box as DrakeBox
+def make_render_engine():
+    """The VTK render engine the cameras use: a sky clear colour, a sun from above and a camera headlight."""
     from pydrake.geometry import LightParameter, MakeRenderEngineVtk, RenderEngineVtkParams
-    from pydrake.math import RigidTransform
-    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.sensors import RgbdSensor
 
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
     params = RenderEngineVtkParams()
     params.default_clear_color = np.array([0.75, 0.85, 0.95])
     # A sun from above and behind the camera so the ground (seen at a grazing angle) is lit too.
@@ -173,7 +162,59 @@ def make_camera_scene(scene: WallScene, camera: CameraConfig):
             type="directional", direction=np.array([1.0, 0.0, 0.0]), frame="camera", intensity=0.4
         ),
     ]
-    scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(params))
+    return MakeRenderEngineVtk(params)
+
+
+def ensure_renderer(scene_graph) -> str:
+    """Add the cameras' renderer to ``scene_graph`` (before the diagram is built) unless present."""
+    if not scene_graph.HasRenderer(RENDERER_NAME):
+        scene_graph.AddRenderer(RENDERER_NAME, make_render_engine())
+    return RENDERER_NAME
+
+
+def add_camera(builder, scene_graph, parent_frame_id, camera: CameraConfig, X_PB=None, name: str = "camera"):
+    """Add an ``RgbdSensor`` for ``camera`` on a SceneGraph frame (e.g. a drone body's frame id).
+
+    Args:
+        builder: The ``DiagramBuilder``.
+        scene_graph: Its ``SceneGraph`` (the renderer is added if missing).
+        parent_frame_id: ``FrameId`` of the body the camera is mounted on.
+        camera: The camera description; the optical frame sits at ``camera.X_BC()`` in the body frame.
+        X_PB: Pose of the mount's body frame in the parent frame (default identity).
+        name: System name.
+
+    Returns:
+        The ``RgbdSensor`` (its query input is connected; the image ports are left to the caller).
+    """
+    from pydrake.math import RigidTransform
+    from pydrake.systems.sensors import RgbdSensor
+
+    ensure_renderer(scene_graph)
+    X_PB = RigidTransform() if X_PB is None else X_PB
+    sensor = builder.AddSystem(
+        RgbdSensor(
+            parent_frame_id, X_PB.multiply(camera.X_BC()), camera.color_camera(), camera.depth_camera()
+        )
+    )
+    sensor.set_name(name)
+    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+    return sensor
+
+
+def make_camera_scene(scene: WallScene, camera: CameraConfig):
+    """Build ``(diagram, sensor)``: a world-fixed ``RgbdSensor`` at ``camera_height_m`` looking at the wall.
+
+    The camera's body frame sits at the world origin lifted to the camera height, facing +x; the wall face is
+    the plane ``x = wall_distance_m``; the ground is the plane ``z = 0``.
+    """
+    from pydrake.geometry import Box as DrakeBox
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    ensure_renderer(scene_graph)
     world = plant.world_body()
     d, thick = scene.wall_distance_m, 0.2
     ground_len = 200.0
@@ -202,11 +243,7 @@ def make_camera_scene(scene: WallScene, camera: CameraConfig):
     plant.Finalize()
     mx, my, mz = camera.mount_xyz_m
     X_WB = RigidTransform([-mx, -my, scene.camera_height_m - mz])  # puts the optical centre at (0, 0, h)
-    X_WC = X_WB.multiply(camera.X_BC())
-    sensor = builder.AddSystem(
-        RgbdSensor(scene_graph.world_frame_id(), X_WC, camera.color_camera(), camera.depth_camera())
-    )
-    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+    sensor = add_camera(builder, scene_graph, scene_graph.world_frame_id(), camera, X_WB)
     builder.ExportOutput(sensor.color_image_output_port(), "color_image")
     builder.ExportOutput(sensor.depth_image_32F_output_port(), "depth_image")
     return builder.Build(), sensor
