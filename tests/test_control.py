@@ -245,3 +245,85 @@ def test_quad_sim_attitude_scenario_settles_within_the_stated_time():
         assert abs(final) <= 0.02 * abs(by_name[angle].initial)
     cmd = run["rotor_speed_commands"]
     assert cmd.min() >= 0.0 and cmd.max() <= af.propulsion.max_rotor_speed_rad_s + 1e-9
+
+
+# ------------------------------------------------------------------------------------------------------
+# payload-aware feed-forward
+# ------------------------------------------------------------------------------------------------------
+def _payload_rigid_body(af: Airframe, payload_kg: float) -> rb.RigidBodyParams:
+    """The airframe's rigid body carrying ``payload_kg`` (point mass 5 cm below the centre of mass)."""
+    mp = af.with_payload_mass_properties(payload_kg)
+    base = rb.RigidBodyParams.from_airframe(af)
+    return rb.RigidBodyParams(
+        **{
+            **base.__dict__,
+            "mass_kg": float(mp.mass_kg),
+            "com_m": tuple(float(c) for c in mp.com),
+            "inertia_kg_m2": tuple(tuple(float(v) for v in row) for row in mp.inertia),
+        }
+    )
+
+
+@pytest.mark.parametrize("name", PRESETS, ids=PRESETS)
+def test_hover_trim_follows_each_drones_mass(name):
+    af = Airframe.preset(name)
+    ctrl = law.CascadedPID.for_airframe(af)
+    payloads = np.array([0.0, 0.4, 1.0])
+    states = rb.hover_state(3, np.array([0.0, 0.0, 3.0]))
+    sp = law.Setpoint.position(states[:, :3])
+    _, cmd = ctrl.step(ctrl.initial_state(3), states, sp, payload_kg=payloads)
+    for i, p in enumerate(payloads):  # the hover rotor speeds of the loaded airframe, to rounding
+        np.testing.assert_allclose(cmd[i], af.hover_rotor_speeds_rad_s(p), rtol=1e-9)
+        deriv = rb.state_derivative(_payload_rigid_body(af, p), states[i : i + 1], cmd[i : i + 1])
+        assert np.abs(deriv).max() < 1e-8
+    trim = ctrl.params.trim_throttle_for_mass(ctrl.airframe_mass_kg + payloads)
+    ratio = (ctrl.airframe_mass_kg + payloads) / ctrl.airframe_mass_kg
+    if ctrl.params.throttle_map == "thrust_linear":  # throttle proportional to thrust: trim ~ weight
+        np.testing.assert_allclose(trim / trim[:1], np.broadcast_to(ratio[:, None], (3, 4)), rtol=1e-12)
+    else:  # speed-linear: rotor speed ~ sqrt(weight)
+        w = ctrl.params.speed_for_throttle(trim)
+        np.testing.assert_allclose(w / w[:1], np.broadcast_to(np.sqrt(ratio)[:, None], (3, 4)), rtol=1e-12)
+    # mass_kg and payload_kg are two spellings of the same call; None is the airframe's mass
+    _, cmd_m = ctrl.step(ctrl.initial_state(3), states, sp, mass_kg=ctrl.airframe_mass_kg + payloads)
+    np.testing.assert_array_equal(cmd, cmd_m)
+    _, cmd_0 = ctrl.step(ctrl.initial_state(3), states, sp)
+    np.testing.assert_array_equal(cmd_0[0], cmd[0])
+
+
+def test_bad_mass_arguments_are_named():
+    ctrl = law.CascadedPID.for_airframe(Airframe.preset("seed"))
+    states = rb.hover_state(2)
+    sp = law.Setpoint.position(states[:, :3])
+    cs = ctrl.initial_state(2)
+    with pytest.raises(SwarmInputError, match=r"^payload_kg: .*give \(N,\) kg >= 0"):
+        ctrl.step(cs, states, sp, payload_kg=[0.5, -0.1])
+    with pytest.raises(SwarmInputError, match=r"^payload_kg: "):
+        ctrl.step(cs, states, sp, payload_kg=[0.5, 0.1, 0.2])
+    with pytest.raises(SwarmInputError, match=r"^mass_kg: .*give \(N,\) kg > 0"):
+        ctrl.step(cs, states, sp, mass_kg=[1.4, 0.0])
+    with pytest.raises(SwarmInputError, match=r"^mass_kg: both mass_kg and payload_kg given"):
+        ctrl.step(cs, states, sp, mass_kg=1.4, payload_kg=0.0)
+
+
+def test_leaf_system_mass_port_equals_pure_law():
+    from swarm.agents.control_system import DiscreteCascadedController
+
+    af = Airframe.preset("seed")
+    params = law.ControlParams.from_airframe(af)
+    g = law.ControlGains.preset("seed")
+    n = 2
+    mass = params.mass_kg + np.array([0.3, 1.0])
+    system = DiscreteCascadedController(g, params, n)
+    ctx = system.CreateDefaultContext()
+    rng = np.random.default_rng(11)
+    sp = law.Setpoint.position(rng.normal(size=(n, 3)))
+    system.GetInputPort("setpoint").FixValue(ctx, sp.to_vector())
+    system.GetInputPort("mass_kg").FixValue(ctx, mass)
+    cs = law.ControllerState.zeros(n)
+    for _ in range(3):
+        states = rb.hover_state(n, np.array([0, 0, 2.0])) + rng.normal(scale=0.2, size=(n, 12))
+        system.GetInputPort("drone_states").FixValue(ctx, states.reshape(-1))
+        ctx.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector().CopyToVector())
+        cs, cmd = law.step(g, params, cs, states, sp, mass_kg=mass)
+        out = system.GetOutputPort("rotor_speed_commands").Eval(ctx)
+        np.testing.assert_allclose(out, cmd.reshape(-1), rtol=1e-13)

@@ -299,6 +299,30 @@ class ControlParams:
         scale = np.sqrt(np.maximum(thrust_n, 0.0) / (self.mass_kg * GRAVITY_M_S2))
         return self.throttle_for_speed(scale[:, None] * np.array(self.trim_rotor_speed_rad_s)[None, :])
 
+    def trim_throttle_for_mass(self, mass_kg: np.ndarray) -> np.ndarray:
+        """(N, 4) hover feed-forward throttle for drones of total mass ``mass_kg`` (N,) (airframe + payload).
+
+        The payload hangs below the centre of mass (no lateral offset), so the hover rotor speeds keep the
+        airframe's zero-torque shape and scale with ``sqrt(m / m_airframe)``: the trim throttle scales with the
+        weight for the ``thrust_linear`` map and affinely with its square root for ``speed_linear``.
+        """
+        return self.throttle_per_rotor_thrust(np.asarray(mass_kg) * GRAVITY_M_S2)
+
+    def channel_scale(self, mass_kg: np.ndarray) -> np.ndarray:
+        """(N, 4) gain schedule that keeps each loop's authority at its airframe-mass value for mass ``mass_kg``.
+
+        A throttle percent changes ``w^2`` by ``d(w^2)/du`` at the trim: constant for ``thrust_linear`` and
+        proportional to the trim speed (``sqrt(m)``) for ``speed_linear``. The altitude loop's authority is that
+        over the mass, the attitude loops' that over the (unchanged) inertia, so the schedule is
+        ``[m/m0, 1, 1, 1]`` (``thrust_linear``) or ``[r, 1/r, 1/r, 1/r]`` with ``r = sqrt(m/m0)``
+        (``speed_linear``).
+        """
+        r = np.sqrt(np.asarray(mass_kg) / self.mass_kg)
+        if self.throttle_map == "speed_linear":
+            return np.stack([r, 1.0 / r, 1.0 / r, 1.0 / r], axis=1)
+        one = 0.0 * r + 1.0
+        return np.stack([r * r, one, one, one], axis=1)
+
 
 # ------------------------------------------------------------------------------------------------------
 # setpoints and controller state
@@ -585,10 +609,17 @@ def channels(
     return k[0] * err + k[1] * integrator + k[2] * (setpoint_rate - meas_rate)
 
 
-def mix(params: ControlParams, v: np.ndarray, sp: Setpoint) -> np.ndarray:
-    """(N, 4) motor throttle percent (unsaturated) from the channel outputs, per mode's feed-forward."""
+def mix(params: ControlParams, v: np.ndarray, sp: Setpoint, mass_kg: np.ndarray | None = None) -> np.ndarray:
+    """(N, 4) motor throttle percent (unsaturated) from the channel outputs, per mode's feed-forward.
+
+    The hover feed-forward is the airframe's trim, or with ``mass_kg`` (N,) the trim of each drone's current
+    mass (:meth:`ControlParams.trim_throttle_for_mass`).
+    """
     m = np.array(params.mixing)
-    trim = np.tile(np.array(params.trim_throttle_pct), (sp.n, 1))
+    if mass_kg is None:
+        trim = np.tile(np.array(params.trim_throttle_pct), (sp.n, 1))
+    else:
+        trim = params.trim_throttle_for_mass(mass_kg)
     thrust_mode = (sp.mode == int(Mode.ATTITUDE_THRUST))[:, None]
     if np.any(thrust_mode):
         trim = np.where(thrust_mode, params.throttle_per_rotor_thrust(sp.thrust_n), trim)
@@ -630,11 +661,17 @@ def evaluate(
     states: np.ndarray,
     sp: Setpoint,
     injection: np.ndarray | None = None,
+    *,
+    mass_kg: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, Telemetry]:
     """The law's algebraic part at one instant.
 
     ``injection`` (N, 6), for loop-at-a-time analysis only, is added to the roll and pitch commands and to the
     four channel outputs (the loops' break points); the telemetry holds those signals before the injection.
+
+    ``mass_kg`` (N,): each drone's current total mass (airframe plus payload); ``None`` means the airframe's
+    mass. It sets the hover feed-forward (:meth:`ControlParams.trim_throttle_for_mass`) and schedules the
+    channel gains so each loop keeps its airframe-mass dynamics (:meth:`ControlParams.channel_scale`).
 
     Returns:
         ``(rotor_commands (N, 4), error (N, 4), reference (N, 4), telemetry)``; the integrators integrate
@@ -647,7 +684,9 @@ def evaluate(
     err, _ = loop_errors(gains, states, ref, att_in)
     rate = measurement_rate(gains, states, filtered)
     v = channels(gains, err, cstate.integrator, rate, ref_rate)
-    throttle = mix(params, v if injection is None else v + injection[:, 2:], sp)
+    if mass_kg is not None:
+        v = v * params.channel_scale(mass_kg)
+    throttle = mix(params, v if injection is None else v + injection[:, 2:], sp, mass_kg)
     cmd = rotor_commands(params, throttle, sp)
     mask = _integrating(sp, throttle, params)
     return cmd, err * mask.astype(float), ref, Telemetry(att, err, v, throttle, cmd)
@@ -660,14 +699,17 @@ def step(
     states: np.ndarray,
     sp: Setpoint,
     injection: np.ndarray | None = None,
+    *,
+    mass_kg: np.ndarray | None = None,
 ) -> tuple[ControllerState, np.ndarray]:
     """One discrete update at the controller period: new controller state and rotor commands (N, 4) rad/s.
 
     The command is computed from the state before the update and held until the next one (zero-order hold);
-    integrators advance by forward Euler and the derivative filter by its exact discretisation.
+    integrators advance by forward Euler and the derivative filter by its exact discretisation. ``mass_kg``
+    (N,) is each drone's current total mass (default the airframe's; see :func:`evaluate`).
     """
     dt = gains.period_s
-    cmd, err, ref, _ = evaluate(gains, params, cstate, states, sp, injection)
+    cmd, err, ref, _ = evaluate(gains, params, cstate, states, sp, injection, mass_kg=mass_kg)
     lim = gains.integrator_limit
     integ = np.clip(cstate.integrator + dt * err, -lim, lim)
     y = measured_loops(states)
@@ -692,10 +734,13 @@ def continuous_dynamics(
     states: np.ndarray,
     sp: Setpoint,
     injection: np.ndarray | None = None,
+    *,
+    mass_kg: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuous-time equivalent of the law (for linearisation): integrators and filters as ODEs.
 
     Position and attitude modes only (the moving reference of velocity mode is not a state here).
+    ``mass_kg`` as in :func:`evaluate`.
 
     Returns:
         ``(rotor_commands (N, 4), d integrator/dt (N, 4), d filtered/dt (N, 4))``.
@@ -704,7 +749,7 @@ def continuous_dynamics(
     cstate = ControllerState(
         integrator, filtered, np.zeros((n, 4)), np.asarray(sp.mode), np.ones(n, dtype=bool)
     )
-    cmd, err, _, _ = evaluate(gains, params, cstate, states, sp, injection)
+    cmd, err, _, _ = evaluate(gains, params, cstate, states, sp, injection, mass_kg=mass_kg)
     diff = measured_loops(states) - filtered
     diff = np.concatenate([diff[:, :3], wrap_angle(diff[:, 3:4])], axis=1)
     return cmd, err, diff / gains.derivative_filter_s
@@ -721,9 +766,17 @@ class Controller(Protocol):
     def initial_state(self, n: int) -> ControllerState: ...
 
     def step(
-        self, cstate: ControllerState, states: np.ndarray, setpoint: Setpoint
+        self,
+        cstate: ControllerState,
+        states: np.ndarray,
+        setpoint: Setpoint,
+        *,
+        mass_kg: np.ndarray | None = None,
     ) -> tuple[ControllerState, np.ndarray]:
-        """One update: (N, 12) states (see :mod:`swarm.agents.rigid_body`) -> new state, (N, 4) rad/s."""
+        """One update: (N, 12) states (see :mod:`swarm.agents.rigid_body`) -> new state, (N, 4) rad/s.
+
+        ``mass_kg`` (N,): each drone's current total mass (airframe plus payload), default the airframe's.
+        """
         ...
 
 
@@ -748,10 +801,57 @@ class CascadedPID:
     def initial_state(self, n: int) -> ControllerState:
         return ControllerState.zeros(n)
 
+    @property
+    def airframe_mass_kg(self) -> float:
+        """The empty airframe's mass (the default of ``mass_kg``)."""
+        return self.params.mass_kg
+
+    def mass_with_payload(self, payload_kg: np.ndarray | float, n: int | None = None) -> np.ndarray:
+        """(N,) total masses for payloads (kg, scalar or (N,)), checked: finite and non-negative."""
+        payload = np.asarray(payload_kg, dtype=float)
+        if n is not None and payload.shape in ((), (1,), (n,)):
+            payload = np.broadcast_to(payload, (n,))
+        if (
+            payload.ndim != 1
+            or (n is not None and payload.shape != (n,))
+            or not np.all(np.isfinite(payload))
+            or np.any(payload < 0.0)
+        ):
+            raise SwarmInputError(
+                "payload_kg",
+                f"expected finite non-negative kg per drone, got {payload_kg!r}",
+                "give (N,) kg >= 0",
+            )
+        return self.params.mass_kg + payload
+
     def step(
-        self, cstate: ControllerState, states: np.ndarray, setpoint: Setpoint
+        self,
+        cstate: ControllerState,
+        states: np.ndarray,
+        setpoint: Setpoint,
+        *,
+        mass_kg: np.ndarray | float | None = None,
+        payload_kg: np.ndarray | float | None = None,
     ) -> tuple[ControllerState, np.ndarray]:
-        return step(self.gains, self.params, cstate, np.asarray(states, dtype=float), setpoint)
+        """One update for N drones; give each drone's current ``mass_kg`` (total) or ``payload_kg`` (not both).
+
+        Without either the hover feed-forward is the empty airframe's (a drone carrying cargo then sinks).
+        """
+        n = setpoint.n
+        if mass_kg is not None and payload_kg is not None:
+            raise SwarmInputError("mass_kg", "both mass_kg and payload_kg given", "give one of them")
+        mass = None
+        if payload_kg is not None:
+            mass = self.mass_with_payload(payload_kg, n)
+        elif mass_kg is not None:
+            mass = np.asarray(mass_kg, dtype=float)
+            if mass.shape in ((), (1,)):
+                mass = np.full(n, float(mass.reshape(-1)[0]))
+            if mass.shape != (n,) or not np.all(np.isfinite(mass)) or np.any(mass <= 0.0):
+                raise SwarmInputError(
+                    "mass_kg", f"expected finite positive kg per drone, got {mass_kg!r}", "give (N,) kg > 0"
+                )
+        return step(self.gains, self.params, cstate, np.asarray(states, dtype=float), setpoint, mass_kg=mass)
 
 
 # ------------------------------------------------------------------------------------------------------

@@ -9,8 +9,9 @@
 
 Ports (both): ``drone_states`` in (N x 12 stacked, the layout of :mod:`swarm.agents.rigid_body`),
 ``rotor_speed_commands`` out (N x 4, rad/s). The discrete one also has a ``setpoint`` input
-(N x :data:`~swarm.agents.control.SETPOINT_SIZE`, :meth:`Setpoint.to_vector`); the continuous one takes its
-(constant) setpoint at construction.
+(N x :data:`~swarm.agents.control.SETPOINT_SIZE`, :meth:`Setpoint.to_vector`) and an optional ``mass_kg`` input
+(N: each drone's current total mass, airframe plus payload; left unconnected it is the airframe's mass); the
+continuous one takes its (constant) setpoint and masses at construction.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ class DiscreteCascadedController(LeafSystem):
         self.gains, self.params, self.n = gains, params, n
         self._states = self.DeclareVectorInputPort("drone_states", BasicVector(n * STATE_SIZE))
         self._setpoint = self.DeclareVectorInputPort("setpoint", BasicVector(n * law.SETPOINT_SIZE))
+        self._mass = self.DeclareVectorInputPort("mass_kg", BasicVector(n))
         initial = np.concatenate(
             [law.ControllerState.zeros(n).to_vector(), np.tile(params.trim_rotor_speed_rad_s, n)]
         )
@@ -50,7 +52,8 @@ class DiscreteCascadedController(LeafSystem):
         cstate = law.ControllerState.from_vector(x[: self._ns], self.n)
         states = self._states.Eval(context).reshape(self.n, STATE_SIZE)
         sp = law.Setpoint.from_vector(self._setpoint.Eval(context), self.n)
-        new, cmd = law.step(self.gains, self.params, cstate, states, sp)
+        mass = np.asarray(self._mass.Eval(context)) if self._mass.HasValue(context) else None
+        new, cmd = law.step(self.gains, self.params, cstate, states, sp, mass_kg=mass)
         discrete_state.get_mutable_vector(self._xd).SetFromVector(
             np.concatenate([new.to_vector(), cmd.reshape(-1)])
         )
@@ -70,9 +73,10 @@ def ContinuousCascadedController_(T):  # noqa: N802 (Drake's template naming)
     class Impl(LeafSystem_[T]):
         """Continuous-time equivalent of the law (state: integrators then filters, N x 8)."""
 
-        def _construct(self, gains, params, setpoint, converter=None):
+        def _construct(self, gains, params, setpoint, mass_kg=None, converter=None):
             LeafSystem_[T].__init__(self, converter)
             self.gains, self.params, self.setpoint = gains, params, setpoint
+            self.mass_kg = None if mass_kg is None else np.asarray(mass_kg, dtype=float).reshape(setpoint.n)
             n = self.n = setpoint.n
             if np.any(setpoint.mode == int(law.Mode.VELOCITY)):
                 raise ValueError("the continuous-time equivalent supports position and attitude modes only")
@@ -81,7 +85,9 @@ def ContinuousCascadedController_(T):  # noqa: N802 (Drake's template naming)
             self.DeclareVectorOutputPort("rotor_speed_commands", BasicVector_[T](4 * n), self._output)
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.gains, other.params, other.setpoint, converter=converter)
+            Impl._construct(
+                self, other.gains, other.params, other.setpoint, other.mass_kg, converter=converter
+            )
 
         def _split(self, context):
             x = context.get_continuous_state_vector().CopyToVector().reshape(self.n, 8)
@@ -91,7 +97,7 @@ def ContinuousCascadedController_(T):  # noqa: N802 (Drake's template naming)
         def DoCalcTimeDerivatives(self, context, derivatives):  # noqa: N802 (Drake override)
             integ, filt, states = self._split(context)
             _, d_int, d_filt = law.continuous_dynamics(
-                self.gains, self.params, integ, filt, states, self.setpoint
+                self.gains, self.params, integ, filt, states, self.setpoint, mass_kg=self.mass_kg
             )
             derivatives.get_mutable_vector().SetFromVector(
                 np.concatenate([d_int, d_filt], axis=1).reshape(-1)
@@ -99,7 +105,9 @@ def ContinuousCascadedController_(T):  # noqa: N802 (Drake's template naming)
 
         def _output(self, context, output):
             integ, filt, states = self._split(context)
-            cmd, _, _ = law.continuous_dynamics(self.gains, self.params, integ, filt, states, self.setpoint)
+            cmd, _, _ = law.continuous_dynamics(
+                self.gains, self.params, integ, filt, states, self.setpoint, mass_kg=self.mass_kg
+            )
             output.SetFromVector(cmd.reshape(-1))
 
     return Impl
