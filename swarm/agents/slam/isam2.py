@@ -58,6 +58,8 @@ class Isam2Slam:
         relinearize_skip: Relinearisation check interval (updates) in smoothing mode.
         track_pose_cov: Compute the marginal covariance of the newest pose after every update (needed for
             :attr:`pose_cov`; costs a little per step).
+        refresh_every: With known ids, the newest pose's initial value is dead-reckoned from iSAM2's estimate
+            for at most this many steps (reading the estimate costs a partial back-substitution).
     """
 
     def __init__(
@@ -70,6 +72,7 @@ class Isam2Slam:
         relinearize_threshold: float = 0.05,
         relinearize_skip: int = 10,
         track_pose_cov: bool = True,
+        refresh_every: int = 10,
     ) -> None:
         if mode not in ("smoothing", "ekf"):
             raise SwarmInputError("mode", f"unknown iSAM2 mode {mode!r}", "use 'smoothing' or 'ekf'")
@@ -102,6 +105,8 @@ class Isam2Slam:
         self.k = 0
         self._pose = pose0
         self._pose_exact = True
+        self._stale_steps = 0
+        self.refresh_every = refresh_every
         self._pose_cov = P0w
         self._pending: tuple | None = None
         self.ids: list[int] = []
@@ -178,6 +183,7 @@ class Isam2Slam:
             est = self.isam.calculateEstimatePose2(X(self.k))
             self._pose = np.array([est.x(), est.y(), est.theta()])
             self._pose_exact = True
+            self._stale_steps = 0
 
     def flush(self) -> None:
         """Commit a queued odometry step that had no :meth:`update`."""
@@ -192,8 +198,14 @@ class Isam2Slam:
         if self._pending is None:
             raise SwarmInputError("update", "called before predict", "call predict(odometry, dt) first")
         cfg = self.config
-        if m and not self._pose_exact:
-            # Association and new landmarks need the best estimate: re-predict from it.
+        if m and cfg.association == "known" and ids is not None:
+            new_id = any(int(i) >= 0 and int(i) not in self._id_index for i in np.asarray(ids).ravel())
+            needs_estimate = new_id or self._stale_steps >= self.refresh_every
+        else:
+            needs_estimate = m > 0
+        if needs_estimate and not self._pose_exact:
+            # Association and new landmarks need the best estimate: re-predict from it. (With known ids the
+            # latest pose is dead-reckoned for up to refresh_every steps, as only new landmarks need it.)
             self._refresh_pose()
             self._pending = self._prediction(*self._pending[5:])
         pred = self._pending[2]
@@ -275,6 +287,7 @@ class Isam2Slam:
         # The latest pose is dead-reckoned from the last estimate until someone needs the estimate itself.
         self._pose = np.asarray(pred, dtype=float)
         self._pose_exact = False
+        self._stale_steps += 1
         if self.mode == "ekf":
             self._refresh_pose()
         if self.track_pose_cov:
