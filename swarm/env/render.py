@@ -69,7 +69,14 @@ class SwarmRenderer:
         mc.DeleteRecording()
         sc = env.scenario
         sx, sy = sc.world.size_m
-        mc.SetObject("/world/ground", Box(sx, sy, 0.02), _rgba((0.55, 0.6, 0.55)))
+        mc.SetProperty("/Grid", "visible", False)
+        mc.SetProperty("/Axes", "visible", False)
+        mc.SetProperty("/Lights/AmbientLight/<object>", "intensity", 0.9)
+        mc.SetProperty("/Lights/FillLight/<object>", "intensity", 0.6)
+        target = np.array([0.5 * sx, 0.5 * sy, 0.0])
+        mc.SetCameraTarget(target)
+        mc.SetCameraPose(np.array([0.5 * sx, -0.25 * sy, 0.75 * max(sx, sy)]), target)
+        mc.SetObject("/world/ground", Box(sx, sy, 0.02), _rgba((0.45, 0.6, 0.42)))
         mc.SetTransform("/world/ground", RigidTransform([sx / 2, sy / 2, -0.01]))
         for b in sc.buildings:
             path = f"/world/buildings/{b.name}"
