@@ -388,3 +388,35 @@ def test_tilted_drops_come_to_rest_on_ground_or_roof(preset, roof, height, roll,
     kin = unpack_states(swarm.states(context))
     assert roof < kin.position_m[0, 2] < roof + 0.3
     assert np.linalg.norm(kin.velocity_m_s[0]) < 1e-3
+
+
+@pytest.mark.parametrize(
+    ("collision", "time_step"), [("proxy", 0.004), ("proxy", 0.0)], ids=["proxy_discrete", "proxy_continuous"]
+)
+def test_drones_collide_instead_of_passing_through_each_other(collision: str, time_step: float) -> None:
+    airframe = Airframe.preset("seed")
+    swarm = make_swarm_diagram(
+        [airframe, airframe],
+        [(0.0, 0.0, 3.0), (1.0, 0.0, 3.0)],
+        collision=collision,
+        time_step=time_step,
+        drag=False,
+    )
+    simulator = make_simulator(swarm)
+    context = simulator.get_mutable_context()
+    for name in swarm.command_ports:
+        swarm.diagram.GetInputPort(name).FixValue(context, airframe.hover_rotor_speeds_rad_s())
+    swarm.set_drone_state(context, 0, velocity_m_s=[2.0, 0.0, 0.0])
+    swarm.set_drone_state(context, 1, velocity_m_s=[-2.0, 0.0, 0.0])
+    simulator.Initialize()
+    simulator.AdvanceTo(1.0)
+    x = unpack_states(swarm.states(context)).position_m[:, 0]
+    assert x[0] < x[1]  # without contact they would have swapped sides (x = 2 and -1)
+    assert x[1] - x[0] > 0.3
+
+
+def test_unknown_collision_mode_is_a_clear_error() -> None:
+    from swarm.errors import SwarmInputError
+
+    with pytest.raises(SwarmInputError, match="collision: unknown 'mesh'"):
+        make_swarm_diagram([Airframe.preset("seed")], [(0, 0, 1)], collision="mesh")

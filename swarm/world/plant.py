@@ -9,8 +9,9 @@
   kept as an option, but tilted drops from 1-3 m made it diverge). Free flight is first order in the step:
   2 cm off an error-controlled RK3 reference after a 2 s, 11 m tumbling manoeuvre (0.2 %).
   :func:`swarm.world.open_loop.simulate_open_loop` uses the same builder with a continuous plant and RK3 at
-  1e-9 for reference trajectories. Each drone is a free body (quaternion floating joint) or, with ``floating_joint="rpy"``, has a ``RpyFloatingJoint`` to the
-  world (for linearisation; singular at pitch +-90 deg).
+  1e-9 for reference trajectories. Each drone is a free body (quaternion floating joint) or, with
+  ``floating_joint="rpy"``, has a ``RpyFloatingJoint`` to the world (for linearisation; singular at pitch
+  +-90 deg).
 * **Rotors.** One Drake ``Propeller`` system holding all 4N rotors at the airframes' rotor positions (body
   frame, rotors 1 front, 2 left, 3 back, 4 right). Its command is the rotor speed squared, ``w**2``
   ((rad/s)^2), with ``thrust_ratio = k_f`` (N/(rad/s)^2), so the thrust along body +z is ``k_f w^2``, and
@@ -25,12 +26,15 @@
   airframe's ``linear_drag_n_s_per_m``, applied as generalized forces; see :class:`AeroForces`. Wind is a steady
   world-frame vector plus per-drone gusts from a first-order Gauss-Markov process (Dryden-like low-pass noise)
   sampled every ``wind.sample_period_s``; drag is evaluated with it at the same period and held (zero-order
-  hold). The gust noise of sample ``k`` is drawn from ``numpy.random.default_rng([seed, k])``, so a seed fixes
-  the whole wind history regardless of the integrator or of how the simulation is advanced.
+  hold). The gust noise of sample ``k`` is a pure function of ``(seed, k)`` (:func:`gust_noise`: blocks of
+  1024 samples from ``numpy.random.default_rng([seed, k // 1024])``), so a seed fixes the whole wind
+  history regardless of how the simulation is advanced or reset.
 * **Scene.** A ground half space at z = 0 and static boxes (buildings, walls) welded to the world, with point
-  contact (hydroelastic off; SAP, or a penalty method with the continuous plant). By default each drone collides through a few proxy shapes
-  (``collision="proxy"``: a sphere at each landing-leg tip and two crossed boxes, one along each arm pair,
-  as wide as the propeller and spanning the rotor discs, above the legs); ``collision="components"`` uses the SDF's per-component geometry (slower).
+  contact (hydroelastic off). Each drone collides through six proxy shapes (``collision="proxy"``: a
+  sphere at each landing-leg tip and two crossed boxes, one along each arm pair, as wide as the propeller
+  and spanning the rotor discs, above the legs): it rests on its four legs, and drones and walls stop each
+  other. ``collision="components"`` uses the SDF's per-component geometry instead (much slower). The number
+  of shapes per drone dominates the cost at 100 drones (one shape instead of six measured 2.5x faster).
 
 Ports of the diagram (``N`` drones, ``nx = 13`` for free bodies, ``12`` with ``floating_joint="rpy"``):
 
@@ -51,9 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import (
-    AddCompliantHydroelasticProperties,
     AddContactMaterial,
-    AddRigidHydroelasticProperties,
     Box,
     HalfSpace,
     ProximityProperties,
@@ -79,7 +81,7 @@ from swarm.errors import SwarmInputError
 from swarm.world.airframe import GRAVITY_M_S2, Airframe
 from swarm.world.sdf import airframe_to_sdf
 
-COLLISION_MODES = ("proxy", "envelope", "components", "none")
+COLLISION_MODES = ("proxy", "components", "none")
 #: Default fixed integration step (s). 4 ms is PyBullet's 240 Hz class; see ``make_simulator``.
 DEFAULT_STEP_S = 0.004
 
@@ -145,15 +147,12 @@ class ContactParams:
             ``m g / (4 sink)`` per contact point; the ground and buildings are given a stiffness 100 times
             higher, so Drake's series combination is the drone's).
         dissipation_s_per_m: Hunt-Crossley dissipation.
-        envelope_sink_m: Static sink of the ``envelope`` collision box on its base (sets its hydroelastic
-            modulus; stiff so that a 10 m/s impact stays within the box).
         friction: Coulomb friction of all surfaces.
         stiction_tolerance_m_s: Regularised friction's stiction speed.
     """
 
     static_sink_m: float = 0.002
     dissipation_s_per_m: float = 3.0
-    envelope_sink_m: float = 1e-4
     friction: CoulombFriction = field(default_factory=lambda: CoulombFriction(0.6, 0.5))
     stiction_tolerance_m_s: float = 0.5
 
@@ -613,24 +612,6 @@ def _register_proxy_collision(
     plant.RegisterCollisionGeometry(body, centre, Box(width, span, z_hi - z_lo), "cross_y", props)
 
 
-def _register_envelope_collision(
-    plant: MultibodyPlant, body, airframe: Airframe, contact: ContactParams
-) -> None:
-    """One compliant-hydroelastic box per drone: the rotor discs' hull (a square turned 45 deg), legs to props."""
-    bottom = _lowest_point_m(airframe)
-    top = max(airframe.rotor_height_m, 0.0) + 0.01
-    top = max(top, bottom + 0.08)  # thick enough that a fast impact cannot tunnel through the pressure field
-    side = math.sqrt(2.0) * airframe.arm_length_m + airframe.propulsion.prop_diameter_m
-    height = top - bottom
-    props = ProximityProperties()
-    # Modulus such that the weight on the full base sinks by about `static_sink_m` (p = E d / (height / 2)).
-    modulus = airframe.mass_kg * GRAVITY_M_S2 / side**2 * (0.5 * height) / contact.envelope_sink_m
-    AddContactMaterial(contact.dissipation_s_per_m, None, contact.friction, props)
-    AddCompliantHydroelasticProperties(0.5 * height, modulus, props)
-    pose = RigidTransform(RollPitchYaw(0.0, 0.0, 0.25 * math.pi), [0.0, 0.0, 0.5 * (bottom + top)])
-    plant.RegisterCollisionGeometry(body, pose, Box(side, side, height), "envelope", props)
-
-
 def make_swarm_diagram(
     airframes: Sequence[Airframe],
     start_poses: Sequence,
@@ -667,7 +648,8 @@ def make_swarm_diagram(
             ``time_step`` (or 4 ms for a continuous plant).
         command_ports: ``"per_drone"`` (``drone_i.rotor_speed_command``) or ``"stacked"``
             (``rotor_speed_command``, 4N).
-        collision: ``"proxy"``, ``"components"`` (the SDF's geometry) or ``"none"``.
+        collision: ``"proxy"`` (four leg-tip spheres and two crossed arm boxes, point contact),
+            ``"components"`` (the SDF's per-component geometry; slow) or ``"none"``.
         visual: Register the SDF's visual geometry (for Meshcat and cameras; costs speed).
         camera: A :class:`swarm.world.camera.CameraConfig` to mount one forward ``RgbdSensor`` per drone
             (``RenderEngineVtk``; output ``drone_i.camera_rgb``); needs ``visual=True`` to see the drones.
@@ -703,7 +685,7 @@ def make_swarm_diagram(
     builder = DiagramBuilder()
     config = MultibodyPlantConfig(
         time_step=time_step,
-        contact_model="hydroelastic_with_fallback" if collision == "envelope" else "point",
+        contact_model="point",
         stiction_tolerance=contact.stiction_tolerance_m_s,
         discrete_contact_approximation="sap" if time_step > 0 else "",
     )
@@ -722,8 +704,6 @@ def make_swarm_diagram(
         body = plant.GetBodyByName("body", instance)
         if collision == "proxy":
             _register_proxy_collision(plant, body, airframe, contact)
-        elif collision == "envelope":
-            _register_envelope_collision(plant, body, airframe, contact)
         pose = _pose(start_poses[i])
         if floating_joint == "rpy":
             joint = plant.AddJoint(
@@ -740,8 +720,6 @@ def make_swarm_diagram(
         contact.dissipation_s_per_m,
         contact.friction,
     )
-    if collision == "envelope":
-        AddRigidHydroelasticProperties(hard)
     if ground:
         plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "ground", hard)
         if visual:
