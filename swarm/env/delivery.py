@@ -188,8 +188,9 @@ class DeliveryEnv(ParallelEnv):
             )
             for i, d in enumerate(sc.drones)
         ]
+        self._mass_kg = np.array([af.mass_kg for af in self.airframes])
         for i in range(self.n):
-            self._physics.set_payload_mass(i, self._cargo_kg(i))
+            self._set_payload(i)
         self._cstate = {
             name: ctrl.initial_state(len(self._groups[name])) for name, ctrl in self._controllers.items()
         }
@@ -377,6 +378,12 @@ class DeliveryEnv(ParallelEnv):
         self._state_request_slots = n_req
         return self.n * per + 4 * n_req + 1
 
+    def _set_payload(self, i: int) -> None:
+        """The physics and the controller's feed-forward both carry the current cargo."""
+        payload = self._cargo_kg(i)
+        self._physics.set_payload_mass(i, payload)
+        self._mass_kg[i] = self.airframes[i].mass_kg + payload
+
     def _cargo_kg(self, i: int) -> float:
         return cg.cargo_weight_kg(self.status[i].cargo, self.item_weights)
 
@@ -426,7 +433,10 @@ class DeliveryEnv(ParallelEnv):
         cmd = np.zeros((self.n, 4))
         for name, idx in self._groups.items():
             sp = self._setpoints(idx, acts, states)
-            self._cstate[name], cmd[idx] = self._controllers[name].step(self._cstate[name], fb[idx], sp)
+            mass = self._mass_kg[idx]
+            self._cstate[name], cmd[idx] = self._controllers[name].step(
+                self._cstate[name], fb[idx], sp, mass_kg=mass
+            )
         # batteries, failures, terminated drones
         for i in range(self.n):
             st = self.status[i]
@@ -493,7 +503,7 @@ class DeliveryEnv(ParallelEnv):
                     np.asarray(s.position_m[:2]), deliveries, self.item_weights, st.capacity_kg, s.supplies
                 )
             st.cargo = cg.load_at_station(order, self.item_weights, st.capacity_kg, s.supplies)
-            self._physics.set_payload_mass(i, self._cargo_kg(i))
+            self._set_payload(i)
         st.at_station = here
 
     def _site_events(self, states: np.ndarray) -> None:
@@ -514,7 +524,7 @@ class DeliveryEnv(ParallelEnv):
                     st.pickups += 1
                 else:
                     st.deliveries += 1
-                self._physics.set_payload_mass(i, self._cargo_kg(i))
+                self._set_payload(i)
 
     def _safety(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         crashed = np.zeros(self.n, dtype=bool)

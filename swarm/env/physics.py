@@ -17,27 +17,17 @@ import numpy as np
 from swarm.scenario import Scenario
 from swarm.world.airframe import Airframe
 from swarm.world.plant import BoxObstacle, WindParams, make_simulator, make_swarm_diagram, unpack_states
+from swarm.world.plant import _lowest_point_m as lowest_point_m
 
 #: Height of the body origin above the ground when a drone rests on its legs (plus the contact sink).
 REST_SINK_M = 0.002
-
-
-def bottom_z_m(airframe: Airframe) -> float:
-    """Lowest point of the airframe's drawn components below the body origin (negative, m)."""
-    half = {"box": lambda s: s[2] / 2, "cylinder": lambda s: s[1] / 2, "sphere": lambda s: s[0]}
-    bottom = 0.0
-    for comp in airframe.components:
-        if comp.visual:
-            for pos in comp.positions_m:
-                bottom = min(bottom, pos[2] - half[comp.shape](comp.size_m))
-    return bottom
 
 
 def start_poses(scenario: Scenario, airframes: Sequence[Airframe]) -> list[tuple[float, ...]]:
     """(x, y, z, yaw) per drone; a drone whose start is below its resting height rests on its legs."""
     out = []
     for d, af in zip(scenario.drones, airframes, strict=True):
-        z = max(d.start_m[2], -bottom_z_m(af) + REST_SINK_M)
+        z = max(d.start_m[2], -lowest_point_m(af) + REST_SINK_M)
         out.append((d.start_m[0], d.start_m[1], z, math.radians(d.yaw_deg)))
     return out
 

@@ -549,30 +549,13 @@ def _contact_properties(stiffness_n_per_m: float, dissipation_s_per_m: float, fr
 
 
 def _add_cameras(builder, plant, scene_graph, bodies, camera) -> None:
-    """One forward ``RgbdSensor`` per drone (``RenderEngineVtk``, headless); exports ``drone_i.camera_rgb``."""
-    from pydrake.geometry import LightParameter, MakeRenderEngineVtk, RenderEngineVtkParams
-    from pydrake.systems.sensors import RgbdSensor
+    """One forward ``RgbdSensor`` per drone (see :func:`swarm.world.camera.add_camera`); exports ``drone_i.camera_rgb``."""
+    from swarm.world.camera import add_camera
 
-    from swarm.world.camera import RENDERER_NAME
-
-    if not scene_graph.HasRenderer(RENDERER_NAME):
-        # a sun from above and the side (world frame) plus a dim headlight, so every face of a box has shading
-        lights = [
-            LightParameter(type="directional", frame="world", direction=[0.4, 0.3, -1.0], intensity=0.9),
-            LightParameter(type="directional", frame="camera", direction=[0.0, 0.0, 1.0], intensity=0.35),
-        ]
-        scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams(lights=lights)))
     for i, body in enumerate(bodies):
-        sensor = builder.AddNamedSystem(
-            f"camera_{i}",
-            RgbdSensor(
-                plant.GetBodyFrameIdOrThrow(body.index()),
-                camera.X_BC(),
-                camera.color_camera(RENDERER_NAME),
-                camera.depth_camera(RENDERER_NAME),
-            ),
+        sensor = add_camera(
+            builder, scene_graph, plant.GetBodyFrameIdOrThrow(body.index()), camera, name=f"camera_{i}"
         )
-        builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
         builder.ExportOutput(sensor.color_image_output_port(), f"drone_{i}.camera_rgb")
 
 
