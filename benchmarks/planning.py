@@ -75,7 +75,9 @@ def run(seeds: int, quick: bool) -> dict:
     large = []
     for n_r, n_h, n_v in LARGE[:1] if quick else LARGE:
         rng = np.random.default_rng(7 + n_r)
-        inst = random_instance(rng, n_r, n_h, n_v, side_m=3000.0, max_range_m=3000.0)
+        inst = random_instance(
+            rng, n_r, n_h, n_v, side_m=2000.0, max_range_m=3000.0, serviceable=True, max_tries=1000
+        )
         plan = solve(inst, "auto", time_limit_s=60.0)
         entry = {
             "requests": n_r,

@@ -266,6 +266,7 @@ class _Search:
         decoded = decode_all(dec, seqs)
         if decoded is None:
             raise ValueError("initial sequences infeasible")
+        self.nodes = [r[0] for r in decoded]
         self.lengths = [r[1] for r in decoded]
         self.hops = [r[2] for r in decoded]
 
@@ -275,17 +276,19 @@ class _Search:
     def _try(self, changes: dict[int, list[int]]) -> bool:
         lengths = list(self.lengths)
         hops = list(self.hops)
+        nodes = list(self.nodes)
         for h, s in changes.items():
             forbidden = frozenset(e for g in range(len(hops)) if g != h for e in hops[g])
             res = self.dec.route(h, s, forbidden)
             if res is None:
                 return False
-            lengths[h], hops[h] = res[1], res[2]
+            nodes[h], lengths[h], hops[h] = res
         if _better(_objective(lengths), self.value()):
             for h, s in changes.items():
                 self.seqs[h] = s
             self.lengths = lengths
             self.hops = hops
+            self.nodes = nodes
             return True
         return False
 
@@ -358,6 +361,7 @@ def solve_heuristic(
     search.improve()
     best_seqs = [list(s) for s in search.seqs]
     best_val = search.value()
+    best_nodes = list(search.nodes)
     rng = np.random.default_rng(seed)
     n_h = len(seqs)
     for _ in range(rounds):
@@ -379,13 +383,10 @@ def solve_heuristic(
         if _better(search.value(), best_val):
             best_val = search.value()
             best_seqs = [list(s) for s in search.seqs]
+            best_nodes = list(search.nodes)
     names = instance.node_names
-    routes = {}
-    lengths = []
-    for (nodes, length, _), d in zip(decode_all(dec, best_seqs), instance.drones):
-        routes[d.name] = tuple(names[v] for v in nodes)
-        lengths.append(length)
-    return HeuristicResult(routes, max(lengths), sum(lengths), time.perf_counter() - t0)
+    routes = {d.name: tuple(names[v] for v in best_nodes[h]) for h, d in enumerate(instance.drones)}
+    return HeuristicResult(routes, best_val[0], best_val[1], time.perf_counter() - t0)
 
 
 def lower_bound(instance: Instance) -> float:

@@ -95,7 +95,7 @@ def solve(
     if solver == "drake-bnb":
         return _solve_milp(instance, "drake-bnb", t0, time_limit_s, mip_rel_gap, None, seed)
     if solver == "highs":
-        heur = _heuristic(instance, min(2.0, 0.1 * time_limit_s), seed) if warm_start else None
+        heur = _heuristic(instance, min(10.0, 0.15 * time_limit_s), seed, rounds=20) if warm_start else None
         return _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, heur, seed)
     from swarm.planning.heuristic import lower_bound
 
