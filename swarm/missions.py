@@ -53,6 +53,7 @@ def run_mission(
     progress: bool = True,
     solver: str = "auto",
     env_kwargs: dict[str, Any] | None = None,
+    log_sink: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Fly one mission and return its summary (also written to ``out_dir`` when given).
 
@@ -66,6 +67,7 @@ def run_mission(
         progress: Show a progress bar.
         solver: Planner backend for the scripted policy.
         env_kwargs: Extra :class:`~swarm.env.delivery.DeliveryEnv` arguments.
+        log_sink: A dict that receives the episode's time series (``t``, ``position``, ``estimate``, ``soc``).
     """
     from swarm.agents.policies import RandomPolicy, ScriptedSwarm
     from swarm.env.delivery import DeliveryEnv
@@ -113,6 +115,8 @@ def run_mission(
             bar.close()
     summary = summarize(env, pilot if policy == "scripted" else None, log, time.perf_counter() - wall0)
     summary.update(policy=policy, seed=seed, interrupted=interrupted, collisions=collisions)
+    if log_sink is not None:
+        log_sink.update(log.arrays())
     if out_dir is not None:
         write_outputs(Path(out_dir), env, log, summary, replay=replay)
     env.close()
@@ -157,6 +161,14 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
             "slam_ate_m": float(ate[i]) if len(ate) else None,
             "status": st.reason or ("alive" if st.alive else "terminated"),
         }
+    min_sep = None
+    if len(pos) and env.n > 1:
+        airborne = pos[:, :, 2] > 0.35
+        dist = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=3)
+        iu = np.triu_indices(env.n, 1)
+        both = airborne[:, iu[0]] & airborne[:, iu[1]]
+        pair = np.where(both, dist[:, iu[0], iu[1]], np.inf)
+        min_sep = float(pair.min()) if np.isfinite(pair).any() else None
     crashes = {
         a: d["status"]
         for a, d in drones.items()
@@ -178,6 +190,7 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
         "crashes": crashes,
         "drones": drones,
         "mean_slam_ate_m": float(np.mean(ate)) if len(ate) else None,
+        "min_separation_m": min_sep,
     }
 
 

@@ -22,7 +22,8 @@ from swarm.scenario import Scenario, with_num_drones
 from swarm.world import battery as bt
 from swarm.world.airframe import Airframe
 
-COLLISION_RADIUS_M = 0.3
+COLLISION_RADIUS_M = 0.3  # horizontal: half the rotor-tip width of the seed (0.6 m)
+COLLISION_HALF_HEIGHT_M = 0.12  # vertical: two drones collide when their hubs are within 0.24 m in z
 AIRBORNE_Z_M = 0.35
 LANDED_SPEED_M_S = 0.3
 CRASH_IMPACT_SPEED_M_S = 2.5
@@ -564,7 +565,11 @@ class DeliveryEnv(ParallelEnv):
             for j in range(i + 1, self.n):
                 if not (airborne[i] or airborne[j]):
                     continue
-                if np.linalg.norm(pos[i] - pos[j]) < 2 * COLLISION_RADIUS_M:
+                horizontal = np.hypot(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1])
+                if (
+                    horizontal < 2 * COLLISION_RADIUS_M
+                    and abs(pos[i, 2] - pos[j, 2]) < 2 * COLLISION_HALF_HEIGHT_M
+                ):
                     for k in (i, j):
                         collided[k] = True
                         if self.status[k].alive:

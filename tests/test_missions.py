@@ -1,0 +1,96 @@
+"""The scripted swarm's scenario suite: each scenario is a mission a user would fly, with what must happen."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm.missions import run_mission
+
+SCENARIOS = Path(__file__).parent / "scenarios"
+
+
+@functools.cache
+def mission(name: str, seed: int = 0) -> tuple[dict, dict]:
+    """Fly a scenario once per test session; return its summary and its time series."""
+    logs: dict = {}
+    summary = run_mission(SCENARIOS / f"{name}.toml", seed=seed, progress=False, replay=False, log_sink=logs)
+    return summary, logs
+
+
+def test_one_drone_one_delivery():
+    s, log = mission("one_delivery")
+    assert s["all_served"] and s["requests_served"] == 1
+    assert not s["crashes"] and s["collisions"] == 0
+    # 23 m each way at cruise: served well within the limit, and the drone flew at least the straight line
+    assert s["flown_makespan_s"] < 40.0
+    assert s["drones"]["drone_0"]["distance_flown_m"] > np.hypot(20, 12)
+    assert s["drones"]["drone_0"]["energy_j"] > 0
+
+
+def test_three_drones_six_requests_with_a_recharge():
+    s, log = mission("recharge")
+    assert s["requests_served"] == 6 and s["all_served"]
+    assert not s["crashes"] and s["collisions"] == 0
+    soc = log["soc"][:, 2]
+    assert soc[0] == pytest.approx(0.03, abs=1e-3)
+    assert soc.max() > 0.15  # drone_2 charged at a station before flying its route
+    assert s["drones"]["drone_2"]["deliveries"] >= 1
+
+
+def test_request_arriving_mid_episode_is_served_after_a_replan():
+    s, log = mission("late_request")
+    assert s["all_served"] and s["replans"] >= 2
+    assert "late" in s["requests_served_names"]
+
+
+def test_drone_with_an_empty_battery_comes_down_and_the_others_carry_on():
+    s, log = mission("battery_empty")
+    d1 = s["drones"]["drone_1"]
+    assert d1["status"] in ("battery_empty", "crash_ground")
+    assert d1["final_soc"] == 0.0
+    assert s["drones"]["drone_0"]["status"] in ("alive", "all_requests_served", "")
+    assert s["drones"]["drone_0"]["deliveries"] >= 1
+
+
+def test_rotor_failure_brings_the_drone_down_and_the_swarm_replans():
+    s, log = mission("rotor_failure")
+    d1 = s["drones"]["drone_1"]
+    assert d1["status"] in ("rotor_failure", "crash_ground", "crash_flipped")
+    assert s["replans"] >= 2
+    assert s["all_served"]  # drone_0 fetches a second medkit from the station and serves both
+    assert s["drones"]["drone_0"]["deliveries"] == 2
+
+
+def test_delivery_in_gusty_wind():
+    s, log = mission("gusts")
+    assert s["all_served"] and not s["crashes"]
+
+
+def test_crossing_routes_keep_their_separation():
+    s, log = mission("crossing")
+    assert s["all_served"] and s["collisions"] == 0
+    assert s["min_separation_m"] is not None and s["min_separation_m"] > 0.6
+
+
+def test_seeded_missions_repeat_exactly():
+    a = run_mission(
+        SCENARIOS / "one_delivery.toml",
+        seed=7,
+        progress=False,
+        replay=False,
+        env_kwargs={"max_duration_s": 8.0},
+    )
+    b = run_mission(
+        SCENARIOS / "one_delivery.toml",
+        seed=7,
+        progress=False,
+        replay=False,
+        env_kwargs={"max_duration_s": 8.0},
+    )
+    for key in ("sim_time_s", "requests_served", "mean_slam_ate_m"):
+        assert a[key] == b[key]
+    assert a["drones"]["drone_0"]["energy_j"] == b["drones"]["drone_0"]["energy_j"]
