@@ -265,22 +265,37 @@ def motor_step(
     return end, mean_sq
 
 
+def _quaternion_tensor() -> np.ndarray:
+    """(9, 16) matrix T with ``vec(R) = T @ vec(q q^T)`` for a unit quaternion q = (w, x, y, z)."""
+    t = np.zeros((3, 3, 4, 4))
+    w, x, y, z = range(4)
+
+    def put(i, j, terms):
+        for coef, a, b in terms:
+            t[i, j, a, b] += coef
+
+    # R = (w^2 + x^2 - y^2 - z^2 ...) written with squares so that no "1 -" term is needed.
+    put(0, 0, [(1, w, w), (1, x, x), (-1, y, y), (-1, z, z)])
+    put(1, 1, [(1, w, w), (-1, x, x), (1, y, y), (-1, z, z)])
+    put(2, 2, [(1, w, w), (-1, x, x), (-1, y, y), (1, z, z)])
+    put(0, 1, [(2, x, y), (-2, w, z)])
+    put(0, 2, [(2, x, z), (2, w, y)])
+    put(1, 0, [(2, x, y), (2, w, z)])
+    put(1, 2, [(2, y, z), (-2, w, x)])
+    put(2, 0, [(2, x, z), (-2, w, y)])
+    put(2, 1, [(2, y, z), (2, w, x)])
+    return t.reshape(9, 16)
+
+
+_QUAT_TENSOR_T = _quaternion_tensor().T.copy()
+
+
 def quaternion_to_rotation(quat_wxyz: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotation matrices (body to world) from (N, 4) quaternions (w, x, y, z), normalised here."""
     q = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
-    q = q / np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
-    w, x, y, z = q.T
-    rot = np.empty((q.shape[0], 3, 3))
-    rot[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    rot[:, 0, 1] = 2 * (x * y - w * z)
-    rot[:, 0, 2] = 2 * (x * z + w * y)
-    rot[:, 1, 0] = 2 * (x * y + w * z)
-    rot[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    rot[:, 1, 2] = 2 * (y * z - w * x)
-    rot[:, 2, 0] = 2 * (x * z - w * y)
-    rot[:, 2, 1] = 2 * (y * z + w * x)
-    rot[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return rot
+    outer = (q[:, :, None] * q[:, None, :]).reshape(-1, 16)
+    norm2 = outer[:, ::5].sum(axis=1)
+    return (outer @ _QUAT_TENSOR_T / norm2[:, None]).reshape(-1, 3, 3)
 
 
 def rpy_to_rotation(rpy: np.ndarray) -> np.ndarray:
@@ -481,6 +496,8 @@ class AeroForces(LeafSystem):
         self._com = np.array([a.mass_properties.com for a in airframes], dtype=float)
         self._state = self.DeclareVectorInputPort("state", self._nq + self._nv)
         self._noise_cache: dict = {}
+        self._q_rows = self._q0[:, None] + np.arange(4 if floating_joint == "quaternion" else 3)
+        self._v_rows = self._v0[:, None] + np.arange(3, 6)
         self._gust_gain = np.tile(self._sigma * math.sqrt(1.0 - self._phi**2), n)
         self._steady_flat = np.tile(self._steady, n)
         self._rows_w = (self._v0[:, None] + np.arange(3)).reshape(-1)
@@ -504,10 +521,10 @@ class AeroForces(LeafSystem):
     def _kinematics(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q, v = x[: self._nq], x[self._nq :]
         if self._joint == "quaternion":
-            rot = quaternion_to_rotation(q[self._q0[:, None] + np.arange(4)])
+            rot = quaternion_to_rotation(q[self._q_rows])
         else:
-            rot = rpy_to_rotation(q[self._q0[:, None] + np.arange(3)])
-        vel = v[self._v0[:, None] + np.arange(3, 6)]
+            rot = rpy_to_rotation(q[self._q_rows])
+        vel = v[self._v_rows]
         return rot, vel
 
     def _update(self, context, discrete_state) -> None:
