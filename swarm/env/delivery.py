@@ -423,9 +423,12 @@ class DeliveryEnv(ParallelEnv):
     def _feedback_states(self, states: np.ndarray) -> np.ndarray:
         if self.controller_feedback == "truth":
             return states
+        per = self.perception
         fb = states.copy()
-        fb[:, [0, 1, 5]] = self.perception.nav_pose
-        fb[:, 2] = self.perception.altitude_m
+        fb[:, 0:2] = per.nav_pose[:, 0:2]  # SLAM position, dead-reckoned between updates
+        fb[:, 2] = per.altitude_m  # barometer + accelerometer
+        fb[:, 3:5] = per.roll_pitch  # AHRS
+        fb[:, 5] = per.heading_rad
         return fb
 
     def _control_period(self, acts: np.ndarray, active: np.ndarray) -> None:

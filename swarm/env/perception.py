@@ -11,8 +11,10 @@ For every drone, each env step:
 4. the navigation solution is the SLAM pose, dead-reckoned with the odometry between SLAM updates (this is what
    the position controller flies on with ``controller_feedback="estimate"``).
 
-Altitude comes from a barometer (white noise) and roll/pitch from the IMU's attitude estimator (modelled with a
-small white error). All noise is drawn from the Generators passed in.
+Altitude comes from a barometer fused with the accelerometer, and roll, pitch and heading from the IMU's
+attitude estimator (AHRS); their errors are first-order Gauss-Markov processes (smooth, as a filter's output is),
+of standard deviation ``BARO_SIGMA_M``, ``AHRS_SIGMA_RAD`` and ``HEADING_SIGMA_RAD``. All noise is drawn from the
+Generators passed in.
 """
 
 from __future__ import annotations
@@ -27,8 +29,13 @@ from swarm.agents.slam.models import SlamConfig
 from swarm.scenario import Scenario
 from swarm.world.sensors import ImuConfig, LandmarkDetector, LandmarkDetectorConfig, specific_force
 
+#: Altitude estimate (barometer fused with the accelerometer): error is a Gauss-Markov process of this size.
 BARO_SIGMA_M = 0.05
+BARO_TIME_CONSTANT_S = 2.0
+#: Attitude estimate (AHRS: gyro, accelerometer, magnetometer): roll/pitch and heading errors, likewise.
 AHRS_SIGMA_RAD = 0.005
+HEADING_SIGMA_RAD = 0.01
+AHRS_TIME_CONSTANT_S = 1.0
 
 
 def world_landmarks(scenario: Scenario) -> np.ndarray:
@@ -58,7 +65,8 @@ class SwarmPerception:
     Attributes:
         nav_pose: (N, 3) navigation solution x, y, yaw.
         altitude_m: (N,) barometric altitude.
-        roll_pitch: (N, 2) attitude estimate.
+        roll_pitch: (N, 2) attitude estimate (AHRS).
+        heading_rad: (N,) heading estimate (AHRS).
         accel: (N, 3) last accelerometer sample (body, m/s^2).
         gyro: (N, 3) last gyroscope sample (body, rad/s).
     """
@@ -110,6 +118,11 @@ class SwarmPerception:
         self.odo_time_s = 0.0
         self.altitude_m = np.zeros(n)
         self.roll_pitch = np.zeros((n, 2))
+        self.heading_rad = start[:, 2].copy()
+        self._baro_err = BARO_SIGMA_M * self.rng.standard_normal(n)
+        self._ahrs_err = np.array(
+            [AHRS_SIGMA_RAD, AHRS_SIGMA_RAD, HEADING_SIGMA_RAD]
+        ) * self.rng.standard_normal((n, 3))
         self.accel = np.zeros((n, 3))
         self.gyro = np.zeros((n, 3))
 
@@ -143,8 +156,14 @@ class SwarmPerception:
         self.nav_pose[:, 2] = np.arctan2(
             np.sin(self.nav_pose[:, 2] + dt_s * odo[:, 2]), np.cos(self.nav_pose[:, 2] + dt_s * odo[:, 2])
         )
-        self.altitude_m = states[:, 2] + BARO_SIGMA_M * rng.standard_normal(n)
-        self.roll_pitch = states[:, 3:5] + AHRS_SIGMA_RAD * rng.standard_normal((n, 2))
+        self._baro_err = _gauss_markov(self._baro_err, BARO_SIGMA_M, BARO_TIME_CONSTANT_S, dt_s, rng)
+        sig = np.array([AHRS_SIGMA_RAD, AHRS_SIGMA_RAD, HEADING_SIGMA_RAD])
+        self._ahrs_err = _gauss_markov(self._ahrs_err, sig, AHRS_TIME_CONSTANT_S, dt_s, rng)
+        self.altitude_m = states[:, 2] + self._baro_err
+        self.roll_pitch = states[:, 3:5] + self._ahrs_err[:, :2]
+        self.heading_rad = np.arctan2(
+            np.sin(states[:, 5] + self._ahrs_err[:, 2]), np.cos(states[:, 5] + self._ahrs_err[:, 2])
+        )
         if t_s + 1e-12 >= self._imu_next_t:
             cfg = self.imu_config
             rot = rpy_to_matrices(states[:, 3:6])
@@ -201,6 +220,12 @@ class SwarmPerception:
     def map_estimate(self, i: int) -> np.ndarray:
         slam = self.slams[i]
         return np.zeros((0, 2)) if slam is None else np.asarray(slam.landmarks).reshape(-1, 2)
+
+
+def _gauss_markov(x: np.ndarray, sigma, tau_s: float, dt_s: float, rng: np.random.Generator) -> np.ndarray:
+    """One step of a stationary first-order Gauss-Markov process of standard deviation ``sigma``."""
+    phi = math.exp(-dt_s / tau_s)
+    return phi * x + np.asarray(sigma) * math.sqrt(1.0 - phi * phi) * rng.standard_normal(np.shape(x))
 
 
 def yaw_rates(states: np.ndarray) -> np.ndarray:
