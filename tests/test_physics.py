@@ -420,3 +420,31 @@ def test_unknown_collision_mode_is_a_clear_error() -> None:
 
     with pytest.raises(SwarmInputError, match="collision: unknown 'mesh'"):
         make_swarm_diagram([Airframe.preset("seed")], [(0, 0, 1)], collision="mesh")
+
+
+def test_rpy_diagram_linearises_at_hover_to_the_mixer() -> None:
+    from pydrake.systems.primitives import Linearize
+
+    airframe = Airframe.preset("quad_sim")
+    swarm = make_swarm_diagram(
+        [airframe], [(0, 0, 1.0)], floating_joint="rpy", motor_dynamics=False, drag=False, ground=False,
+        collision="none", time_step=0.0,
+    )  # fmt: skip
+    context = swarm.diagram.CreateDefaultContext()
+    command = swarm.diagram.GetInputPort("drone_0.rotor_speed_command")
+    w = airframe.hover_rotor_speeds_rad_s()
+    command.FixValue(context, w)
+    lin = Linearize(
+        swarm.diagram, context, command.get_index(), swarm.diagram.GetOutputPort("drone_0.state").get_index()
+    )
+    # Hover is an equilibrium of the rpy state [rpy, p, w, v]; d(accel)/dw = mixer * 2 w / (I, m).
+    np.testing.assert_allclose(
+        lin.A()[0:3, 6:9], np.eye(3), atol=1e-9
+    )  # rpy rates = angular velocity at level
+    d_wrench = airframe.mixer * 2.0 * w  # rows thrust, tau_x, tau_y, tau_z
+    inertia = airframe.mass_properties.inertia
+    np.testing.assert_allclose(lin.B()[6:9], np.linalg.solve(inertia, d_wrench[1:4]), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(lin.B()[11], d_wrench[0] / airframe.mass_kg, rtol=1e-9)
+    # Gravity tilts the thrust: d(v_x dot)/d(pitch) = g, d(v_y dot)/d(roll) = -g.
+    assert lin.A()[9, 1] == pytest.approx(GRAVITY_M_S2, rel=1e-9)
+    assert lin.A()[10, 0] == pytest.approx(-GRAVITY_M_S2, rel=1e-9)

@@ -74,8 +74,9 @@ from pydrake.multibody.plant import (
 )
 from pydrake.multibody.tree import BodyIndex, ModelInstanceIndex, RpyFloatingJoint
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, LeafSystem_
 from pydrake.systems.primitives import Multiplexer
+from pydrake.systems.scalar_conversion import TemplateSystem
 
 from swarm.errors import SwarmInputError
 from swarm.world.airframe import GRAVITY_M_S2, Airframe
@@ -447,17 +448,33 @@ class MotorBank(LeafSystem):
         context.get_mutable_discrete_state(self._mean_sq).set_value(speed**2)
 
 
-class Square(LeafSystem):
-    """Elementwise square ``y = u**2`` (rotor speed to Propeller command when motor dynamics are bypassed)."""
+@TemplateSystem.define("Square_")
+def Square_(T):  # noqa: N802 (Drake's template naming)
+    """Elementwise square ``y = u**2`` (rotor speed to Propeller command when motor dynamics are bypassed).
 
-    def __init__(self, size: int):
-        super().__init__()
-        self._u = self.DeclareVectorInputPort("u", size)
-        self.DeclareVectorOutputPort("y", size, self._calc)
+    Scalar-convertible (double, AutoDiffXd, Expression), so a diagram built with ``motor_dynamics=False``,
+    no drag and no wind can be linearised with ``pydrake.systems.primitives.Linearize``.
+    """
 
-    def _calc(self, context, output: BasicVector) -> None:
-        u = self._u.Eval(context)
-        output.SetFromVector(u * u)
+    class Impl(LeafSystem_[T]):
+        def _construct(self, size: int, converter=None) -> None:
+            LeafSystem_[T].__init__(self, converter)
+            self._size = size
+            self._u = self.DeclareVectorInputPort("u", size)
+            self.DeclareVectorOutputPort("y", size, self._calc)
+
+        def _construct_copy(self, other, converter=None) -> None:
+            Impl._construct(self, other._size, converter=converter)
+
+        def _calc(self, context, output) -> None:
+            u = self._u.Eval(context)
+            with np.errstate(invalid="ignore"):  # Drake probes the output with NaN inputs while building
+                output.SetFromVector(u * u)
+
+    return Impl
+
+
+Square = Square_[None]
 
 
 class AeroForces(LeafSystem):
