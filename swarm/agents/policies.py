@@ -214,7 +214,7 @@ class ScriptedSwarm:
             return False  # final stop: land and stay
         if pilot.charging or me["soc"] < need + self.low_charge_margin:
             pilot.charging = True
-            pilot.charge_target = min(0.98, need + 0.15)
+            pilot.charge_target = min(0.98, need + 2 * self.low_charge_margin)
             target[:] = self._pad_spot(i, stations[site])
             return me["soc"] >= pilot.charge_target and me["at_station"] == site
         return me["at_station"] == site

@@ -23,6 +23,7 @@ from swarm.world import battery as bt
 from swarm.world.airframe import Airframe
 
 COLLISION_RADIUS_M = 0.3  # horizontal: half the rotor-tip width of the seed (0.6 m)
+DISARM_SETPOINT_Z_M = 0.2  # waypoint mode: a landed drone with a setpoint this low stops its motors
 COLLISION_HALF_HEIGHT_M = 0.12  # vertical: two drones collide when their hubs are within 0.24 m in z
 AIRBORNE_Z_M = 0.35
 LANDED_SPEED_M_S = 0.3
@@ -200,6 +201,7 @@ class DeliveryEnv(ParallelEnv):
         self._accel = np.zeros((self.n, 3))
         self._hold = np.column_stack([states[:, 0:3], states[:, 5]])
         self._prev_goal_dist = np.full(self.n, np.nan)
+        self._prev_goal: list[str] = [""] * self.n
         self._infos_extra: dict[str, Any] = {}
         for i in range(self.n):
             self._update_station(i, states[i])
@@ -247,8 +249,9 @@ class DeliveryEnv(ParallelEnv):
         deliveries = np.array([s.deliveries for s in self.status]) - deliveries_before
         pickups = np.array([s.pickups for s in self.status]) - pickups_before
         energy = np.array([s.energy_j for s in self.status]) - energy_before
+        progress = self._goal_progress(states) if self.reward_weights.progress_per_m else None
         rew = step_rewards(
-            self.reward_weights, self.dt_s, deliveries, pickups, energy, crashed, collided, emptied
+            self.reward_weights, self.dt_s, deliveries, pickups, energy, crashed, collided, emptied, progress
         )
         all_served = self.board.all_served()
         timeout = self.time_s >= self.scenario.max_duration_s - 1e-9
@@ -441,6 +444,14 @@ class DeliveryEnv(ParallelEnv):
             self._cstate[name], cmd[idx] = self._controllers[name].step(
                 self._cstate[name], fb[idx], sp, mass_kg=mass
             )
+        # landed and asked to stay down: disarm (motors off, integrators reset), as flight stacks do
+        disarm = self._disarm_mask(states, acts)
+        if np.any(disarm):
+            cmd[disarm] = 0.0
+            for name, idx in self._groups.items():
+                hit = disarm[idx]
+                if np.any(hit):
+                    self._cstate[name] = _reset_rows(self._cstate[name], hit)
         # batteries, failures, terminated drones
         for i in range(self.n):
             st = self.status[i]
@@ -483,6 +494,17 @@ class DeliveryEnv(ParallelEnv):
                 st.battery_empty = True
             st.soc = float(new_soc[i])
         self.perception.integrate_all(new_states, self._accel, self.control_dt_s, self.time_s, alive)
+
+    def _disarm_mask(self, states: np.ndarray, acts: np.ndarray) -> np.ndarray:
+        """Drones resting on the ground whose setpoint keeps them there (waypoint z or velocity vz)."""
+        if self.action_mode not in ("waypoint", "velocity"):
+            return np.zeros(self.n, dtype=bool)
+        landed = (states[:, 2] < AIRBORNE_Z_M) & (np.linalg.norm(states[:, 6:9], axis=1) < LANDED_SPEED_M_S)
+        if self.action_mode == "waypoint":
+            stay = acts[:, 2] <= DISARM_SETPOINT_Z_M
+        else:
+            stay = (acts[:, 2] <= 0.0) & (np.hypot(acts[:, 0], acts[:, 1]) < 0.1)
+        return landed & stay
 
     def _station(self, name: str):
         for s in self.scenario.stations:
@@ -529,6 +551,34 @@ class DeliveryEnv(ParallelEnv):
                 else:
                     st.deliveries += 1
                 self._set_payload(i)
+
+    def _goal_progress(self, states: np.ndarray) -> np.ndarray:
+        """Metres each drone came horizontally closer to its current goal this step (reward shaping).
+
+        The goal is the nearest open request the drone can serve now, else the nearest station. A step in
+        which the goal changes (a request served, cargo loaded) or the drone is dead gives 0.
+        """
+        out = np.zeros(self.n)
+        for i in range(self.n):
+            xy = states[i, 0:2]
+            best, best_d = "", math.inf
+            if self.status[i].alive:
+                st = self.status[i]
+                for r in self.board.open_requests():
+                    if cg.can_serve(st.cargo, r.items, self.item_weights, st.capacity_kg):
+                        d = float(np.hypot(*(xy - np.asarray(r.position_m))))
+                        if d < best_d:
+                            best, best_d = f"request:{r.name}", d
+                if not best:
+                    for s in self.scenario.stations:
+                        d = float(np.hypot(*(xy - np.asarray(s.position_m[:2]))))
+                        if d < best_d:
+                            best, best_d = f"station:{s.name}", d
+            if best and best == self._prev_goal[i]:
+                out[i] = self._prev_goal_dist[i] - best_d
+            self._prev_goal[i] = best
+            self._prev_goal_dist[i] = best_d if best else np.nan
+        return out
 
     def _safety(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         crashed = np.zeros(self.n, dtype=bool)
@@ -657,6 +707,16 @@ class DeliveryEnv(ParallelEnv):
             "clipped_actions": clipped,
             "at_station": st.at_station,
         }
+
+
+def _reset_rows(cstate, rows: np.ndarray):
+    """The controller state with the rows of disarmed drones re-initialised."""
+    fresh = type(cstate).zeros(len(rows))
+    fields = {}
+    for f in dataclasses.fields(cstate):
+        old, new = np.asarray(getattr(cstate, f.name)), np.asarray(getattr(fresh, f.name))
+        fields[f.name] = np.where(rows.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)
+    return type(cstate)(**fields)
 
 
 def max_range_m(airframe: Airframe, cruise_speed_m_s: float = 4.0, reserve: float = 0.7) -> float:
