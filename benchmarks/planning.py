@@ -93,7 +93,8 @@ def run(seeds: int, quick: bool) -> dict:
         large.append(entry)
         print(
             f"large R={n_r:3d} H={n_h} V={n_v}: {plan.solver:16s} {plan.status:9s} {plan.solve_seconds:6.1f} s "
-            f"makespan {plan.makespan:8.1f} m  bound {plan.dual_bound:8.1f} m  gap {plan.gap:.3f}",
+            f"makespan {plan.makespan or float('nan'):8.1f} m  bound {plan.dual_bound or float('nan'):8.1f} m  "
+            f"gap {plan.gap if plan.gap is not None else float('nan'):.3f}",
             flush=True,
         )
     summary = _summary(rows, large)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from types import MappingProxyType
 
@@ -95,7 +96,7 @@ def solve(
     if solver == "drake-bnb":
         return _solve_milp(instance, "drake-bnb", t0, time_limit_s, mip_rel_gap, None, seed)
     if solver == "highs":
-        heur = _heuristic(instance, min(10.0, 0.15 * time_limit_s), seed, rounds=20) if warm_start else None
+        heur = _heuristic(instance, min(2.0, 0.1 * time_limit_s), seed) if warm_start else None
         return _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, heur, seed)
     from swarm.planning.heuristic import lower_bound
 
@@ -116,7 +117,7 @@ def solve(
     if polish and instance.n_nodes <= POLISH_MAX_NODES:
         remaining = time_limit_s - (time.perf_counter() - t0)
         if remaining > 1.0:
-            plan = _solve_milp(instance, "highs", t0, remaining, mip_rel_gap, heur, seed)
+            plan = _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, heur, seed)
             return Plan(**{**_fields(plan), "solver": "heuristic+highs"})
     bound = lower_bound(instance)
     return _plan(instance, "feasible", heur.routes, "heuristic", t0, bound=bound)
@@ -143,6 +144,10 @@ def _solve_milp(instance, backend, t0, time_limit_s, mip_rel_gap, heur, seed) ->
         raw = solve_highs(model, time_limit_s=remaining, mip_rel_gap=mip_rel_gap, warm_start=warm, seed=seed)
     else:
         raw = solve_drake_bnb(model)
+    from swarm.planning.heuristic import lower_bound
+
+    if raw.dual_bound is None or raw.dual_bound < lower_bound(instance):
+        raw = dataclasses.replace(raw, dual_bound=lower_bound(instance))
     if raw.status == "infeasible":
         if heur is not None:
             raise PlanningError("HiGHS reports the MILP infeasible although the heuristic found a valid plan")
