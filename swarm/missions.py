@@ -161,7 +161,7 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
             "slam_ate_m": float(ate[i]) if len(ate) else None,
             "status": st.reason or ("alive" if st.alive else "terminated"),
         }
-    min_sep = None
+    min_sep = min_horiz = None
     if len(pos) and env.n > 1:
         airborne = pos[:, :, 2] > 0.35
         dist = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=3)
@@ -169,6 +169,10 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
         both = airborne[:, iu[0]] & airborne[:, iu[1]]
         pair = np.where(both, dist[:, iu[0], iu[1]], np.inf)
         min_sep = float(pair.min()) if np.isfinite(pair).any() else None
+        dz = np.abs(pos[:, iu[0], 2] - pos[:, iu[1], 2])
+        horiz = np.linalg.norm(pos[:, iu[0], :2] - pos[:, iu[1], :2], axis=2)
+        same_layer = np.where(both & (dz < 0.5), horiz, np.inf)
+        min_horiz = float(same_layer.min()) if np.isfinite(same_layer).any() else None
     crashes = {
         a: d["status"]
         for a, d in drones.items()
@@ -191,6 +195,7 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
         "drones": drones,
         "mean_slam_ate_m": float(np.mean(ate)) if len(ate) else None,
         "min_separation_m": min_sep,
+        "min_horizontal_separation_m": min_horiz,
     }
 
 

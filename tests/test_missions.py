@@ -73,7 +73,10 @@ def test_delivery_in_gusty_wind():
 def test_crossing_routes_keep_their_separation():
     s, log = mission("crossing")
     assert s["all_served"] and s["collisions"] == 0
-    assert s["min_separation_m"] is not None and s["min_separation_m"] > 0.6
+    # vertically the layers keep the hubs 0.3 m apart; within 0.5 m of each other in height, the yield rule keeps
+    # them more than a drone's width (0.6 m) apart horizontally
+    assert s["min_separation_m"] is not None and s["min_separation_m"] > 0.25
+    assert s["min_horizontal_separation_m"] is None or s["min_horizontal_separation_m"] > 0.6
 
 
 def test_seeded_missions_repeat_exactly():

@@ -12,8 +12,10 @@
 3. **Fly** them in ``waypoint`` action mode with the cascaded controller; at a request site hover until the
    board shows it served; at a station hover until loaded with the items the route needs next, and land to
    charge when the next leg needs more charge than the battery holds.
-4. **Separation**: altitude layers, plus a yield rule: of two airborne drones closer than ``separation_m``
-   horizontally and within 0.5 m vertically, the one with the higher index steps away from the other.
+4. **Separation**: altitude layers, plus a priority rule: when the predicted closest approach of two airborne
+   drones (from their broadcast positions and velocities, over ``horizon_s``) is closer than ``separation_m``
+   horizontally while they are within 0.6 m in height, the higher-index drone climbs 0.7 m above the other (and
+   steps sideways when already close).
 """
 
 from __future__ import annotations
@@ -48,7 +50,8 @@ class ScriptedSwarm:
         env: The env (its ``action_mode`` must be ``"waypoint"``).
         solver: Planner backend (``auto``, ``highs``, ``heuristic``, ``drake-bnb``).
         time_limit_s: Planner time limit per (re)plan.
-        separation_m: Horizontal separation the yield rule keeps.
+        separation_m: Horizontal separation the deconfliction rule keeps.
+        horizon_s: How far ahead it predicts the closest approach.
         low_charge_margin: Replan when the charge exceeds the remaining route's need by less than this.
     """
 
@@ -59,6 +62,7 @@ class ScriptedSwarm:
         solver: str = "auto",
         time_limit_s: float = 5.0,
         separation_m: float = 2.0,
+        horizon_s: float = 3.0,
         low_charge_margin: float = 0.05,
     ) -> None:
         if env.action_mode != "waypoint":
@@ -67,6 +71,7 @@ class ScriptedSwarm:
         self.solver = solver
         self.time_limit_s = time_limit_s
         self.separation_m = separation_m
+        self.horizon_s = horizon_s
         self.low_charge_margin = low_charge_margin
         sc = env.scenario
         self.roadmap = Roadmap.build(footprints(sc), margin_m=2.0)
@@ -270,19 +275,33 @@ class ScriptedSwarm:
         return length / env.max_range_m(i)
 
     def _separate(self, i: int, report, target: np.ndarray) -> np.ndarray:
-        me = report[i]["position_m"]
-        if me[2] < 0.5:
+        """Deconflict with higher-priority (lower-index) drones: predict the closest approach over the next
+        ``horizon_s`` from the broadcast positions and velocities; if it comes within ``separation_m``
+        horizontally while the two are within 0.6 m in height, climb 0.7 m above the other drone and, when
+        already close, also step sideways away from it."""
+        me = report[i]
+        p, v = me["position_m"], me["velocity_m_s"]
+        if p[2] < 0.5:
             return target
+        out = target.copy()
         for j in range(i):
             other = report[j]
-            if not other["alive"]:
+            if not other["alive"] or other["position_m"][2] < 0.5:
                 continue
-            o = other["position_m"]
-            d = np.hypot(me[0] - o[0], me[1] - o[1])
-            if d < self.separation_m and abs(me[2] - o[2]) < 0.5 and o[2] > 0.5:
-                away = (me[:2] - o[:2]) / max(d, 1e-3)
-                return np.array([me[0] + away[0] * 1.0, me[1] + away[1] * 1.0, target[2]])
-        return target
+            rel = other["position_m"] - p
+            vrel = other["velocity_m_s"] - v
+            speed2 = float(vrel[:2] @ vrel[:2])
+            t_cpa = (
+                0.0 if speed2 < 1e-9 else float(np.clip(-(rel[:2] @ vrel[:2]) / speed2, 0.0, self.horizon_s))
+            )
+            cpa = rel[:2] + t_cpa * vrel[:2]
+            if np.hypot(*cpa) < self.separation_m and abs(rel[2]) < 0.6:
+                out[2] = max(out[2], other["position_m"][2] + 0.7)
+                d = np.hypot(*rel[:2])
+                if d < self.separation_m:
+                    away = -rel[:2] / max(d, 1e-3)
+                    out[:2] = p[:2] + 1.5 * away
+        return out
 
 
 class RandomPolicy:

@@ -337,6 +337,7 @@ class DeliveryEnv(ParallelEnv):
     def fleet_report(self) -> list[dict[str, Any]]:
         """Per drone: estimated pose, state of charge, cargo, capacity, alive, landed/station (no truth)."""
         out = []
+        states = self._physics.states()
         for i in range(self.n):
             st = self.status[i]
             pose = self.perception.pose_estimate(i)
@@ -345,6 +346,7 @@ class DeliveryEnv(ParallelEnv):
                     "agent": self.possible_agents[i],
                     "position_m": np.array([pose[0], pose[1], self.perception.altitude_m[i]]),
                     "yaw_rad": float(pose[2]),
+                    "velocity_m_s": states[i, 6:9].copy(),  # odometry (visual-inertial) velocity
                     "soc": st.soc,
                     "cargo": dict(st.cargo),
                     "capacity_kg": st.capacity_kg,
