@@ -77,7 +77,10 @@ Rewards (per agent and step; :class:`swarm.env.rewards.RewardWeights`)
 ----------------------------------------------------------------------
 ``+10`` per delivery and per pickup completed, ``-0.1`` per simulated second, ``-0.02`` per kJ of electrical
 energy, ``-50`` for a crash (building, ground impact faster than 2.5 m/s, flip, out of bounds, rotor failure),
-``-50`` for a collision between drones (both), ``-50`` when the battery empties.
+``-50`` for a collision between drones (both), ``-50`` when the battery empties. Optional shaping
+(``RewardWeights.progress_per_m``, default 0): that weight times the metres a drone came horizontally closer
+to its current goal during the step (the nearest open request it can serve now, else the nearest station; 0
+in a step where the goal changes).
 
 Deliveries and pickups: within 1.5 m of the site horizontally, below 2.6 m and slower than 0.6 m/s, with the
 items aboard (delivery) or the capacity free (pickup). Stations are supply trucks: arriving at one unloads and
