@@ -47,7 +47,7 @@ def ray_sweep(tmp_path_factory):
     except ImportError:  # the suite installs the [ray] extra: a missing Ray is a broken install, not a skip
         pytest.fail("ray is not installed: pip install -e '.[test,ray]'")
     tmp = tmp_path_factory.mktemp("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         result = run_sweep(_config(faults=_faults(tmp)), tmp / "out", runner=RayRunner(2, max_retries=2))
     finally:

@@ -72,6 +72,9 @@ def aggregate(rows: list[dict[str, Any]], variants: list[str] | None = None) -> 
         ok = [r for r in group if r.get("status") == "ok"]
         entry: dict[str, Any] = {
             "variant": label,
+            "values": {
+                k[len("vary.") :]: v for k, v in (group[0] if group else {}).items() if k.startswith("vary.")
+            },
             "missions": len(group),
             "failed": len(group) - len(ok),
             "errors": sorted({str(r.get("error")) for r in group if r.get("status") != "ok"}),

@@ -172,7 +172,7 @@ class RayRunner:
             if self.address:
                 ray.init(address=self.address, log_to_driver=False)
             else:
-                ray.init(num_cpus=self.workers, include_dashboard=False, log_to_driver=False)
+                ray.init(address="local", num_cpus=self.workers, include_dashboard=False, log_to_driver=False)
             started = True
         try:
             remote = ray.remote(num_cpus=1, max_retries=self.max_retries, retry_exceptions=False)(run_task)
