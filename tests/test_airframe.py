@@ -163,4 +163,5 @@ def test_airframe_cli_reports_requirements_and_rejects_unknown_preset(tmp_path):
         text=True,
     )
     assert bad.returncode == 2
-    assert bad.stderr.strip().count("\n") == 0 and "airframe: no file" in bad.stderr
+    assert bad.stderr.strip().count("\n") == 0 and "is neither a preset nor a file" in bad.stderr
+    assert "quad_sim, seed" in bad.stderr

@@ -326,6 +326,12 @@ class Airframe:
         """A preset name or a path to a TOML file."""
         if isinstance(name_or_path, str) and name_or_path in preset_names():
             return cls.preset(name_or_path)
+        if not Path(name_or_path).is_file():
+            raise SwarmInputError(
+                "airframe",
+                f"{str(name_or_path)!r} is neither a preset nor a file",
+                f"use one of {', '.join(preset_names())} or the path of an airframe .toml",
+            )
         return cls.from_file(name_or_path)
 
     @classmethod
