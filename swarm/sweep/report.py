@@ -129,7 +129,8 @@ def plot(rows: list[dict[str, Any]], variants: list[str], path: str | Path) -> P
             ax.text(0.5, 0.5, "no values", transform=ax.transAxes, ha="center", va="center", color="gray")
         ax.set_title(title)
         ax.set_xticks(x)
-        ax.set_xticklabels(variants, rotation=20 if len(variants) > 2 else 0, ha="right", fontsize=8)
+        rot = len(variants) > 2
+        ax.set_xticklabels(variants, rotation=20 if rot else 0, ha="right" if rot else "center", fontsize=8)
         ax.set_xlim(-0.6, len(variants) - 0.4)
         ax.grid(alpha=0.3, axis="y")
     n = len(rows)
