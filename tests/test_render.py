@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from browser import chromium, colourful_fraction, screenshot
 
 from swarm import delivery_v0
-from tests.browser import chromium, colourful_fraction, screenshot
 
 SMALL = Path(__file__).parent / "scenarios" / "small.toml"
 
