@@ -97,3 +97,21 @@ def test_seeded_missions_repeat_exactly():
     for key in ("sim_time_s", "requests_served", "mean_slam_ate_m"):
         assert a[key] == b[key]
     assert a["drones"]["drone_0"]["energy_j"] == b["drones"]["drone_0"]["energy_j"]
+
+
+def test_scripted_drone_avoids_a_moving_obstacle():
+    s, log = mission("moving_obstacle")
+    assert s["all_served"] and not s["crashes"]
+
+
+def test_a_drone_hovering_in_a_moving_obstacles_path_is_hit():
+    from swarm.env.delivery import DeliveryEnv
+
+    env = DeliveryEnv(SCENARIOS / "moving_obstacle.toml", action_mode="waypoint", max_duration_s=30.0)
+    env.reset(seed=0)
+    hold = {"drone_0": np.array([17.0, 5.0, 1.5, 0.0], dtype=np.float32)}  # on the obstacle's track
+    reason = ""
+    while env.agents:
+        *_, infos = env.step(hold)
+        reason = infos["drone_0"]["reason"]
+    assert reason == "crash_obstacle"

@@ -275,7 +275,7 @@ class ScriptedSwarm:
         return length / env.max_range_m(i)
 
     def _separate(self, i: int, report, target: np.ndarray) -> np.ndarray:
-        """Deconflict with higher-priority (lower-index) drones: predict the closest approach over the next
+        """Deconflict with higher-priority (lower-index) drones and moving obstacles: predict the closest approach over the next
         ``horizon_s`` from the broadcast positions and velocities; if it comes within ``separation_m``
         horizontally while the two are within 0.6 m in height, climb 0.7 m above the other drone and, when
         already close, also step sideways away from it."""
@@ -284,21 +284,25 @@ class ScriptedSwarm:
         if p[2] < 0.5:
             return target
         out = target.copy()
-        for j in range(i):
-            other = report[j]
-            if not other["alive"] or other["position_m"][2] < 0.5:
-                continue
-            rel = other["position_m"] - p
-            vrel = other["velocity_m_s"] - v
+        others = [
+            (r["position_m"], r["velocity_m_s"], 0.0)
+            for r in report[:i]
+            if r["alive"] and r["position_m"][2] >= 0.5
+        ]
+        now, soon = self.env.moving_obstacles(), self.env.moving_obstacles(self.env.time_s + 0.1)
+        others += [(a, (b - a) / 0.1, r) for (a, r), (b, _) in zip(now, soon, strict=True)]
+        for pos_j, vel_j, radius in others:
+            rel = pos_j - p
+            vrel = vel_j - v
             speed2 = float(vrel[:2] @ vrel[:2])
             t_cpa = (
                 0.0 if speed2 < 1e-9 else float(np.clip(-(rel[:2] @ vrel[:2]) / speed2, 0.0, self.horizon_s))
             )
             cpa = rel[:2] + t_cpa * vrel[:2]
-            if np.hypot(*cpa) < self.separation_m and abs(rel[2]) < 0.6:
-                out[2] = max(out[2], other["position_m"][2] + 0.7)
+            if np.hypot(*cpa) < self.separation_m + radius and abs(rel[2]) < 0.6 + radius:
+                out[2] = max(out[2], pos_j[2] + 0.7 + radius)
                 d = np.hypot(*rel[:2])
-                if d < self.separation_m:
+                if d < self.separation_m + radius:
                     away = -rel[:2] / max(d, 1e-3)
                     out[:2] = p[:2] + 1.5 * away
         return out

@@ -333,6 +333,21 @@ class DeliveryEnv(ParallelEnv):
         """Pickles as its constructor arguments (a fresh env: call reset() after loading)."""
         return (_rebuild, (self._init_kwargs,))
 
+    def moving_obstacles(self, time_s: float | None = None) -> list[tuple[np.ndarray, float]]:
+        """(position, radius) of each moving obstacle at ``time_s`` (default now): back and forth on a segment."""
+        t = self.time_s if time_s is None else time_s
+        out = []
+        for m in self.scenario.moving_obstacles:
+            a, b = np.asarray(m.start_m, dtype=float), np.asarray(m.end_m, dtype=float)
+            length = float(np.linalg.norm(b - a))
+            if length == 0.0:
+                out.append((a, m.radius_m))
+                continue
+            phase = (t * m.speed_m_s / length) % 2.0
+            frac = phase if phase <= 1.0 else 2.0 - phase
+            out.append((a + frac * (b - a), m.radius_m))
+        return out
+
     # ----- helpers used by scripted policies (what the drones broadcast to the ground station) -------
     def fleet_report(self) -> list[dict[str, Any]]:
         """Per drone: estimated pose, state of charge, cargo, capacity, alive, landed/station (no truth)."""
@@ -595,6 +610,11 @@ class DeliveryEnv(ParallelEnv):
             reason = ""
             if any(b.contains(x, y, z, COLLISION_RADIUS_M) for b in self.scenario.buildings):
                 reason = "crash_building"
+            elif any(
+                np.linalg.norm(states[i, 0:3] - p) < r + COLLISION_RADIUS_M
+                for p, r in self.moving_obstacles()
+            ):
+                reason = "crash_obstacle"
             elif not (-1.0 <= x <= sx + 1.0 and -1.0 <= y <= sy + 1.0) or z > self.scenario.world.ceiling_m:
                 reason = "out_of_bounds"
             elif z < AIRBORNE_Z_M and speed > CRASH_IMPACT_SPEED_M_S:
@@ -685,6 +705,13 @@ class DeliveryEnv(ParallelEnv):
             dist = float(np.linalg.norm(rel))
             if dist <= radius:
                 others.append((dist, rel, vj))
+        sense = self.scenario.sensors.detector_range_m
+        now, soon = self.moving_obstacles(), self.moving_obstacles(self.time_s + 0.1)
+        for (p, _), (q, _) in zip(now, soon, strict=True):
+            rel = p - np.array([x, y, alt])
+            dist = float(np.linalg.norm(rel))
+            if dist <= sense:  # a moving obstacle seen by the camera/detector: reported like a neighbour
+                others.append((dist, rel, (q - p) / 0.1))
         others.sort(key=lambda o: o[0])
         for k, (_, rel, vj) in enumerate(others[: lay.max_neighbors]):
             nbrs[k] = [rel[0], rel[1], rel[2], vj[0], vj[1], 1.0]

@@ -101,6 +101,8 @@ class SwarmRenderer:
             path = f"/requests/{r.name}"
             mc.SetObject(path, Sphere(0.5), _rgba((1.0, 0.55, 0.1), 0.9))
             mc.SetTransform(path, RigidTransform([r.position_m[0], r.position_m[1], 0.5]))
+        for k, m in enumerate(sc.moving_obstacles):
+            mc.SetObject(f"/obstacles/{k}", Sphere(m.radius_m), _rgba((0.9, 0.1, 0.6), 0.8))
         for i in range(env.n):
             color = np.array(DRONE_COLORS[i % len(DRONE_COLORS)]) / 255.0
             af = env.airframes[i]
@@ -134,6 +136,8 @@ class SwarmRenderer:
         for i in range(env.n):
             x = RigidTransform(RollPitchYaw(states[i, 3:6]), states[i, 0:3])
             mc.SetTransform(f"/drones/drone_{i}", x, t)
+        for k, (p, _) in enumerate(env.moving_obstacles()):
+            mc.SetTransform(f"/obstacles/{k}", RigidTransform(p), t)
         for r in env.board.requests:
             path = f"/requests/{r.name}"
             mc.SetProperty(path, "visible", bool(r.arrival_s <= env.time_s), t)
@@ -186,6 +190,8 @@ class SwarmRenderer:
         for r in env.board.visible():
             color = (60, 200, 80) if not r.open else (255, 140, 25)
             cv2.drawMarker(img, px(*r.position_m), color, cv2.MARKER_DIAMOND, max(int(2 * scale), 6), 2)
+        for p, r in env.moving_obstacles():
+            cv2.circle(img, px(p[0], p[1]), max(int(r * scale), 3), (230, 25, 150), -1)
         states = env._physics.states()
         for i in range(env.n):
             color = DRONE_COLORS[i % len(DRONE_COLORS)]
