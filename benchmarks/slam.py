@@ -6,19 +6,25 @@ Run: ``.venv/bin/python benchmarks/slam.py [--quick]``. Prints two tables and wr
 
 from __future__ import annotations
 
-import argparse
-import platform
-import time
-from dataclasses import replace
-from pathlib import Path
+import os
 
-import numpy as np
+# One BLAS thread: on a shared 2-core machine a multithreaded OpenBLAS makes a 400x400 EKF update ~10x slower.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from swarm.agents.slam.datasets import victoria_park
-from swarm.agents.slam.models import SlamConfig
-from swarm.agents.slam.runner import config_for, make_estimator, run_slam
-from swarm.commands.slam import VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE
-from swarm.io import write_json
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from swarm.agents.slam.datasets import victoria_park  # noqa: E402
+from swarm.agents.slam.models import SlamConfig  # noqa: E402
+from swarm.agents.slam.runner import config_for, make_estimator, run_slam  # noqa: E402
+from swarm.commands.slam import VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE  # noqa: E402
+from swarm.io import write_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "slam.json"
 
