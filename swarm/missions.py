@@ -14,6 +14,7 @@ An interrupted run (Ctrl-C) still writes all of these for the part that ran, wit
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -96,6 +97,11 @@ def run_mission(
 
         bar = tqdm(total=steps, unit="step", desc=f"{env.scenario.name} ({policy})", leave=False)
     collisions = 0
+    print(
+        f"flying {env.scenario.name}: {env.n} drones, {policy} policy, seed {seed}",
+        file=sys.stderr,
+        flush=True,
+    )
     try:
         _record(env, log)
         while env.agents:
