@@ -15,6 +15,7 @@ Prints a table and writes ``benchmarks/results/planning.json``.
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import statistics
 import time
@@ -32,9 +33,9 @@ LARGE = [(25, 3, 2), (50, 4, 3), (100, 4, 3)]
 BNB_MAX_REQUESTS = 5
 
 
-def run(seeds: int, quick: bool) -> dict:
-    rows = []
-    small = SMALL[:5] if quick else SMALL
+def run(seeds: int, quick: bool, large_only: bool = False, previous: dict | None = None) -> dict:
+    rows = list(previous["small"]) if large_only and previous else []
+    small = [] if large_only else SMALL[:5] if quick else SMALL
     for n_r, n_h, n_v in small:
         for seed in range(seeds):
             rng = np.random.default_rng(1000 * n_r + 100 * n_h + 10 * n_v + seed)
@@ -141,9 +142,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3, help="instances per size (default 3)")
     parser.add_argument("--quick", action="store_true", help="small sizes and one large instance only")
+    parser.add_argument("--large-only", action="store_true", help="rerun part 2, keep part 1 from --out")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "planning.json")
     args = parser.parse_args()
-    result = run(args.seeds, args.quick)
+    previous = json.loads(args.out.read_text()) if args.large_only and args.out.exists() else None
+    result = run(args.seeds, args.quick, args.large_only, previous)
     for key, value in result["summary"].items():
         print(f"{key:32s} {value}")
     write_json(args.out, result)

@@ -100,11 +100,11 @@ def solve(
         return _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, heur, seed)
     from swarm.planning.heuristic import lower_bound
 
-    polish = solver == "heuristic+polish"
-    budget = 0.5 * time_limit_s if polish else time_limit_s
+    polish = solver == "heuristic+polish" and instance.n_nodes <= POLISH_MAX_NODES
+    budget = 0.5 * time_limit_s if polish else 0.95 * time_limit_s
     heur = _heuristic(instance, budget, seed, rounds=20)
     if heur is None:
-        if polish:
+        if solver == "heuristic+polish":
             return _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, None, seed)
         return _plan(
             instance,
@@ -114,7 +114,7 @@ def solve(
             t0,
             reason="the heuristic found no plan; try --solver highs",
         )
-    if polish and instance.n_nodes <= POLISH_MAX_NODES:
+    if polish:
         remaining = time_limit_s - (time.perf_counter() - t0)
         if remaining > 1.0:
             plan = _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, heur, seed)
