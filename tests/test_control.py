@@ -29,19 +29,35 @@ def test_quad_sim_inner_gains_are_reference_7s():
     assert (published.position_kp, published.position_kd) == (0.32, 0.10)
 
 
-def test_seed_gains_are_the_authority_matched_quad_sim_gains():
-    expected = law.match_authority(
+def test_seed_gains_are_the_loop_shaping_design():
+    from verification.tuning import SEED_FEEDFORWARD, design_seed_gains
+
+    shipped = law.ControlGains.preset("seed")
+    designed = design_seed_gains()
+    np.testing.assert_array_equal(shipped.loop_array(), designed.loop_array())
+    np.testing.assert_array_equal(shipped.integrator_limits(), [2.5, 1.0, 1.0, 1.0])
+    assert (shipped.position_kp, shipped.position_kd) == (designed.position_kp, designed.position_kd)
+    assert shipped.feedforward == SEED_FEEDFORWARD and shipped.command_rate_weight == 1.0
+    assert math.isclose(math.degrees(shipped.max_tilt_rad), 28.0)
+    # the design's point: crossover a * kd at 4 rad/s (altitude) and 8 rad/s (roll, pitch), outer wo = g kd = 2
+    crossover = law.channel_authority(Airframe.preset("seed"))[:3] * shipped.loop_array()[2, :3]
+    np.testing.assert_allclose(crossover, [4.0, 8.0, 8.0], rtol=1e-3)
+    assert math.isclose(9.80665 * shipped.position_kd, 2.0, rel_tol=1e-3)
+    # yaw stays reference [7]'s loop, authority-matched
+    ref = law.match_authority(
         law.ControlGains.preset("quad_sim"), Airframe.preset("quad_sim"), Airframe.preset("seed"), "seed"
     )
-    shipped = law.ControlGains.preset("seed")
-    np.testing.assert_allclose(shipped.loop_array(), expected.loop_array(), rtol=1e-3)
-    # the point of the tuning: equal loop gain (authority x gain) on both airframes
-    ratio_seed = law.channel_authority(Airframe.preset("seed")) * shipped.loop_array()[0]
-    ratio_qs = (
-        law.channel_authority(Airframe.preset("quad_sim"))
-        * law.ControlGains.preset("quad_sim").loop_array()[0]
-    )
-    np.testing.assert_allclose(ratio_seed, ratio_qs, rtol=1e-3)
+    np.testing.assert_allclose(shipped.loop_array()[:, 3], ref.loop_array()[:, 3], rtol=1e-3)
+
+
+def test_altitude_authority_matches_the_channel_authority():
+    for name in PRESETS:
+        af = Airframe.preset(name)
+        assert math.isclose(
+            law.ControlParams.from_airframe(af).altitude_authority_m_s2_per_pct,
+            float(law.channel_authority(af)[0]),
+            rel_tol=1e-4,
+        )
 
 
 def test_gains_round_trip_and_bad_file(tmp_path):
@@ -141,15 +157,62 @@ def test_setpoint_vector_round_trip_and_validation():
         bad.validate()
 
 
-def test_velocity_mode_tracks_velocity():
-    af = Airframe.preset("seed")
-    g = law.ControlGains.preset("seed")
+def test_velocity_mode_tracks_5_m_s_in_world_and_body_frames():
+    """The env's velocity actions: 5 m/s world-frame, and a body-frame command while turning at 0.3 rad/s."""
     from verification.stability import simulate_nonlinear
 
-    states = rb.hover_state(1, np.array([0.0, 0.0, 10.0]))
-    sp = law.Setpoint.velocity(np.array([[0.5, 0.0, 0.2]]))
-    final, _ = simulate_nonlinear(af, g, states, sp, 40.0)
-    np.testing.assert_allclose(final[0, 6:9], [0.5, 0.0, 0.2], atol=0.03)
+    af = Airframe.preset("seed")
+    g = law.ControlGains.preset("seed")
+    states = rb.hover_state(2, np.array([0.0, 0.0, 10.0]))
+    world = law.Setpoint.velocity(np.array([[5.0, 0.0, 0.0]]))
+    body = law.Setpoint.velocity(np.array([[4.0, 2.0, 0.5]]), 0.3, body_frame=True)
+    sp = law.Setpoint(
+        **{
+            k: np.concatenate([np.asarray(getattr(world, k)), np.asarray(getattr(body, k))])
+            for k in world.__dict__
+        }
+    )
+    final, _, log = simulate_nonlinear(af, g, states, sp, 6.0, record=True)
+    x = np.array([entry[0] for entry in log])
+    t = np.arange(len(x)) * g.period_s
+    np.testing.assert_allclose(final[0, 6:9], [5.0, 0.0, 0.0], atol=0.02)
+    assert t[np.argmax(x[:, 0, 6] > 0.95 * 5.0)] < 2.5  # 95 % of 5 m/s within 2.5 s
+    assert abs(final[0, 2] - 10.0) < 0.02 and np.abs(x[:, 0, 2] - 10.0).max() < 0.05  # altitude held
+    c, s_ = np.cos(final[1, 5]), np.sin(final[1, 5])
+    heading_v = [c * final[1, 6] + s_ * final[1, 7], -s_ * final[1, 6] + c * final[1, 7], final[1, 8]]
+    np.testing.assert_allclose(heading_v, [4.0, 2.0, 0.5], atol=0.1)
+    assert abs(final[1, 11] - 0.3) < 0.02
+
+
+def test_discrete_derivative_reads_a_ramp_exactly():
+    """The filtered derivative of the 100 Hz law reads a climbing drone's rate as its true velocity."""
+    af = Airframe.preset("seed")
+    params = law.ControlParams.from_airframe(af)
+    g = law.ControlGains.preset("quad_sim")
+    sp = law.Setpoint.attitude(np.zeros((1, 3)), altitude_m=5.0)
+    cs = law.ControllerState.zeros(1)
+    for k in range(30):
+        states = rb.hover_state(1, np.array([0.0, 0.0, 5.0 + 0.7 * k * g.period_s]))
+        rate = law.measurement_rate(
+            g, states, np.where(cs.initialised[:, None], cs.filtered, states[:, [2, 3, 4, 5]])
+        )
+        cs, _ = law.step(g, params, cs, states, sp)
+    assert abs(rate[0, 0] - 0.7) < 1e-9
+
+
+def test_seed_mission_steps_settle_as_stated():
+    """1 m and 1.5 m steps, a diagonal climb and a 70 m leg, against the golden table (and the mission targets)."""
+    from verification.tuning import mission_steps
+
+    stated = {r["name"]: r for r in json.loads((DATA / "seed_mission_steps.json").read_text())["steps"]}
+    rows = {r["name"]: r for r in mission_steps()}
+    for name, row in rows.items():
+        assert row["settling_time_s"] <= stated[name]["settling_time_s"] + 0.011, (name, row)
+        assert row["overshoot_pct"] <= stated[name]["overshoot_pct"] + 0.05, (name, row)
+    assert rows["x 1 m"]["settling_time_s"] < 3.0 and rows["x 1 m"]["overshoot_pct"] < 1.0
+    assert rows["z 1.5 m"]["settling_time_s"] < 2.5
+    assert rows["x 70 m leg"]["settling_time_s"] < 70.0 / 5.0 + 1.0  # cruising at the 5 m/s limit
+    assert rows["x 70 m leg"]["max_speed_m_s"] < 5.25
 
 
 def test_vectorised_law_equals_per_drone_calls():
@@ -327,3 +390,67 @@ def test_leaf_system_mass_port_equals_pure_law():
         cs, cmd = law.step(g, params, cs, states, sp, mass_kg=mass)
         out = system.GetOutputPort("rotor_speed_commands").Eval(ctx)
         np.testing.assert_allclose(out, cmd.reshape(-1), rtol=1e-13)
+
+
+def _takeoff_rigid_body(af: Airframe, payloads: np.ndarray, target_m: float, horizon_s: float) -> np.ndarray:
+    """z(t) (steps, N) of drones starting at rest with rotors stopped at z = 0 (a ground that only pushes)."""
+    ctrl = law.CascadedPID.for_airframe(af)
+    bodies = [_payload_rigid_body(af, p) for p in payloads]
+    n = len(payloads)
+    x = rb.hover_state(n)
+    w = np.zeros((n, 4))
+    sp = law.Setpoint.position(np.tile([0.0, 0.0, target_m], (n, 1)))
+    cs = ctrl.initial_state(n)
+    dt = ctrl.gains.period_s
+    zs = []
+    for _ in range(int(round(horizon_s / dt))):
+        cs, cmd = ctrl.step(cs, x, sp, payload_kg=payloads)
+        for i, body in enumerate(bodies):
+            xi, wi = x[i : i + 1], w[i : i + 1]
+            for _ in range(4):
+                xi, wi = rb.rk4_step(body, xi, wi, cmd[i : i + 1], dt / 4)
+                if xi[0, 2] < 0.0:  # resting on the ground
+                    xi[0, 2], xi[0, 8] = 0.0, max(xi[0, 8], 0.0)
+            x[i], w[i] = xi[0], wi[0]
+        zs.append(x[:, 2].copy())
+    return np.array(zs)
+
+
+def test_loaded_seed_drones_take_off_and_hold_altitude():
+    af = Airframe.preset("seed")
+    payloads = np.array([0.0, 0.5, 1.0])
+    z = _takeoff_rigid_body(af, payloads, 1.8, 8.0)
+    after = z[int(round(5.0 / 0.01)) :]
+    assert np.abs(after - 1.8).max() < 0.05, np.abs(after - 1.8).max(axis=0)
+    # the same closed-loop dynamics whatever the payload (feed-forward and gain schedule follow the mass)
+    np.testing.assert_allclose(z[:, 2], z[:, 0], atol=0.03)
+
+
+def test_loaded_seed_takes_off_in_drakes_swarm_world():
+    from swarm.world.plant import _lowest_point_m, make_simulator, make_swarm_diagram, unpack_states
+
+    af = Airframe.preset("seed")
+    payload = 1.0
+    z0 = -_lowest_point_m(af) + 0.002  # resting on its legs (2 mm contact sink), as the env starts drones
+    world = make_swarm_diagram([af], [(0.0, 0.0, z0)], command_ports="stacked")
+    sim = make_simulator(world, initial_rotor_speeds="zero")
+    ctx = sim.get_mutable_context()
+    body = world.plant.get_body(world.body_indices[0])
+    plant_ctx = world.plant_context(ctx)
+    body.SetMass(plant_ctx, body.get_mass(plant_ctx) + payload)  # as the env carries cargo
+    ctrl = law.CascadedPID.for_airframe(af)
+    sp = law.Setpoint.position(np.array([[0.0, 0.0, 1.8]]))
+    cs = ctrl.initial_state(1)
+    port = world.diagram.GetInputPort("rotor_speed_command")
+    state_port = world.diagram.GetOutputPort("state")
+    dt = ctrl.gains.period_s
+    zs = []
+    for k in range(int(round(7.0 / dt))):
+        k_ = unpack_states(state_port.Eval(ctx).reshape(1, -1))
+        x = np.concatenate([k_.position_m, k_.rpy_rad, k_.velocity_m_s, k_.body_rates_rad_s], axis=1)
+        zs.append(x[0, 2])
+        cs, cmd = ctrl.step(cs, x, sp, payload_kg=payload)
+        port.FixValue(ctx, cmd.reshape(-1))
+        sim.AdvanceTo((k + 1) * dt)
+    zs = np.array(zs)
+    assert np.abs(zs[int(round(5.0 / dt)) :] - 1.8).max() < 0.05

@@ -66,16 +66,26 @@ def test_sign_flipped_attitude_derivative_is_unstable_and_verify_exits_1(tmp_pat
     assert doc["stable"] is False and doc["passed"] is False
 
 
-def test_gains_ten_times_too_high_fail_the_sampled_loop(tmp_path, capsys):
-    af = Airframe.preset("quad_sim")
-    hot = law.ControlGains.preset("quad_sim").scaled(10.0)
-    loop = lin.sampled_data_closed_loop(lin.drake_plant(af), af, hot)
-    assert np.abs(np.linalg.eigvals(loop.A)).max() > 1
+@pytest.mark.parametrize(
+    ("name", "factor"), [("quad_sim", 15.0), ("seed", 5.0)], ids=["quad_sim_x15", "seed_x5"]
+)
+def test_gains_too_high_for_the_sampled_loop_fail_it(name, factor):
+    """Gains the continuous-time loop tolerates but the 100 Hz digital loop does not."""
+    af = Airframe.preset(name)
+    hot = law.ControlGains.preset(name).scaled(factor)
+    plant = lin.drake_plant(af)
+    assert np.linalg.eigvals(lin.continuous_loop(plant, af, hot).A).real.max() < 0
+    assert np.abs(np.linalg.eigvals(lin.sampled_data_closed_loop(plant, af, hot).A)).max() > 1
+
+
+def test_gains_too_high_make_verify_exit_1(tmp_path, capsys):
     code = main(
-        ["verify", "--airframe", "quad_sim", "--gain-scale", "10", "--no-roa", "--out", str(tmp_path)]
+        ["verify", "--airframe", "quad_sim", "--gain-scale", "15", "--no-roa", "--out", str(tmp_path)]
     )
     assert code == 1
-    assert "FAIL  sampled-data closed loop stable" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "FAIL  sampled-data closed loop stable" in printed
+    assert "PASS  continuous-time closed loop stable" in printed
 
 
 def test_bad_gain_scale_is_an_input_error(tmp_path, capsys):

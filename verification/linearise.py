@@ -159,10 +159,8 @@ def controller_model(
 
     def signals(xc, u):
         integ, filt, y, d = xc[None, :4], xc[None, 4:], u[None, :12], u[None, 12:]
-        cs = law.ControllerState(
-            integ, filt, np.zeros((1, 4)), hp.setpoint.mode.copy(), np.ones(1, dtype=bool)
-        )
-        cmd, err, _, tel = law.evaluate(gains, params, cs, y, hp.setpoint, d)
+        cs = law.ControllerState.settled(integ, filt, hp.setpoint)
+        cmd, err, _, tel = law.evaluate(gains, params, cs, y, hp.setpoint, d, continuous=not discrete)
         breaks = np.concatenate([tel.attitude_command_rad[0], tel.channels_pct[0]])
         if discrete:
             new, _ = law.step(gains, params, cs, y, hp.setpoint, d)

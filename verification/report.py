@@ -71,7 +71,12 @@ def analyse(
     """All the numbers of the report (no files written)."""
     result: dict = {"airframe": airframe.name, "gains": gains.name, "gains_notes": gains.notes}
     result["gains_table"] = {
-        "loops": {k: vars(g) for k, g in zip(law.LOOPS, gains.loops())},
+        "loops": {
+            k: {"kp": g.kp, "ki": g.ki, "kd": g.kd, "integrator_limit": float(lim)}
+            for k, g, lim in zip(law.LOOPS, gains.loops(), gains.integrator_limits())
+        },
+        "command_rate_weight": gains.command_rate_weight,
+        "feedforward": vars(gains.feedforward),
         "position_kp": gains.position_kp,
         "position_kd": gains.position_kd,
         "max_tilt_deg": math.degrees(gains.max_tilt_rad),
@@ -279,14 +284,29 @@ def markdown(result: dict, figure_names: list[str]) -> str:
     ]
     lines += ["", "## Gains", "", result["gains_notes"], ""]
     gt = result["gains_table"]
-    lines += ["| loop | Kp | Ki | Kd |", "|---|---|---|---|"]
-    lines += [f"| {k} | {v['kp']:.4g} | {v['ki']:.4g} | {v['kd']:.4g} |" for k, v in gt["loops"].items()]
+    lines += ["| loop | Kp | Ki | Kd | integrator clamp |", "|---|---|---|---|---|"]
+    lines += [
+        f"| {k} | {v['kp']:.4g} | {v['ki']:.4g} | {v['kd']:.4g} | +-{v['integrator_limit']:g} |"
+        for k, v in gt["loops"].items()
+    ]
     lines += [
         "",
         f"Outer position PD {gt['position_kp']:g} rad/m, {gt['position_kd']:g} rad/(m/s); attitude command limit "
-        f"+-{gt['max_tilt_deg']:g} deg; integrator clamp +-{gt['integrator_limit']:g}; derivative filter "
-        f"{gt['derivative_filter_s']:g} s; rate {gt['rate_hz']:g} Hz.",
+        f"+-{gt['max_tilt_deg']:g} deg; attitude derivative on the command's rate x{gt['command_rate_weight']:g}; "
+        f"derivative filter {gt['derivative_filter_s']:g} s; rate {gt['rate_hz']:g} Hz.",
         "",
+    ]
+    ff = gt["feedforward"]
+    if ff["enabled"]:
+        lines += [
+            "Shaped reference and feed-forward (outside the feedback loop, so not part of the linearisation): "
+            f"approach gain {ff['gain_1_s']:g} 1/s, velocity lag {ff['time_constant_s']:g} s, acceleration lag "
+            f"{ff['accel_time_constant_s']:g} s, limits {ff['max_speed_m_s']:g} m/s, {ff['max_climb_m_s']:g} m/s climb, "
+            f"{ff['max_accel_m_s2']:g} m/s^2, {ff['max_vertical_accel_m_s2']:g} m/s^2 vertical; velocity-mode leash "
+            f"{ff['leash_m']:g} m.",
+            "",
+        ]
+    lines += [
         "## Closed-loop eigenvalues (continuous time, Drake `Linearize` of the closed loop about hover)",
         "",
         "The controller enters as its continuous-time equivalent (integrators and derivative filters as ODEs). "

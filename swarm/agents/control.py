@@ -62,14 +62,57 @@ class Mode(enum.IntEnum):
 # ------------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class LoopGains:
-    """PID gains of one loop; outputs are throttle percent per unit of error (m or rad)."""
+    """PID gains of one loop; outputs are throttle percent per unit of error (m or rad).
+
+    ``integrator_limit`` (error times seconds) overrides :attr:`ControlGains.integrator_limit` for this loop.
+    """
 
     kp: float
     ki: float
     kd: float
+    integrator_limit: float | None = None
 
     def scaled(self, factor: float) -> LoopGains:
-        return LoopGains(self.kp * factor, self.ki * factor, self.kd * factor)
+        return LoopGains(self.kp * factor, self.ki * factor, self.kd * factor, self.integrator_limit)
+
+
+@dataclass(frozen=True)
+class FeedForward:
+    """Reference shaping and feed-forward terms (the ``[feedforward]`` table; off unless ``enabled``).
+
+    When enabled, position and velocity modes fly a shaped reference instead of the raw setpoint: a
+    third-order generator whose velocity follows ``v_des`` (position mode: ``gain_1_s`` times the distance to
+    the waypoint plus the setpoint's velocity; velocity mode: the commanded velocity) with the time constant
+    ``time_constant_s`` (the demanded acceleration, limited to ``max_accel_m_s2`` / ``max_vertical_accel_m_s2``),
+    the acceleration following that demand with ``accel_time_constant_s`` (bounded jerk, so the tilt the
+    attitude loops must follow is continuous); ``v_des`` is limited to ``max_speed_m_s`` / ``max_climb_m_s``. The reference's velocity and acceleration are fed forward (velocity into the
+    derivative terms, acceleration and the airframe's drag at the reference velocity as tilt ``a / g`` and as
+    altitude throttle ``a_z / authority``), and the collective is divided by ``cos(roll) cos(pitch)`` (tilt
+    compensation). In velocity mode the reference is kept within ``leash_m`` of the drone (it cannot run away
+    when the drone is slower than commanded). None of this is in the feedback path at hover: the linearised
+    loop (and its verification) is the PID cascade's alone; the generator is a stable prefilter.
+    """
+
+    enabled: bool = False
+    gain_1_s: float = 1.0
+    time_constant_s: float = 0.25
+    max_speed_m_s: float = 5.0
+    max_climb_m_s: float = 2.0
+    max_accel_m_s2: float = 4.0
+    max_vertical_accel_m_s2: float = 3.0
+    leash_m: float = 1.0
+    accel_time_constant_s: float = 0.1
+
+    KEYS = (
+        "gain_1_s",
+        "time_constant_s",
+        "accel_time_constant_s",
+        "max_speed_m_s",
+        "max_climb_m_s",
+        "max_accel_m_s2",
+        "max_vertical_accel_m_s2",
+        "leash_m",
+    )
 
 
 @dataclass(frozen=True)
@@ -82,10 +125,16 @@ class ControlGains:
         integrator_limit: Symmetric clamp of each integrator state (error times seconds).
         position_kp: Outer loop, attitude command (rad) per metre of position error.
         position_kd: Outer loop, attitude command (rad) per m/s of velocity error.
+        command_rate_weight: How much of the outer loop's command rate the attitude loops' derivative terms
+            see (0: derivative on measurement only, reference [7]'s structure; 1: derivative on the error, the
+            command rate computed from the state: ``kp (v_ref - v) + kd (a_ref - a)`` with the small-angle
+            acceleration ``a = g tilt - drag v / m``). 1 lets the attitude loops follow the outer loop at
+            their own bandwidth instead of ``ki / kp``.
         max_tilt_rad: Limit of the roll and pitch commands.
         derivative_filter_s: Time constant of the first-order filter of the derivative on measurement.
         rate_hz: Controller update rate.
         notes: How the gains were obtained.
+        feedforward: Reference shaping and feed-forward (:class:`FeedForward`; off by default).
     """
 
     name: str
@@ -96,10 +145,12 @@ class ControlGains:
     integrator_limit: float = 1.0
     position_kp: float = 0.32
     position_kd: float = 0.10
+    command_rate_weight: float = 0.0
     max_tilt_rad: float = math.radians(12.0)
     derivative_filter_s: float = 0.01
     rate_hz: float = 100.0
     notes: str = ""
+    feedforward: FeedForward = field(default_factory=FeedForward)
 
     @property
     def period_s(self) -> float:
@@ -107,6 +158,15 @@ class ControlGains:
 
     def loops(self) -> tuple[LoopGains, LoopGains, LoopGains, LoopGains]:
         return (self.altitude, self.roll, self.pitch, self.yaw)
+
+    def integrator_limits(self) -> np.ndarray:
+        """(4,) integrator clamps of the altitude, roll, pitch, yaw loops."""
+        return np.array(
+            [
+                self.integrator_limit if g.integrator_limit is None else g.integrator_limit
+                for g in self.loops()
+            ]
+        )
 
     def loop_array(self) -> np.ndarray:
         """(3, 4) array: rows kp, ki, kd; columns altitude, roll, pitch, yaw."""
@@ -151,7 +211,7 @@ class ControlGains:
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, name: str = "") -> ControlGains:
         where = name or "gains"
-        allowed = {"name", "notes", "loops", "outer", "timing", "integrator_limit"}
+        allowed = {"name", "notes", "loops", "outer", "timing", "integrator_limit", "feedforward"}
         extra = set(data) - allowed
         if extra:
             raise SwarmInputError(
@@ -174,20 +234,57 @@ class ControlGains:
             if loop not in loops_table:
                 raise SwarmInputError(f"{where}.loops.{loop}", "missing", "give kp, ki, kd for every loop")
             t = loops_table[loop]
-            loops[loop] = LoopGains(*(num(t, k, f"{where}.loops.{loop}.{k}") for k in ("kp", "ki", "kd")))
+            extra_keys = set(t) - {"kp", "ki", "kd", "integrator_limit"}
+            if extra_keys:
+                raise SwarmInputError(
+                    f"{where}.loops.{loop}.{sorted(extra_keys)[0]}",
+                    "unknown key",
+                    "use kp, ki, kd, integrator_limit",
+                )
+            limit = None
+            if "integrator_limit" in t:
+                limit = num(t, "integrator_limit", f"{where}.loops.{loop}.integrator_limit")
+                if limit < 0:
+                    raise SwarmInputError(f"{where}.loops.{loop}.integrator_limit", "must be >= 0", None)
+            loops[loop] = LoopGains(
+                *(num(t, k, f"{where}.loops.{loop}.{k}") for k in ("kp", "ki", "kd")), integrator_limit=limit
+            )
         outer = data.get("outer", {})
         timing = data.get("timing", {})
+        ff_table = data.get("feedforward", {})
+        ff_extra = set(ff_table) - {"enabled", *FeedForward.KEYS}
+        if ff_extra:
+            raise SwarmInputError(
+                f"{where}.feedforward.{sorted(ff_extra)[0]}",
+                "unknown key",
+                f"use enabled, {', '.join(FeedForward.KEYS)}",
+            )
+        enabled = ff_table.get("enabled", bool(ff_table))
+        if not isinstance(enabled, bool):
+            raise SwarmInputError(
+                f"{where}.feedforward.enabled", f"expected true or false, got {enabled!r}", None
+            )
+        defaults = FeedForward()
+        ff_values = {
+            k: num(ff_table, k, f"{where}.feedforward.{k}", getattr(defaults, k)) for k in FeedForward.KEYS
+        }
+        bad_ff = [k for k, v in ff_values.items() if v <= 0]
+        if bad_ff:
+            raise SwarmInputError(f"{where}.feedforward.{bad_ff[0]}", "must be positive", "give a value > 0")
+        feedforward = FeedForward(enabled=enabled, **ff_values)
         gains = cls(
             name=str(data.get("name", name)),
             notes=str(data.get("notes", "")),
             integrator_limit=num(data, "integrator_limit", f"{where}.integrator_limit", 1.0),
             position_kp=num(outer, "position_kp", f"{where}.outer.position_kp"),
             position_kd=num(outer, "position_kd", f"{where}.outer.position_kd"),
+            command_rate_weight=num(outer, "command_rate_weight", f"{where}.outer.command_rate_weight", 0.0),
             max_tilt_rad=math.radians(num(outer, "max_tilt_deg", f"{where}.outer.max_tilt_deg")),
             derivative_filter_s=num(
                 timing, "derivative_filter_s", f"{where}.timing.derivative_filter_s", 0.02
             ),
             rate_hz=num(timing, "rate_hz", f"{where}.timing.rate_hz", 100.0),
+            feedforward=feedforward,
             **loops,
         )
         if gains.rate_hz <= 0 or gains.derivative_filter_s <= 0:
@@ -203,14 +300,23 @@ class ControlGains:
         lines.append("")
         for loop, g in zip(LOOPS, self.loops()):
             lines.append(f"[loops.{loop}]")
-            lines += [f"kp = {g.kp!r}", f"ki = {g.ki!r}", f"kd = {g.kd!r}", ""]
+            lines += [f"kp = {g.kp!r}", f"ki = {g.ki!r}", f"kd = {g.kd!r}"]
+            if g.integrator_limit is not None:
+                lines.append(f"integrator_limit = {g.integrator_limit!r}")
+            lines.append("")
         lines += ["[outer]", f"position_kp = {self.position_kp!r}", f"position_kd = {self.position_kd!r}"]
+        if self.command_rate_weight:
+            lines.append(f"command_rate_weight = {self.command_rate_weight!r}")
         lines += [f"max_tilt_deg = {round(math.degrees(self.max_tilt_rad), 9)!r}", ""]
         lines += [
             "[timing]",
             f"rate_hz = {self.rate_hz!r}",
             f"derivative_filter_s = {self.derivative_filter_s!r}",
         ]
+        ff = self.feedforward
+        if ff.enabled:
+            lines += ["", "[feedforward]", "enabled = true"]
+            lines += [f"{k} = {getattr(ff, k)!r}" for k in FeedForward.KEYS]
         return "\n".join(lines) + "\n"
 
 
@@ -240,6 +346,9 @@ class ControlParams:
         zero_throttle_speed_rad_s: ``w0`` of the speed-linear map.
         max_rotor_speed_rad_s: Rotor speed at 100 % throttle.
         throttle_cutoff_pct: Below this throttle the motor is off.
+        altitude_authority_m_s2_per_pct: Vertical acceleration per collective throttle percent at hover
+            (the altitude feed-forward's conversion).
+        linear_drag_n_s_per_m: The airframe's linear drag (body x, y, z; the drag feed-forward).
     """
 
     mass_kg: float
@@ -251,11 +360,18 @@ class ControlParams:
     zero_throttle_speed_rad_s: float
     max_rotor_speed_rad_s: float
     throttle_cutoff_pct: float
+    altitude_authority_m_s2_per_pct: float = 0.0
+    linear_drag_n_s_per_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @classmethod
     def from_airframe(cls, airframe: Airframe) -> ControlParams:
         prop = airframe.propulsion
         trim = RigidBodyParams.from_airframe(airframe).hover_rotor_speeds_rad_s()
+        wmax = float(prop.max_rotor_speed_rad_s)
+        if prop.throttle_map == "speed_linear":
+            dw2_du = 2.0 * trim * (wmax - float(prop.throttle_zero_rotor_speed_rad_s)) / 100.0
+        else:
+            dw2_du = np.full(4, wmax * wmax / 100.0)
         signs = np.sign(
             np.round(airframe.mixer[1:] / np.abs(airframe.mixer[1:]).max(axis=1, keepdims=True), 6)
         )
@@ -270,6 +386,8 @@ class ControlParams:
             zero_throttle_speed_rad_s=float(prop.throttle_zero_rotor_speed_rad_s),
             max_rotor_speed_rad_s=float(prop.max_rotor_speed_rad_s),
             throttle_cutoff_pct=100.0 * float(prop.throttle_cutoff),
+            altitude_authority_m_s2_per_pct=float(prop.thrust_coefficient * dw2_du.sum() / airframe.mass_kg),
+            linear_drag_n_s_per_m=tuple(float(v) for v in airframe.linear_drag_n_s_per_m),
         )
 
     def speed_for_throttle(self, throttle_pct: np.ndarray) -> np.ndarray:
@@ -471,7 +589,7 @@ class Setpoint:
 
 
 #: Layout of one drone's controller state in the flat vector of :meth:`ControllerState.to_vector`.
-CONTROLLER_STATE_SIZE = 4 + 4 + 4 + 1 + 1
+CONTROLLER_STATE_SIZE = 4 + 4 + 4 + 1 + 1 + 4 + 3
 
 
 @dataclass(frozen=True)
@@ -485,6 +603,9 @@ class ControllerState:
             current setpoint).
         mode: (N,) the mode of the previous update (a change re-seeds the reference).
         initialised: (N,) False until the first update seeds the filters with the measurement.
+        reference_velocity: (N, 4) the shaped reference's velocity (world x, y, z; yaw rate) when
+            :class:`FeedForward` is enabled; ``None`` reads as zeros.
+        reference_accel: (N, 3) the shaped reference's acceleration (world); ``None`` reads as zeros.
     """
 
     integrator: np.ndarray
@@ -492,6 +613,15 @@ class ControllerState:
     reference: np.ndarray
     mode: np.ndarray
     initialised: np.ndarray
+    reference_velocity: np.ndarray | None = None
+    reference_accel: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = int(np.shape(self.mode)[0])
+        if self.reference_velocity is None:
+            object.__setattr__(self, "reference_velocity", np.zeros((n, 4)))
+        if self.reference_accel is None:
+            object.__setattr__(self, "reference_accel", np.zeros((n, 3)))
 
     @classmethod
     def zeros(cls, n: int) -> ControllerState:
@@ -499,12 +629,30 @@ class ControllerState:
             np.zeros((n, 4)), np.zeros((n, 4)), np.zeros((n, 4)), np.full(n, -1), np.zeros(n, dtype=bool)
         )
 
+    @classmethod
+    def settled(cls, integrator: np.ndarray, filtered: np.ndarray, sp: Setpoint) -> ControllerState:
+        """A controller that has been tracking the (constant) setpoint ``sp``: reference at the setpoint, at rest
+        (the state the continuous-time equivalent and the linearisations assume)."""
+        n = sp.n
+        ref = np.concatenate(
+            [np.asarray(sp.position_m, dtype=float), np.asarray(sp.yaw_rad)[:, None]], axis=1
+        )
+        return cls(integrator, filtered, ref, np.asarray(sp.mode).copy(), np.ones(n, dtype=bool))
+
     @property
     def n(self) -> int:
         return int(np.shape(self.mode)[0])
 
     def to_vector(self) -> np.ndarray:
-        cols = [self.integrator, self.filtered, self.reference, self.mode[:, None], self.initialised[:, None]]
+        cols = [
+            self.integrator,
+            self.filtered,
+            self.reference,
+            self.mode[:, None],
+            self.initialised[:, None],
+            self.reference_velocity,
+            self.reference_accel,
+        ]
         return np.concatenate([np.asarray(c, dtype=float) for c in cols], axis=1).reshape(-1)
 
     @classmethod
@@ -516,6 +664,8 @@ class ControllerState:
             rows[:, 8:12].copy(),
             np.rint(rows[:, 12]).astype(int),
             rows[:, 13] > 0.5,
+            rows[:, 14:18].copy(),
+            rows[:, 18:21].copy(),
         )
 
 
@@ -524,7 +674,20 @@ class ControllerState:
 # ------------------------------------------------------------------------------------------------------
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """Wrap to (-pi, pi] (AutoDiff-safe: no modulo)."""
+    angle = np.asarray(angle)
+    if angle.dtype == object:  # AutoDiff arrays may hold plain floats too (np.where of mixed inputs)
+        flat = [_wrap_scalar(a) for a in angle.reshape(-1)]
+        out = np.empty(len(flat), dtype=object)
+        out[:] = flat
+        return out.reshape(angle.shape)
     return np.arctan2(np.sin(angle), np.cos(angle))
+
+
+def _wrap_scalar(a: Any) -> Any:
+    if isinstance(a, int | float | np.floating | np.integer):
+        return math.atan2(math.sin(a), math.cos(a))
+    one = np.array([a], dtype=object)
+    return np.arctan2(np.sin(one), np.cos(one))[0]
 
 
 def measured_loops(states: np.ndarray) -> np.ndarray:
@@ -538,49 +701,200 @@ def _heading(yaw: np.ndarray, vec: np.ndarray) -> np.ndarray:
     return np.stack([c * vec[:, 0] + s * vec[:, 1], -s * vec[:, 0] + c * vec[:, 1]], axis=1)
 
 
-def references(
-    gains: ControlGains, cstate: ControllerState, states: np.ndarray, sp: Setpoint
-) -> tuple[np.ndarray, np.ndarray]:
-    """Reference (x, y, z, yaw) (N, 4) in use now and its rate (N, 4) in world axes.
+@dataclass(frozen=True)
+class Reference:
+    """The reference the loops track at one update, and the generator's next state.
 
-    Position mode: the waypoint and the velocity feed-forward. Velocity mode: the controller's moving reference
-    (re-seeded at the measured pose when the mode changes), rate = the commanded velocity rotated into world
-    axes when it is given in the body heading frame.
+    Attributes:
+        position: (N, 4) x, y, z, yaw in use now.
+        rate: (N, 4) its rate (world velocity, yaw rate): the derivative terms' setpoint rate.
+        accel: (N, 3) world acceleration feed-forward (zero unless :class:`FeedForward` is enabled).
+        jerk: (N, 3) the acceleration's rate (the tilt-rate feed-forward of the attitude loops).
+        next_position: (N, 4) the reference at the next update.
+        next_rate: (N, 4) its rate at the next update.
+        next_accel: (N, 3) the acceleration at the next update.
+    """
+
+    position: np.ndarray
+    rate: np.ndarray
+    accel: np.ndarray
+    next_position: np.ndarray
+    next_rate: np.ndarray
+    jerk: np.ndarray | None = None
+    next_accel: np.ndarray | None = None
+
+
+def _limit_xy_z(vec: np.ndarray, xy_max: float, z_max: float) -> np.ndarray:
+    """(N, 3) vectors with the horizontal part's norm limited to ``xy_max`` and z clipped to ``+-z_max``.
+
+    AutoDiff-safe: no square root of zero (the scale is 1 below the limit).
+    """
+    n2 = vec[:, 0] * vec[:, 0] + vec[:, 1] * vec[:, 1]
+    scale = np.where(n2 > xy_max * xy_max, xy_max / np.maximum(n2, xy_max * xy_max) ** 0.5, 1.0 + 0.0 * n2)
+    return np.stack([vec[:, 0] * scale, vec[:, 1] * scale, np.clip(vec[:, 2], -z_max, z_max)], axis=1)
+
+
+#: Share of the acceleration limit the generator plans its braking with (the rest covers its own lag).
+BRAKING_SHARE = 0.7
+
+
+def _approach_velocity(ff: FeedForward, err: np.ndarray) -> np.ndarray:
+    """(N, 3) velocity toward a waypoint ``err`` (N, 3) away: ``gain_1_s * err`` near it, and beyond
+    ``e0 = 2 a / k^2`` the braking curve ``sqrt(2 a |e|)`` (``a`` = :data:`BRAKING_SHARE` of the acceleration
+    limit), so the reference can stop in time from any speed (horizontal and vertical separately).
+
+    AutoDiff-safe: linear (no square root) inside ``e0``, which contains the hover equilibrium.
+    """
+    k = ff.gain_1_s
+
+    def scale(e2: np.ndarray, accel: float) -> np.ndarray:
+        a = BRAKING_SHARE * accel
+        e0 = 2.0 * a / (k * k)
+        e_n = np.maximum(e2, e0 * e0) ** 0.5
+        return np.where(e2 > e0 * e0, (2.0 * a * e_n) ** 0.5 / (k * e_n), 1.0 + 0.0 * e2)
+
+    s_xy = scale(err[:, 0] * err[:, 0] + err[:, 1] * err[:, 1], ff.max_accel_m_s2)
+    s_z = scale(err[:, 2] * err[:, 2], ff.max_vertical_accel_m_s2)
+    return k * np.stack([err[:, 0] * s_xy, err[:, 1] * s_xy, err[:, 2] * s_z], axis=1)
+
+
+def references(gains: ControlGains, cstate: ControllerState, states: np.ndarray, sp: Setpoint) -> Reference:
+    """The reference (x, y, z, yaw) in use now, its rate and acceleration, and its next state.
+
+    Position mode: the waypoint and the velocity feed-forward, or with :class:`FeedForward` enabled the
+    shaped (velocity- and acceleration-limited, critically damped) path from where the drone was when the
+    mode began to the waypoint. Velocity mode: a moving reference (re-seeded at the measured pose when the mode
+    changes) moving at the commanded velocity (rotated into world axes when it is given in the body heading
+    frame), or with shaping its acceleration-limited approach to it, kept within the leash of the drone.
     """
     n = sp.n
+    dt = gains.period_s
     mode = sp.mode
     yaw_meas = states[:, 5]
     vel_sp = sp.velocity_m_s
-    c, s = np.cos(yaw_meas), np.sin(yaw_meas)
+    ff = gains.feedforward
+    # a body-frame velocity turns with the yaw rate: with shaping, lead it by the generator's lag
+    lead_s = ff.time_constant_s if ff.enabled else 0.0
+    yaw_body = yaw_meas + lead_s * np.where(mode == int(Mode.VELOCITY), sp.yaw_rate_rad_s, 0.0)
+    c, s = np.cos(yaw_body), np.sin(yaw_body)
     vel_world = np.stack(
         [c * vel_sp[:, 0] - s * vel_sp[:, 1], s * vel_sp[:, 0] + c * vel_sp[:, 1], vel_sp[:, 2]], axis=1
     )
     vel_world = np.where(sp.body_frame[:, None], vel_world, vel_sp)
     is_vel = (mode == int(Mode.VELOCITY))[:, None]
+    is_pos = (mode == int(Mode.POSITION))[:, None]
     fresh = ((cstate.mode != mode) | ~cstate.initialised)[:, None]
     seeded = np.concatenate([states[:, POS], yaw_meas[:, None]], axis=1)
     moving = np.where(fresh, seeded, cstate.reference)
     fixed = np.concatenate([sp.position_m, sp.yaw_rad[:, None]], axis=1)
     att_alt = np.concatenate([states[:, 0:2], sp.position_m[:, 2:3], sp.attitude_rad[:, 2:3]], axis=1)
     is_att = ((mode == int(Mode.ATTITUDE_ALTITUDE)) | (mode == int(Mode.ATTITUDE_THRUST)))[:, None]
-    ref = np.where(is_vel, moving, np.where(is_att, att_alt, fixed))
-    rate = np.concatenate([vel_world, sp.yaw_rate_rad_s[:, None]], axis=1)
-    rate = np.where(is_vel | (mode == int(Mode.POSITION))[:, None], rate, np.zeros((n, 4)))
-    rate[:, 3] = np.where(mode == int(Mode.VELOCITY), sp.yaw_rate_rad_s, 0.0 * sp.yaw_rate_rad_s)
-    return ref, rate
+    yaw_rate = np.where(mode == int(Mode.VELOCITY), sp.yaw_rate_rad_s, 0.0 * sp.yaw_rate_rad_s)
+    if not ff.enabled:
+        ref = np.where(is_vel, moving, np.where(is_att, att_alt, fixed))
+        rate = np.concatenate([vel_world, sp.yaw_rate_rad_s[:, None]], axis=1)
+        rate = np.where(is_vel | is_pos, rate, np.zeros((n, 4)))
+        rate[:, 3] = yaw_rate
+        nxt = ref + dt * rate
+        nxt[:, 3] = wrap_angle(nxt[:, 3])
+        return Reference(ref, rate, np.zeros((n, 3)), nxt, rate)
+
+    # shaped reference: a third-order generator per drone
+    meas_rate = np.concatenate([states[:, VEL], np.zeros((n, 1))], axis=1)
+    r = moving
+    rv = np.where(fresh, meas_rate, cstate.reference_velocity)
+
+    acc = np.where(fresh[:, :3], np.zeros((n, 3)), cstate.reference_accel)
+    v_des = np.where(is_vel, vel_world, _approach_velocity(ff, sp.position_m - r[:, :3]) + vel_sp)
+    v_des = _limit_xy_z(v_des, ff.max_speed_m_s, ff.max_climb_m_s)
+    acc_des = _limit_xy_z(
+        (v_des - rv[:, :3]) / ff.time_constant_s, ff.max_accel_m_s2, ff.max_vertical_accel_m_s2
+    )
+    jerk = (acc_des - acc) / ff.accel_time_constant_s
+    shaped = is_vel | is_pos
+    ref_yaw = np.where(mode == int(Mode.VELOCITY), r[:, 3], sp.yaw_rad)
+    shaped_ref = np.concatenate([r[:, :3], ref_yaw[:, None]], axis=1)
+    ref = np.where(shaped, shaped_ref, np.where(is_att, att_alt, fixed))
+    rate = np.concatenate([rv[:, :3], yaw_rate[:, None]], axis=1)
+    rate = np.where(shaped, rate, np.zeros((n, 4)))
+    acc = np.where(shaped, acc, np.zeros((n, 3)))
+    jerk = np.where(shaped, jerk, np.zeros((n, 3)))
+    next_xyz = r[:, :3] + dt * rv[:, :3] + (dt * dt / 2.0) * acc + (dt**3 / 6.0) * jerk
+    lead = _limit_xy_z(next_xyz - states[:, POS], ff.leash_m, ff.leash_m)
+    next_xyz = np.where(is_vel, states[:, POS] + lead, next_xyz)
+    next_yaw = wrap_angle(ref[:, 3] + dt * yaw_rate)
+    nxt = np.concatenate([next_xyz, next_yaw[:, None]], axis=1)
+    nxt = np.where(shaped, nxt, ref)
+    next_rate = np.concatenate([rv[:, :3] + dt * acc + (dt * dt / 2.0) * jerk, yaw_rate[:, None]], axis=1)
+    return Reference(ref, rate, acc, nxt, np.where(shaped, next_rate, rate), jerk, acc + dt * jerk)
 
 
 def attitude_command(
-    gains: ControlGains, states: np.ndarray, ref: np.ndarray, ref_rate: np.ndarray, sp: Setpoint
+    gains: ControlGains,
+    states: np.ndarray,
+    ref: np.ndarray,
+    ref_rate: np.ndarray,
+    sp: Setpoint,
+    accel_ff: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(N, 2) roll and pitch commands: the outer PD loop (position/velocity modes) or the setpoint."""
+    """(N, 2) roll and pitch commands: the outer PD loop (position/velocity modes) or the setpoint.
+
+    ``accel_ff`` (N, 3): world acceleration to feed forward as tilt (``a_h / (g + a_z)`` in the heading frame).
+    See :func:`attitude_command_rate` for the commands' rate.
+    """
     err = _heading(states[:, 5], np.concatenate([ref[:, :2] - states[:, 0:2], np.zeros((sp.n, 1))], axis=1))
     verr = _heading(states[:, 5], ref_rate[:, :3] - states[:, VEL])
     lim = gains.max_tilt_rad
-    pitch = np.clip(gains.position_kp * err[:, 0] + gains.position_kd * verr[:, 0], -lim, lim)
-    roll = np.clip(-(gains.position_kp * err[:, 1] + gains.position_kd * verr[:, 1]), -lim, lim)
+    pitch = gains.position_kp * err[:, 0] + gains.position_kd * verr[:, 0]
+    roll = -(gains.position_kp * err[:, 1] + gains.position_kd * verr[:, 1])
+    if accel_ff is not None:  # tilt for a horizontal acceleration while the thrust also carries g + a_z
+        lift = np.maximum(GRAVITY_M_S2 + accel_ff[:, 2], 0.5 * GRAVITY_M_S2)
+        a = _heading(states[:, 5], accel_ff) / lift[:, None]
+        pitch, roll = pitch + a[:, 0], roll - a[:, 1]
+    pitch, roll = np.clip(pitch, -lim, lim), np.clip(roll, -lim, lim)
     outer = (sp.mode == int(Mode.POSITION)) | (sp.mode == int(Mode.VELOCITY))
     return np.where(outer[:, None], np.stack([roll, pitch], axis=1), sp.attitude_rad[:, :2])
+
+
+def attitude_command_rate(
+    gains: ControlGains,
+    params: ControlParams,
+    states: np.ndarray,
+    ref_rate: np.ndarray,
+    ref_accel: np.ndarray,
+    att_cmd: np.ndarray,
+    sp: Setpoint,
+    mass_kg: np.ndarray | float,
+) -> np.ndarray:
+    """(N, 2) rate of the outer loop's roll and pitch commands, weighted by ``command_rate_weight``.
+
+    ``d/dt (kp e + kd (v_ref - v)) = kp (v_ref - v) + kd (a_ref - a)`` in the heading frame with the drone's
+    acceleration from the small-angle model ``a_x = g pitch - D v_x / m``, ``a_y = -g roll - D v_y / m``; zero
+    while the command is at the tilt limit and outside position and velocity modes.
+    """
+    w = gains.command_rate_weight
+    if not w:
+        return np.zeros((sp.n, 2))
+    drag = np.array(params.linear_drag_n_s_per_m)
+    v_h = _heading(states[:, 5], states[:, VEL])
+    m = np.asarray(mass_kg) * np.ones(sp.n)
+    a_meas = np.stack(
+        [
+            GRAVITY_M_S2 * states[:, 4] - drag[0] * v_h[:, 0] / m,
+            -GRAVITY_M_S2 * states[:, 3] - drag[1] * v_h[:, 1] / m,
+        ],
+        axis=1,
+    )
+    verr = _heading(states[:, 5], ref_rate[:, :3] - states[:, VEL])
+    aerr = _heading(states[:, 5], ref_accel) - a_meas
+    pitch_rate = gains.position_kp * verr[:, 0] + gains.position_kd * aerr[:, 0]
+    roll_rate = -(gains.position_kp * verr[:, 1] + gains.position_kd * aerr[:, 1])
+    lim = gains.max_tilt_rad
+    inside = (np.abs(att_cmd) < lim - 1e-9) & (
+        (sp.mode == int(Mode.POSITION)) | (sp.mode == int(Mode.VELOCITY))
+    )[:, None]
+    rate = w * np.stack([roll_rate, pitch_rate], axis=1)
+    return np.where(inside, rate, 0.0 * rate)
 
 
 def loop_errors(
@@ -593,19 +907,41 @@ def loop_errors(
     return err, target
 
 
-def measurement_rate(gains: ControlGains, states: np.ndarray, filtered: np.ndarray) -> np.ndarray:
-    """(N, 4) filtered derivative of the inner loops' measurements: ``(y - y_f) / T_f`` (yaw wrapped)."""
+def measurement_rate(
+    gains: ControlGains, states: np.ndarray, filtered: np.ndarray, *, continuous: bool = False
+) -> np.ndarray:
+    """(N, 4) filtered derivative of the inner loops' measurements (yaw wrapped).
+
+    Continuous time: ``(y - y_f) / T_f`` with ``y_f' = (y - y_f) / T_f``. Discrete (the update at period
+    ``dt``, ``y_f`` advanced by the exact step ``alpha = 1 - exp(-dt / T_f)``): ``alpha (y - y_f) / dt``, which
+    reads a ramp's slope exactly (``(y - y_f) / T_f`` would read it ``dt / (alpha T_f)`` times too steep: 1.58
+    at ``T_f = dt``) and tends to the continuous form for ``T_f >> dt`` and to the backward difference for
+    ``T_f << dt``.
+    """
     diff = measured_loops(states) - filtered
     diff = np.concatenate([diff[:, :3], wrap_angle(diff[:, 3:4])], axis=1)
-    return diff / gains.derivative_filter_s
+    if continuous:
+        return diff / gains.derivative_filter_s
+    dt = gains.period_s
+    return diff * ((1.0 - math.exp(-dt / gains.derivative_filter_s)) / dt)
 
 
 def channels(
-    gains: ControlGains, err: np.ndarray, integrator: np.ndarray, meas_rate: np.ndarray, ref_rate: np.ndarray
+    gains: ControlGains,
+    err: np.ndarray,
+    integrator: np.ndarray,
+    meas_rate: np.ndarray,
+    ref_rate: np.ndarray,
+    tilt_rate_ff: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(N, 4) PID outputs (throttle percent) of the altitude, roll, pitch, yaw loops."""
+    """(N, 4) PID outputs (throttle percent) of the altitude, roll, pitch, yaw loops.
+
+    The derivative terms act on the measurement; their setpoint rate is the reference's climb and yaw rates
+    and, for roll and pitch, ``tilt_rate_ff`` (N, 2) (the rate of the tilt feed-forward; zero without it).
+    """
     k = gains.loop_array()
-    setpoint_rate = np.concatenate([ref_rate[:, 2:3], 0.0 * ref_rate[:, :2], ref_rate[:, 3:4]], axis=1)
+    tilt_rate = 0.0 * ref_rate[:, :2] if tilt_rate_ff is None else tilt_rate_ff
+    setpoint_rate = np.concatenate([ref_rate[:, 2:3], tilt_rate, ref_rate[:, 3:4]], axis=1)
     return k[0] * err + k[1] * integrator + k[2] * (setpoint_rate - meas_rate)
 
 
@@ -652,6 +988,7 @@ class Telemetry:
     channels_pct: np.ndarray
     throttle_pct: np.ndarray
     rotor_command_rad_s: np.ndarray
+    reference: Reference | None = None
 
 
 def evaluate(
@@ -663,8 +1000,10 @@ def evaluate(
     injection: np.ndarray | None = None,
     *,
     mass_kg: np.ndarray | None = None,
+    continuous: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, Telemetry]:
-    """The law's algebraic part at one instant.
+    """The law's algebraic part at one instant (of the discrete update, or with ``continuous`` of the
+    continuous-time equivalent: they differ in the derivative estimate, see :func:`measurement_rate`).
 
     ``injection`` (N, 6), for loop-at-a-time analysis only, is added to the roll and pitch commands and to the
     four channel outputs (the loops' break points); the telemetry holds those signals before the injection.
@@ -678,18 +1017,43 @@ def evaluate(
         ``error`` masked by the anti-windup rule (see :func:`step` and :func:`continuous_dynamics`).
     """
     filtered = np.where(cstate.initialised[:, None], cstate.filtered, measured_loops(states))
-    ref, ref_rate = references(gains, cstate, states, sp)
-    att = attitude_command(gains, states, ref, ref_rate, sp)
+    reference = references(gains, cstate, states, sp)
+    ref, ref_rate = reference.position, reference.rate
+    ff = gains.feedforward
+    accel = None
+    if ff.enabled:
+        m = params.mass_kg if mass_kg is None else mass_kg
+        drag = np.array(params.linear_drag_n_s_per_m)
+        drag_xy = 0.5 * (drag[0] + drag[1])
+        drag_acc = np.stack(
+            [drag_xy * ref_rate[:, 0], drag_xy * ref_rate[:, 1], drag[2] * ref_rate[:, 2]], axis=1
+        )
+        accel = reference.accel + drag_acc / (np.asarray(m) * np.ones(sp.n))[:, None]
+    att = attitude_command(gains, states, ref, ref_rate, sp, accel)
     att_in = att if injection is None else att + injection[:, :2]
     err, _ = loop_errors(gains, states, ref, att_in)
-    rate = measurement_rate(gains, states, filtered)
-    v = channels(gains, err, cstate.integrator, rate, ref_rate)
+    rate = measurement_rate(gains, states, filtered, continuous=continuous)
+    m_now = params.mass_kg if mass_kg is None else mass_kg
+    tilt_rate = attitude_command_rate(gains, params, states, ref_rate, reference.accel, att, sp, m_now)
+    if ff.enabled:  # the jerk's tilt rate, like the feedback's, only while the command is inside the limit
+        j = _heading(states[:, 5], reference.jerk) / GRAVITY_M_S2
+        inside = np.abs(att) < gains.max_tilt_rad - 1e-9
+        jerk_rate = np.stack([-j[:, 1], j[:, 0]], axis=1)
+        tilt_rate = tilt_rate + np.where(inside, jerk_rate, 0.0 * jerk_rate)
+    v = channels(gains, err, cstate.integrator, rate, ref_rate, tilt_rate)
+    mix_mass = mass_kg
+    if ff.enabled:
+        flying = ((sp.mode == int(Mode.POSITION)) | (sp.mode == int(Mode.VELOCITY))).astype(float)
+        v_alt = v[:, 0] + flying * accel[:, 2] / params.altitude_authority_m_s2_per_pct
+        tilt = np.maximum(np.cos(states[:, 3]) * np.cos(states[:, 4]), 0.5)
+        v = np.concatenate([(v_alt / tilt)[:, None], v[:, 1:]], axis=1)
+        mix_mass = (params.mass_kg if mass_kg is None else mass_kg) / tilt
     if mass_kg is not None:
         v = v * params.channel_scale(mass_kg)
-    throttle = mix(params, v if injection is None else v + injection[:, 2:], sp, mass_kg)
+    throttle = mix(params, v if injection is None else v + injection[:, 2:], sp, mix_mass)
     cmd = rotor_commands(params, throttle, sp)
     mask = _integrating(sp, throttle, params)
-    return cmd, err * mask.astype(float), ref, Telemetry(att, err, v, throttle, cmd)
+    return cmd, err * mask.astype(float), ref, Telemetry(att, err, v, throttle, cmd, reference)
 
 
 def step(
@@ -709,8 +1073,8 @@ def step(
     (N,) is each drone's current total mass (default the airframe's; see :func:`evaluate`).
     """
     dt = gains.period_s
-    cmd, err, ref, _ = evaluate(gains, params, cstate, states, sp, injection, mass_kg=mass_kg)
-    lim = gains.integrator_limit
+    cmd, err, _, tel = evaluate(gains, params, cstate, states, sp, injection, mass_kg=mass_kg)
+    lim = gains.integrator_limits()
     integ = np.clip(cstate.integrator + dt * err, -lim, lim)
     y = measured_loops(states)
     filtered = np.where(cstate.initialised[:, None], cstate.filtered, y)
@@ -719,10 +1083,16 @@ def step(
     diff[:, 3] = wrap_angle(diff[:, 3])
     filtered = filtered + alpha * diff
     filtered[:, 3] = wrap_angle(filtered[:, 3])
-    ref_rate = references(gains, cstate, states, sp)[1]
-    ref_next = ref + dt * ref_rate
-    ref_next[:, 3] = wrap_angle(ref_next[:, 3])
-    new = ControllerState(integ, filtered, ref_next, np.asarray(sp.mode).copy(), np.ones(sp.n, dtype=bool))
+    reference = tel.reference
+    new = ControllerState(
+        integ,
+        filtered,
+        reference.next_position,
+        np.asarray(sp.mode).copy(),
+        np.ones(sp.n, dtype=bool),
+        reference.next_rate,
+        reference.next_accel,
+    )
     return new, cmd
 
 
@@ -745,11 +1115,8 @@ def continuous_dynamics(
     Returns:
         ``(rotor_commands (N, 4), d integrator/dt (N, 4), d filtered/dt (N, 4))``.
     """
-    n = states.shape[0]
-    cstate = ControllerState(
-        integrator, filtered, np.zeros((n, 4)), np.asarray(sp.mode), np.ones(n, dtype=bool)
-    )
-    cmd, err, _, _ = evaluate(gains, params, cstate, states, sp, injection, mass_kg=mass_kg)
+    cstate = ControllerState.settled(integrator, filtered, sp)
+    cmd, err, _, _ = evaluate(gains, params, cstate, states, sp, injection, mass_kg=mass_kg, continuous=True)
     diff = measured_loops(states) - filtered
     diff = np.concatenate([diff[:, :3], wrap_angle(diff[:, 3:4])], axis=1)
     return cmd, err, diff / gains.derivative_filter_s
