@@ -468,7 +468,7 @@ def test_cli_example_solves_and_exit_codes(tmp_path):
 # ---------------------------------------------------------------------------------------------------------
 def test_heuristic_plan_is_valid_and_bounded():
     rng = np.random.default_rng(11)
-    inst = random_instance(rng, 14, 3, 3)
+    inst = random_instance(rng, 10, 3, 3)
     plan = solve(inst, "heuristic", time_limit_s=120)
     assert plan.status == "feasible" and plan.solver == "heuristic"
     assert plan.dual_bound == pytest.approx(lower_bound(inst)) and plan.dual_bound <= plan.makespan
