@@ -39,6 +39,7 @@ class _Pilot:
     index: int = 0
     wait_s: float = 0.0
     charging: bool = False
+    at_stop: bool = False
     charge_target: float = 0.0
     done: bool = False
 
@@ -191,7 +192,9 @@ class ScriptedSwarm:
             target = wp.copy()
             site = pilot.route[tag - 1] if tag > 0 else None
             reached = np.hypot(*(pos[:2] - wp[:2])) < 0.7 and abs(pos[2] - wp[2]) < 0.4
-            if site is not None and np.hypot(*(pos[:2] - wp[:2])) < 0.7:
+            if site is not None and site in stations and np.hypot(*(pos[:2] - wp[:2])) < 0.7:
+                pilot.at_stop = True  # stays set while it lands on its pad spot beside the station
+            if site is not None and (pilot.at_stop or np.hypot(*(pos[:2] - wp[:2])) < 0.7):
                 if site in stations:
                     reached = self._station_stop(i, me, pilot, site, stations, positions, target)
                 else:
@@ -202,6 +205,7 @@ class ScriptedSwarm:
                 pilot.index += 1
                 pilot.wait_s = 0.0
                 pilot.charging = False
+                pilot.at_stop = False
                 if pilot.index >= len(pilot.waypoints):
                     pilot.done = True
             target = self._separate(i, report, target)
