@@ -1,4 +1,4 @@
-"""Atomic output: every file the project writes goes through here.
+"""Files in and out: every file the project writes goes through here, and TOML inputs are read here.
 
 A file is written to a temporary sibling and renamed into place, so a reader never sees a half-written
 output and an interrupted run leaves the previous version (or nothing), never a torn file.
@@ -43,6 +43,27 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w", **kwargs: Any) ->
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def read_toml(path: str | os.PathLike[str], *, field: str, what: str) -> dict[str, Any]:
+    """Read a TOML input file, or stop with one line naming ``field`` (a missing file) or the file (bad syntax).
+
+    Args:
+        path: The file.
+        field: What the caller calls this input (e.g. ``"scenario"``).
+        what: How the fix describes it (e.g. ``"a scenario .toml"``).
+    """
+    import tomllib
+
+    from swarm.errors import SwarmInputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise SwarmInputError(field, f"no file {str(path)!r}", f"give the path of {what}")
+    try:
+        return tomllib.loads(path.read_text("utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise SwarmInputError(path.name, f"not valid TOML ({exc})", "fix the syntax") from None
 
 
 def write_text(path: str | os.PathLike[str], text: str) -> Path:

@@ -205,6 +205,24 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
     }
 
 
+def _series_figure(path: Path, t: np.ndarray, series: np.ndarray, ylabel: str) -> Path:
+    """One line per drone over time."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    n = series.shape[1] if series.ndim == 2 else 0
+    for i in range(n):
+        ax.plot(t, series[:, i], label=f"drone_{i}")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    if 0 < n <= 12:
+        ax.legend(fontsize=7)
+    saved = io.save_figure(fig, path, dpi=110)
+    plt.close(fig)
+    return saved
+
+
 def write_outputs(
     out: Path, env, log: MissionLog, summary: dict[str, Any], *, replay: bool = True
 ) -> list[Path]:
@@ -244,27 +262,9 @@ def write_outputs(
         ax.legend(fontsize=7, loc="upper right")
     written.append(io.save_figure(fig, out / "trajectories.png", dpi=110))
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    for i in range(env.n):
-        ax.plot(t, 100 * soc[:, i], label=f"drone_{i}")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("state of charge (%)")
-    ax.grid(alpha=0.3)
-    if env.n <= 12:
-        ax.legend(fontsize=7)
-    written.append(io.save_figure(fig, out / "battery.png", dpi=110))
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(7, 3.5))
     err = np.linalg.norm(est[:, :, :2] - pos[:, :, :2], axis=2) if len(pos) else np.zeros((0, env.n))
-    for i in range(env.n):
-        ax.plot(t, err[:, i], label=f"drone_{i}")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("SLAM position error (m)")
-    ax.grid(alpha=0.3)
-    if env.n <= 12:
-        ax.legend(fontsize=7)
-    written.append(io.save_figure(fig, out / "slam_error.png", dpi=110))
-    plt.close(fig)
+    written.append(_series_figure(out / "battery.png", t, 100 * soc, "state of charge (%)"))
+    written.append(_series_figure(out / "slam_error.png", t, err, "SLAM position error (m)"))
     if replay and env._renderer is not None and env._renderer.meshcat is not None:
         written.append(io.write_text(out / "replay.html", env._renderer.replay_html()))
     written.append(io.write_json(out / "summary.json", summary))

@@ -322,14 +322,9 @@ class Scenario:
     @classmethod
     def from_file(cls, path: str | Path) -> Scenario:
         """Read a scenario TOML file."""
-        path = Path(path)
-        if not path.is_file():
-            raise SwarmInputError("scenario", f"no file {str(path)!r}", "give the path of a scenario .toml")
-        try:
-            data = tomllib.loads(path.read_text("utf-8"))
-        except tomllib.TOMLDecodeError as exc:
-            raise SwarmInputError(path.name, f"not valid TOML ({exc})", "fix the syntax") from None
-        return cls.from_dict(data)
+        from swarm.io import read_toml
+
+        return cls.from_dict(read_toml(path, field="scenario", what="a scenario .toml"))
 
     @classmethod
     def load(cls, scenario: str | Path | Scenario | None) -> Scenario:

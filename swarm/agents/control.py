@@ -199,14 +199,9 @@ class ControlGains:
     @classmethod
     def from_file(cls, path: str | Path) -> ControlGains:
         """Read a gains TOML file (same schema as the presets)."""
-        path = Path(path)
-        if not path.is_file():
-            raise SwarmInputError("gains-file", f"no file {str(path)!r}", "give a path to a gains .toml")
-        try:
-            data = tomllib.loads(path.read_text("utf-8"))
-        except tomllib.TOMLDecodeError as exc:
-            raise SwarmInputError(str(path), f"not valid TOML ({exc})", "fix the syntax") from None
-        return cls.from_dict(data, name=path.stem)
+        from swarm.io import read_toml
+
+        return cls.from_dict(read_toml(path, field="gains-file", what="a gains .toml"), name=Path(path).stem)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, name: str = "") -> ControlGains:

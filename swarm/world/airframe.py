@@ -312,14 +312,9 @@ class Airframe:
     @classmethod
     def from_file(cls, path: str | Path) -> Airframe:
         """Load a user's airframe TOML file (same schema as the presets)."""
-        path = Path(path)
-        if not path.is_file():
-            raise SwarmInputError("airframe", f"no file {str(path)!r}", "give a path to an airframe .toml")
-        try:
-            data = tomllib.loads(path.read_text("utf-8"))
-        except tomllib.TOMLDecodeError as exc:
-            raise SwarmInputError(str(path), f"not valid TOML ({exc})", "fix the syntax") from None
-        return cls.from_dict(data, source=str(path))
+        from swarm.io import read_toml
+
+        return cls.from_dict(read_toml(path, field="airframe", what="an airframe .toml"), source=str(path))
 
     @classmethod
     def load(cls, name_or_path: str | Path) -> Airframe:
