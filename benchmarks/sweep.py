@@ -149,6 +149,19 @@ def main(argv: list[str] | None = None) -> int:
 
     same = _deterministic(serial_rows) == _deterministic(ray_res["rows"]) == _deterministic(proc_rows)
     same = same and _deterministic(ray_res["seq_rows"]) == _deterministic(serial_rows)
+    differing = sorted(
+        {
+            k
+            for rows in (ray_res["rows"], ray_res["seq_rows"], proc_rows)
+            for a, b in zip(_deterministic(serial_rows), _deterministic(rows))
+            for k in a
+            if a.get(k) != b.get(k)
+        }
+    )
+    sim_s = {
+        name: sum(r["sim_time_s"] or 0.0 for r in rows) / n
+        for name, rows in (("serial", serial_rows), ("ray", ray_res["rows"]), ("processes", proc_rows))
+    }
     per_min = {
         "serial": 60.0 * n / serial_s,
         "ray": 60.0 * n / ray_res["parallel_s"],
@@ -157,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     mission_s = serial_s / n
     print(f"{n} missions of {args.max_duration:g} s simulated (small world), {args.workers} workers, "
           f"load {load0:.2f} -> {load1:.2f}; rows identical across runners: {same}")  # fmt: skip
+    if not same:  # e.g. the code changed on disk while the benchmark ran (workers import it later)
+        print(f"  differing columns: {', '.join(differing)}; mean simulated s per mission: {sim_s}")
     print(f"{'runner':18s} {'wall s':>8s} {'missions/min':>13s} {'speed-up':>9s}")
     walls = {"serial": serial_s, "ray": ray_res["parallel_s"], "processes (cold)": proc_s}
     for name, rate in per_min.items():
@@ -183,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
             "cpu_count": os.cpu_count(),
             "load_average_1min": [load0, load1],
             "rows_identical": same,
+            "differing_columns": differing,
+            "mean_sim_time_s": sim_s,
             "wall_s": walls,
             "missions_per_min": per_min,
             "speedup_ray_vs_serial": per_min["ray"] / per_min["serial"],

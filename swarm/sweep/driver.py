@@ -89,7 +89,8 @@ def _fingerprint(settings: dict[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _check_manifest(out_dir: Path, settings: dict[str, Any], extra: dict[str, Any]) -> None:
+def _check_manifest(out_dir: Path, settings: dict[str, Any]) -> dict[str, Any]:
+    """Refuse an ``out_dir`` that holds a sweep of other settings; return the manifest to write (not yet)."""
     path = out_dir / "sweep.json"
     fp = _fingerprint(settings)
     if path.is_file():
@@ -105,7 +106,7 @@ def _check_manifest(out_dir: Path, settings: dict[str, Any], extra: dict[str, An
             ]
             raise SwarmInputError("--out", f"{out_dir} holds a sweep with other settings ({', '.join(diff) or 'scenario'})",
                                   "give a new --out, or the same scenario, policy, solver and limits to resume")  # fmt: skip
-    io.write_json(path, {"fingerprint": fp, "settings": settings, **extra})
+    return {"fingerprint": fp, "settings": settings}
 
 
 def run_sweep(config: SweepConfig, out_dir: str | Path, *, runner: Runner | None = None) -> SweepResult:
@@ -154,8 +155,8 @@ def run_sweep(config: SweepConfig, out_dir: str | Path, *, runner: Runner | None
         "solver": config.solver,
         "env_kwargs": env_kwargs,
     }
-    out_dir.mkdir(parents=True, exist_ok=True)
-    _check_manifest(out_dir, settings, {
+    manifest = _check_manifest(out_dir, settings)
+    manifest.update({
         "seeds": list(config.seeds),
         "vary": {a.key: list(a.texts) for a in config.vary},
         "variants": [v.label for v in variants],
@@ -181,8 +182,13 @@ def run_sweep(config: SweepConfig, out_dir: str | Path, *, runner: Runner | None
         bar = tqdm(total=len(tasks), initial=skipped, unit="mission", desc=f"sweep ({runner.name})")
     failed_now = 0
 
+    def write_manifest() -> None:  # only once a mission has finished: a sweep that never ran leaves nothing
+        io.write_json(out_dir / "sweep.json", manifest)
+
     def on_row(task: MissionTask, row: dict[str, Any]) -> None:
         nonlocal ran, failed_now
+        if ran == 0:
+            write_manifest()
         journal.append(row)
         latest[task.key] = row
         ran += 1
@@ -200,6 +206,7 @@ def run_sweep(config: SweepConfig, out_dir: str | Path, *, runner: Runner | None
             bar.close()
 
     rows = [latest[t.key] for t in tasks if t.key in latest]
+    write_manifest()
     results_path = write_results(out_dir, rows, fmt=config.results_format)
     report_paths = write_report(out_dir, rows, [v.label for v in variants], plots=config.plots)
     return SweepResult(

@@ -170,7 +170,14 @@ class RayRunner:
         started = False
         if not ray.is_initialized():
             if self.address:
-                ray.init(address=self.address, log_to_driver=False)
+                try:
+                    ray.init(address=self.address, log_to_driver=False)
+                except (ConnectionError, RuntimeError, ValueError) as exc:
+                    from swarm.errors import SwarmInputError
+
+                    raise SwarmInputError("--address", f"cannot connect to Ray at {self.address!r} "
+                                          f"({_one_line(exc, 160)})", "start the cluster or check the address",
+                                          ) from None  # fmt: skip
             else:
                 ray.init(address="local", num_cpus=self.workers, include_dashboard=False, log_to_driver=False)
             started = True
