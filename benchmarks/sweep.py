@@ -128,8 +128,8 @@ def bench_rllib(iterations):
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--missions", type=int, default=8, help="missions per phase")
-    parser.add_argument("--max-duration", type=float, default=5.0, help="simulated seconds per mission")
+    parser.add_argument("--missions", type=int, default=16, help="missions per phase")
+    parser.add_argument("--max-duration", type=float, default=10.0, help="simulated seconds per mission")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--no-rllib", action="store_true", help="skip the RLlib smoke run")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "sweep.json")
