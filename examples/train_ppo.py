@@ -15,12 +15,13 @@ agent set fixed itself: a drone that is done observes zeros and earns 0 until th
 
 Run::
 
-    .venv/bin/python examples/train_ppo.py --steps 20000            # train, evaluate, save the model
-    .venv/bin/python examples/train_ppo.py --benchmark              # the fixed-seed benchmark (benchmarks/rl.py)
+    .venv/bin/python examples/train_ppo.py --steps 20000 --save ppo.zip   # train, evaluate, save the model
+    .venv/bin/python examples/train_ppo.py --benchmark                    # the benchmark (= benchmarks/rl.py)
 
-The benchmark trains for ``--steps`` agent steps (default 24 000) with seed 0, evaluates the deterministic
-policy and the random policies on the same 10 episode seeds, writes ``benchmarks/results/rl.json`` and
-``benchmarks/results/rl_learning_curve.png`` and prints a table.
+The benchmark trains for ``--steps`` agent steps (default 20 000, both drones' steps count) with seed 0,
+evaluates the trained policy (mean action, and sampled actions) and two random policies on the same 6
+episode seeds, writes ``benchmarks/results/rl.json`` and ``benchmarks/results/rl_learning_curve.png`` and
+prints a table. On this 2-core machine (shared with other jobs) the training took about 9 minutes.
 
 Needs the ``rl`` extra: ``pip install -e '.[rl]'`` (torch, stable-baselines3, supersuit).
 """
@@ -77,7 +78,7 @@ class RelativeWaypointTask(ParallelEnv):
 
     metadata = {"name": "delivery_relative_waypoint_v0", "render_modes": [], "is_parallelizable": True}
 
-    def __init__(self, env, *, reach_m: float = 6.0, z_range_m: tuple[float, float] = (0.5, 2.5)) -> None:
+    def __init__(self, env, *, reach_m: float = 3.0, z_range_m: tuple[float, float] = (0.5, 2.5)) -> None:
         from gymnasium import spaces
 
         if env.action_mode != "waypoint":
@@ -204,6 +205,14 @@ def learning_curve_callback(n_agents: int):
                     self.rows.append(
                         (int(self.num_timesteps), team["r"], team["served"], time.perf_counter() - self._t0)
                     )
+                    if len(self.rows) % 20 == 0:
+                        last = self.rows[-20:]
+                        print(
+                            f"  {self.num_timesteps} agent steps, {len(self.rows)} episodes, last 20: return "
+                            f"{np.mean([r[1] for r in last]):.2f}, served {np.mean([r[2] for r in last]):.2f}, "
+                            f"{last[-1][3]:.0f} s",
+                            flush=True,
+                        )
             return True
 
     return TeamEpisodes()
@@ -314,19 +323,23 @@ def train(
     return model, venv, cb.rows, wall
 
 
-def ppo_policy(model, vecnorm):
+def ppo_policy(model, vecnorm, *, deterministic: bool = True):
+    """The trained policy (its mean action, or sampled with ``deterministic=False``; seeded by the model)."""
+
     def act(task, obs):
         out = {}
         for a in task.env.agents:
             o = vecnorm.normalize_obs(np.asarray(obs[a], dtype=np.float32)[None])
-            action, _ = model.predict(o, deterministic=True)
+            action, _ = model.predict(o, deterministic=deterministic)
             out[a] = np.asarray(action[0], dtype=np.float32)
         return out
 
     return act
 
 
-def plot_curve(rows, random_mean: float, out: Path, *, title: str) -> Path:
+def plot_curve(
+    rows, random_mean: float, out: Path, *, title: str, evaluations: dict[str, float] | None = None
+) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -343,6 +356,8 @@ def plot_curve(rows, random_mean: float, out: Path, *, title: str) -> Path:
         smooth = np.convolve(ret, np.ones(k) / k, mode="valid")
         ax.plot(steps[k - 1 :], smooth, color="tab:blue", lw=2, label=f"moving mean of {k}")
     ax.axhline(random_mean, color="tab:red", ls="--", label="random policy (evaluation)")
+    for (name, value), color in zip((evaluations or {}).items(), ("tab:green", "tab:olive")):
+        ax.axhline(value, color=color, ls=":", label=name)
     ax.set_xlabel("agent steps (both drones, shared policy)")
     ax.set_ylabel("episode return per drone")
     ax.set_title(title)
@@ -351,7 +366,9 @@ def plot_curve(rows, random_mean: float, out: Path, *, title: str) -> Path:
     return io.save_figure(fig, out, dpi=120)
 
 
-def run_benchmark(steps: int, *, seed: int = 0, n_envs: int = 2, eval_episodes: int = 10) -> dict[str, Any]:
+def run_benchmark(
+    steps: int, *, seed: int = 0, n_envs: int = 2, eval_episodes: int = 6, save: Path | None = None
+) -> dict[str, Any]:
     from swarm import io
 
     seeds = [1000 + k for k in range(eval_episodes)]
@@ -362,12 +379,17 @@ def run_benchmark(steps: int, *, seed: int = 0, n_envs: int = 2, eval_episodes: 
     model, vecnorm, rows, wall = train(steps, seed=seed, n_envs=n_envs)
     t1 = time.perf_counter()
     trained = evaluate(ppo_policy(model, vecnorm), seeds)
+    model.set_random_seed(seed)
+    sampled = evaluate(ppo_policy(model, vecnorm, deterministic=False), seeds)
     t_eval = time.perf_counter() - t1
+    if save is not None:
+        model.save(save)
+        vecnorm.save(str(Path(save).with_suffix(".vecnormalize.pkl")))
     best_random = max(rand_rel["mean_return"], rand_abs["mean_return"])
     result = {
         "task": "examples/rl_reach.toml: 2 drones, 1 box each, 2 delivery sites 6 m away, 12 s episodes",
         "algorithm": "PPO (Stable-Baselines3), one policy shared by both drones, SuperSuit vector env",
-        "action": "waypoint mode, relative normalised waypoints (RelativeWaypointTask, reach 6 m)",
+        "action": "waypoint mode, relative normalised waypoints (RelativeWaypointTask, reach 3 m)",
         "reward": "env rewards + progress_per_m = 1",
         "seed": seed,
         "agent_steps": steps,
@@ -376,6 +398,7 @@ def run_benchmark(steps: int, *, seed: int = 0, n_envs: int = 2, eval_episodes: 
         "agent_steps_per_s": steps / wall,
         "eval_seeds": seeds,
         "trained": trained,
+        "trained_sampled": sampled,
         "random_relative": rand_rel,
         "random_absolute": rand_abs,
         "margin_over_best_random": trained["mean_return"] - best_random,
@@ -393,10 +416,15 @@ def run_benchmark(steps: int, *, seed: int = 0, n_envs: int = 2, eval_episodes: 
         best_random,
         RESULTS / "rl_learning_curve.png",
         title=f"PPO on rl_reach ({steps} agent steps, seed {seed})",
+        evaluations={
+            "PPO after training, mean action (evaluation)": trained["mean_return"],
+            "PPO after training, sampled actions (evaluation)": sampled["mean_return"],
+        },
     )
     print(f"{'policy':<28}{'return/drone':>14}{'std':>8}{'served':>9}{'crashed/ep':>12}{'episode s':>11}")
     for name, r in (
         ("PPO (deterministic)", trained),
+        ("PPO (sampled actions)", sampled),
         ("random (relative actions)", rand_rel),
         ("random (absolute waypoints)", rand_abs),
     ):
@@ -413,17 +441,19 @@ def run_benchmark(steps: int, *, seed: int = 0, n_envs: int = 2, eval_episodes: 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--steps", type=int, default=24000, help="agent steps to train (both drones count)")
+    p.add_argument("--steps", type=int, default=20000, help="agent steps to train (both drones count)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--envs", type=int, default=2, help="env copies stacked by concat_vec_envs_v1")
-    p.add_argument("--eval-episodes", type=int, default=10)
+    p.add_argument("--eval-episodes", type=int, default=6)
     p.add_argument("--benchmark", action="store_true", help="fixed-seed benchmark: JSON + PNG + table")
     p.add_argument("--save", type=Path, default=None, help="where to save the trained model (.zip)")
     args = p.parse_args(argv)
     if args.steps <= 0:
         p.error("--steps: must be positive; give the number of agent steps to train")
     if args.benchmark:
-        run_benchmark(args.steps, seed=args.seed, n_envs=args.envs, eval_episodes=args.eval_episodes)
+        run_benchmark(
+            args.steps, seed=args.seed, n_envs=args.envs, eval_episodes=args.eval_episodes, save=args.save
+        )
         return 0
     model, vecnorm, rows, wall = train(args.steps, seed=args.seed, n_envs=args.envs, verbose=1)
     seeds = [1000 + k for k in range(args.eval_episodes)]
