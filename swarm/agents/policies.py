@@ -5,7 +5,7 @@
 1. **Plan**: from what the drones broadcast (:meth:`DeliveryEnv.fleet_report`: estimated position, charge,
    cargo) and the open requests on the board, build a PDP instance (paper section 3.3) and solve it
    (:func:`swarm.planning.solve`, ``auto`` by default). Replan when a request arrives, a drone is lost, or a
-   drone's charge falls below what its remaining route needs.
+   drone's charge falls below what its legs to the next station need (checked once a second).
 2. **Route to waypoints**: each drone's route (sites in order) becomes waypoints at the drone's cruise layer
    (``cruise_altitude_m + layer_spacing_m * (i mod 3 - 1)``: 1.5, 1.8, 2.1 m by default) through the
    visibility graph around the buildings (:mod:`swarm.agents.navigation`).
@@ -166,7 +166,27 @@ class ScriptedSwarm:
         env = self.env
         if {r.name for r in env.board.visible()} - self._known_requests:
             return True
-        return bool(self._alive - set(env.agents))
+        if self._alive - set(env.agents):
+            return True
+        self._low_check = getattr(self, "_low_check", 0) + 1
+        recent = env.time_s - getattr(self, "_low_replan_s", -1e9) < 10.0
+        if self._low_check % 10 == 0 and not recent and self._battery_low():
+            self._low_replan_s = env.time_s  # once a second at most, and 10 s apart: no replanning storms
+            return True
+        return False
+
+    def _battery_low(self) -> bool:
+        env = self.env
+        positions = self._site_positions()
+        for i, agent in enumerate(env.possible_agents):
+            pilot = self.pilots[i]
+            if agent not in env.agents or pilot.done or pilot.charging or not pilot.waypoints:
+                continue
+            if pilot.waypoints[pilot.index][1] <= 0:
+                continue
+            if env.status[i].soc < self._charge_needed(i, pilot, positions):
+                return True
+        return False
 
     # ----- acting ------------------------------------------------------------------------------------
     def actions(self, observations: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
