@@ -393,6 +393,7 @@ def run_benchmark(
         "reward": "env rewards + progress_per_m = 1",
         "seed": seed,
         "agent_steps": steps,
+        "agent_steps_trained": int(model.num_timesteps),  # whole rollouts: rounded up to 128 x slots
         "vector_slots": 2 * n_envs,
         "train_wall_s": wall,
         "agent_steps_per_s": steps / wall,
