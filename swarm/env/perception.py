@@ -27,6 +27,7 @@ from swarm.agents.navigation import Footprint, visible
 from swarm.agents.slam.ekf import EkfSlam
 from swarm.agents.slam.models import SlamConfig
 from swarm.scenario import Scenario
+from swarm.world.plant import rpy_to_rotation
 from swarm.world.sensors import ImuConfig, LandmarkDetector, LandmarkDetectorConfig, specific_force
 
 #: Altitude estimate (barometer fused with the accelerometer): error is a Gauss-Markov process of this size.
@@ -166,7 +167,7 @@ class SwarmPerception:
         )
         if t_s + 1e-12 >= self._imu_next_t:
             cfg = self.imu_config
-            rot = rpy_to_matrices(states[:, 3:6])
+            rot = rpy_to_rotation(states[:, 3:6])
             sq = math.sqrt(cfg.rate_hz)
             self.accel = (
                 specific_force(accel_world, rot)
@@ -235,18 +236,3 @@ def yaw_rates(states: np.ndarray) -> np.ndarray:
     cp = np.cos(pitch)
     safe = np.where(np.abs(cp) < 1e-6, 1e-6, cp)
     return (np.sin(roll) * q + np.cos(roll) * r) / safe
-
-
-def rpy_to_matrices(rpy: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) body-to-world rotations ``Rz(yaw) Ry(pitch) Rx(roll)``."""
-    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    return np.stack(
-        [
-            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
-            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
-            np.stack([-sp, cp * sr, cp * cr], axis=-1),
-        ],
-        axis=1,
-    )
