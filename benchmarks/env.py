@@ -53,6 +53,7 @@ def run_swarm(n: int, sim_s: float, *, camera: bool = False, seed: int = 0) -> d
     build_s = time.perf_counter() - t_build
     steps = 0
     wall_env = cpu_env = wall_pol = 0.0
+    first_plan_s = None
     t0 = env.time_s
     while env.agents and env.time_s - t0 < sim_s - 1e-9:
         w0 = time.perf_counter()
@@ -62,6 +63,7 @@ def run_swarm(n: int, sim_s: float, *, camera: bool = False, seed: int = 0) -> d
         wall_env += time.perf_counter() - w1
         cpu_env += time.process_time() - c1
         wall_pol += w1 - w0
+        first_plan_s = w1 - w0 if first_plan_s is None else first_plan_s
         steps += 1
     sim = env.time_s - t0
     env.close()
@@ -75,6 +77,9 @@ def run_swarm(n: int, sim_s: float, *, camera: bool = False, seed: int = 0) -> d
         "env_wall_s": wall_env,
         "env_cpu_s": cpu_env,
         "policy_s": wall_pol,
+        "first_plan_s": first_plan_s,
+        "replans": pilot.replans,
+        "alive_at_end": int(sum(st.alive for st in env.status)),
         "steps_per_s": steps / wall_env,
         "rtf": sim / wall_env,
         "rtf_cpu": sim / max(cpu_env, 1e-9),
@@ -200,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(
         f"{'drones':>6} {'camera':>6} {'sim s':>6} {'steps/s':>8} {'RTF':>7} {'RTF/cpu':>8} {'+policy':>8}"
-        f" {'policy s':>8} {'load':>5} | {'pybullet RTF':>12} {'RTF/cpu':>8} {'reference':>9}"
+        f" {'policy s':>8} {'plans':>5} {'load':>5} | {'pybullet RTF':>12} {'RTF/cpu':>8} {'reference':>9}"
     )
     for r in rows:
         n = r["drones"]
@@ -209,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         ref = PYBULLET_REFERENCE_RTF.get(n) if not r["camera"] else None
         print(
             f"{n:>6} {'on' if r['camera'] else 'off':>6} {r['sim_s']:>6.1f} {r['steps_per_s']:>8.1f}"
-            f" {r['rtf']:>7.2f} {r['rtf_cpu']:>8.2f} {r['rtf_with_policy']:>8.2f} {r['policy_s']:>8.1f}"
+            f" {r['rtf']:>7.2f} {r['rtf_cpu']:>8.2f} {r['rtf_with_policy']:>8.2f} {r['policy_s']:>8.1f} {r['replans']:>5}"
             f" {r['load_average_1min']:>5.1f} | {pb_txt} {ref if ref else '-':>9}"
         )
     for prof in profiles:
