@@ -31,9 +31,15 @@ def flown_env():
 def test_live_meshcat_page_draws_the_scene(flown_env, tmp_path):
     url = flown_env.unwrapped._renderer.url
     assert url.startswith("http://")
-    img = screenshot(url, tmp_path / "live.png", tmp_path / "profile")
-    # the red tower, the drones' colours and the request markers: far from meshcat's grey background
-    assert colourful_fraction(img) > 0.1, colourful_fraction(img)
+    # the live page loads the scene over a websocket after the page itself: on a loaded machine give it longer
+    fractions = []
+    for k, wait_ms in enumerate((6000, 12000, 24000)):
+        img = screenshot(url, tmp_path / f"live{k}.png", tmp_path / f"profile{k}", wait_ms=wait_ms)
+        fractions.append(colourful_fraction(img))
+        if fractions[-1] > 0.1:
+            break
+    # the red tower, the ground, the drones and the request markers: far from meshcat's grey background
+    assert fractions[-1] > 0.1, fractions
 
 
 @needs_browser
