@@ -33,7 +33,8 @@ def screenshot(
     import cv2
 
     browser = chromium()
-    assert browser is not None
+    if browser is None:
+        raise RuntimeError("headless Chromium is needed: apt-get install chromium (.ci/run does)")
     subprocess.run(
         [browser, *FLAGS, f"--user-data-dir={profile_dir}", f"--window-size={size[0]},{size[1]}",
          f"--timeout={wait_ms}", f"--screenshot={out_png}", url],

@@ -112,8 +112,7 @@ def test_wall_distance_on_rendered_frames(d, h, pitch):
     est = wall_distance(
         edges, camera_height_m=h, focal_px=cam.focal_px, c_y=cam.center_px[1], pitch_rad=pitch
     )
-    assert est is not None
-    assert abs(est - d) / d < 0.10
+    assert est is not None and abs(est - d) / d < 0.10, est
 
 
 def test_wall_distance_none_when_boundary_out_of_view():
