@@ -692,29 +692,33 @@ class DeliveryEnv(ParallelEnv):
             reqs[k] = [r.position_m[0] - x, r.position_m[1] - y, deliver, pickup, float(servable), 1.0]
         nbrs = np.zeros((lay.max_neighbors, len(lay.NEIGHBOR)))
         radius = self.scenario.sensors.communication_radius_m
-        others = []
-        for j in range(self.n):
-            if j == i or not self.status[j].alive:
-                continue
-            if self.observe_truth:
-                oj, vj = states[j, 0:3], states[j, 6:9]
-            else:  # what drone j broadcasts: its navigation solution and odometry velocity
-                oj = np.array([per.nav_pose[j, 0], per.nav_pose[j, 1], per.altitude_m[j]])
-                vj = states[j, 6:9]
-            rel = oj - np.array([x, y, alt])
-            dist = float(np.linalg.norm(rel))
-            if dist <= radius:
-                others.append((dist, rel, vj))
         sense = self.scenario.sensors.detector_range_m
+        # what every drone broadcasts (its navigation solution and odometry velocity), or the truth
+        if self.observe_truth:
+            where = states[:, 0:3]
+        else:
+            where = np.column_stack([per.nav_pose[:, 0], per.nav_pose[:, 1], per.altitude_m])
+        me = np.array([x, y, alt])
+        rel_d = where - me
+        dist_d = np.linalg.norm(rel_d, axis=1)
+        alive = np.array([st_.alive for st_ in self.status])
+        keep = alive & (dist_d <= radius)
+        keep[i] = False
+        rels, dists, vels = [rel_d[keep]], [dist_d[keep]], [states[keep, 6:9]]
         now, soon = self.moving_obstacles(), self.moving_obstacles(self.time_s + 0.1)
-        for (p, _), (q, _) in zip(now, soon, strict=True):
-            rel = p - np.array([x, y, alt])
-            dist = float(np.linalg.norm(rel))
-            if dist <= sense:  # a moving obstacle seen by the camera/detector: reported like a neighbour
-                others.append((dist, rel, (q - p) / 0.1))
-        others.sort(key=lambda o: o[0])
-        for k, (_, rel, vj) in enumerate(others[: lay.max_neighbors]):
-            nbrs[k] = [rel[0], rel[1], rel[2], vj[0], vj[1], 1.0]
+        if now:  # moving obstacles seen by the camera/detector are reported like neighbours
+            p_now = np.array([p for p, _ in now])
+            p_soon = np.array([q for q, _ in soon])
+            rel_o = p_now - me
+            dist_o = np.linalg.norm(rel_o, axis=1)
+            seen = dist_o <= sense
+            rels.append(rel_o[seen])
+            dists.append(dist_o[seen])
+            vels.append((p_soon[seen] - p_now[seen]) / 0.1)
+        rel_all, dist_all, vel_all = np.concatenate(rels), np.concatenate(dists), np.concatenate(vels)
+        order = np.argsort(dist_all, kind="stable")[: lay.max_neighbors]
+        for k, j in enumerate(order):
+            nbrs[k] = [rel_all[j, 0], rel_all[j, 1], rel_all[j, 2], vel_all[j, 0], vel_all[j, 1], 1.0]
         vec = np.concatenate([np.asarray(own, dtype=np.float64), cargo, reqs.ravel(), nbrs.ravel()]).astype(
             np.float32
         )
