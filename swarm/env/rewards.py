@@ -4,9 +4,12 @@ Per agent and step::
 
     r = w_delivery * deliveries + w_pickup * pickups - w_time * dt - w_energy * energy_kJ
         - w_crash * crashed - w_collision * collided - w_empty * battery_emptied
+        + w_progress * progress_m
 
-With ``shared=True`` every agent also receives ``w_team`` times the team's delivery and pickup terms (the
-paper's future performance measure: collaboration among quadrotors as a swarm).
+``progress_m`` (optional shaping, weight 0 by default) is how many metres the drone came horizontally closer to
+its goal during the step (the nearest open request it can serve, else the nearest station). With ``team > 0``
+every agent also receives ``team`` times the team's delivery and pickup terms (the paper's future performance
+measure: collaboration among quadrotors as a swarm).
 """
 
 from __future__ import annotations
