@@ -115,3 +115,17 @@ def test_a_drone_hovering_in_a_moving_obstacles_path_is_hit():
         *_, infos = env.step(hold)
         reason = infos["drone_0"]["reason"]
     assert reason == "crash_obstacle"
+
+
+def test_a_large_fleet_parked_at_the_stations_takes_off_without_collisions():
+    s = run_mission(
+        None,
+        seed=0,
+        progress=False,
+        replay=False,
+        solver="heuristic",
+        env_kwargs={"num_drones": 20, "max_duration_s": 15.0},
+    )
+    assert s["num_drones"] == 20
+    assert s["collisions"] == 0 and not s["crashes"], s["crashes"]
+    assert s["requests_served"] >= 1

@@ -146,7 +146,18 @@ class ScriptedSwarm:
                 continue
             route = list(plan.routes[agent][1:])
             start = report[agent]["position_m"][:2]
-            sites = [start] + [positions[n] for n in route]
+            stations = {s.name: s for s in env.scenario.stations}
+            if all(n in stations for n in route) and np.hypot(*(start - positions[route[-1]])) < 6.0:
+                self.pilots[i] = _Pilot(route=route, done=True)  # parked at its station already: stay down
+                continue
+            # station stops go to the drone's own spot: on the pad ring when it may load or charge there, on
+            # its own outer spot at the end of its route (so drones never converge on one point)
+            sites = [start] + [
+                self._pad_spot(i, stations[n], charging=k < len(route) - 1)[:2]
+                if n in stations
+                else positions[n]
+                for k, n in enumerate(route)
+            ]
             wps = waypoints_for_route(self.roadmap, sites, float(self.layers[i]))
             if report[agent]["position_m"][2] < 0.5 * self.layers[i]:  # on the ground: climb first
                 wps.insert(0, (np.array([start[0], start[1], self.layers[i]]), -1))
@@ -239,32 +250,45 @@ class ScriptedSwarm:
         env.set_loading_order(env.possible_agents[i], self._order_after(pilot, positions))
         last = pilot.index == len(pilot.waypoints) - 1
         if last:
-            target[:] = self._pad_spot(i, stations[site])
+            target[:] = self._pad_spot(i, stations[site], charging=False)
             return False  # final stop: land and stay
         if pilot.charging or me["soc"] < need + self.low_charge_margin:
             pilot.charging = True
             pilot.charge_target = min(0.98, need + 2 * self.low_charge_margin)
-            target[:] = self._pad_spot(i, stations[site])
+            target[:] = self._pad_spot(i, stations[site], charging=True)
             return me["soc"] >= pilot.charge_target and me["at_station"] == site
         return me["at_station"] == site
 
-    def _pad_spot(self, i: int, station) -> np.ndarray:
-        """Landing spot near the pad, one per drone (rings of 1 m)."""
-        k = i % 6
-        ang = 2 * math.pi * k / 6
-        r = 0.0 if i == 0 else 1.0
-        return np.array(
-            [station.position_m[0] + r * math.cos(ang), station.position_m[1] + r * math.sin(ang), 0.12]
-        )
+    def _pad_spot(self, i: int, station, *, charging: bool) -> np.ndarray:
+        """Where drone ``i`` lands at ``station``.
+
+        Charging needs the pad: the centre and six spots 1 m around it (within the 1.5 m charging radius), by
+        drone index. Otherwise every drone has its own spot on rings 2.5 m, 4 m, ... out (six, then more, per
+        ring), so drones ending their routes at the same station never land on each other.
+        """
+        if charging:
+            k = i % 7
+            r, ang = (0.0, 0.0) if k == 0 else (1.0, 2 * math.pi * (k - 1) / 6)
+        else:
+            ring, k = 0, i
+            while k >= 6 * (ring + 1):
+                k -= 6 * (ring + 1)
+                ring += 1
+            r, ang = 2.5 + 1.5 * ring, 2 * math.pi * k / (6 * (ring + 1)) + 0.3 * ring
+        x = station.position_m[0] + r * math.cos(ang)
+        y = station.position_m[1] + r * math.sin(ang)
+        sx, sy = self.env.scenario.world.size_m
+        return np.array([min(max(x, 0.5), sx - 0.5), min(max(y, 0.5), sy - 0.5), 0.12])
 
     def _park(self, i, me, stations) -> np.ndarray:
-        if not stations:
-            return np.array(me["position_m"], dtype=float)
-        p = me["position_m"]
+        """A drone with nothing to do: stays down where it is, or lands on its own spot at the nearest station."""
+        p = np.array(me["position_m"], dtype=float)
+        if p[2] < 0.5 or not stations:
+            return np.array([p[0], p[1], 0.0])
         nearest = min(
             stations.values(), key=lambda s: math.hypot(s.position_m[0] - p[0], s.position_m[1] - p[1])
         )
-        spot = self._pad_spot(i, nearest)
+        spot = self._pad_spot(i, nearest, charging=False)
         if math.hypot(spot[0] - p[0], spot[1] - p[1]) > 1.0:  # fly over it first
             spot[2] = self.layers[i]
         return spot
