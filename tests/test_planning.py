@@ -506,3 +506,25 @@ def test_replan_moves_drones_and_swaps_requests():
     assert replan(inst, FleetState.from_dict(state)) == new
     with pytest.raises(SwarmInputError, match="fleet_state.served"):
         replan(inst, {"drones": {}, "served": ["nope"]})
+
+
+def test_auto_leaves_huge_fleets_to_the_heuristic():
+    from swarm.planning import Instance, solve
+
+    data = {
+        "name": "big_fleet",
+        "items": {"box": {"weight": 0.3}},
+        "drones": [
+            {"name": f"d{k}", "start": [float(k % 10), float(k // 10)], "capacity": 1.0, "max_range": 2000.0}
+            for k in range(60)
+        ],
+        "stations": [{"name": "s", "position": [5.0, 5.0]}],
+        "requests": [
+            {"name": f"r{k}", "position": [20.0 + k, 3.0 * k], "items": {"box": 1}} for k in range(4)
+        ],
+    }
+    inst = Instance.from_dict(data)
+    plan = solve(inst, solver="auto", time_limit_s=5.0)
+    # the MILP would have 60 x 65^2 = 253 500 edge binaries: auto must not build it
+    assert plan.solver == "heuristic" and plan.status == "feasible"
+    assert set(plan.routes) == {f"d{k}" for k in range(60)}

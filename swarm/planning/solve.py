@@ -14,6 +14,10 @@ SOLVERS = ("auto", "highs", "drake-bnb", "heuristic")
 
 #: ``auto`` uses the MILP (HiGHS, warm-started by the heuristic) up to this many requests, else the heuristic
 AUTO_MILP_MAX_REQUESTS = 12
+#: ``auto`` also leaves the MILP to the heuristic when the model has more than this many edge binaries
+#: (drones x nodes^2): building the program alone then takes longer than the time limit (100 drones and 5
+#: requests are 1.1 million binaries); the benchmark's MILP instances stay below 1 500.
+AUTO_MILP_MAX_EDGE_BINARIES = 20_000
 #: ``auto`` polishes a heuristic plan with HiGHS when the model has at most this many nodes
 POLISH_MAX_NODES = 40
 
@@ -64,8 +68,8 @@ def solve(
         instance: The instance.
         solver: ``highs`` (the MILP with HiGHS), ``drake-bnb`` (the MILP with Drake's branch-and-bound over
             CLP; small instances), ``heuristic`` (construction + local search) or ``auto`` (HiGHS up to
-            :data:`AUTO_MILP_MAX_REQUESTS` requests, else the heuristic polished by HiGHS when the model is
-            small enough and time remains).
+            :data:`AUTO_MILP_MAX_REQUESTS` requests and :data:`AUTO_MILP_MAX_EDGE_BINARIES` edge binaries,
+            else the heuristic polished by HiGHS when the model is small enough and time remains).
         time_limit_s: Wall-clock budget.
         mip_rel_gap: Relative optimality gap at which HiGHS stops.
         warm_start: Seed HiGHS with the heuristic's plan.
@@ -89,7 +93,9 @@ def solve(
         raise SwarmInputError("mip_rel_gap", f"{mip_rel_gap!r} is out of range", "use a value in [0, 1)")
     t0 = time.perf_counter()
     if solver == "auto":
-        solver = "highs" if len(instance.requests) <= AUTO_MILP_MAX_REQUESTS else "heuristic+polish"
+        small = len(instance.requests) <= AUTO_MILP_MAX_REQUESTS
+        small = small and len(instance.drones) * instance.n_nodes**2 <= AUTO_MILP_MAX_EDGE_BINARIES
+        solver = "highs" if small else "heuristic+polish"
     reason = precheck(instance)
     if reason is not None:
         return _plan(instance, "infeasible", None, solver, t0, reason=f"pre-check: {reason}")
