@@ -95,16 +95,33 @@ class ProcessRunner:
             pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
             inflight: dict[Any, MissionTask] = {}
             broken: list[MissionTask] = []
+            pool_broken = False  # a worker died before we noticed it through a future (submit refused)
+
+            def submit(task: MissionTask, pool=pool, inflight=inflight) -> bool:
+                try:
+                    inflight[pool.submit(self.task_fn, task)] = task
+                except BrokenProcessPool:
+                    return False
+                return True
+
             try:
                 while (queue or suspects or inflight) and not broken:
-                    if suspects:
-                        if not inflight:
-                            task = suspects.popleft()
-                            inflight[pool.submit(self.task_fn, task)] = task
-                    else:
-                        while queue and len(inflight) < self.workers:
-                            task = queue.popleft()
-                            inflight[pool.submit(self.task_fn, task)] = task
+                    if not pool_broken:
+                        if suspects:
+                            if not inflight:
+                                task = suspects.popleft()
+                                if not submit(task):
+                                    suspects.appendleft(task)
+                                    pool_broken = True
+                        else:
+                            while queue and len(inflight) < self.workers:
+                                task = queue.popleft()
+                                if not submit(task):
+                                    queue.appendleft(task)  # never ran: not a suspect
+                                    pool_broken = True
+                                    break
+                    if not inflight:
+                        break
                     done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                     for fut in done:
                         task = inflight.pop(fut)
@@ -119,7 +136,7 @@ class ProcessRunner:
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
             pool.shutdown(wait=True, cancel_futures=True)
-            if not broken:
+            if not broken and not pool_broken:
                 continue
             self.restarts += 1
             for fut, task in inflight.items():  # finished in the race with the break, or broken too
@@ -127,6 +144,8 @@ class ProcessRunner:
                     on_row(task, fut.result())
                 else:
                     broken.append(task)
+            if not broken:  # the dead worker's mission was already recorded: just rebuild the pool
+                continue
             if len(broken) == 1:  # it ran alone: it is the one whose worker died
                 task = broken[0]
                 deaths[task.index] += 1
