@@ -427,11 +427,11 @@ def test_loaded_seed_drones_take_off_and_hold_altitude():
 
 
 def test_loaded_seed_takes_off_in_drakes_swarm_world():
-    from swarm.world.plant import _lowest_point_m, make_simulator, make_swarm_diagram, unpack_states
+    from swarm.world.plant import lowest_point_m, make_simulator, make_swarm_diagram, unpack_states
 
     af = Airframe.preset("seed")
     payload = 1.0
-    z0 = -_lowest_point_m(af) + 0.002  # resting on its legs (2 mm contact sink), as the env starts drones
+    z0 = -lowest_point_m(af) + 0.002  # resting on its legs (2 mm contact sink), as the env starts drones
     world = make_swarm_diagram([af], [(0.0, 0.0, z0)], command_ports="stacked")
     sim = make_simulator(world, initial_rotor_speeds="zero")
     ctx = sim.get_mutable_context()

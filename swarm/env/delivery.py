@@ -147,6 +147,11 @@ class DeliveryEnv(ParallelEnv):
         self._obs_space = observation_space(self.layout, cam)
         self._act_space = action_space(action_mode, sc)
         self._act_low, self._act_high = (b.astype(np.float32) for b in action_bounds(action_mode, sc))
+        # request slots of state(): the scenario's requests, plus room for three times the expected random ones
+        expected = random_requests_per_min * sc.max_duration_s / 60.0
+        self._state_request_slots = len(sc.requests) + (
+            int(3 * expected + 10) if random_requests_per_min > 0 else 0
+        )
         self.state_space = spaces.Box(-np.inf, np.inf, shape=(self._state_size(),), dtype=np.float32)
         self.np_random: np.random.Generator | None = None
         self.np_random_seed: int | None = None
@@ -388,16 +393,8 @@ class DeliveryEnv(ParallelEnv):
         return SwarmPhysics(self.scenario, self.airframes)
 
     def _state_size(self) -> int:
-        n_req = len(self.scenario.requests)
-        if self.random_requests_per_min > 0:
-            n_req = None
-        per = 12 + 3 + len(self.items)
-        if n_req is None:  # random requests: fixed upper bound of board slots
-            n_req = len(self.scenario.requests) + int(
-                self.random_requests_per_min * self.scenario.max_duration_s / 60 * 3 + 10
-            )
-        self._state_request_slots = n_req
-        return self.n * per + 4 * n_req + 1
+        """Length of :meth:`state`: per drone 12 state + 3 (charge, alive, load) + item counts, 4 per request slot."""
+        return self.n * (12 + 3 + len(self.items)) + 4 * self._state_request_slots + 1
 
     def _set_payload(self, i: int) -> None:
         """The physics and the controller's feed-forward both carry the current cargo."""

@@ -16,8 +16,14 @@ import numpy as np
 
 from swarm.scenario import Scenario
 from swarm.world.airframe import Airframe
-from swarm.world.plant import BoxObstacle, WindParams, make_simulator, make_swarm_diagram, unpack_states
-from swarm.world.plant import _lowest_point_m as lowest_point_m
+from swarm.world.plant import (
+    BoxObstacle,
+    WindParams,
+    lowest_point_m,
+    make_simulator,
+    make_swarm_diagram,
+    unpack_states,
+)
 
 #: Height of the body origin above the ground when a drone rests on its legs (plus the contact sink).
 REST_SINK_M = 0.002

@@ -593,7 +593,7 @@ def _add_cameras(builder, plant, scene_graph, bodies, camera) -> None:
         builder.ExportOutput(sensor.color_image_output_port(), f"drone_{i}.camera_rgb")
 
 
-def _lowest_point_m(airframe: Airframe) -> float:
+def lowest_point_m(airframe: Airframe) -> float:
     """Lowest body-frame z of the drawn components (the landing legs' tips), at most 0."""
     half_height = {"box": lambda s: s[2] / 2, "cylinder": lambda s: s[1] / 2, "sphere": lambda s: s[0]}
     bottom = 0.0
@@ -609,7 +609,7 @@ def _register_proxy_collision(
 ) -> None:
     """Four leg-tip spheres and two crossed boxes above them (six shapes: fast; rests on four points)."""
     rotors = airframe.rotor_positions_m
-    bottom = _lowest_point_m(airframe)
+    bottom = lowest_point_m(airframe)
     leg_r = 0.006
     # Stiffness per contact point such that the weight on four points sinks by `static_sink_m`.
     k = airframe.mass_kg * GRAVITY_M_S2 / (4.0 * contact.static_sink_m)
@@ -909,6 +909,7 @@ __all__ = [
     "AeroForces",
     "drag_forces",
     "gust_noise",
+    "lowest_point_m",
     "make_simulator",
     "make_swarm_diagram",
     "motor_step",
