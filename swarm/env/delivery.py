@@ -212,7 +212,8 @@ class DeliveryEnv(ParallelEnv):
             self._update_station(i, states[i])
         if self._renderer is not None:
             self._renderer.reset(self)
-        obs = {a: self._observe(i, states) for i, a in enumerate(self.agents)}
+        scene = self._scene(states)
+        obs = {a: self._observe(i, states, scene) for i, a in enumerate(self.agents)}
         infos = {a: self._info(i) for i, a in enumerate(self.agents)}
         return obs, infos
 
@@ -261,6 +262,7 @@ class DeliveryEnv(ParallelEnv):
         all_served = self.board.all_served()
         timeout = self.time_s >= self.scenario.max_duration_s - 1e-9
         obs, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
+        scene = self._scene(states)
         for i, agent in enumerate(self.possible_agents):
             if agent not in self.agents:
                 continue
@@ -275,7 +277,7 @@ class DeliveryEnv(ParallelEnv):
             terminated = (not st.alive) or all_served
             if all_served and st.alive:
                 st.reason = "all_requests_served"
-            obs[agent] = self._observe(i, states)
+            obs[agent] = self._observe(i, states, scene)
             rewards[agent] = float(rew[i])
             terms[agent] = bool(terminated)
             truncs[agent] = bool(timeout and not terminated)
@@ -648,7 +650,24 @@ class DeliveryEnv(ParallelEnv):
                             self.status[k].alive, self.status[k].reason = False, "collision"
         return crashed, collided
 
-    def _observe(self, i: int, states: np.ndarray):
+    def _scene(self, states: np.ndarray) -> dict[str, np.ndarray]:
+        """What every observation of this instant shares: broadcast positions, the alive mask, obstacles."""
+        per = self.perception
+        if self.observe_truth:
+            where = states[:, 0:3]
+        else:  # what every drone broadcasts: its navigation solution (and its odometry velocity)
+            where = np.column_stack([per.nav_pose[:, 0], per.nav_pose[:, 1], per.altitude_m])
+        now, soon = self.moving_obstacles(), self.moving_obstacles(self.time_s + 0.1)
+        p_now = np.array([p for p, _ in now]).reshape(-1, 3)
+        p_soon = np.array([q for q, _ in soon]).reshape(-1, 3)
+        return {
+            "where": where,
+            "alive": np.array([st.alive for st in self.status]),
+            "obstacles": p_now,
+            "obstacle_velocity": (p_soon - p_now) / 0.1,
+        }
+
+    def _observe(self, i: int, states: np.ndarray, scene: dict[str, np.ndarray]):
         lay = self.layout
         st = self.status[i]
         per = self.perception
@@ -690,28 +709,18 @@ class DeliveryEnv(ParallelEnv):
         nbrs = np.zeros((lay.max_neighbors, len(lay.NEIGHBOR)))
         radius = self.scenario.sensors.communication_radius_m
         sense = self.scenario.sensors.detector_range_m
-        # what every drone broadcasts (its navigation solution and odometry velocity), or the truth
-        if self.observe_truth:
-            where = states[:, 0:3]
-        else:
-            where = np.column_stack([per.nav_pose[:, 0], per.nav_pose[:, 1], per.altitude_m])
         me = np.array([x, y, alt])
-        rel_d = where - me
+        rel_d = scene["where"] - me
         dist_d = np.linalg.norm(rel_d, axis=1)
-        alive = np.array([st_.alive for st_ in self.status])
-        keep = alive & (dist_d <= radius)
+        keep = scene["alive"] & (dist_d <= radius)
         keep[i] = False
-        rels, dists, vels = [rel_d[keep]], [dist_d[keep]], [states[keep, 6:9]]
-        now, soon = self.moving_obstacles(), self.moving_obstacles(self.time_s + 0.1)
-        if now:  # moving obstacles seen by the camera/detector are reported like neighbours
-            p_now = np.array([p for p, _ in now])
-            p_soon = np.array([q for q, _ in soon])
-            rel_o = p_now - me
-            dist_o = np.linalg.norm(rel_o, axis=1)
-            seen = dist_o <= sense
-            rels.append(rel_o[seen])
-            dists.append(dist_o[seen])
-            vels.append((p_soon[seen] - p_now[seen]) / 0.1)
+        # moving obstacles seen by the camera/detector are reported like neighbours
+        rel_o = scene["obstacles"] - me
+        dist_o = np.linalg.norm(rel_o, axis=1)
+        seen = dist_o <= sense
+        rels = [rel_d[keep], rel_o[seen]]
+        dists = [dist_d[keep], dist_o[seen]]
+        vels = [states[keep, 6:9], scene["obstacle_velocity"][seen]]
         rel_all, dist_all, vel_all = np.concatenate(rels), np.concatenate(dists), np.concatenate(vels)
         order = np.argsort(dist_all, kind="stable")[: lay.max_neighbors]
         for k, j in enumerate(order):
