@@ -129,3 +129,20 @@ def test_a_large_fleet_parked_at_the_stations_takes_off_without_collisions():
     assert s["num_drones"] == 20
     assert s["collisions"] == 0 and not s["crashes"], s["crashes"]
     assert s["requests_served"] >= 1
+
+
+def test_an_empty_battery_gives_no_thrust():
+    from swarm.env.delivery import DeliveryEnv
+
+    env = DeliveryEnv(SCENARIOS / "battery_empty.toml", action_mode="waypoint", max_duration_s=40.0)
+    env.reset(seed=0)
+    hold = {
+        "drone_0": np.array([5.0, 3.0, 0.0, 0.0], dtype=np.float32),
+        "drone_1": np.array([3.0, 8.0, 1.5, 0.0], dtype=np.float32),
+    }
+    while env.status[1].soc > 0.0 and env.time_s < 40.0:
+        env.step({a: hold[a] for a in env.agents})
+    assert env.status[1].soc == 0.0 and env.status[1].battery_empty
+    for _ in range(10):  # one second later the motors have spun down
+        env.step({a: hold[a] for a in env.agents})
+    np.testing.assert_allclose(env._physics.rotor_speeds()[1], 0.0, atol=1.0)
