@@ -70,8 +70,8 @@ def run_mission(
         env_kwargs: Extra :class:`~swarm.env.delivery.DeliveryEnv` arguments.
         log_sink: A dict that receives the episode's time series (``t``, ``position``, ``estimate``, ``soc``).
     """
-    from swarm.agents.policies import RandomPolicy, ScriptedSwarm
     from swarm.env.delivery import DeliveryEnv
+    from swarm.pilots import RandomPolicy, ScriptedSwarm
 
     if policy not in ("scripted", "random"):
         from swarm.errors import SwarmInputError
@@ -85,9 +85,11 @@ def run_mission(
     if env.record:
         env.render_mode = env.render_mode or "human"
         env.render()
-        if meshcat and env._renderer is not None:
-            print(f"meshcat: {env._renderer.url}", flush=True)
-    pilot = ScriptedSwarm(env, solver=solver) if policy == "scripted" else RandomPolicy(env, seed=seed)
+        if meshcat and env.renderer is not None:
+            print(f"meshcat: {env.renderer.url}", flush=True)
+    pilot = (
+        ScriptedSwarm.for_env(env, solver=solver) if policy == "scripted" else RandomPolicy(env, seed=seed)
+    )
     log = MissionLog([], [], [], [])
     interrupted = False
     steps = int(round(env.scenario.max_duration_s / env.dt_s))
@@ -105,9 +107,11 @@ def run_mission(
     try:
         _record(env, log)
         while env.agents:
-            actions = pilot.actions()
-            if policy == "scripted" and env._renderer is not None:
-                env._renderer.set_routes(_route_lines(pilot))
+            actions = pilot.actions(None, env.broadcast())
+            for agent, order in pilot.loading_orders.items():
+                env.set_loading_order(agent, order)
+            if policy == "scripted" and env.renderer is not None:
+                env.renderer.set_routes(_route_lines(pilot))
             _, _, _, _, infos = env.step(actions)
             collisions += sum(1 for a in infos.values() if a["reason"] == "collision")
             _record(env, log)
@@ -140,11 +144,11 @@ def _route_lines(pilot) -> dict[str, np.ndarray]:
 
 
 def _record(env, log: MissionLog) -> None:
-    states = env._physics.states()
+    states = env.true_states()
     log.t.append(env.time_s)
-    log.position.append(states[:, 0:3].copy())
-    log.estimate.append(np.array([env.perception.pose_estimate(i) for i in range(env.n)]))
-    log.soc.append(np.array([s.soc for s in env.status]))
+    log.position.append(states.position.copy())
+    log.estimate.append(env.broadcast_pose())
+    log.soc.append(env.status.soc.copy())
 
 
 def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
@@ -156,29 +160,33 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
     flown = np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=2), axis=0) if len(pos) > 1 else np.zeros(env.n)
     drones = {}
     for i, agent in enumerate(env.possible_agents):
-        st = env.status[i]
+        st = env.status
         drones[agent] = {
-            "energy_j": st.energy_j,
-            "energy_wh": st.energy_j / 3600.0,
-            "final_soc": st.soc,
-            "deliveries": st.deliveries,
-            "pickups": st.pickups,
+            "energy_j": float(st.energy_j[i]),
+            "energy_wh": float(st.energy_j[i]) / 3600.0,
+            "final_soc": float(st.soc[i]),
+            "deliveries": int(st.deliveries[i]),
+            "pickups": int(st.pickups[i]),
             "distance_flown_m": float(flown[i]),
             "slam_ate_m": float(ate[i]) if len(ate) else None,
-            "status": st.reason or ("alive" if st.alive else "terminated"),
+            "status": st.reason[i] or ("alive" if st.alive[i] else "terminated"),
         }
     min_sep = min_horiz = None
     if len(pos) and env.n > 1:
-        airborne = pos[:, :, 2] > 0.35
-        dist = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=3)
         iu = np.triu_indices(env.n, 1)
-        both = airborne[:, iu[0]] & airborne[:, iu[1]]
-        pair = np.where(both, dist[:, iu[0], iu[1]], np.inf)
-        min_sep = float(pair.min()) if np.isfinite(pair).any() else None
-        dz = np.abs(pos[:, iu[0], 2] - pos[:, iu[1], 2])
-        horiz = np.linalg.norm(pos[:, iu[0], :2] - pos[:, iu[1], :2], axis=2)
-        same_layer = np.where(both & (dz < 0.5), horiz, np.inf)
-        min_horiz = float(same_layer.min()) if np.isfinite(same_layer).any() else None
+        best_sep, best_horiz = np.inf, np.inf
+        for k in range(0, len(pos), 50):  # in blocks of time: (T, pairs) stays small for large fleets
+            p = pos[k : k + 50]
+            airborne = p[:, :, 2] > 0.35
+            both = airborne[:, iu[0]] & airborne[:, iu[1]]
+            d = p[:, iu[0]] - p[:, iu[1]]
+            best_sep = min(best_sep, float(np.where(both, np.linalg.norm(d, axis=2), np.inf).min()))
+            same_layer = both & (np.abs(d[..., 2]) < 0.5)
+            best_horiz = min(
+                best_horiz, float(np.where(same_layer, np.hypot(d[..., 0], d[..., 1]), np.inf).min())
+            )
+        min_sep = best_sep if np.isfinite(best_sep) else None
+        min_horiz = best_horiz if np.isfinite(best_horiz) else None
     crashes = {
         a: d["status"]
         for a, d in drones.items()
@@ -265,7 +273,7 @@ def write_outputs(
     err = np.linalg.norm(est[:, :, :2] - pos[:, :, :2], axis=2) if len(pos) else np.zeros((0, env.n))
     written.append(_series_figure(out / "battery.png", t, 100 * soc, "state of charge (%)"))
     written.append(_series_figure(out / "slam_error.png", t, err, "SLAM position error (m)"))
-    if replay and env._renderer is not None and env._renderer.meshcat is not None:
-        written.append(io.write_text(out / "replay.html", env._renderer.replay_html()))
+    if replay and env.renderer is not None and env.renderer.meshcat is not None:
+        written.append(io.write_text(out / "replay.html", env.renderer.replay_html()))
     written.append(io.write_json(out / "summary.json", summary))
     return written

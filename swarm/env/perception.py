@@ -23,9 +23,11 @@ import math
 
 import numpy as np
 
-from swarm.agents.navigation import Footprint, visible
+from swarm.agents.navigation import visible
 from swarm.agents.slam.ekf import EkfSlam
 from swarm.agents.slam.models import SlamConfig
+from swarm.env.builder import footprints, world_landmarks
+from swarm.env.observations import NavView
 from swarm.scenario import Scenario
 from swarm.world.plant import rpy_to_rotation
 from swarm.world.sensors import ImuConfig, LandmarkDetector, LandmarkDetectorConfig, specific_force
@@ -37,20 +39,6 @@ BARO_TIME_CONSTANT_S = 2.0
 AHRS_SIGMA_RAD = 0.005
 HEADING_SIGMA_RAD = 0.01
 AHRS_TIME_CONSTANT_S = 1.0
-
-
-def world_landmarks(scenario: Scenario) -> np.ndarray:
-    """(M, 2): every building's footprint corners, then the scenario's extra landmarks."""
-    pts = [c for b in scenario.buildings for c in b.corners_m()]
-    pts += [lm.position_m for lm in scenario.landmarks]
-    return np.array(pts, dtype=float).reshape(-1, 2)
-
-
-def footprints(scenario: Scenario) -> list[Footprint]:
-    return [
-        Footprint(b.center_m, (b.size_m[0] / 2, b.size_m[1] / 2), math.radians(b.yaw_deg))
-        for b in scenario.buildings
-    ]
 
 
 class SwarmPerception:
@@ -209,6 +197,38 @@ class SwarmPerception:
         return keep
 
     # ----- what a drone believes ---------------------------------------------------------------------
+    def feedback(self, states: np.ndarray) -> np.ndarray:
+        """(N, 12) states the controller flies on: the navigation solution where the drone has one."""
+        fb = states.copy()
+        fb[:, 0:2] = self.nav_pose[:, 0:2]  # SLAM position, dead-reckoned between updates
+        fb[:, 2] = self.altitude_m  # barometer + accelerometer
+        fb[:, 3:5] = self.roll_pitch  # AHRS
+        fb[:, 5] = self.heading_rad
+        return fb
+
+    def position_estimate(self) -> np.ndarray:
+        """(N, 3) estimated positions (what each drone broadcasts)."""
+        return np.column_stack([self.nav_pose[:, 0], self.nav_pose[:, 1], self.altitude_m])
+
+    def velocity_estimate(self, states: np.ndarray) -> np.ndarray:
+        """(N, 3) estimated world velocities (odometry)."""
+        return states[:, 6:9].copy()
+
+    def pose_std_all(self) -> np.ndarray:
+        return np.array([self.pose_std(i) for i in range(self.n)]).reshape(self.n, 3)
+
+    def nav_view(self, states: np.ndarray) -> NavView:
+        v = self.velocity_estimate(states)
+        landed = (self.altitude_m < 0.35) & (np.linalg.norm(v, axis=1) < 0.3)
+        return NavView(self.nav_pose.copy(), self.pose_std_all(), self.altitude_m.copy(), v,
+                       self.roll_pitch.copy(), self.gyro.copy(), self.accel.copy(), landed)  # fmt: skip
+
+    def truth_view(self, states: np.ndarray) -> NavView:
+        v = states[:, 6:9]
+        landed = (states[:, 2] < 0.35) & (np.linalg.norm(v, axis=1) < 0.3)
+        return NavView(states[:, [0, 1, 5]].copy(), self.pose_std_all(), states[:, 2].copy(), v.copy(),
+                       states[:, 3:5].copy(), self.gyro.copy(), self.accel.copy(), landed)  # fmt: skip
+
     def pose_estimate(self, i: int) -> np.ndarray:
         return self.nav_pose[i].copy()
 

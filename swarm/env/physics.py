@@ -1,80 +1,27 @@
 """The env's bridge to the Drake world: one diagram per scenario, stepped at the controller's rate.
 
-:func:`make_swarm_diagram_from_scenario` maps a :class:`~swarm.scenario.Scenario` onto
-:func:`swarm.world.plant.make_swarm_diagram` (buildings as boxes, wind, start poses resting on the ground);
-:class:`SwarmPhysics` owns the simulator and gives the env vectorised access: ``advance(t, commands)``,
-``states()`` (N, 12: position, roll-pitch-yaw, world velocity, body rates), ``rotor_speeds()``, payload
-masses and (with the camera on) each drone's forward camera frame.
+:class:`SwarmPhysics` owns the simulator of :func:`swarm.world.plant.make_swarm_diagram` for a
+:class:`~swarm.env.builder.WorldModel` and gives the env vectorised access: ``advance(t, commands)``,
+``states()`` (N, 12, :data:`swarm.world.state.STATE`), ``rotor_speeds()``, payload masses and (with the camera
+on) each drone's forward camera frame. :class:`swarm.world.fleet_physics.FleetPhysics` has the same interface.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
-from swarm.scenario import Scenario
-from swarm.world.airframe import Airframe
-from swarm.world.plant import (
-    BoxObstacle,
-    WindParams,
-    lowest_point_m,
-    make_simulator,
-    make_swarm_diagram,
-    unpack_states,
-)
-
-#: Height of the body origin above the ground when a drone rests on its legs (plus the contact sink).
-REST_SINK_M = 0.002
-
-
-def start_poses(scenario: Scenario, airframes: Sequence[Airframe]) -> list[tuple[float, ...]]:
-    """(x, y, z, yaw) per drone; a drone whose start is below its resting height rests on its legs."""
-    out = []
-    for d, af in zip(scenario.drones, airframes, strict=True):
-        z = max(d.start_m[2], -lowest_point_m(af) + REST_SINK_M)
-        out.append((d.start_m[0], d.start_m[1], z, math.radians(d.yaw_deg)))
-    return out
-
-
-def make_swarm_diagram_from_scenario(
-    scenario: Scenario, airframes: Sequence[Airframe], *, seed: int = 0, **kwargs
-):
-    """The scenario's Drake world (see :func:`swarm.world.plant.make_swarm_diagram` for ``kwargs``)."""
-    buildings = [
-        BoxObstacle(
-            (b.center_m[0], b.center_m[1], b.size_m[2] / 2),
-            tuple(b.size_m),
-            math.radians(b.yaw_deg),
-            b.name,
-            tuple(b.color),
-        )
-        for b in scenario.buildings
-    ]
-    w = scenario.wind
-    wind = WindParams(
-        steady_m_s=tuple(w.mean_m_s),
-        gust_std_m_s=(w.gust_std_m_s, w.gust_std_m_s, 0.5 * w.gust_std_m_s),
-        gust_time_constant_s=w.gust_time_constant_s,
-        sample_period_s=0.01,
-    )
-    return make_swarm_diagram(
-        airframes, start_poses(scenario, airframes), buildings=buildings, wind=wind, seed=seed, **kwargs
-    )
+from swarm.world.plant import make_simulator, make_swarm_diagram, unpack_states
 
 
 class SwarmPhysics:
-    """The Drake simulation of a scenario's fleet (built once; :meth:`reset` rewinds it).
+    """The Drake simulation of a world's fleet (built once; :meth:`reset` rewinds it)."""
 
-    Args:
-        scenario: The scenario.
-        airframes: One airframe per drone.
-    """
-
-    def __init__(self, scenario: Scenario, airframes: Sequence[Airframe]) -> None:
-        self.scenario = scenario
-        self.airframes = tuple(airframes)
+    def __init__(self, world) -> None:
+        self.world = world
+        scenario = world.scenario
+        self.airframes = world.airframes
         self.n = len(self.airframes)
         cam = scenario.camera
         self.camera = None
@@ -88,9 +35,10 @@ class SwarmPhysics:
                 near_m=0.3,  # the front arm, rotor and leg are within 0.3 m of the lens: clip them
             )  # fmt: skip
             extra = {"visual": True, "camera": self.camera}
-        self.swarm = make_swarm_diagram_from_scenario(
-            scenario, self.airframes, command_ports="stacked", **extra
-        )
+        self.swarm = make_swarm_diagram(
+            self.airframes, [tuple(p) for p in world.start_poses], buildings=world.buildings, wind=world.wind,
+            command_ports="stacked", **extra,
+        )  # fmt: skip
         self._frames: dict[int, tuple[float, np.ndarray]] = {}
         self.simulator = make_simulator(self.swarm, initial_rotor_speeds="zero")
         self.context = self.simulator.get_mutable_context()
@@ -100,18 +48,16 @@ class SwarmPhysics:
         self._plant_ctx = self.swarm.plant_context(self.context)
         self._bodies = [self.swarm.plant.get_body(b) for b in self.swarm.body_indices]
         self._base_mass = [af.mass_kg for af in self.airframes]
-        self._poses = start_poses(scenario, self.airframes)
         self._cmd_port.FixValue(self.context, np.zeros(4 * self.n))
         self._cache_t = -1.0
         self._cache_states: np.ndarray | None = None
-        self.cameras = None
 
     def reset(self, seed: int) -> None:
         """Back to t = 0: drones at their start poses at rest, rotors stopped, gusts reseeded."""
         ctx = self.context
         ctx.SetTime(0.0)
         self.simulator.Initialize()
-        for i, pose in enumerate(self._poses):
+        for i, pose in enumerate(self.world.start_poses):
             self.swarm.set_drone_state(
                 ctx, i, position_m=pose[:3], rpy_rad=(0.0, 0.0, pose[3]), velocity_m_s=np.zeros(3),
                 body_rates_rad_s=np.zeros(3),

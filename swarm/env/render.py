@@ -91,7 +91,7 @@ class SwarmRenderer:
             path = f"/world/stations/{s.name}"
             mc.SetObject(path, Cylinder(1.5, 0.05), _rgba((0.2, 0.2, 0.25)))
             mc.SetTransform(path, RigidTransform([s.position_m[0], s.position_m[1], 0.025]))
-        from swarm.env.perception import world_landmarks
+        from swarm.env.builder import world_landmarks
 
         for k, p in enumerate(world_landmarks(sc)):
             path = f"/world/landmarks/{k}"
@@ -122,7 +122,7 @@ class SwarmRenderer:
         self.update(env)
 
     def update(self, env) -> None:
-        states = env._physics.states()
+        states = env.true_states().array
         for i in range(env.n):
             self._trails[i].append((float(states[i, 0]), float(states[i, 1])))
             del self._trails[i][:-200]
@@ -192,14 +192,14 @@ class SwarmRenderer:
             cv2.drawMarker(img, px(*r.position_m), color, cv2.MARKER_DIAMOND, max(int(2 * scale), 6), 2)
         for p, r in env.moving_obstacles():
             cv2.circle(img, px(p[0], p[1]), max(int(r * scale), 3), (230, 25, 150), -1)
-        states = env._physics.states()
+        states = env.true_states().array
         for i in range(env.n):
             color = DRONE_COLORS[i % len(DRONE_COLORS)]
             trail = self._trails[i] if self._trails else []
             if len(trail) > 1:
                 cv2.polylines(img, [np.array([px(*p) for p in trail], dtype=np.int32)], False, color, 1)
             c = px(states[i, 0], states[i, 1])
-            alive = env.status[i].alive
+            alive = bool(env.status.alive[i])
             cv2.circle(img, c, max(int(0.6 * scale), 3), color if alive else (90, 90, 90), -1)
             yaw = states[i, 5]
             tip = px(states[i, 0] + 1.5 * math.cos(yaw), states[i, 1] + 1.5 * math.sin(yaw))

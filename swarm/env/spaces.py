@@ -1,6 +1,6 @@
 """Action and observation spaces of the delivery env, built once per env with explicit dtypes.
 
-Action modes (one per env, chosen at construction), all ``Box(float32)``:
+Action modes (one per env, chosen at construction; :mod:`swarm.env.actions`), all ``Box(float32)``:
 
 ============  =====  ==========================================================================================
 mode          shape  meaning and bounds
@@ -17,7 +17,6 @@ mode          shape  meaning and bounds
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,37 +24,11 @@ from gymnasium import spaces
 
 from swarm.scenario import Scenario
 
-ACTION_MODES = ("rotor", "attitude", "velocity", "waypoint")
-MAX_TILT_RAD = 0.5
-MAX_YAW_RATE_ATTITUDE = 2.0
-MAX_XY_SPEED = 5.0
-MAX_Z_SPEED = 2.0
-MAX_YAW_RATE_VELOCITY = 1.5
 
-
-def action_bounds(mode: str, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) of a mode's action box."""
-    if mode == "rotor":
-        return np.zeros(4), np.ones(4)
-    if mode == "attitude":
-        return (
-            np.array([0.0, -MAX_TILT_RAD, -MAX_TILT_RAD, -MAX_YAW_RATE_ATTITUDE]),
-            np.array([1.0, MAX_TILT_RAD, MAX_TILT_RAD, MAX_YAW_RATE_ATTITUDE]),
-        )
-    if mode == "velocity":
-        return (
-            np.array([-MAX_XY_SPEED, -MAX_XY_SPEED, -MAX_Z_SPEED, -MAX_YAW_RATE_VELOCITY]),
-            np.array([MAX_XY_SPEED, MAX_XY_SPEED, MAX_Z_SPEED, MAX_YAW_RATE_VELOCITY]),
-        )
-    if mode == "waypoint":
-        sx, sy = scenario.world.size_m
-        return np.array([0.0, 0.0, 0.0, -math.pi]), np.array([sx, sy, scenario.world.ceiling_m, math.pi])
-    raise ValueError(mode)
-
-
-def action_space(mode: str, scenario: Scenario) -> spaces.Box:
-    low, high = action_bounds(mode, scenario)
-    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+def action_space(mode, scenario: Scenario) -> spaces.Box:
+    """The Box of an :class:`~swarm.env.actions.ActionMode` (float32, built once per env)."""
+    low, high = mode.bounds(scenario)
+    return spaces.Box(np.asarray(low, np.float32), np.asarray(high, np.float32), dtype=np.float32)
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,12 @@
-"""Policies for the delivery env: a scripted swarm pilot (plans with the PDP planner) and a random policy.
+"""The scripted swarm: a ground station that plans with the PDP planner and flies every drone by waypoints.
 
-:class:`ScriptedSwarm` is the ground station plus each drone's pilot:
+It sees only what the env publishes: the observations and the fleet broadcast
+(:class:`swarm.env.broadcast.FleetBroadcast`: each drone's estimated position and velocity, charge, cargo,
+and the request board), plus the city map of the scenario. Its one command back is each drone's loading order
+at its next station stop (:attr:`ScriptedSwarm.loading_orders`, applied by the mission loop with
+``env.set_loading_order``).
 
-1. **Plan**: from what the drones broadcast (:meth:`DeliveryEnv.fleet_report`: estimated position, charge,
-   cargo) and the open requests on the board, build a PDP instance (paper section 3.3) and solve it
+1. **Plan**: from the broadcast (estimated position, charge, cargo) and the open requests on the board, build a PDP instance (paper section 3.3) and solve it
    (:func:`swarm.planning.solve`, ``auto`` by default). Replan when a request arrives, a drone is lost, or a
    drone's charge falls below what its legs to the next station need (checked once a second).
 2. **Route to waypoints**: each drone's route (sites in order) becomes waypoints at the drone's cruise layer
@@ -26,8 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from swarm.agents.navigation import Roadmap, waypoints_for_route
-from swarm.env.perception import footprints
+from swarm.agents.navigation import Footprint, Roadmap, waypoints_for_route
+from swarm.env.broadcast import FleetBroadcast
+from swarm.scenario import Scenario
 
 
 @dataclass
@@ -44,11 +48,19 @@ class _Pilot:
     done: bool = False
 
 
+def _footprints(sc: Scenario) -> list[Footprint]:
+    return [
+        Footprint(b.center_m, (b.size_m[0] / 2, b.size_m[1] / 2), math.radians(b.yaw_deg))
+        for b in sc.buildings
+    ]
+
+
 class ScriptedSwarm:
-    """Scripted delivery pilots for every drone of a :class:`~swarm.env.delivery.DeliveryEnv` (waypoint mode).
+    """Scripted delivery pilots for every drone of a scenario (the env in waypoint mode).
 
     Args:
-        env: The env (its ``action_mode`` must be ``"waypoint"``).
+        scenario: The city (map, stations, items, fleet) the ground station knows.
+        dt_s: The env step (the pilots count waiting time in steps).
         solver: Planner backend (``auto``, ``highs``, ``heuristic``, ``drake-bnb``).
         time_limit_s: Planner time limit per (re)plan.
         separation_m: Horizontal separation the deconfliction rule keeps.
@@ -58,54 +70,62 @@ class ScriptedSwarm:
 
     def __init__(
         self,
-        env,
+        scenario: Scenario,
         *,
+        dt_s: float = 0.1,
         solver: str = "auto",
         time_limit_s: float = 5.0,
         separation_m: float = 2.0,
         horizon_s: float = 3.0,
         low_charge_margin: float = 0.05,
     ) -> None:
-        if env.action_mode != "waypoint":
-            raise ValueError("ScriptedSwarm flies in waypoint mode: make the env with action_mode='waypoint'")
-        self.env = env
+        self.scenario = sc = scenario
+        self.dt_s = float(dt_s)
+        self.n = len(sc.drones)
+        self.loading_orders: dict[str, dict[str, int]] = {}
         self.solver = solver
         self.time_limit_s = time_limit_s
         self.separation_m = separation_m
         self.horizon_s = horizon_s
         self.low_charge_margin = low_charge_margin
-        sc = env.scenario
-        self.roadmap = Roadmap.build(footprints(sc), margin_m=2.0)
+        self.roadmap = Roadmap.build(_footprints(sc), margin_m=2.0)
         self.layers = np.array(
-            [sc.world.cruise_altitude_m + sc.world.layer_spacing_m * ((i % 3) - 1) for i in range(env.n)]
+            [sc.world.cruise_altitude_m + sc.world.layer_spacing_m * ((i % 3) - 1) for i in range(self.n)]
         )
-        self.pilots = [_Pilot() for _ in range(env.n)]
+        self.pilots = [_Pilot() for _ in range(self.n)]
         self.plans: list[Any] = []
         self.replans = 0
         self._known_requests: set[str] = set()
         self._alive: set[str] = set()
         self.planned_makespan_m: float | None = None
+        self.bc: FleetBroadcast | None = None
+
+    @classmethod
+    def for_env(cls, env, **kwargs) -> ScriptedSwarm:
+        """A ground station for ``env`` (its scenario and step; the env must fly in waypoint mode)."""
+        if env.action_mode != "waypoint":
+            raise ValueError("ScriptedSwarm flies in waypoint mode: make the env with action_mode='waypoint'")
+        return cls(env.scenario, dt_s=env.dt_s, **kwargs)
 
     # ----- planning ----------------------------------------------------------------------------------
     def instance(self):
         """The PDP instance of the current situation (alive drones, open requests)."""
         from swarm.planning import Instance
 
-        env = self.env
-        sc = env.scenario
-        report = env.fleet_report()
+        bc = self.bc
+        sc = self.scenario
         drones = []
-        for r in report:
-            if not r["alive"] or r["agent"] not in env.agents:
+        for i, agent in enumerate(bc.agents):
+            if not bc.alive[i] or not bc.active[i]:
                 continue
             drones.append(
                 {
-                    "name": r["agent"],
-                    "start": [float(r["position_m"][0]), float(r["position_m"][1])],
-                    "capacity": float(r["capacity_kg"]),
-                    "max_range": float(r["max_range_m"]),
-                    "charge": float(min(max(r["soc"], 1e-3), 1.0)),
-                    "load": {k: int(v) for k, v in r["cargo"].items() if v > 0},
+                    "name": agent,
+                    "start": [float(bc.position_m[i, 0]), float(bc.position_m[i, 1])],
+                    "capacity": float(bc.capacity_kg[i]),
+                    "max_range": float(bc.max_range_m[i]),
+                    "charge": float(min(max(bc.soc[i], 1e-3), 1.0)),
+                    "load": {k: int(v) for k, v in bc.cargo[i].items() if v > 0},
                 }
             )
         requests = [
@@ -114,7 +134,7 @@ class ScriptedSwarm:
                 "position": [float(q.position_m[0]), float(q.position_m[1])],
                 "items": dict(q.items),
             }
-            for q in env.board.open_requests()
+            for q in bc.open_requests()
         ]
         data = {
             "name": sc.name,
@@ -131,7 +151,7 @@ class ScriptedSwarm:
         """(Re)plan every alive drone's route."""
         from swarm.planning import solve
 
-        env = self.env
+        bc = self.bc
         inst = self.instance()
         if not inst.drones:
             return
@@ -140,13 +160,12 @@ class ScriptedSwarm:
         if self.planned_makespan_m is None and plan.makespan is not None:
             self.planned_makespan_m = float(plan.makespan)
         positions = {n: np.asarray(p, dtype=float) for n, p in self._site_positions().items()}
-        report = {r["agent"]: r for r in env.fleet_report()}
-        for i, agent in enumerate(env.possible_agents):
+        stations = {s.name: s for s in self.scenario.stations}
+        for i, agent in enumerate(bc.agents):
             if agent not in plan.routes:
                 continue
             route = list(plan.routes[agent][1:])
-            start = report[agent]["position_m"][:2]
-            stations = {s.name: s for s in env.scenario.stations}
+            start = bc.position_m[i, :2]
             if all(n in stations for n in route) and np.hypot(*(start - positions[route[-1]])) < 6.0:
                 self.pilots[i] = _Pilot(route=route, done=True)  # parked at its station already: stay down
                 continue
@@ -159,65 +178,67 @@ class ScriptedSwarm:
                 for k, n in enumerate(route)
             ]
             wps = waypoints_for_route(self.roadmap, sites, float(self.layers[i]))
-            if report[agent]["position_m"][2] < 0.5 * self.layers[i]:  # on the ground: climb first
+            if bc.position_m[i, 2] < 0.5 * self.layers[i]:  # on the ground: climb first
                 wps.insert(0, (np.array([start[0], start[1], self.layers[i]]), -1))
             self.pilots[i] = _Pilot(route=route, waypoints=wps)
         self.replans += 1
-        self._known_requests = {r.name for r in env.board.visible()}
-        self._alive = set(env.agents)
+        self._known_requests = {r.name for r in bc.requests}
+        self._alive = self._active_agents()
+
+    def _active_agents(self) -> set[str]:
+        bc = self.bc
+        return {a for a, on in zip(bc.agents, bc.active) if on}
 
     def _site_positions(self) -> dict[str, np.ndarray]:
-        env = self.env
-        out = {s.name: np.asarray(s.position_m[:2], dtype=float) for s in env.scenario.stations}
-        for r in env.board.requests:
+        out = {s.name: np.asarray(s.position_m[:2], dtype=float) for s in self.scenario.stations}
+        for r in self.bc.requests:
             out[r.name] = np.asarray(r.position_m, dtype=float)
         return out
 
     def _needs_replan(self) -> bool:
-        env = self.env
-        if {r.name for r in env.board.visible()} - self._known_requests:
+        bc = self.bc
+        if {r.name for r in bc.requests} - self._known_requests:
             return True
-        if self._alive - set(env.agents):
+        if self._alive - self._active_agents():
             return True
         self._low_check = getattr(self, "_low_check", 0) + 1
-        recent = env.time_s - getattr(self, "_low_replan_s", -1e9) < 10.0
+        recent = bc.time_s - getattr(self, "_low_replan_s", -1e9) < 10.0
         if self._low_check % 10 == 0 and not recent and self._battery_low():
-            self._low_replan_s = env.time_s  # once a second at most, and 10 s apart: no replanning storms
+            self._low_replan_s = bc.time_s  # once a second at most, and 10 s apart: no replanning storms
             return True
         return False
 
     def _battery_low(self) -> bool:
-        env = self.env
+        bc = self.bc
         positions = self._site_positions()
-        for i, agent in enumerate(env.possible_agents):
+        for i in range(self.n):
             pilot = self.pilots[i]
-            if agent not in env.agents or pilot.done or pilot.charging or not pilot.waypoints:
+            if not bc.active[i] or pilot.done or pilot.charging or not pilot.waypoints:
                 continue
             if pilot.waypoints[pilot.index][1] <= 0:
                 continue
-            if env.status[i].soc < self._charge_needed(i, pilot, positions):
+            if bc.soc[i] < self._charge_needed(i, pilot, positions):
                 return True
         return False
 
     # ----- acting ------------------------------------------------------------------------------------
-    def actions(self, observations: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
-        """Waypoint actions for every live agent (observations are not needed: the pilots use the broadcasts)."""
-        env = self.env
+    def actions(self, observations, broadcast: FleetBroadcast) -> dict[str, np.ndarray]:
+        """Waypoint actions for every live agent, from the broadcast (the observations are not needed)."""
+        self.bc = bc = broadcast
+        self.loading_orders = {}
         if not self.plans or self._needs_replan():
             self.plan()
-        report = env.fleet_report()
-        stations = {s.name: s for s in env.scenario.stations}
+        stations = {s.name: s for s in self.scenario.stations}
         positions = self._site_positions()
         acts: dict[str, np.ndarray] = {}
-        for i, agent in enumerate(env.possible_agents):
-            if agent not in env.agents:
+        for i, agent in enumerate(bc.agents):
+            if not bc.active[i]:
                 continue
-            me = report[i]
             pilot = self.pilots[i]
-            pos = me["position_m"]
+            pos = bc.position_m[i]
             if pilot.done or not pilot.waypoints:
-                target = self._park(i, me, stations)
-                acts[agent] = np.array([*target, me["yaw_rad"]], dtype=np.float32)
+                target = self._park(i, pos, stations)
+                acts[agent] = np.array([*target, bc.yaw_rad[i]], dtype=np.float32)
                 continue
             wp, tag = pilot.waypoints[pilot.index]
             target = wp.copy()
@@ -227,10 +248,10 @@ class ScriptedSwarm:
                 pilot.at_stop = True  # stays set while it lands on its pad spot beside the station
             if site is not None and (pilot.at_stop or np.hypot(*(pos[:2] - wp[:2])) < 0.7):
                 if site in stations:
-                    reached = self._station_stop(i, me, pilot, site, stations, positions, target)
+                    reached = self._station_stop(i, pilot, site, stations, positions, target)
                 else:
-                    req = env.board.get(site)
-                    pilot.wait_s += env.dt_s
+                    req = bc.request(site)
+                    pilot.wait_s += self.dt_s
                     reached = (not req.open) or pilot.wait_s > 15.0
             if reached:
                 pilot.index += 1
@@ -239,25 +260,25 @@ class ScriptedSwarm:
                 pilot.at_stop = False
                 if pilot.index >= len(pilot.waypoints):
                     pilot.done = True
-            target = self._separate(i, report, target)
+            target = self._separate(i, target)
             acts[agent] = np.array([target[0], target[1], target[2], 0.0], dtype=np.float32)
         return acts
 
-    def _station_stop(self, i, me, pilot: _Pilot, site, stations, positions, target: np.ndarray) -> bool:
+    def _station_stop(self, i, pilot: _Pilot, site, stations, positions, target: np.ndarray) -> bool:
         """At a station on the route: load what the next legs need; land and charge if the battery is short."""
-        env = self.env
+        bc = self.bc
         need = self._charge_needed(i, pilot, positions)
-        env.set_loading_order(env.possible_agents[i], self._order_after(pilot, positions))
+        self.loading_orders[bc.agents[i]] = self._order_after(pilot, positions)
         last = pilot.index == len(pilot.waypoints) - 1
         if last:
             target[:] = self._pad_spot(i, stations[site], charging=False)
             return False  # final stop: land and stay
-        if pilot.charging or me["soc"] < need + self.low_charge_margin:
+        if pilot.charging or bc.soc[i] < need + self.low_charge_margin:
             pilot.charging = True
             pilot.charge_target = min(0.98, need + 2 * self.low_charge_margin)
             target[:] = self._pad_spot(i, stations[site], charging=True)
-            return me["soc"] >= pilot.charge_target and me["at_station"] == site
-        return me["at_station"] == site
+            return bc.soc[i] >= pilot.charge_target and bc.at_station[i] == site
+        return bc.at_station[i] == site
 
     def _pad_spot(self, i: int, station, *, charging: bool) -> np.ndarray:
         """Where drone ``i`` lands at ``station``.
@@ -277,12 +298,12 @@ class ScriptedSwarm:
             r, ang = 2.5 + 1.5 * ring, 2 * math.pi * k / (6 * (ring + 1)) + 0.3 * ring
         x = station.position_m[0] + r * math.cos(ang)
         y = station.position_m[1] + r * math.sin(ang)
-        sx, sy = self.env.scenario.world.size_m
+        sx, sy = self.scenario.world.size_m
         return np.array([min(max(x, 0.5), sx - 0.5), min(max(y, 0.5), sy - 0.5), 0.12])
 
-    def _park(self, i, me, stations) -> np.ndarray:
+    def _park(self, i, position, stations) -> np.ndarray:
         """A drone with nothing to do: stays down where it is, or lands on its own spot at the nearest station."""
-        p = np.array(me["position_m"], dtype=float)
+        p = np.array(position, dtype=float)
         if p[2] < 0.5 or not stations:
             return np.array([p[0], p[1], 0.0])
         nearest = min(
@@ -295,22 +316,20 @@ class ScriptedSwarm:
 
     def _order_after(self, pilot: _Pilot, positions) -> dict[str, int]:
         """Items the route delivers between this station and the next one."""
-        env = self.env
-        stations = {s.name for s in env.scenario.stations}
+        stations = {s.name for s in self.scenario.stations}
         current_site_idx = pilot.waypoints[pilot.index][1]
         order: dict[str, int] = {}
         for name in pilot.route[current_site_idx:]:
             if name in stations:
                 break
-            for item, n in env.board.get(name).items.items():
+            for item, n in self.bc.request(name).items.items():
                 if n > 0:
                     order[item] = order.get(item, 0) + n
         return order
 
     def _charge_needed(self, i: int, pilot: _Pilot, positions) -> float:
         """Charge the legs up to the next station need (flown path length over the range)."""
-        env = self.env
-        stations = {s.name for s in env.scenario.stations}
+        stations = {s.name for s in self.scenario.stations}
         k = pilot.waypoints[pilot.index][1]
         here = positions[pilot.route[k - 1]]
         length = 0.0
@@ -320,49 +339,47 @@ class ScriptedSwarm:
             here = nxt
             if name in stations:
                 break
-        return length / env.max_range_m(i)
+        return length / float(self.bc.max_range_m[i])
 
-    def _separate(self, i: int, report, target: np.ndarray) -> np.ndarray:
+    def _separate(self, i: int, target: np.ndarray) -> np.ndarray:
         """Deconflict with higher-priority (lower-index) drones and moving obstacles: predict the closest approach over the next
         ``horizon_s`` from the broadcast positions and velocities; if it comes within ``separation_m``
         horizontally while the two are within 0.6 m in height, climb 0.7 m above the other drone and, when
         already close, also step sideways away from it."""
-        me = report[i]
-        p, v = me["position_m"], me["velocity_m_s"]
+        bc = self.bc
+        p, v = bc.position_m[i], bc.velocity_m_s[i]
         if p[2] < 0.5:
             return target
         out = target.copy()
-        others = [
-            (r["position_m"], r["velocity_m_s"], 0.0)
-            for r in report[:i]
-            if r["alive"] and r["position_m"][2] >= 0.5
-        ]
-        now, soon = self.env.moving_obstacles(), self.env.moving_obstacles(self.env.time_s + 0.1)
-        others += [(a, (b - a) / 0.1, r) for (a, r), (b, _) in zip(now, soon, strict=True)]
-        for pos_j, vel_j, radius in others:
-            rel = pos_j - p
-            vrel = vel_j - v
-            speed2 = float(vrel[:2] @ vrel[:2])
-            t_cpa = (
-                0.0 if speed2 < 1e-9 else float(np.clip(-(rel[:2] @ vrel[:2]) / speed2, 0.0, self.horizon_s))
-            )
-            cpa = rel[:2] + t_cpa * vrel[:2]
-            if np.hypot(*cpa) < self.separation_m + radius and abs(rel[2]) < 0.6 + radius:
-                out[2] = max(out[2], pos_j[2] + 0.7 + radius)
-                d = np.hypot(*rel[:2])
-                if d < self.separation_m + radius:
-                    away = -rel[:2] / max(d, 1e-3)
-                    out[:2] = p[:2] + 1.5 * away
+        # higher-priority drones (vectorised), then the moving obstacles
+        up = np.flatnonzero(bc.alive[:i] & (bc.position_m[:i, 2] >= 0.5))
+        pos_o = [bc.position_m[up]]
+        vel_o = [bc.velocity_m_s[up]]
+        rad_o = [np.zeros(len(up))]
+        if bc.obstacles:
+            a = np.array([q for q, _ in bc.obstacles]).reshape(-1, 3)
+            b = np.array([q for q, _ in bc.obstacles_soon]).reshape(-1, 3)
+            pos_o.append(a)
+            vel_o.append((b - a) / 0.1)
+            rad_o.append(np.array([r for _, r in bc.obstacles]))
+        pos_o, vel_o, rad_o = np.concatenate(pos_o), np.concatenate(vel_o), np.concatenate(rad_o)
+        if len(pos_o) == 0:
+            return out
+        rel = pos_o - p
+        vrel = vel_o - v
+        speed2 = np.einsum("ij,ij->i", vrel[:, :2], vrel[:, :2])
+        t_cpa = np.where(
+            speed2 < 1e-9, 0.0, -np.einsum("ij,ij->i", rel[:, :2], vrel[:, :2]) / np.maximum(speed2, 1e-9)
+        )
+        t_cpa = np.clip(t_cpa, 0.0, self.horizon_s)
+        cpa = rel[:, :2] + t_cpa[:, None] * vrel[:, :2]
+        conflict = (np.hypot(cpa[:, 0], cpa[:, 1]) < self.separation_m + rad_o) & (
+            np.abs(rel[:, 2]) < 0.6 + rad_o
+        )
+        for j in np.flatnonzero(conflict):  # in priority order, as before
+            out[2] = max(out[2], pos_o[j, 2] + 0.7 + rad_o[j])
+            d = np.hypot(*rel[j, :2])
+            if d < self.separation_m + rad_o[j]:
+                away = -rel[j, :2] / max(d, 1e-3)
+                out[:2] = p[:2] + 1.5 * away
         return out
-
-
-class RandomPolicy:
-    """Uniformly random actions from each agent's action space (seeded)."""
-
-    def __init__(self, env, seed: int | None = None) -> None:
-        self.env = env
-        for k, agent in enumerate(env.possible_agents):
-            env.action_space(agent).seed(None if seed is None else seed + k)
-
-    def actions(self, observations=None) -> dict[str, np.ndarray]:
-        return {a: self.env.action_space(a).sample() for a in self.env.agents}

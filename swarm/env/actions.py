@@ -1,0 +1,169 @@
+"""Action modes: one object per mode says its bounds, its default action, how actions become controller
+setpoints (once per env step, for the whole fleet) and when a landed drone disarms.
+
+============  =====  ==========================================================================================
+mode          shape  meaning and bounds
+============  =====  ==========================================================================================
+``rotor``     (4,)   normalised rotor commands, 0..1 throttle of each rotor (front, left, back, right) through
+                     the airframe's throttle map
+``attitude``  (4,)   collective thrust 0..1 of the maximum, roll and pitch -0.5..0.5 rad, yaw rate
+                     -2..2 rad/s (integrated once per env step into the yaw setpoint)
+``velocity``  (4,)   vx, vy -5..5 m/s, vz -2..2 m/s, yaw rate -1.5..1.5 rad/s (world frame, or the body
+                     heading frame with ``velocity_frame="body"``)
+``waypoint``  (4,)   x, y within the world, z 0..ceiling m, yaw -pi..pi rad (a position setpoint)
+============  =====  ==========================================================================================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from swarm.agents.control import Setpoint
+from swarm.scenario import Scenario
+
+MAX_TILT_RAD = 0.5
+MAX_YAW_RATE_ATTITUDE = 2.0
+MAX_XY_SPEED = 5.0
+MAX_Z_SPEED = 2.0
+MAX_YAW_RATE_VELOCITY = 1.5
+#: Waypoint mode: a landed drone with a setpoint this low stops its motors.
+DISARM_SETPOINT_Z_M = 0.2
+
+
+@dataclass
+class ActionContext:
+    """What a mode needs besides the actions (fleet arrays, updated by the env).
+
+    Attributes:
+        hold: (N, 4) where each drone holds (x, y, z, yaw) when it gets no action (its start pose).
+        yaw_setpoint: (N,) the attitude mode's integrated yaw setpoint.
+        hover_throttle: (N,) throttle fraction that hovers each drone with its current cargo.
+        hover_thrust_fraction: (N,) hover thrust over maximum thrust, with the current cargo.
+        max_thrust_n: (N,) maximum collective thrust.
+        speed_for_throttle: Callable mapping (N, 4) throttle fractions to (N, 4) rotor speeds.
+        dt_s: The env step.
+    """
+
+    hold: np.ndarray
+    yaw_setpoint: np.ndarray
+    hover_throttle: np.ndarray
+    hover_thrust_fraction: np.ndarray
+    max_thrust_n: np.ndarray
+    speed_for_throttle: object
+    dt_s: float
+
+
+class ActionMode(Protocol):
+    name: str
+
+    def bounds(self, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def default_actions(self, ctx: ActionContext) -> np.ndarray: ...
+
+    def setpoints(self, actions: np.ndarray, ctx: ActionContext) -> Setpoint: ...
+
+    def disarm(self, actions: np.ndarray, landed: np.ndarray) -> np.ndarray: ...
+
+
+class RotorMode:
+    name = "rotor"
+
+    def bounds(self, scenario):
+        return np.zeros(4), np.ones(4)
+
+    def default_actions(self, ctx):
+        return np.repeat(ctx.hover_throttle[:, None], 4, axis=1)
+
+    def setpoints(self, actions, ctx):
+        return Setpoint.rotor_speeds(ctx.speed_for_throttle(actions))
+
+    def disarm(self, actions, landed):
+        return np.zeros(len(actions), dtype=bool)
+
+
+class AttitudeMode:
+    name = "attitude"
+
+    def bounds(self, scenario):
+        return (
+            np.array([0.0, -MAX_TILT_RAD, -MAX_TILT_RAD, -MAX_YAW_RATE_ATTITUDE]),
+            np.array([1.0, MAX_TILT_RAD, MAX_TILT_RAD, MAX_YAW_RATE_ATTITUDE]),
+        )
+
+    def default_actions(self, ctx):
+        n = len(ctx.hold)
+        return np.column_stack([ctx.hover_thrust_fraction, np.zeros(n), np.zeros(n), np.zeros(n)])
+
+    def setpoints(self, actions, ctx):
+        yaw = ctx.yaw_setpoint + actions[:, 3] * ctx.dt_s
+        ctx.yaw_setpoint[:] = np.arctan2(np.sin(yaw), np.cos(yaw))
+        att = np.column_stack([actions[:, 1], actions[:, 2], ctx.yaw_setpoint])
+        return Setpoint.attitude(att, thrust_n=actions[:, 0] * ctx.max_thrust_n)
+
+    def disarm(self, actions, landed):
+        return np.zeros(len(actions), dtype=bool)
+
+
+@dataclass(frozen=True)
+class VelocityMode:
+    body_frame: bool = False
+    name: str = "velocity"
+
+    def bounds(self, scenario):
+        return (
+            np.array([-MAX_XY_SPEED, -MAX_XY_SPEED, -MAX_Z_SPEED, -MAX_YAW_RATE_VELOCITY]),
+            np.array([MAX_XY_SPEED, MAX_XY_SPEED, MAX_Z_SPEED, MAX_YAW_RATE_VELOCITY]),
+        )
+
+    def default_actions(self, ctx):
+        return np.zeros((len(ctx.hold), 4))
+
+    def setpoints(self, actions, ctx):
+        return Setpoint.velocity(actions[:, :3], actions[:, 3], body_frame=self.body_frame)
+
+    def disarm(self, actions, landed):
+        """Landed and asked neither to climb nor to move: motors off."""
+        return landed & (actions[:, 2] <= 0.0) & (np.hypot(actions[:, 0], actions[:, 1]) < 0.1)
+
+
+class WaypointMode:
+    name = "waypoint"
+
+    def bounds(self, scenario):
+        sx, sy = scenario.world.size_m
+        return np.array([0.0, 0.0, 0.0, -math.pi]), np.array([sx, sy, scenario.world.ceiling_m, math.pi])
+
+    def default_actions(self, ctx):
+        return ctx.hold.copy()
+
+    def setpoints(self, actions, ctx):
+        return Setpoint.position(actions[:, :3], actions[:, 3])
+
+    def disarm(self, actions, landed):
+        """Landed with a setpoint at the ground: motors off."""
+        return landed & (actions[:, 2] <= DISARM_SETPOINT_Z_M)
+
+
+ACTION_MODES = ("rotor", "attitude", "velocity", "waypoint")
+
+
+def make_action_mode(name: str, velocity_frame: str = "world") -> ActionMode:
+    if name == "rotor":
+        return RotorMode()
+    if name == "attitude":
+        return AttitudeMode()
+    if name == "velocity":
+        return VelocityMode(body_frame=velocity_frame == "body")
+    if name == "waypoint":
+        return WaypointMode()
+    raise ValueError(f"action_mode: unknown {name!r}; use one of {', '.join(ACTION_MODES)}")
+
+
+def take(sp: Setpoint, idx: np.ndarray) -> Setpoint:
+    """The setpoints of the drones ``idx``."""
+    return Setpoint(**{f.name: np.asarray(getattr(sp, f.name))[idx] for f in dataclasses.fields(sp)})

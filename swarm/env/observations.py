@@ -1,0 +1,179 @@
+"""Observation building for the whole fleet at once (layout: :class:`swarm.env.spaces.ObservationLayout`).
+
+Every field comes from what a drone knows: its navigation solution and sensors (:class:`NavView`), its own
+battery and cargo, the request board, and what the other drones broadcast (their own estimates). Neighbours
+and moving obstacles are found with a k-d tree, requests by a distance sort: no per-drone Python loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class NavView:
+    """What each drone believes about itself (all (N, ...) arrays).
+
+    Attributes:
+        pose: (N, 3) estimated x, y, yaw.
+        pose_std: (N, 3) their standard deviations.
+        altitude_m: (N,) estimated height.
+        velocity_m_s: (N, 3) estimated world velocity.
+        roll_pitch: (N, 2) estimated roll and pitch.
+        gyro: (N, 3) last gyroscope sample (body, rad/s).
+        accel: (N, 3) last accelerometer sample (body, m/s^2).
+        landed: (N,) the drone believes it rests on the ground.
+    """
+
+    pose: np.ndarray
+    pose_std: np.ndarray
+    altitude_m: np.ndarray
+    velocity_m_s: np.ndarray
+    roll_pitch: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+    landed: np.ndarray
+
+
+@dataclass(frozen=True)
+class OpenRequests:
+    """The open requests as arrays: position (R, 2), items (R, I) (+ deliver, - pick up), weights (R,)."""
+
+    position_m: np.ndarray
+    items: np.ndarray
+    deliver_kg: np.ndarray
+    pickup_kg: np.ndarray
+
+    @classmethod
+    def from_board(cls, requests, items: tuple[str, ...], weights: np.ndarray) -> OpenRequests:
+        r = len(requests)
+        pos = np.array([q.position_m for q in requests], dtype=float).reshape(r, 2)
+        it = np.array([[q.items.get(k, 0) for k in items] for q in requests], dtype=float).reshape(
+            r, len(items)
+        )
+        return cls(pos, it, np.clip(it, 0, None) @ weights, np.clip(-it, 0, None) @ weights)
+
+
+def servable(cargo_counts: np.ndarray, capacity_kg: np.ndarray, req: OpenRequests, weights: np.ndarray):
+    """(N, R) whether each drone can complete each request now (the deliveries aboard, the pickups fit)."""
+    need = np.clip(req.items, 0, None)
+    has = (cargo_counts[:, None, :] >= need[None] - 1e-9).all(axis=2)
+    after = (cargo_counts[:, None, :] - req.items[None]) @ weights
+    return has & (after <= capacity_kg[:, None] + 1e-9)
+
+
+def build_observations(
+    layout,
+    nav: NavView,
+    soc: np.ndarray,
+    load_fraction: np.ndarray,
+    cargo_counts: np.ndarray,
+    can_serve: np.ndarray,
+    req: OpenRequests,
+    station_xy: np.ndarray,
+    broadcast_position: np.ndarray,
+    broadcast_velocity: np.ndarray,
+    alive: np.ndarray,
+    obstacles: np.ndarray,
+    obstacle_velocity: np.ndarray,
+    time_fraction: float,
+    communication_radius_m: float,
+    detector_range_m: float,
+) -> np.ndarray:
+    """(N, layout.size) float32 observations of every drone."""
+    n = len(soc)
+    x, y, yaw = nav.pose[:, 0], nav.pose[:, 1], nav.pose[:, 2]
+    c, s = np.cos(yaw), np.sin(yaw)
+    v = nav.velocity_m_s
+    vb = np.column_stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], v[:, 2]])
+    if len(station_xy):
+        d = station_xy[None] - nav.pose[:, None, :2]
+        k = np.argmin(np.hypot(d[..., 0], d[..., 1]), axis=1)
+        sd = d[np.arange(n), k]
+    else:
+        sd = np.zeros((n, 2))
+    own = np.column_stack(
+        [x, y, yaw, np.nan_to_num(nav.pose_std, nan=0.0), nav.altitude_m, vb, nav.roll_pitch, nav.gyro, nav.accel,
+         soc, load_fraction, np.full(n, time_fraction), sd, nav.landed.astype(float)]
+    )  # fmt: skip
+    # requests: nearest first
+    m = layout.max_requests
+    reqs = np.zeros((n, m, len(layout.REQUEST)))
+    r = len(req.position_m)
+    if r and m:
+        rel = req.position_m[None] - nav.pose[:, None, :2]  # (N, R, 2)
+        order = np.argsort(np.hypot(rel[..., 0], rel[..., 1]), axis=1, kind="stable")[:, :m]
+        rows = np.arange(n)[:, None]
+        kk = order.shape[1]
+        reqs[:, :kk, 0:2] = rel[rows, order]
+        reqs[:, :kk, 2] = req.deliver_kg[order]
+        reqs[:, :kk, 3] = req.pickup_kg[order]
+        reqs[:, :kk, 4] = can_serve[rows, order]
+        reqs[:, :kk, 5] = 1.0
+    nbrs = neighbours(
+        layout.max_neighbors, np.column_stack([x, y, nav.altitude_m]), broadcast_position, broadcast_velocity,
+        alive, obstacles, obstacle_velocity, communication_radius_m, detector_range_m,
+    )  # fmt: skip
+    return np.concatenate([own, cargo_counts, reqs.reshape(n, -1), nbrs.reshape(n, -1)], axis=1).astype(
+        np.float32
+    )
+
+
+def neighbours(
+    k: int,
+    me: np.ndarray,
+    where: np.ndarray,
+    velocity: np.ndarray,
+    alive: np.ndarray,
+    obstacles: np.ndarray,
+    obstacle_velocity: np.ndarray,
+    radius_m: float,
+    sense_m: float,
+) -> np.ndarray:
+    """(N, k, 6) nearest broadcasting drones within ``radius_m`` and obstacles within ``sense_m``.
+
+    Rows: relative position (3), velocity x, y, valid; nearest first, drones and obstacles together.
+    """
+    n = len(me)
+    out = np.zeros((n, k, 6))
+    if k == 0:
+        return out
+    cand_d = np.full((n, 0), np.inf)
+    cand_rel = np.zeros((n, 0, 3))
+    cand_vel = np.zeros((n, 0, 2))
+    live = np.flatnonzero(alive)
+    if len(live):
+        tree = cKDTree(where[live])
+        kq = min(k + 1, len(live))
+        dist, j = tree.query(me, k=kq, distance_upper_bound=radius_m)
+        dist, j = dist.reshape(n, kq), j.reshape(n, kq)
+        ok = np.isfinite(dist)
+        jj = np.where(ok, j, 0)
+        other = live[jj]
+        ok &= other != np.arange(n)[:, None]
+        cand_d = np.where(ok, dist, np.inf)
+        cand_rel = where[other] - me[:, None, :]
+        cand_vel = velocity[other][..., :2]
+    if len(obstacles):
+        rel_o = obstacles[None] - me[:, None, :]
+        d_o = np.linalg.norm(rel_o, axis=2)
+        d_o = np.where(d_o <= sense_m, d_o, np.inf)
+        cand_d = np.concatenate([cand_d, d_o], axis=1)
+        cand_rel = np.concatenate([cand_rel, rel_o], axis=1)
+        cand_vel = np.concatenate(
+            [cand_vel, np.broadcast_to(obstacle_velocity[None, :, :2], (n, len(obstacles), 2))], axis=1
+        )
+    if cand_d.shape[1] == 0:
+        return out
+    order = np.argsort(cand_d, axis=1, kind="stable")[:, :k]
+    rows = np.arange(n)[:, None]
+    d = cand_d[rows, order]
+    valid = np.isfinite(d)
+    kk = order.shape[1]
+    out[:, :kk, 0:3] = np.where(valid[..., None], cand_rel[rows, order], 0.0)
+    out[:, :kk, 3:5] = np.where(valid[..., None], cand_vel[rows, order], 0.0)
+    out[:, :kk, 5] = valid
+    return out

@@ -1,0 +1,129 @@
+"""Crash rules, vectorised over the fleet: buildings, moving obstacles, bounds, ground impact, flips, rotor
+failures and drone-drone collisions, all checked analytically on the true states (no contact solver)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from swarm.world.state import FleetState
+
+COLLISION_RADIUS_M = 0.3  # horizontal: half the rotor-tip width of the seed (0.6 m)
+COLLISION_HALF_HEIGHT_M = 0.12  # vertical: two drones collide when their hubs are within 0.24 m in z
+AIRBORNE_Z_M = 0.35
+LANDED_SPEED_M_S = 0.3
+CRASH_IMPACT_SPEED_M_S = 2.5
+CRASH_TILT_RAD = math.radians(100.0)
+ROTOR_FAILURE_GRACE_S = 0.5
+
+
+@dataclass(frozen=True)
+class BoxArrays:
+    """Buildings as arrays: footprint centre (B, 2), half sizes (B, 2), height (B,), yaw cos/sin (B,)."""
+
+    center: np.ndarray
+    half: np.ndarray
+    height: np.ndarray
+    cos: np.ndarray
+    sin: np.ndarray
+
+    @classmethod
+    def from_scenario(cls, scenario) -> BoxArrays:
+        b = scenario.buildings
+        yaw = np.radians([x.yaw_deg for x in b]) if b else np.zeros(0)
+        return cls(
+            np.array([x.center_m for x in b], dtype=float).reshape(-1, 2),
+            0.5 * np.array([x.size_m[:2] for x in b], dtype=float).reshape(-1, 2),
+            np.array([x.size_m[2] for x in b], dtype=float),
+            np.cos(yaw),
+            np.sin(yaw),
+        )
+
+    def inside(self, points: np.ndarray, margin_m: float) -> np.ndarray:
+        """(N,) whether each (N, 3) point is inside some box grown by ``margin_m``."""
+        if len(self.height) == 0:
+            return np.zeros(len(points), dtype=bool)
+        d = points[:, None, :2] - self.center[None]
+        lx = self.cos * d[..., 0] + self.sin * d[..., 1]
+        ly = -self.sin * d[..., 0] + self.cos * d[..., 1]
+        hit = (
+            (np.abs(lx) <= self.half[:, 0] + margin_m)
+            & (np.abs(ly) <= self.half[:, 1] + margin_m)
+            & (points[:, None, 2] <= self.height + margin_m)
+        )
+        return hit.any(axis=1)
+
+
+def landed(states: FleetState) -> np.ndarray:
+    """(N,) resting low and slow (the truth; the drones' own belief comes from the estimator)."""
+    return (states.z < AIRBORNE_Z_M) & (states.speed < LANDED_SPEED_M_S)
+
+
+def crash_reasons(
+    states: FleetState,
+    boxes: BoxArrays,
+    world_size_m: tuple[float, float],
+    ceiling_m: float,
+    obstacles: np.ndarray,
+    obstacle_radius_m: np.ndarray,
+    rotor_failed: np.ndarray,
+    rotor_failure_s: np.ndarray,
+    time_s: float,
+) -> list[tuple[str, np.ndarray]]:
+    """(reason, (N,) mask) pairs in priority order; a drone takes the first reason that holds."""
+    pos = states.position
+    x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
+    if len(obstacles):
+        dist = np.linalg.norm(pos[:, None, :] - obstacles[None], axis=2)
+        hit_obstacle = (dist < obstacle_radius_m + COLLISION_RADIUS_M).any(axis=1)
+    else:
+        hit_obstacle = np.zeros(len(pos), dtype=bool)
+    sx, sy = world_size_m
+    low = z < AIRBORNE_Z_M
+    rpy = states.rpy
+    return [
+        ("crash_building", boxes.inside(pos, COLLISION_RADIUS_M)),
+        ("crash_obstacle", hit_obstacle),
+        ("out_of_bounds", (x < -1.0) | (x > sx + 1.0) | (y < -1.0) | (y > sy + 1.0) | (z > ceiling_m)),
+        ("crash_ground", low & (states.speed > CRASH_IMPACT_SPEED_M_S)),
+        (
+            "crash_flipped",
+            (np.abs(rpy[:, 0]) > CRASH_TILT_RAD) | ((np.abs(rpy[:, 1]) > math.radians(85)) & low),
+        ),
+        ("rotor_failure", rotor_failed & low & (time_s > rotor_failure_s + ROTOR_FAILURE_GRACE_S)),
+    ]
+
+
+def first_reason(reasons: list[tuple[str, np.ndarray]], alive: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """(crashed mask, reason per drone) for the live drones."""
+    crashed = np.zeros(len(alive), dtype=bool)
+    out = [""] * len(alive)
+    for name, mask in reasons:
+        new = mask & alive & ~crashed
+        for i in np.flatnonzero(new):
+            out[i] = name
+        crashed |= new
+    return crashed, out
+
+
+def collisions(positions: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """(N,) drones within the collision cylinder of another live drone, where at least one is airborne."""
+    n = len(positions)
+    hit = np.zeros(n, dtype=bool)
+    idx = np.flatnonzero(alive)
+    if len(idx) < 2:
+        return hit
+    p = positions[idx]
+    pairs = cKDTree(p[:, :2]).query_pairs(2 * COLLISION_RADIUS_M, output_type="ndarray")
+    if len(pairs) == 0:
+        return hit
+    a, b = pairs[:, 0], pairs[:, 1]
+    close = np.abs(p[a, 2] - p[b, 2]) < 2 * COLLISION_HALF_HEIGHT_M
+    airborne = (p[a, 2] > AIRBORNE_Z_M) | (p[b, 2] > AIRBORNE_Z_M)
+    keep = close & airborne
+    hit[idx[a[keep]]] = True
+    hit[idx[b[keep]]] = True
+    return hit

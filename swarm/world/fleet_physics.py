@@ -1,0 +1,516 @@
+"""A fast batched physics path for the whole fleet: the same world as the Drake plant, compiled with numba.
+
+:class:`FleetPhysics` has the interface of the env's Drake bridge (``reset(seed)``, ``advance(t, commands)``,
+``states()``, ``rotor_speeds()``, ``set_payload_mass(i, kg)``) and models what
+:func:`swarm.world.plant.make_swarm_diagram` models, drone by drone in one compiled loop:
+
+- rigid body per drone about its centre of mass (Newton-Euler, inertia scaling with the carried mass as
+  Drake's ``SetMass`` does), semi-implicit (symplectic) Euler at ``substep_s`` (default 2 ms), the attitude
+  as a unit quaternion advanced by the exact exponential of the body rates;
+- rotors: thrust ``k_f w^2`` along body z at each hub, reaction torque ``-s_i k_m w^2``, gyroscopic torque
+  ``-Omega x h`` of the spinning rotors (``h = J_r sum_i s_i w_i e_z``), first-order motors with saturation
+  solved exactly per substep (the thrust uses the mean of ``w^2`` over the substep, as the Drake motor bank);
+- linear drag relative to the steady wind plus the same seeded Gauss-Markov gusts as the Drake world
+  (:func:`swarm.world.plant.gust_noise`), sampled and held every ``wind.sample_period_s``;
+- contact: the four leg tips against the ground and the buildings' boxes, Hunt-Crossley normal force with
+  the Drake world's stiffness (``m g / (4 static_sink)`` per leg) and dissipation, regularised Coulomb
+  friction with its stiction speed. Crashes into buildings, obstacles and other drones are detected
+  analytically by the env's safety rules, not by a contact solver.
+
+Parity with Drake is held by ``tests/test_fleet_physics.py`` (hover, manoeuvres, gusts, ground contact and
+a crash, with the tolerances stated there).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from swarm.world.airframe import GRAVITY_M_S2, Airframe
+from swarm.world.plant import GUST_BLOCK, BoxObstacle, ContactParams, WindParams, gust_noise, lowest_point_m
+
+#: Default integration substep of the fast path.
+DEFAULT_SUBSTEP_S = 0.002
+#: Leg-tip sphere radius of the Drake proxy geometry (the contact point is the sphere's lowest point).
+LEG_RADIUS_M = 0.006
+
+
+@dataclass(frozen=True)
+class FleetParams:
+    """Per-drone figures of the fast path, as arrays over the fleet (SI, body frame, z up).
+
+    Built by :meth:`from_airframes`; every array has the fleet size as its leading axis.
+    """
+
+    base_mass_kg: np.ndarray  # (N,)
+    com_m: np.ndarray  # (N, 3)
+    unit_inertia_m2: np.ndarray  # (N, 3, 3) inertia about the centre of mass per kg (scales with the mass)
+    unit_inertia_inv: np.ndarray  # (N, 3, 3) its inverse
+    rotor_positions_m: np.ndarray  # (N, 4, 3)
+    thrust_coefficient: np.ndarray  # (N,)
+    yaw_moment_per_w2: np.ndarray  # (N, 4) -s_i k_m
+    spin: np.ndarray  # (N, 4)
+    rotor_inertia_kg_m2: np.ndarray  # (N,)
+    min_rotor_speed_rad_s: np.ndarray  # (N,)
+    max_rotor_speed_rad_s: np.ndarray  # (N,)
+    motor_time_constant_s: np.ndarray  # (N,)
+    drag_n_s_per_m: np.ndarray  # (N, 3)
+    legs_m: np.ndarray  # (N, 8, 3) contact points in the body frame: leg tips, then rotor hubs
+    contact_stiffness_n_per_m: np.ndarray  # (N,) per leg
+
+    @classmethod
+    def from_airframes(
+        cls, airframes: Sequence[Airframe], contact: ContactParams | None = None, *, gyroscopic: bool = True
+    ) -> FleetParams:
+        contact = contact or ContactParams()
+        cache: dict[int, dict[str, np.ndarray]] = {}
+        rows = []
+        for af in airframes:
+            if id(af) not in cache:
+                mp = af.mass_properties
+                prop = af.propulsion
+                rotors = np.asarray(af.rotor_positions_m, dtype=float)
+                spin = np.asarray(af.spin_directions, dtype=float)
+                bottom = lowest_point_m(af)
+                top = max(af.rotor_height_m, 0.0) + 0.01
+                # contact points: the four leg tips, and the four rotor hubs on top (a drone on its back)
+                legs = np.vstack(
+                    [
+                        np.column_stack([rotors[:, 0], rotors[:, 1], np.full(4, bottom)]),
+                        np.column_stack([rotors[:, 0], rotors[:, 1], np.full(4, top)]),
+                    ]
+                )
+                k_leg = af.mass_kg * GRAVITY_M_S2 / (4.0 * contact.static_sink_m)
+                k_ground = 100.0 * k_leg  # the ground's stiffness in the Drake world (series combination)
+                cache[id(af)] = dict(
+                    base_mass_kg=float(mp.mass_kg),
+                    com_m=np.asarray(mp.com_m, dtype=float),
+                    unit_inertia_m2=np.asarray(mp.inertia_kg_m2, dtype=float) / float(mp.mass_kg),
+                    unit_inertia_inv=np.linalg.inv(
+                        np.asarray(mp.inertia_kg_m2, dtype=float) / float(mp.mass_kg)
+                    ),
+                    rotor_positions_m=rotors,
+                    thrust_coefficient=float(prop.thrust_coefficient),
+                    yaw_moment_per_w2=-spin * float(prop.drag_torque_coefficient),
+                    spin=spin,
+                    rotor_inertia_kg_m2=float(prop.rotor_inertia_kg_m2) if gyroscopic else 0.0,
+                    min_rotor_speed_rad_s=float(prop.min_rotor_speed_rad_s),
+                    max_rotor_speed_rad_s=float(prop.max_rotor_speed_rad_s),
+                    motor_time_constant_s=float(prop.motor_time_constant_s),
+                    drag_n_s_per_m=np.asarray(af.linear_drag_n_s_per_m, dtype=float),
+                    legs_m=legs,
+                    contact_stiffness_n_per_m=k_leg * k_ground / (k_leg + k_ground),
+                )
+            rows.append(cache[id(af)])
+        return cls(**{k: np.ascontiguousarray(np.stack([r[k] for r in rows])) for k in rows[0]})
+
+
+@dataclass(frozen=True)
+class Boxes:
+    """Static boxes (buildings) as arrays: centre (B, 3), half sizes (B, 3), yaw cos/sin (B,)."""
+
+    center_m: np.ndarray
+    half_m: np.ndarray
+    cos_yaw: np.ndarray
+    sin_yaw: np.ndarray
+
+    @classmethod
+    def from_obstacles(cls, boxes: Sequence[BoxObstacle]) -> Boxes:
+        if not boxes:
+            z = np.zeros((0, 3))
+            return cls(z, z.copy(), np.zeros(0), np.zeros(0))
+        return cls(
+            np.array([b.center_m for b in boxes], dtype=float),
+            0.5 * np.array([b.size_m for b in boxes], dtype=float),
+            np.cos([b.yaw_rad for b in boxes]),
+            np.sin([b.yaw_rad for b in boxes]),
+        )
+
+
+# ------------------------------------------------------------------------------------------------------
+# compiled kernels (one drone at a time; the fleet loop calls them)
+# ------------------------------------------------------------------------------------------------------
+@numba.njit(cache=True, fastmath=False)
+def quat_to_rot(q, out):
+    """Rotation matrix (body to world) of a unit quaternion (w, x, y, z), written into ``out`` (3, 3)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    out[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    out[0, 1] = 2.0 * (x * y - w * z)
+    out[0, 2] = 2.0 * (x * z + w * y)
+    out[1, 0] = 2.0 * (x * y + w * z)
+    out[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    out[1, 2] = 2.0 * (y * z - w * x)
+    out[2, 0] = 2.0 * (x * z - w * y)
+    out[2, 1] = 2.0 * (y * z + w * x)
+    out[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@numba.njit(cache=True)
+def _contact_force(p_w, v_w, k, dissipation, mu, v_stiction, boxes_c, boxes_h, boxes_cos, boxes_sin, f_out):
+    """World force on a leg tip at ``p_w`` moving at ``v_w`` from the ground (z = 0) and the boxes."""
+    f_out[0] = 0.0
+    f_out[1] = 0.0
+    f_out[2] = 0.0
+    # candidate contacts: ground, then every box the point is inside (normal = the nearest face)
+    for b in range(-1, boxes_c.shape[0]):
+        if b < 0:
+            depth = -p_w[2]
+            nx, ny, nz = 0.0, 0.0, 1.0
+        else:
+            dx = p_w[0] - boxes_c[b, 0]
+            dy = p_w[1] - boxes_c[b, 1]
+            dz = p_w[2] - boxes_c[b, 2]
+            c, s = boxes_cos[b], boxes_sin[b]
+            lx = c * dx + s * dy
+            ly = -s * dx + c * dy
+            hx, hy, hz = boxes_h[b, 0], boxes_h[b, 1], boxes_h[b, 2]
+            if abs(lx) >= hx or abs(ly) >= hy or abs(dz) >= hz:
+                continue
+            px, py, pz = hx - abs(lx), hy - abs(ly), hz - abs(dz)
+            if pz <= px and pz <= py:
+                depth = pz
+                nx, ny, nz = 0.0, 0.0, 1.0 if dz > 0 else -1.0
+            elif px <= py:
+                depth = px
+                sx = 1.0 if lx > 0 else -1.0
+                nx, ny, nz = sx * c, sx * s, 0.0
+            else:
+                depth = py
+                sy = 1.0 if ly > 0 else -1.0
+                nx, ny, nz = -sy * s, sy * c, 0.0
+        if depth <= 0.0:
+            continue
+        vn = v_w[0] * nx + v_w[1] * ny + v_w[2] * nz
+        fn = k * depth * (1.0 - dissipation * vn)  # Hunt-Crossley: penetration rate is -vn
+        if fn <= 0.0:
+            continue
+        tx, ty, tz = v_w[0] - vn * nx, v_w[1] - vn * ny, v_w[2] - vn * nz
+        vt = math.sqrt(tx * tx + ty * ty + tz * tz)
+        scale = mu * fn / max(vt, v_stiction)
+        f_out[0] += fn * nx - scale * tx
+        f_out[1] += fn * ny - scale * ty
+        f_out[2] += fn * nz - scale * tz
+
+
+@numba.njit(cache=True)
+def drone_substeps(
+    i, n_sub, dt, pos, quat, vel, omega, speed, command, mass, P_com, P_uinertia, P_uinv, P_rotors, P_kf,
+    P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, dissipation, mu, v_stiction, drag_force_w, boxes_c,
+    boxes_h, boxes_cos, boxes_sin, g, R, J, Jinv, f_leg, p_leg, v_leg, cmd,
+):  # fmt: skip
+    """Advance drone ``i`` by ``n_sub`` substeps of ``dt`` with its rotor command held (scratch arrays last)."""
+    m = mass[i]
+    for r in range(3):
+        for c in range(3):
+            J[r, c] = m * P_uinertia[i, r, c]
+            Jinv[r, c] = P_uinv[i, r, c] / m
+    tau = P_tau[i]
+    e = math.exp(-dt / tau)
+    a1 = 2.0 * (tau / dt) * (1.0 - e)
+    a2 = 0.5 * (tau / dt) * (1.0 - e * e)
+    for k in range(4):
+        cmd[k] = min(max(command[i, k], P_wmin[i]), P_wmax[i])
+    cx, cy, cz = P_com[i, 0], P_com[i, 1], P_com[i, 2]
+    for _ in range(n_sub):
+        quat_to_rot(quat[i], R)
+        # motors: exact first-order response; thrust from the mean of w^2 over the substep
+        thrust = 0.0
+        tqx = 0.0
+        tqy = 0.0
+        tqz = 0.0
+        h = 0.0
+        for k in range(4):
+            w0 = speed[i, k]
+            d = w0 - cmd[k]
+            mean_sq = cmd[k] * (cmd[k] + a1 * d) + a2 * d * d
+            fk = P_kf[i] * mean_sq
+            ax = P_rotors[i, k, 0] - cx
+            ay = P_rotors[i, k, 1] - cy
+            thrust += fk
+            tqx += ay * fk
+            tqy -= ax * fk
+            tqz += P_kyaw[i, k] * mean_sq
+            w_end = cmd[k] + d * e
+            h += P_spin[i, k] * 0.5 * (w0 + w_end)
+            speed[i, k] = w_end
+        h *= P_jr[i]
+        wx, wy, wz = omega[i, 0], omega[i, 1], omega[i, 2]
+        # gyroscopic torque of the rotors: -omega x (0, 0, h)
+        tqx += -wy * h
+        tqy += wx * h
+        # world force: thrust, drag (held), gravity
+        fx = R[0, 2] * thrust + drag_force_w[i, 0]
+        fy = R[1, 2] * thrust + drag_force_w[i, 1]
+        fz = R[2, 2] * thrust + drag_force_w[i, 2] - m * g
+        # contact at the leg tips (world force at the tip; torque about the centre of mass)
+        for leg in range(P_legs.shape[1]):
+            lx = P_legs[i, leg, 0]
+            ly = P_legs[i, leg, 1]
+            lz = P_legs[i, leg, 2]
+            for r in range(3):
+                p_leg[r] = pos[i, r] + R[r, 0] * lx + R[r, 1] * ly + R[r, 2] * lz
+            if p_leg[2] > 0.0 and boxes_c.shape[0] == 0:
+                continue
+            # velocity of the tip: v + R (omega x l)
+            ox = wy * lz - wz * ly
+            oy = wz * lx - wx * lz
+            oz = wx * ly - wy * lx
+            for r in range(3):
+                v_leg[r] = vel[i, r] + R[r, 0] * ox + R[r, 1] * oy + R[r, 2] * oz
+            _contact_force(
+                p_leg, v_leg, P_k[i], dissipation, mu, v_stiction, boxes_c, boxes_h, boxes_cos, boxes_sin,
+                f_leg,
+            )  # fmt: skip
+            if f_leg[0] == 0.0 and f_leg[1] == 0.0 and f_leg[2] == 0.0:
+                continue
+            fx += f_leg[0]
+            fy += f_leg[1]
+            fz += f_leg[2]
+            # body-frame force and lever arm about the centre of mass
+            bfx = R[0, 0] * f_leg[0] + R[1, 0] * f_leg[1] + R[2, 0] * f_leg[2]
+            bfy = R[0, 1] * f_leg[0] + R[1, 1] * f_leg[1] + R[2, 1] * f_leg[2]
+            bfz = R[0, 2] * f_leg[0] + R[1, 2] * f_leg[1] + R[2, 2] * f_leg[2]
+            rx, ry, rz = lx - cx, ly - cy, lz - cz
+            tqx += ry * bfz - rz * bfy
+            tqy += rz * bfx - rx * bfz
+            tqz += rx * bfy - ry * bfx
+        # Euler's equation about the centre of mass (body axes)
+        jwx = J[0, 0] * wx + J[0, 1] * wy + J[0, 2] * wz
+        jwy = J[1, 0] * wx + J[1, 1] * wy + J[1, 2] * wz
+        jwz = J[2, 0] * wx + J[2, 1] * wy + J[2, 2] * wz
+        bx = tqx - (wy * jwz - wz * jwy)
+        by = tqy - (wz * jwx - wx * jwz)
+        bz = tqz - (wx * jwy - wy * jwx)
+        dwx = Jinv[0, 0] * bx + Jinv[0, 1] * by + Jinv[0, 2] * bz
+        dwy = Jinv[1, 0] * bx + Jinv[1, 1] * by + Jinv[1, 2] * bz
+        dwz = Jinv[2, 0] * bx + Jinv[2, 1] * by + Jinv[2, 2] * bz
+        # body-origin acceleration: a_com - R (dw x c + w x (w x c))
+        wcx = wy * cz - wz * cy
+        wcy = wz * cx - wx * cz
+        wcz = wx * cy - wy * cx
+        qx = dwy * cz - dwz * cy + (wy * wcz - wz * wcy)
+        qy = dwz * cx - dwx * cz + (wz * wcx - wx * wcz)
+        qz = dwx * cy - dwy * cx + (wx * wcy - wy * wcx)
+        ax_ = fx / m - (R[0, 0] * qx + R[0, 1] * qy + R[0, 2] * qz)
+        ay_ = fy / m - (R[1, 0] * qx + R[1, 1] * qy + R[1, 2] * qz)
+        az_ = fz / m - (R[2, 0] * qx + R[2, 1] * qy + R[2, 2] * qz)
+        # symplectic Euler: velocities first, then positions with the new velocities
+        vel[i, 0] += dt * ax_
+        vel[i, 1] += dt * ay_
+        vel[i, 2] += dt * az_
+        omega[i, 0] = wx + dt * dwx
+        omega[i, 1] = wy + dt * dwy
+        omega[i, 2] = wz + dt * dwz
+        pos[i, 0] += dt * vel[i, 0]
+        pos[i, 1] += dt * vel[i, 1]
+        pos[i, 2] += dt * vel[i, 2]
+        # q <- q * exp(omega dt / 2)
+        ox, oy, oz = omega[i, 0], omega[i, 1], omega[i, 2]
+        ang = math.sqrt(ox * ox + oy * oy + oz * oz) * dt
+        if ang > 1e-12:
+            s = math.sin(0.5 * ang) / (ang / dt)
+            dw_, dx_, dy_, dz_ = math.cos(0.5 * ang), ox * s, oy * s, oz * s
+        else:
+            dw_, dx_, dy_, dz_ = 1.0, 0.5 * ox * dt, 0.5 * oy * dt, 0.5 * oz * dt
+        qw, qx_, qy_, qz_ = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        nw = qw * dw_ - qx_ * dx_ - qy_ * dy_ - qz_ * dz_
+        nx = qw * dx_ + qx_ * dw_ + qy_ * dz_ - qz_ * dy_
+        ny = qw * dy_ - qx_ * dz_ + qy_ * dw_ + qz_ * dx_
+        nz = qw * dz_ + qx_ * dy_ - qy_ * dx_ + qz_ * dw_
+        norm = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        quat[i, 0] = nw / norm
+        quat[i, 1] = nx / norm
+        quat[i, 2] = ny / norm
+        quat[i, 3] = nz / norm
+
+
+@numba.njit(cache=True)
+def drag_update(i, quat, vel, wind_w, P_drag, out, R):
+    """World drag force on drone ``i`` (at its centre of mass): ``-R diag(c) R^T (v - wind)``."""
+    quat_to_rot(quat[i], R)
+    rx = vel[i, 0] - wind_w[i, 0]
+    ry = vel[i, 1] - wind_w[i, 1]
+    rz = vel[i, 2] - wind_w[i, 2]
+    bx = -(R[0, 0] * rx + R[1, 0] * ry + R[2, 0] * rz) * P_drag[i, 0]
+    by = -(R[0, 1] * rx + R[1, 1] * ry + R[2, 1] * rz) * P_drag[i, 1]
+    bz = -(R[0, 2] * rx + R[1, 2] * ry + R[2, 2] * rz) * P_drag[i, 2]
+    for r in range(3):
+        out[i, r] = R[r, 0] * bx + R[r, 1] * by + R[r, 2] * bz
+
+
+@numba.njit(cache=True)
+def states_kernel(pos, quat, vel, omega, out):
+    """(N, 12): position, ZYX roll-pitch-yaw, world velocity, body rates."""
+    R = np.empty((3, 3))
+    for i in range(pos.shape[0]):
+        quat_to_rot(quat[i], R)
+        out[i, 0:3] = pos[i]
+        sp = -R[2, 0]
+        sp = min(1.0, max(-1.0, sp))
+        out[i, 3] = math.atan2(R[2, 1], R[2, 2])
+        out[i, 4] = math.asin(sp)
+        out[i, 5] = math.atan2(R[1, 0], R[0, 0])
+        out[i, 6:9] = vel[i]
+        out[i, 9:12] = omega[i]
+
+
+@numba.njit(cache=True)
+def advance_fleet(
+    n_periods, n_sub, dt, pos, quat, vel, omega, speed, commands, mass, P_com, P_uinertia, P_uinv, P_rotors,
+    P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag, dissipation, mu, v_stiction, steady,
+    gust, phi, gust_gain, noise, wind_w, drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, g,
+):  # fmt: skip
+    """``n_periods`` wind sample periods of ``n_sub`` substeps each, commands (N, 4) held throughout.
+
+    At the start of each period the gusts advance (``noise[p]`` (N, 3) standard normal) and the drag force
+    is evaluated and then held, as the Drake world's aero system does.
+    """
+    n = pos.shape[0]
+    R = np.empty((3, 3))
+    J = np.empty((3, 3))
+    Jinv = np.empty((3, 3))
+    f_leg = np.empty(3)
+    p_leg = np.empty(3)
+    v_leg = np.empty(3)
+    cmd = np.empty(4)
+    for p in range(n_periods):
+        for i in range(n):
+            for r in range(3):
+                gust[i, r] = phi * gust[i, r] + gust_gain[r] * noise[p, i, r]
+                wind_w[i, r] = steady[r] + gust[i, r]
+            drag_update(i, quat, vel, wind_w, P_drag, drag_force_w, R)
+            drone_substeps(
+                i, n_sub, dt, pos, quat, vel, omega, speed, commands, mass, P_com, P_uinertia, P_uinv, P_rotors,
+                P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, dissipation, mu, v_stiction,
+                drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, g, R, J, Jinv, f_leg, p_leg, v_leg, cmd,
+            )  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------------------
+# the fleet object
+# ------------------------------------------------------------------------------------------------------
+class FleetPhysics:
+    """The fleet's world on the fast path (see the module docstring).
+
+    Args:
+        airframes: One airframe per drone.
+        start_poses: (x, y, z, yaw) per drone.
+        buildings: Static boxes.
+        wind: Steady wind and gusts (``sample_period_s`` is the drag/gust update period).
+        substep_s: Integration step (the wind period must be a whole number of them).
+        contact: Contact figures (defaults as the Drake world's).
+        gyroscopic: Apply the rotors' gyroscopic torque.
+    """
+
+    def __init__(
+        self,
+        airframes: Sequence[Airframe],
+        start_poses: Sequence[Sequence[float]],
+        *,
+        buildings: Sequence[BoxObstacle] = (),
+        wind: WindParams | None = None,
+        substep_s: float = DEFAULT_SUBSTEP_S,
+        contact: ContactParams | None = None,
+        gyroscopic: bool = True,
+    ) -> None:
+        self.airframes = tuple(airframes)
+        self.n = len(self.airframes)
+        self.wind = wind or WindParams()
+        self.contact = contact or ContactParams()
+        self.params = FleetParams.from_airframes(self.airframes, self.contact, gyroscopic=gyroscopic)
+        self.boxes = Boxes.from_obstacles(list(buildings))
+        period = self.wind.sample_period_s
+        self.n_sub = max(1, int(round(period / substep_s)))
+        self.substep_s = period / self.n_sub
+        self._poses = np.array([tuple(p) for p in start_poses], dtype=float).reshape(self.n, 4)
+        self._phi = math.exp(-period / self.wind.gust_time_constant_s)
+        self._gust_gain = np.asarray(self.wind.gust_std_m_s, dtype=float) * math.sqrt(1.0 - self._phi**2)
+        self._steady = np.asarray(self.wind.steady_m_s, dtype=float)
+        self._sigma = np.asarray(self.wind.gust_std_m_s, dtype=float)
+        self._mass = self.params.base_mass_kg.copy()
+        self._noise_cache: dict = {}
+        self.reset(0)
+
+    # ----- the env's interface ---------------------------------------------------------------------
+    def reset(self, seed: int) -> None:
+        """Back to t = 0: drones at their start poses at rest, rotors stopped, gusts reseeded."""
+        n = self.n
+        self.seed = int(seed)
+        self.time_s = 0.0
+        self._k = 0  # wind samples taken
+        self.pos = np.ascontiguousarray(self._poses[:, :3].copy())
+        half = 0.5 * self._poses[:, 3]
+        self.quat = np.column_stack([np.cos(half), np.zeros(n), np.zeros(n), np.sin(half)])
+        self.vel = np.zeros((n, 3))
+        self.omega = np.zeros((n, 3))
+        self.speed = np.zeros((n, 4))
+        self._mass = self.params.base_mass_kg.copy()
+        self.gust = self._sigma * gust_noise(self.seed, 0, n)
+        self.wind_w = self._steady + self.gust
+        self.drag_force_w = np.zeros((n, 3))
+        self._noise_cache = {}
+
+    def advance(self, t_end_s: float, rotor_speed_command_rad_s: np.ndarray) -> None:
+        """Hold the (N, 4) rotor speed commands and integrate to ``t_end_s`` (whole wind periods)."""
+        period = self.wind.sample_period_s
+        n_periods = int(round((t_end_s - self.time_s) / period))
+        if n_periods <= 0:
+            return
+        cmd = np.ascontiguousarray(np.asarray(rotor_speed_command_rad_s, dtype=float).reshape(self.n, 4))
+        noise = np.stack(
+            [gust_noise(self.seed, self._k + 1 + p, self.n, self._noise_cache) for p in range(n_periods)]
+        )
+        self._advance(n_periods, cmd, noise)
+        self._k += n_periods
+        self.time_s = float(t_end_s)
+
+    def _advance(self, n_periods: int, cmd: np.ndarray, noise: np.ndarray) -> None:
+        P, B, c = self.params, self.boxes, self.contact
+        advance_fleet(
+            n_periods, self.n_sub, self.substep_s, self.pos, self.quat, self.vel, self.omega, self.speed, cmd,
+            self._mass, P.com_m, P.unit_inertia_m2, P.unit_inertia_inv, P.rotor_positions_m, P.thrust_coefficient,
+            P.yaw_moment_per_w2, P.spin, P.rotor_inertia_kg_m2, P.min_rotor_speed_rad_s,
+            P.max_rotor_speed_rad_s, P.motor_time_constant_s, P.legs_m, P.contact_stiffness_n_per_m,
+            P.drag_n_s_per_m, c.dissipation_s_per_m, c.friction.dynamic_friction(), c.stiction_tolerance_m_s,
+            self._steady, self.gust, self._phi, self._gust_gain, noise, self.wind_w, self.drag_force_w,
+            B.center_m, B.half_m, B.cos_yaw, B.sin_yaw, GRAVITY_M_S2,
+        )  # fmt: skip
+
+    def states(self) -> np.ndarray:
+        """(N, 12): position (m), ZYX roll-pitch-yaw (rad), world velocity (m/s), body rates (rad/s)."""
+        out = np.empty((self.n, 12))
+        states_kernel(self.pos, self.quat, self.vel, self.omega, out)
+        return out
+
+    def rotor_speeds(self) -> np.ndarray:
+        """(N, 4) actual rotor speeds (rad/s)."""
+        return self.speed.copy()
+
+    def set_payload_mass(self, i: int, payload_kg: float) -> None:
+        """Carry ``payload_kg`` (added to the body's mass; its inertia scales with it, as in Drake)."""
+        self._mass[i] = self.params.base_mass_kg[i] + float(payload_kg)
+
+    def set_drone_state(self, i: int, position_m, rpy_rad, velocity_m_s, body_rates_rad_s) -> None:
+        """Set drone ``i``'s pose and velocity (world velocity, body rates)."""
+        r, p, y = (float(v) for v in rpy_rad)
+        cr, sr, cp, sp, cy, sy = (math.cos(r / 2), math.sin(r / 2), math.cos(p / 2), math.sin(p / 2),
+                                  math.cos(y / 2), math.sin(y / 2))  # fmt: skip
+        self.quat[i] = [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+        self.pos[i] = position_m
+        self.vel[i] = velocity_m_s
+        self.omega[i] = body_rates_rad_s
+
+    def set_rotor_speeds(self, rotor_speed_rad_s: np.ndarray) -> None:
+        self.speed[:] = np.asarray(rotor_speed_rad_s, dtype=float).reshape(self.n, 4)
+
+
+__all__ = ["Boxes", "FleetParams", "FleetPhysics", "GUST_BLOCK", "DEFAULT_SUBSTEP_S"]
