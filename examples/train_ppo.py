@@ -160,7 +160,7 @@ class RelativeWaypointTask(ParallelEnv):
                 "served": int(sum(1 for r in env.board.requests if not r.open)),
                 "requests": len(env.board.requests),
                 "time_s": float(env.time_s),
-                "reasons": [st.reason for st in env.status],
+                "reasons": list(env.status.reason),
             }
             for a in self.possible_agents:
                 out_info[a]["team_episode"] = team
@@ -260,9 +260,9 @@ def random_relative(seed: int):
 
 
 def evaluate_env_random(seeds: list[int], seed: int = 0) -> dict[str, Any]:
-    """The env's own random policy (:class:`swarm.agents.policies.RandomPolicy`: uniform absolute waypoints
+    """The env's own random policy (:class:`swarm.pilots.RandomPolicy`: uniform absolute waypoints
     over the world box) on the raw env, same statistics as :func:`evaluate`."""
-    from swarm.agents.policies import RandomPolicy
+    from swarm.pilots import RandomPolicy
 
     env = make_delivery_env()
     pol = RandomPolicy(env, seed=seed)
@@ -276,7 +276,7 @@ def evaluate_env_random(seeds: list[int], seed: int = 0) -> dict[str, Any]:
                 total[a] += r
         returns.append(float(np.mean(list(total.values()))))
         served.append(sum(1 for r in env.board.requests if not r.open) / len(env.board.requests))
-        crashes.append(sum(1 for st in env.status if st.reason not in ("", "all_requests_served")))
+        crashes.append(sum(1 for r in env.status.reason if r not in ("", "all_requests_served")))
         times.append(env.time_s)
     return {
         "mean_return": float(np.mean(returns)),

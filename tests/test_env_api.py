@@ -10,7 +10,7 @@ import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test
 
 from swarm import delivery_v0
-from swarm.env.spaces import ACTION_MODES
+from swarm.env.actions import ACTION_MODES
 
 SMALL = Path(__file__).parent / "scenarios" / "small.toml"
 
@@ -104,7 +104,7 @@ def test_observations_exclude_truth_unless_asked():
     for _ in range(10):
         obs, *_ = env.step(act)
         tobs, *_ = truth_env.step(act)
-    states = truth_env._physics.states()
+    states = truth_env.true_states().array
     names = env.layout.names()
     ix, iz = names.index("x_est_m"), names.index("altitude_m")
     assert tobs["drone_0"][ix] == pytest.approx(states[0, 0], abs=1e-5)

@@ -140,9 +140,9 @@ def test_an_empty_battery_gives_no_thrust():
         "drone_0": np.array([5.0, 3.0, 0.0, 0.0], dtype=np.float32),
         "drone_1": np.array([3.0, 8.0, 1.5, 0.0], dtype=np.float32),
     }
-    while env.status[1].soc > 0.0 and env.time_s < 40.0:
+    while env.status.soc[1] > 0.0 and env.time_s < 40.0:
         env.step({a: hold[a] for a in env.agents})
-    assert env.status[1].soc == 0.0 and env.status[1].battery_empty
+    assert env.status.soc[1] == 0.0 and env.status.battery_empty[1]
     for _ in range(10):  # one second later the motors have spun down
         env.step({a: hold[a] for a in env.agents})
-    np.testing.assert_allclose(env._physics.rotor_speeds()[1], 0.0, atol=1.0)
+    np.testing.assert_allclose(env.rotor_speeds()[1], 0.0, atol=1.0)

@@ -19,11 +19,11 @@ def _fly(weights: RewardWeights, steps: int):
     env = DeliveryEnv(str(SMALL), action_mode="waypoint", slam="none", reward_weights=weights)
     env.reset(seed=3)
     site = np.array(env.scenario.requests[0].position_m)
-    rewards, xy = [], [env._physics.states()[0, :2]]
+    rewards, xy = [], [env.true_states().xy[0]]
     for _ in range(steps):
         _, r, _, _, _ = env.step({"drone_0": np.array([site[0], site[1], 1.5, 0.0], dtype=np.float32)})
         rewards.append(r["drone_0"])
-        xy.append(env._physics.states()[0, :2])
+        xy.append(env.true_states().xy[0])
     return np.array(rewards), np.array(xy), site
 
 

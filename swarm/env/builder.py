@@ -118,11 +118,12 @@ def build_world(scenario: Scenario) -> WorldModel:
         for b in sc.buildings
     )
     w = sc.wind
+    control_s = 1.0 / sc.rates.control_hz
     wind = WindParams(
         steady_m_s=tuple(w.mean_m_s),
         gust_std_m_s=(w.gust_std_m_s, w.gust_std_m_s, 0.5 * w.gust_std_m_s),
         gust_time_constant_s=w.gust_time_constant_s,
-        sample_period_s=0.01,
+        sample_period_s=control_s / math.ceil(control_s / 0.01 - 1e-9),  # at most 10 ms, dividing the period
     )
     items = tuple(sorted(sc.items))
     return WorldModel(

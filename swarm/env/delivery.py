@@ -307,6 +307,10 @@ class DeliveryEnv(ParallelEnv):
         """(N, 3) every drone's estimated x, y, yaw (what it broadcasts)."""
         return self.perception.nav_pose.copy()
 
+    def rotor_speeds(self) -> np.ndarray:
+        """(N, 4) actual rotor speeds (rad/s) of the physics."""
+        return self._physics.rotor_speeds()
+
     def true_states(self) -> FleetState:
         """The physics' true states (for logs, plots and tests; never part of an observation)."""
         return FleetState(self._physics.states())

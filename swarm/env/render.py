@@ -105,7 +105,7 @@ class SwarmRenderer:
             mc.SetObject(f"/obstacles/{k}", Sphere(m.radius_m), _rgba((0.9, 0.1, 0.6), 0.8))
         for i in range(env.n):
             color = np.array(DRONE_COLORS[i % len(DRONE_COLORS)]) / 255.0
-            af = env.airframes[i]
+            af = env.world.airframes[i]
             base = f"/drones/drone_{i}"
             mc.SetObject(f"{base}/hub", Box(0.16, 0.16, 0.06), _rgba(color))
             for k, p in enumerate(af.rotor_positions_m):

@@ -458,8 +458,11 @@ class FleetPhysics:
         """Hold the (N, 4) rotor speed commands and integrate to ``t_end_s`` (whole wind periods)."""
         period = self.wind.sample_period_s
         n_periods = int(round((t_end_s - self.time_s) / period))
-        if n_periods <= 0:
-            return
+        if n_periods <= 0 or abs(self.time_s + n_periods * period - t_end_s) > 1e-9:
+            raise ValueError(
+                f"t_end_s: {t_end_s} s is not a whole number of wind periods ({period} s) after {self.time_s} s; "
+                "advance by multiples of wind.sample_period_s"
+            )
         cmd = np.ascontiguousarray(np.asarray(rotor_speed_command_rad_s, dtype=float).reshape(self.n, 4))
         noise = np.stack(
             [gust_noise(self.seed, self._k + 1 + p, self.n, self._noise_cache) for p in range(n_periods)]
