@@ -656,18 +656,37 @@ def with_num_drones(sc: Scenario, num_drones: int | None) -> Scenario:
                               "add a [[stations]] table or list the drones")  # fmt: skip
     spacing = 1.5
     offsets = sorted(
-        ((i * spacing, j * spacing) for i in range(-12, 13) for j in range(-12, 13) if (i, j) != (0, 0)),
+        ((i * spacing, j * spacing) for i in range(-24, 25) for j in range(-24, 25) if (i, j) != (0, 0)),
         key=lambda o: (o[0] ** 2 + o[1] ** 2, o),
     )
-    taken = [(d.start_m[0], d.start_m[1]) for d in drones]
+    cells: dict[tuple[int, int], list[tuple[float, float]]] = {}  # spatial hash of the taken spots
+
+    def _take(x: float, y: float) -> None:
+        cells.setdefault((int(x // spacing), int(y // spacing)), []).append((x, y))
+
+    def _free(x: float, y: float) -> bool:
+        cx, cy = int(x // spacing), int(y // spacing)
+        return all(
+            (x - a) ** 2 + (y - b) ** 2 >= (0.9 * spacing) ** 2
+            for i in (cx - 1, cx, cx + 1)
+            for j in (cy - 1, cy, cy + 1)
+            for a, b in cells.get((i, j), ())
+        )
+
+    for d in drones:
+        _take(d.start_m[0], d.start_m[1])
     sx, sy = sc.world.size_m
     template = sc.drones[0]
     k = 0
+    cursor = [0] * len(sc.stations)  # spots only get taken: each station's search resumes where it stopped
     while len(drones) < num_drones:
-        st = sc.stations[k % len(sc.stations)]
-        for ox, oy in offsets:
+        s_idx = k % len(sc.stations)
+        st = sc.stations[s_idx]
+        for c in range(cursor[s_idx], len(offsets)):
+            ox, oy = offsets[c]
+            cursor[s_idx] = c + 1
             x, y = st.position_m[0] + ox, st.position_m[1] + oy
-            free = all((x - a) ** 2 + (y - b) ** 2 >= (0.9 * spacing) ** 2 for a, b in taken)
+            free = _free(x, y)
             if (
                 free
                 and 0.5 <= x <= sx - 0.5
@@ -679,7 +698,7 @@ def with_num_drones(sc: Scenario, num_drones: int | None) -> Scenario:
             raise SwarmInputError(
                 "num_drones", f"no free parking spot for {num_drones} drones", "use fewer drones"
             )
-        taken.append((x, y))
+        _take(x, y)
         drones.append(
             dataclasses.replace(template, name=f"drone_{len(drones)}", start_m=(x, y, 0.1), load={})
         )

@@ -24,6 +24,7 @@ from swarm.env.actions import ACTION_MODES, ActionContext, make_action_mode, tak
 from swarm.env.board import RequestBoard
 from swarm.env.broadcast import FleetBroadcast, RequestReport
 from swarm.env.builder import PHYSICS_PATHS, build_world, make_physics
+from swarm.env.clock import StageClock
 from swarm.env.energy import step_energy
 from swarm.env.fleet import FleetStatus
 from swarm.env.observations import OpenRequests, build_observations, servable
@@ -109,6 +110,7 @@ class DeliveryEnv(ParallelEnv):
         self.np_random_seed: int | None = None
         self._physics = self._renderer = None
         self.time_s = 0.0
+        self.stage_clock = StageClock()
 
     # ----- PettingZoo API ----------------------------------------------------------------------------
     @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo expects
@@ -158,6 +160,8 @@ class DeliveryEnv(ParallelEnv):
     def step(self, actions: dict[str, np.ndarray]):
         if self._physics is None or not self.agents:
             raise RuntimeError("call reset() before step() (and again after every agent is done)")
+        clock = self.stage_clock
+        clock.start()
         st = self.status
         live = np.isin(self.possible_agents, self.agents)
         acts, clipped = check_actions(
@@ -175,6 +179,7 @@ class DeliveryEnv(ParallelEnv):
                 self._cstate[name] = _reset_rows(self._cstate[name], disarm[idx])
         off = disarm | ~st.alive | (st.soc <= 0.0)
         st.rotor_failed |= (self._rotor_failure_s >= 0) & (self.time_s >= self._rotor_failure_s)
+        clock.lap("actions")
         speeds = np.zeros((self._substeps, self.n, 4))
         for k in range(self._substeps):
             speeds[k] = self._control_period(sp_groups, off, st.rotor_failed)
@@ -188,10 +193,13 @@ class DeliveryEnv(ParallelEnv):
         st.energy_j += np.where(st.alive, energy, 0.0)
         st.battery_empty |= (st.soc > 0.0) & (soc <= 0.0)
         st.soc = soc
+        clock.lap("energy")
         self.board.advance(self.time_s)
         self.perception.slam_update_all(states.pose2d, st.alive)
+        clock.lap("estimators")
         sites.station_events(self, states)
         sites.request_events(self, states)
+        clock.lap("sites")
         crashed, reasons = safety.first_reason(self._crash_rules(states), st.alive)
         for i in np.flatnonzero(crashed):
             st.reason[i] = reasons[i]
@@ -199,16 +207,19 @@ class DeliveryEnv(ParallelEnv):
         collided = safety.collisions(states.position, np.ones(self.n, dtype=bool))
         st.end(collided, "collision")
         st.end(st.battery_empty & (states.z < safety.AIRBORNE_Z_M) & (states.speed < 0.5), "battery_empty")
+        clock.lap("safety")
         energy_used, deliveries, pickups = (now - was for now, was in zip(st.counters()[:3], before[:3]))
         progress = self._progress.update(self, states) if self.reward_weights.progress_per_m else None
         rew = step_rewards(self.reward_weights, self.dt_s, deliveries, pickups, energy_used, crashed, collided,
                            st.battery_empty & ~before[3], progress)  # fmt: skip
+        clock.lap("rewards")
         all_served = self.board.all_served()
         if all_served:
             for i in np.flatnonzero(st.alive):
                 st.reason[i] = "all_requests_served"
         timeout = self.time_s >= self.scenario.max_duration_s - 1e-9
         obs = self._observations(states)
+        clock.lap("observations")
         rewards, terms, truncs, infos = {}, {}, {}, {}
         for i, agent in enumerate(self.possible_agents):
             if not live[i]:
@@ -218,10 +229,12 @@ class DeliveryEnv(ParallelEnv):
             truncs[agent] = bool(timeout and not terminated)
             infos[agent] = self._info(i, clipped=int(clipped[i]))
         self.agents = [a for a in self.agents if not (terms[a] or truncs[a])]
+        clock.lap("plumbing")
         if self.render_mode == "human":
             self.render()
         elif self._renderer is not None:
             self._renderer.update(self)
+        clock.lap("render")
         return obs, rewards, terms, truncs, infos
 
     def render(self):
@@ -318,7 +331,9 @@ class DeliveryEnv(ParallelEnv):
     # ----- internals ---------------------------------------------------------------------------------
     def _control_period(self, sp_groups, off: np.ndarray, rotor_failed: np.ndarray) -> np.ndarray:
         """One controller period for the whole fleet; returns the actual rotor speeds at its end."""
+        clock = self.stage_clock
         states = self._physics.states()
+        clock.lap("physics")
         fb = states if self.controller_feedback == "truth" else self.perception.feedback(states)
         cmd = np.zeros((self.n, 4))
         for name, idx in self.world.groups.items():
@@ -327,13 +342,17 @@ class DeliveryEnv(ParallelEnv):
             )
         cmd[off] = 0.0
         cmd[rotor_failed, 0] = 0.0
+        clock.lap("controller")
         self.time_s = t_next = self.time_s + self.control_dt_s
         self._physics.advance(t_next, cmd)
         new = self._physics.states()
+        speeds = self._physics.rotor_speeds()
+        clock.lap("physics")
         accel = (new[:, 6:9] - self._last_velocity) / self.control_dt_s
         self._last_velocity = new[:, 6:9].copy()
         self.perception.integrate_all(new, accel, self.control_dt_s, self.time_s, self.status.alive)
-        return self._physics.rotor_speeds()
+        clock.lap("sensors")
+        return speeds
 
     def _crash_rules(self, states: FleetState):
         sc = self.scenario

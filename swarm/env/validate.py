@@ -55,13 +55,13 @@ def check_actions(
     return out, clipped
 
 
-def _int(name: str, value, minimum: int, allow_none: bool = False) -> None:
+def _int(name: str, value, minimum: int, allow_none: bool = False, what: str = "") -> None:
     if value is None and allow_none:
         return
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise SwarmInputError(name, f"{value!r} is not a whole number", f"give an integer >= {minimum}")
     if value < minimum:
-        raise SwarmInputError(name, f"{value} is below {minimum}", f"give an integer >= {minimum}")
+        raise SwarmInputError(name, f"{value} is {what or f'below {minimum}'}", f"give an integer >= {minimum}")
 
 
 def _choice(name: str, value, allowed) -> None:
@@ -80,7 +80,7 @@ def check_env_args(*, action_modes, physics_paths, **kw) -> None:
     _choice("association", kw["association"], ("known", "nn", "jcbb"))
     _choice("controller_feedback", kw["controller_feedback"], ("estimate", "truth"))
     _choice("physics", kw["physics"], physics_paths)
-    _int("num_drones", kw["num_drones"], 1, allow_none=True)
+    _int("num_drones", kw["num_drones"], 1, allow_none=True, what="not a fleet size")
     _int("max_visible_requests", kw["max_visible_requests"], 0)
     _int("max_neighbors", kw["max_neighbors"], 0)
     d = kw["max_duration_s"]

@@ -1,0 +1,65 @@
+"""The rooms keep their directions: an import-graph test over the package's source (static, by ast)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _imports(folder: str) -> dict[str, set[str]]:
+    """Module path -> every absolute module it imports (including lazy imports inside functions)."""
+    out = {}
+    for path in sorted((ROOT / folder).rglob("*.py")):
+        names = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                names |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names.add(node.module)
+        out[str(path.relative_to(ROOT))] = names
+    return out
+
+
+def _offenders(folder: str, forbidden: tuple[str, ...]) -> list[str]:
+    bad = []
+    for mod, names in _imports(folder).items():
+        for name in names:
+            if any(name == f or name.startswith(f + ".") for f in forbidden):
+                bad.append(f"{mod} imports {name}")
+    return bad
+
+
+def test_world_knows_no_brain_and_no_env():
+    assert _offenders("swarm/world", ("swarm.agents", "swarm.env", "swarm.pilots", "verification")) == []
+
+
+def test_agents_know_no_env_and_no_proofs():
+    assert _offenders("swarm/agents", ("swarm.env", "swarm.pilots", "verification")) == []
+
+
+def test_planning_knows_no_other_room():
+    rooms = ("swarm.world", "swarm.agents", "swarm.env", "swarm.pilots", "swarm.missions", "swarm.sweep",
+             "swarm.scenario", "verification")  # fmt: skip
+    assert _offenders("swarm/planning", rooms) == []
+
+
+def test_ground_station_sees_only_what_the_env_publishes():
+    """The pilots may read the broadcast dataclass, nothing else of the env."""
+    bad = [
+        f"{mod} imports {name}"
+        for mod, names in _imports("swarm/pilots").items()
+        for name in names
+        if name.startswith("swarm.env") and name != "swarm.env.broadcast"
+    ]
+    assert bad == []
+
+
+def test_the_check_finds_a_forbidden_import(tmp_path, monkeypatch):
+    """The test itself can fail: a planted import is reported."""
+    room = tmp_path / "swarm" / "world"
+    room.mkdir(parents=True)
+    (room / "bad.py").write_text("def f():\n    from swarm.env.delivery import DeliveryEnv\n", encoding="utf-8")
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
+    assert _offenders("swarm/world", ("swarm.env",)) == ["swarm/world/bad.py imports swarm.env.delivery"]
