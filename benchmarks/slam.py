@@ -24,6 +24,7 @@ from swarm.agents.slam.datasets import victoria_park  # noqa: E402
 from swarm.agents.slam.models import SlamConfig  # noqa: E402
 from swarm.agents.slam.runner import config_for, make_estimator, run_slam  # noqa: E402
 from swarm.commands.slam import VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE  # noqa: E402
+from swarm.geometry import wrap_angle  # noqa: E402
 from swarm.io import write_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "slam.json"
@@ -51,7 +52,7 @@ def time_per_update(
         d = lms[ids] - pose[:2]
         r = np.hypot(d[:, 0], d[:, 1]) + 0.1 * rng.standard_normal(len(ids))
         b = np.arctan2(d[:, 1], d[:, 0]) - pose[2] + 0.01 * rng.standard_normal(len(ids))
-        return r, (b + np.pi) % (2 * np.pi) - np.pi
+        return r, wrap_angle(b)
 
     # Build the map: 20 landmarks a step (known ids so the map size is exact).
     for start in range(0, n_landmarks, 20):

@@ -38,6 +38,8 @@ from typing import Any
 import numpy as np
 from pettingzoo import ParallelEnv
 
+from swarm.geometry import wrap_angle
+
 HERE = Path(__file__).resolve().parent
 SCENARIO = HERE / "rl_reach.toml"
 REPO = HERE.parent
@@ -118,7 +120,7 @@ class RelativeWaypointTask(ParallelEnv):
                 o[self._ix] + self.reach_m * a[0],
                 o[self._iy] + self.reach_m * a[1],
                 z_lo + 0.5 * (a[2] + 1.0) * (z_hi - z_lo),
-                math.remainder(o[self._iyaw] + a[3] * math.pi / 4, 2 * math.pi),
+                wrap_angle(o[self._iyaw] + a[3] * math.pi / 4),
             ],
             dtype=np.float32,
         )

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from swarm.agents import control as law
-from swarm.agents import rigid_body as rb
 from swarm.agents.step_metrics import overshoot_pct, settling_time, steady_state_error
 from swarm.errors import SwarmInputError
+from swarm.world import rigid_body as rb
 from swarm.world.airframe import Airframe
 
 DATA = Path(__file__).parent / "data" / "control"
@@ -291,7 +291,7 @@ def test_step_metrics_on_a_known_response():
 
 
 def test_quad_sim_attitude_scenario_settles_within_the_stated_time():
-    from swarm.agents.control_figures import attitude_scenario
+    from swarm.figures.control import attitude_scenario
 
     stated = json.loads((DATA / "ac_quad_sim_settling.json").read_text())["settling_time_s"]
     af = Airframe.preset("quad_sim")

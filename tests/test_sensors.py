@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from swarm.errors import SwarmInputError
+from swarm.geometry import wrap_angle
 from swarm.world.sensors import (
     GRAVITY_W,
     ImuConfig,
@@ -133,7 +134,7 @@ def test_detector_noise_misses_and_clutter_statistics():
         true_r = np.hypot(*LANDMARKS[s.ids[real]].T)
         true_b = np.arctan2(LANDMARKS[s.ids[real], 1], LANDMARKS[s.ids[real], 0])
         dr += list(s.ranges[real] - true_r)
-        db += list((s.bearings[real] - true_b + np.pi) % (2 * np.pi) - np.pi)
+        db += list(wrap_angle(s.bearings[real] - true_b))
         assert np.all(s.ranges[~real] <= cfg.max_range_m) and np.all(s.ranges[~real] >= cfg.min_range_m)
     assert hits / (4 * n) == pytest.approx(1 - cfg.miss_prob, abs=0.02)
     assert np.mean(clutter) == pytest.approx(cfg.clutter_rate, rel=0.05)

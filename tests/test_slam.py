@@ -20,10 +20,11 @@ from swarm.agents.slam.datasets import (
 from swarm.agents.slam.ekf import EkfSlam
 from swarm.agents.slam.isam2 import Isam2Slam
 from swarm.agents.slam.metrics import ate, chi2_band, map_rmse, nees, pose_errors
-from swarm.agents.slam.models import SlamConfig, motion, observe, wrap_angle
+from swarm.agents.slam.models import SlamConfig, motion, observe
 from swarm.agents.slam.runner import config_for, make_estimator, run_slam
 from swarm.cli import main
 from swarm.errors import SwarmInputError
+from swarm.geometry import wrap_angle
 from swarm.world.sensors import LandmarkDetectorConfig
 
 #: Prefix of Victoria Park used in the tests (the whole 6968 steps run in benchmarks/slam.py).

@@ -30,8 +30,8 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 from swarm.agents import control as law
 from swarm.agents.control_system import ContinuousCascadedController, DiscreteCascadedController
-from swarm.agents.rigid_body import STATE_SIZE, RigidBodyParams, _cross, rotation_matrix
 from swarm.world.airframe import GRAVITY_M_S2, Airframe
+from swarm.world.rigid_body import STATE_SIZE, RigidBodyParams, _cross, rotation_matrix
 from swarm.world.sdf import airframe_to_sdf
 
 
@@ -49,7 +49,7 @@ class PlantHandles:
     controller: object | None = None
 
     def plant_state(self, states: np.ndarray) -> np.ndarray:
-        """Plant state vector [q; v] for (N, 12) drone states (see :mod:`swarm.agents.rigid_body`)."""
+        """Plant state vector [q; v] for (N, 12) drone states (see :mod:`swarm.world.rigid_body`)."""
         nq, nv = self.plant.num_positions(), self.plant.num_velocities()
         x = np.zeros(nq + nv)
         rot = rotation_matrix(states[:, 3:6])

@@ -4,7 +4,7 @@
   ``RpyFloatingJoint``, propellers, motors, drag, and the continuous-time equivalent of the controller).
 * :func:`drake_plant` — the open loop (rotor speed commands in, controller measurement out), from Drake too.
 * :func:`finite_difference_closed_loop` — central differences of the project's own pure dynamics
-  (:mod:`swarm.agents.rigid_body`) and control law; the tests hold its eigenvalues equal to Drake's.
+  (:mod:`swarm.world.rigid_body`) and control law; the tests hold its eigenvalues equal to Drake's.
 * :func:`controller_model` — the controller as a linear system from the measurement and six break-point
   injections (roll and pitch commands; altitude, roll, pitch, yaw channels) to the rotor commands and the six
   break-point signals, continuous-time (integrators and filters as ODEs) or discrete (the update at the
@@ -21,7 +21,7 @@ import numpy as np
 from scipy.signal import cont2discrete
 
 from swarm.agents import control as law
-from swarm.agents import rigid_body as rb_mod
+from swarm.world import rigid_body as rb_mod
 from swarm.world.airframe import Airframe
 
 #: Hover altitude used for linearisation (m); the dynamics do not depend on it (no ground in the model).

@@ -23,8 +23,8 @@ import numpy as np
 import scipy.linalg as sla
 
 from swarm.agents import control as law
-from swarm.agents import rigid_body as rb_mod
 from swarm.agents.step_metrics import step_metrics
+from swarm.world import rigid_body as rb_mod
 from swarm.world.airframe import Airframe
 from verification.linearise import BREAK_POINTS, LinearModel, LoopModel
 

@@ -130,8 +130,8 @@ def mission_steps(
     """
     import numpy as np
 
-    from swarm.agents import rigid_body as rb
     from swarm.agents.step_metrics import overshoot_pct, settling_time
+    from swarm.world import rigid_body as rb
     from verification.stability import simulate_nonlinear
 
     airframe = airframe or Airframe.preset("seed")

@@ -7,7 +7,7 @@
   ODEs, :func:`swarm.agents.control.continuous_dynamics`), templated on the scalar type so that
   ``pydrake.systems.primitives.Linearize`` can differentiate a closed loop that contains it.
 
-Ports (both): ``drone_states`` in (N x 12 stacked, the layout of :mod:`swarm.agents.rigid_body`),
+Ports (both): ``drone_states`` in (N x 12 stacked, the layout of :mod:`swarm.world.rigid_body`),
 ``rotor_speed_commands`` out (N x 4, rad/s). The discrete one also has a ``setpoint`` input
 (N x :data:`~swarm.agents.control.SETPOINT_SIZE`, :meth:`Setpoint.to_vector`) and an optional ``mass_kg`` input
 (N: each drone's current total mass, airframe plus payload; left unconnected it is the airframe's mass); the
@@ -22,7 +22,7 @@ from pydrake.systems.framework import BasicVector, BasicVector_, LeafSystem, Lea
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from swarm.agents import control as law
-from swarm.agents.rigid_body import STATE_SIZE
+from swarm.world.rigid_body import STATE_SIZE
 
 
 class DiscreteCascadedController(LeafSystem):

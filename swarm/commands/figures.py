@@ -13,9 +13,9 @@ from pathlib import Path
 
 #: group name -> "module:function". Groups: control (Figs 12-15), vision (Fig 16), slam (Figs 19-20).
 PRODUCERS: dict[str, str] = {
-    "control": "swarm.agents.control_figures:write_figures",
-    "vision": "swarm.agents.vision_figures:write_figures",
-    "slam": "swarm.agents.slam.figures:write_figures",
+    "control": "swarm.figures.control:write_figures",
+    "vision": "swarm.figures.vision:write_figures",
+    "slam": "swarm.figures.slam:write_figures",
 }
 
 

@@ -173,6 +173,51 @@ def compute_mass_properties(
     return MassProperties(total, tuple(com.tolist()), tuple(tuple(r) for r in inertia.tolist()))
 
 
+THROTTLE_MAPS = ("speed_linear", "thrust_linear")
+
+
+def rotor_speed_for_throttle(
+    throttle: np.ndarray,
+    *,
+    throttle_map: str,
+    zero_throttle_speed_rad_s: float,
+    max_rotor_speed_rad_s: float,
+    cutoff: float,
+) -> np.ndarray:
+    """The throttle map (the one of the project): rotor speed (rad/s) for a throttle fraction.
+
+    The throttle is saturated to 0..1 and the motor is off (0 rad/s) below ``cutoff``. ``speed_linear``:
+    ``w = w0 + (w_max - w0) u`` (reference [7]'s map); ``thrust_linear``: ``w = w_max sqrt(u)`` (thrust linear in
+    the throttle), 0 at zero throttle. Plain numpy arithmetic, so it runs on Drake ``AutoDiffXd`` arrays too
+    (no square root of zero).
+    """
+    u = np.clip(throttle, 0.0, 1.0)
+    wmax = max_rotor_speed_rad_s
+    if throttle_map == "speed_linear":
+        w0 = zero_throttle_speed_rad_s
+        w = w0 + (wmax - w0) * u
+        off = throttle < cutoff
+    else:
+        w = wmax * np.sqrt(np.maximum(u, 1e-12))
+        off = (throttle < cutoff) | (u <= 0.0)
+    return np.where(off, 0.0 * w, w)
+
+
+def throttle_for_rotor_speed(
+    rotor_speed_rad_s: np.ndarray,
+    *,
+    throttle_map: str,
+    zero_throttle_speed_rad_s: float,
+    max_rotor_speed_rad_s: float,
+) -> np.ndarray:
+    """Throttle fraction that commands a rotor speed (the inverse of :func:`rotor_speed_for_throttle`)."""
+    wmax = max_rotor_speed_rad_s
+    if throttle_map == "speed_linear":
+        w0 = zero_throttle_speed_rad_s
+        return (rotor_speed_rad_s - w0) / (wmax - w0)
+    return (rotor_speed_rad_s / wmax) ** 2
+
+
 @dataclass(frozen=True)
 class Propulsion:
     """Motors, propellers and the throttle map of the four rotors (all identical).
@@ -227,21 +272,22 @@ class Propulsion:
 
     def throttle_for_speed(self, rotor_speed_rad_s: np.ndarray | float) -> np.ndarray:
         """Throttle fraction (0..1) that commands the given rotor speed."""
-        w = np.asarray(rotor_speed_rad_s, dtype=float)
-        if self.throttle_map == "speed_linear":
-            w0 = self.throttle_zero_rotor_speed_rad_s
-            return (w - w0) / (self.max_rotor_speed_rad_s - w0)
-        return (w / self.max_rotor_speed_rad_s) ** 2
+        return throttle_for_rotor_speed(
+            np.asarray(rotor_speed_rad_s, dtype=float),
+            throttle_map=self.throttle_map,
+            zero_throttle_speed_rad_s=self.throttle_zero_rotor_speed_rad_s,
+            max_rotor_speed_rad_s=self.max_rotor_speed_rad_s,
+        )
 
     def speed_for_throttle(self, throttle: np.ndarray | float) -> np.ndarray:
         """Rotor speed (rad/s) for a throttle fraction, saturated to 0..1 and cut below the cutoff."""
-        u = np.clip(np.asarray(throttle, dtype=float), 0.0, 1.0)
-        if self.throttle_map == "speed_linear":
-            w0 = self.throttle_zero_rotor_speed_rad_s
-            w = w0 + (self.max_rotor_speed_rad_s - w0) * u
-        else:
-            w = self.max_rotor_speed_rad_s * np.sqrt(u)
-        return np.where(u < self.throttle_cutoff, 0.0, w)
+        return rotor_speed_for_throttle(
+            np.asarray(throttle, dtype=float),
+            throttle_map=self.throttle_map,
+            zero_throttle_speed_rad_s=self.throttle_zero_rotor_speed_rad_s,
+            max_rotor_speed_rad_s=self.max_rotor_speed_rad_s,
+            cutoff=self.throttle_cutoff,
+        )
 
 
 @dataclass(frozen=True)
@@ -513,7 +559,7 @@ def _parse_propulsion(p: Mapping[str, Any]) -> tuple[Propulsion, tuple[float, fl
     else:
         w_max = 0.0  # derived from the motor model once the battery voltage is known
     throttle_map = p.get("throttle_map", "speed_linear")
-    if throttle_map not in ("speed_linear", "thrust_linear"):
+    if throttle_map not in THROTTLE_MAPS:
         raise SwarmInputError(
             f"{w}.throttle_map", f"unknown map {throttle_map!r}", "use speed_linear or thrust_linear"
         )

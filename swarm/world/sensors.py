@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.errors import SwarmInputError
+from swarm.geometry import wrap_angle
 
 GRAVITY_W = np.array([0.0, 0.0, -9.80665])
 
@@ -192,7 +193,7 @@ def visible(
     lm = np.asarray(landmarks, dtype=float).reshape(-1, 2)
     d = lm - np.asarray(pose[:2], dtype=float)
     r = np.hypot(d[:, 0], d[:, 1])
-    b = (np.arctan2(d[:, 1], d[:, 0]) - pose[2] + np.pi) % (2.0 * np.pi) - np.pi
+    b = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[2])
     ok = (r >= config.min_range_m) & (r <= config.max_range_m) & (np.abs(b) <= 0.5 * config.fov_rad)
     ids = np.flatnonzero(ok)
     return ids, r[ok], b[ok]
@@ -227,7 +228,7 @@ class LandmarkDetector:
         rc = np.sqrt(c.min_range_m**2 + u * (c.max_range_m**2 - c.min_range_m**2))
         bc = (rng.random(n_clutter) - 0.5) * c.fov_rad
         ranges = np.concatenate([r, rc])
-        bearings = (np.concatenate([b, bc]) + np.pi) % (2.0 * np.pi) - np.pi
+        bearings = wrap_angle(np.concatenate([b, bc]))
         all_ids = np.concatenate([ids, np.full(n_clutter, -1)]).astype(int)
         order = rng.permutation(len(ranges))
         ranges = np.maximum(ranges[order], 0.0)

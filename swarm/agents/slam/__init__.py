@@ -2,6 +2,6 @@
 
 Modules: :mod:`~swarm.agents.slam.models` (motion and observation models, configuration and the estimator
 protocol), :mod:`~swarm.agents.slam.association`, :mod:`~swarm.agents.slam.ekf`, :mod:`~swarm.agents.slam.isam2`,
-:mod:`~swarm.agents.slam.datasets`, :mod:`~swarm.agents.slam.runner`, :mod:`~swarm.agents.slam.metrics` and
-:mod:`~swarm.agents.slam.figures`. Nothing heavy is imported here.
+:mod:`~swarm.agents.slam.datasets`, :mod:`~swarm.agents.slam.runner` and :mod:`~swarm.agents.slam.metrics`; its
+figures are :mod:`swarm.figures.slam`. Nothing heavy is imported here.
 """

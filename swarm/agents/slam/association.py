@@ -23,7 +23,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.stats import chi2
 
-from swarm.agents.slam.models import wrap_angle
+from swarm.geometry import wrap_angle
 
 
 @lru_cache(maxsize=512)

@@ -29,8 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.agents.slam.models import motion, wrap_angle
+from swarm.agents.slam.models import motion
 from swarm.errors import SwarmInputError
+from swarm.geometry import wrap_angle
 from swarm.io import write_npz
 from swarm.world.sensors import LandmarkDetector, LandmarkDetectorConfig
 

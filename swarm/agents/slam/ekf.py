@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from swarm.agents.slam.association import TentativeLandmarks, associate, candidates_near
-from swarm.agents.slam.models import SlamConfig, inverse_observe, motion, observe, wrap_angle
+from swarm.agents.slam.models import SlamConfig, inverse_observe, motion, observe
 from swarm.errors import SwarmInputError
+from swarm.geometry import wrap_angle
 
 
 class EkfSlam:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import chi2
 
-from swarm.agents.slam.models import wrap_angle
+from swarm.geometry import wrap_angle
 
 
 def pose_errors(est: np.ndarray, truth: np.ndarray) -> np.ndarray:

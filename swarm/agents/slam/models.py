@@ -15,15 +15,10 @@ from typing import Literal, Protocol
 import numpy as np
 
 from swarm.errors import SwarmInputError
+from swarm.geometry import wrap_angle
 
 Association = Literal["known", "nn", "jcbb"]
 ASSOCIATIONS: tuple[str, ...] = ("known", "nn", "jcbb")
-
-
-def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
-    """Wrap an angle (or array of angles) to ``[-pi, pi)``."""
-    out = (np.asarray(angle, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
-    return out if np.ndim(angle) else float(out)
 
 
 def rot2(yaw: float) -> np.ndarray:
