@@ -3,14 +3,16 @@
 Both are plain numpy over arrays (no Drake); all randomness comes from a ``numpy.random.Generator`` passed in.
 
 * :class:`ImuModel`: accelerometer (specific force ``f_B = R_WB^T (a_W - g_W)``) and gyroscope (``omega_B``),
-  each with white noise and a bias that follows a random walk, sampled at the IMU's own rate.
+  each with white noise and a bias that follows a random walk, sampled at the IMU's own rate (defaults: a
+  Bosch BMI088); :class:`ImuArray` is the same model batched over a fleet.
 * :class:`LandmarkDetector`: range-bearing detections of world landmarks inside the field of view and range,
   with Gaussian noise, misses and Poisson clutter (false detections, id -1). This is what the SLAM consumes.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -25,9 +27,25 @@ def _positive(name: str, value: float, *, allow_zero: bool = False) -> None:
         raise SwarmInputError(name, f"must be {'non-negative' if allow_zero else 'positive'}, got {value}")
 
 
+#: Bosch BMI088 figures (data sheet BST-BMI088-DS001, typical values). The seed airframe's sources name no IMU;
+#: this is the one on Pixhawk-class flight controllers (Pixhawk 4/6, Cube Orange): accelerometer output noise density 175 ug/sqrt(Hz), gyroscope
+#: rate noise density 0.014 deg/s/sqrt(Hz), temperature coefficient of the offset (TCO) 0.2 mg/K
+#: (accelerometer) and 0.015 deg/s/K (gyroscope).
+BMI088_ACCEL_NOISE_DENSITY = 175e-6 * 9.80665  # m/s^2/sqrt(Hz)
+BMI088_GYRO_NOISE_DENSITY = math.radians(0.014)  # rad/s/sqrt(Hz)
+#: The data sheet gives no random-walk figure; the walks are sized so that over a 60 s warm-up of 1 K
+#: their one-sigma equals the TCO: ``walk = TCO * 1 K / sqrt(60 s)``.
+BMI088_ACCEL_BIAS_RANDOM_WALK = 0.2e-3 * 9.80665 / math.sqrt(60.0)  # m/s^3/sqrt(Hz), ~2.5e-4
+BMI088_GYRO_BIAS_RANDOM_WALK = math.radians(0.015) / math.sqrt(60.0)  # rad/s^2/sqrt(Hz), ~3.4e-5
+
+
 @dataclass(frozen=True)
 class ImuConfig:
     """IMU noise parameters (continuous-time densities, as on a datasheet).
+
+    The defaults are a Bosch BMI088 (see ``BMI088_*`` above); the initial biases are what is left after the
+    usual calibration (accelerometer: 2 mg of the data sheet's 20 mg zero-g offset; gyroscope: 0.06 deg/s
+    after the at-rest calibration at boot, of the raw 1 deg/s zero-rate offset).
 
     Attributes:
         rate_hz: Sample rate.
@@ -40,10 +58,10 @@ class ImuConfig:
     """
 
     rate_hz: float = 200.0
-    accel_noise_density: float = 2.0e-3
-    gyro_noise_density: float = 1.7e-4
-    accel_bias_random_walk: float = 3.0e-3
-    gyro_bias_random_walk: float = 2.0e-5
+    accel_noise_density: float = BMI088_ACCEL_NOISE_DENSITY
+    gyro_noise_density: float = BMI088_GYRO_NOISE_DENSITY
+    accel_bias_random_walk: float = BMI088_ACCEL_BIAS_RANDOM_WALK
+    gyro_bias_random_walk: float = BMI088_GYRO_BIAS_RANDOM_WALK
     accel_bias_sigma: float = 0.02
     gyro_bias_sigma: float = 1.0e-3
 
@@ -63,6 +81,22 @@ class ImuConfig:
     def period_s(self) -> float:
         """Sample period."""
         return 1.0 / self.rate_hz
+
+    def scaled(self, noise_scale: float) -> ImuConfig:
+        """This IMU with every noise density and bias random walk multiplied by ``noise_scale``.
+
+        The initial bias spreads (a calibration residual, not a noise) are kept. This is the scenario's
+        ``sensors.imu_noise_scale``.
+        """
+        _positive("sensors.imu_noise_scale", noise_scale, allow_zero=True)
+        k = float(noise_scale)
+        return replace(
+            self,
+            accel_noise_density=k * self.accel_noise_density,
+            gyro_noise_density=k * self.gyro_noise_density,
+            accel_bias_random_walk=k * self.accel_bias_random_walk,
+            gyro_bias_random_walk=k * self.gyro_bias_random_walk,
+        )
 
 
 def specific_force(accel_world: np.ndarray, R_world_body: np.ndarray) -> np.ndarray:
@@ -132,6 +166,48 @@ class ImuModel:
         self.gyro_bias = self.gyro_bias + c.gyro_bias_random_walk * sdt * rng.standard_normal(3)
         self.next_t = t + c.period_s
         return ImuSample(t, accel, gyro)
+
+
+class ImuArray:
+    """:class:`ImuModel` for ``n`` drones at once: the same noise model, one Generator, (n, 3) arrays.
+
+    Args:
+        config: Noise parameters (shared by all drones).
+        n: Number of IMUs.
+        rng: Draws the initial biases.
+    """
+
+    def __init__(self, config: ImuConfig, n: int, rng: np.random.Generator) -> None:
+        self.config = config
+        self.accel_bias = config.accel_bias_sigma * rng.standard_normal((n, 3))
+        self.gyro_bias = config.gyro_bias_sigma * rng.standard_normal((n, 3))
+
+    def measure(
+        self,
+        accel_world: np.ndarray,
+        R_world_body: np.ndarray,
+        omega_body: np.ndarray,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One sample per drone: ``(accel (n, 3) m/s^2, gyro (n, 3) rad/s)``, body frame; biases step once.
+
+        Args:
+            accel_world: (n, 3) linear acceleration in the world frame (gravity not included).
+            R_world_body: (n, 3, 3) body -> world rotations.
+            omega_body: (n, 3) body angular velocity (rad/s).
+            rng: Source of the noise.
+        """
+        c = self.config
+        n = len(self.accel_bias)
+        sq = np.sqrt(c.rate_hz)
+        accel = specific_force(accel_world, R_world_body) + self.accel_bias
+        accel = accel + c.accel_noise_density * sq * rng.standard_normal((n, 3))
+        gyro = np.asarray(omega_body, dtype=float) + self.gyro_bias
+        gyro = gyro + c.gyro_noise_density * sq * rng.standard_normal((n, 3))
+        sdt = np.sqrt(c.period_s)
+        self.accel_bias = self.accel_bias + c.accel_bias_random_walk * sdt * rng.standard_normal((n, 3))
+        self.gyro_bias = self.gyro_bias + c.gyro_bias_random_walk * sdt * rng.standard_normal((n, 3))
+        return accel, gyro
 
 
 @dataclass(frozen=True)
