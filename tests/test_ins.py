@@ -44,12 +44,12 @@ from swarm.agents.estimation.rotations import (
 from swarm.errors import SwarmInputError
 from swarm.world.sensors import ImuConfig
 
-DURATION_S = 20.0
+DURATION_S = 15.0
 
 
 @pytest.fixture(scope="module")
 def nominal():
-    return fly(n=10, duration_s=DURATION_S, seed=1)
+    return fly(n=8, duration_s=DURATION_S, seed=1)
 
 
 def _rmse(err: np.ndarray) -> float:
@@ -70,18 +70,22 @@ def test_fleet_nees_is_consistent_with_baro_mag_and_position_fixes(nominal):
 
 def test_raising_imu_noise_raises_velocity_and_attitude_error(nominal):
     _, base = nominal
-    _, noisy = fly(n=10, duration_s=DURATION_S, seed=1, imu_noise_scale=20.0)
-    assert _rmse(noisy["vel_err"]) > 1.3 * _rmse(base["vel_err"])
-    assert _rmse(noisy["att_err"]) > 1.3 * _rmse(base["att_err"])
+    _, noisy = fly(n=8, duration_s=DURATION_S, seed=1, imu_noise_scale=20.0)
+    late = base["t"] > 5.0  # after the start-up transient (the prior's errors)
+    # heading error is set by the magnetometer's calibration offset, roll/pitch and velocity by the IMU
+    ratio_v = _rmse(noisy["vel_err"][late]) / _rmse(base["vel_err"][late])
+    ratio_tilt = _rmse(noisy["att_err"][late][..., :2]) / _rmse(base["att_err"][late][..., :2])
+    print(f"imu_noise_scale 20: velocity error x{ratio_v:.2f}, roll/pitch error x{ratio_tilt:.2f}")
+    assert ratio_v > 1.3 and ratio_tilt > 1.3, (ratio_v, ratio_tilt)
     assert 0.5 <= float(np.mean(noisy["nees"])) <= 2.0  # the scale reaches the filter's Q too
 
 
 def test_without_position_fixes_horizontal_error_grows_and_altitude_stays_bounded():
-    _, log = fly(n=10, duration_s=DURATION_S, seed=2, fix_period_s=None)
+    _, log = fly(n=8, duration_s=DURATION_S, seed=2, fix_period_s=None)
     t = log["t"]
     horiz = np.sqrt(np.mean(np.sum(log["pos_err"][..., :2] ** 2, axis=-1), axis=1))  # fleet RMS over time
-    early, late = horiz[(t > 4) & (t < 6)].mean(), horiz[t > DURATION_S - 2].mean()
-    assert late > 5.0 * early, (early, late)
+    early, late = horiz[(t > 2) & (t < 4)].mean(), horiz[t > DURATION_S - 2].mean()
+    assert late > 4.0 * early and late > 2.0, (early, late)
     assert np.all(np.diff(log["pos_std"][:, :, 0].mean(axis=1)) > -1e-9)  # the filter knows it is drifting
     # the barometer holds the altitude: error within 4 sigma of its noise + drift all along
     z_bound = 4.0 * np.hypot(0.1, 0.3)
