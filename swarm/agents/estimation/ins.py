@@ -275,13 +275,16 @@ def ins_init(
 
 
 # ----- propagation -------------------------------------------------------------------------------------------
-def _f_times(A: np.ndarray, B_vel: np.ndarray, R: np.ndarray, inv_tau: float) -> np.ndarray:
-    """``F @ A`` for the error-state Jacobian F, using its structure (five nonzero 3-row blocks).
+def _f_times(
+    A: np.ndarray, B_vel: np.ndarray, R: np.ndarray, inv_tau: np.ndarray, scale: np.ndarray
+) -> np.ndarray:
+    """``(F @ A) * scale`` for the error-state Jacobian F, using its structure (four nonzero row blocks).
 
-    ``B_vel`` is the (n, 3, 6) velocity row ``[-[R f]x, -R]`` acting on ``[dtheta, db_a]``.
+    ``B_vel`` is the (n, 3, 6) velocity row ``[-[R f]x, -R]`` acting on ``[dtheta, db_a]`` and ``R`` the
+    rotation, both already multiplied by ``scale``; ``inv_tau`` (n, 1) is ``scale / tau``.
     """
     out = np.zeros_like(A)
-    out[:, POS] = A[:, VEL]
+    out[:, POS] = A[:, VEL] * scale
     out[:, VEL] = B_vel @ A[:, 6:12]
     out[:, ATT] = -R @ A[:, GYRO_BIAS]
     out[:, BARO_BIAS] = -inv_tau * A[:, BARO_BIAS]
@@ -332,22 +335,27 @@ def ins_predict(
     w = np.asarray(gyro_rad_s, dtype=float).reshape(n, 3) - state.gyro_bias_rad_s
     d1 = dt[:, None]
     # the velocity increment is rotated with the mid-interval attitude (second order in the rotation)
-    R = quat_to_rotation(quat_multiply(state.quat_wxyz, quat_exp(0.5 * w * d1)))
+    half = quat_exp(0.5 * w * d1)
+    q_mid = quat_multiply(state.quat_wxyz, half)
+    R = quat_to_rotation(q_mid)
     a_body_w = np.einsum("nij,nj->ni", R, f)
     acc_w = a_body_w + np.array([0.0, 0.0, -config.gravity_m_s2])
     pos = state.position_m + state.velocity_m_s * d1 + 0.5 * acc_w * d1**2
     vel = state.velocity_m_s + acc_w * d1
-    quat = quat_normalize(quat_multiply(state.quat_wxyz, quat_exp(w * d1)))
+    quat = quat_normalize(quat_multiply(q_mid, half))  # Exp(w dt) = Exp(w dt / 2)^2
     inv_tau = 1.0 / config.baro_bias_time_constant_s
     phi_b = np.exp(-dt * inv_tau)
     baro = phi_b * state.baro_bias_m
 
-    P = state.cov
-    B_vel = np.concatenate([-skew(a_body_w), -R], axis=2)
-    FP = _f_times(P, B_vel, R, inv_tau)
+    # Phi P Phi^T = P + M + M^T + F M^T dt with M = F P dt (F's blocks pre-scaled by dt: no full-size products)
     d3 = dt[:, None, None]
-    FPFt = _f_times(np.swapaxes(FP, 1, 2), B_vel, R, inv_tau)
-    P = P + d3 * (FP + np.swapaxes(FP, 1, 2)) + d3**2 * FPFt
+    B_dt = np.concatenate([-skew(a_body_w), -R], axis=2) * d3
+    R_dt = R * d3
+    tau_dt = dt[:, None] * inv_tau
+    M = _f_times(state.cov, B_dt, R_dt, tau_dt, d3)
+    P = state.cov + M
+    P += np.swapaxes(M, 1, 2)
+    P += _f_times(np.swapaxes(M, 1, 2), B_dt, R_dt, tau_dt, d3)
     q_diag = _noise_rates(config) * dt[:, None]  # white-noise and random-walk terms: density^2 dt
     q_diag[:, BARO_BIAS] = config.baro_bias_sigma_m**2 * (1.0 - phi_b**2)  # exact Gauss-Markov
     P[:, _DIAG, _DIAG] += q_diag
@@ -360,12 +368,11 @@ def ins_predict(
 
 # ----- the update -------------------------------------------------------------------------------------------
 def _inject(state: InsState, dx: np.ndarray, P: np.ndarray) -> InsState:
-    """Add the error estimate to the nominal state and apply the reset Jacobian to ``P``."""
+    """Add the error estimate to the nominal state and apply the reset Jacobian to ``P`` (modified in place)."""
     dth = dx[:, ATT]
     quat = quat_normalize(quat_multiply(quat_exp(dth), state.quat_wxyz))
     G = np.eye(3) + 0.5 * skew(dth)  # global-error reset (Sola eq. 7.30 with the sign of the global form)
-    P = P.copy()
-    P[:, ATT, :] = G @ P[:, ATT, :]
+    P[:, ATT, :] = G @ P[:, ATT, :]  # P is the caller's fresh array: updated in place
     P[:, :, ATT] = P[:, :, ATT] @ np.swapaxes(G, 1, 2)
     return InsState(
         position_m=state.position_m + dx[:, POS],
@@ -435,7 +442,9 @@ def kalman_update(
     dx = np.einsum("nij,nj->ni", K, y)
     IKH = np.eye(DIM) - K @ Hm
     P_new = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ Rm @ np.swapaxes(K, 1, 2)
-    new = _inject(state, dx, P_new).select(accepted, state)
+    new = _inject(state, dx, P_new)
+    if not accepted.all():
+        new = new.select(accepted, state)
     return new, Innovation(residual=y, nis=nis, dof=dof, accepted=accepted)
 
 
