@@ -296,3 +296,39 @@ def test_bad_input_is_one_line_errors():
         ins_init(np.full((1, 3), np.nan), np.zeros(1), cfg)
     scaled = InsConfig.from_sensors(ImuConfig(), imu_noise_scale=3.0)
     assert scaled.imu_noise_scale == 3.0 and scaled.gyro_noise_density == ImuConfig().gyro_noise_density
+
+
+def test_camera_landmark_frames_correct_a_drifted_estimate():
+    """The camera sensor's output, fed to the landmark update as the lead will wire it, pulls a 1 m, 3 deg
+    off estimate back to the truth with an error inside its own 3-sigma."""
+    from swarm.world.camera import CameraConfig
+    from swarm.world.camera_landmarks import Boxes, CameraLandmarkConfig, observe_landmarks, scene_landmarks
+
+    class B:
+        def __init__(self, c):
+            self.center_m, self.size_m, self.yaw_deg = c, (8.0, 8.0, 12.0), 0.0
+
+    boxes = Boxes.from_buildings([B((25.0, -12.0)), B((30.0, 12.0)), B((45.0, 0.0))])
+    lms = scene_landmarks(boxes)
+    cam = CameraLandmarkConfig(camera=CameraConfig(mount_xyz_m=(0.1, 0.0, 0.0), mount_pitch_rad=0.2))
+    rng = np.random.default_rng(7)
+    n = 6
+    true_p = np.column_stack([np.zeros(n), rng.uniform(-4, 4, n), np.full(n, 6.0)])
+    true_rpy = np.column_stack([np.zeros((n, 2)), rng.uniform(-0.2, 0.2, n)])
+    R_true = quat_to_rotation(rpy_to_quat(true_rpy))
+    cfg = InsConfig(position_sigma_m=1.0, yaw_sigma_rad=0.05)
+    st = ins_init(true_p + rng.normal(0, 1.0, (n, 3)), true_rpy[:, 2] + rng.normal(0, 0.05, n), cfg)
+    before = np.linalg.norm(st.position_m - true_p, axis=1)
+    for _ in range(3):
+        obs = observe_landmarks(cam, lms, boxes, true_p, R_true, rng)
+        assert np.all(obs.valid.sum(axis=1) >= 3)
+        st, innov = update_landmark_bearings(
+            st, lms[np.maximum(obs.ids, 0)], obs.azimuth_rad, obs.elevation_rad, cam.bearing_sigma_rad,
+            obs.valid, range_m=obs.range_m, range_sigma_m=cam.range_sigma_m(obs.range_m),
+            mount_xyz_m=cam.camera.mount_xyz_m, gate_nis=None,
+        )  # fmt: skip
+        assert np.all(innov.accepted)
+    err = st.position_m - true_p
+    assert np.all(np.linalg.norm(err, axis=1) < 0.3 * before + 0.05)
+    assert np.all(np.abs(err) < 3.0 * std(st)[:, :3] + 1e-3)
+    assert np.all(np.abs(attitude_error(st, true_rpy)[:, 2]) < 3.0 * std(st)[:, 8] + 1e-4)

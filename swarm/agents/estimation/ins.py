@@ -426,8 +426,8 @@ def kalman_update(
     vm = valid.astype(float)
     y = np.where(valid, residual, 0.0)
     Hm = H * vm[:, :, None]
-    pair = vm[:, :, None] * vm[:, None, :]
-    Rm = R * pair + np.eye(m) * (1.0 - vm)[:, :, None]
+    pair = valid[:, :, None] & valid[:, None, :]
+    Rm = np.where(pair, R, 0.0) + np.eye(m) * (1.0 - vm)[:, :, None]  # unused rows: unit noise, no coupling
     P = state.cov
     PHt = P @ np.swapaxes(Hm, 1, 2)
     S = Hm @ PHt + Rm
