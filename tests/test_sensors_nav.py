@@ -15,6 +15,7 @@ from swarm.world.camera_landmarks import (
     Boxes,
     CameraLandmarkConfig,
     observe_landmarks,
+    planar_landmark_ids,
     scene_landmarks,
     segments_blocked,
 )
@@ -124,6 +125,17 @@ class _Building:
         self.center_m, self.size_m, self.yaw_deg = center, size, yaw
 
 
+def _BUILDINGS_FOR_IDS(boxes: Boxes):
+    """Footprint corners the way ``swarm.scenario.Building.corners_m`` lists them, per box."""
+    from swarm.scenario import Building
+
+    for c, h, yaw in zip(boxes.center_m, boxes.half_size_m, boxes.yaw_rad, strict=True):
+        b = Building(
+            "b", (float(c[0]), float(c[1])), (2 * float(h[0]), 2 * float(h[1]), 1.0), math.degrees(yaw)
+        )
+        yield b.corners_m()
+
+
 QUIET_CAM = CameraConfig(width=320, height=240, fov_y_rad=math.radians(60.0), mount_xyz_m=(0.0, 0.0, 0.0))
 
 
@@ -197,8 +209,8 @@ def test_buildings_hide_what_is_behind_them_but_not_their_own_corners():
     assert 0 not in seen  # hidden
     assert 1 in seen  # seen over the roof
     # the near face's corners (x = 13) are visible, the far ground corners (x = 17) are hidden by the box
-    near = {2 + 2, 2 + 3, 2 + 6, 2 + 7}
-    far_ground = {2 + 0, 2 + 1}
+    near = {2 + 1, 2 + 2, 2 + 5, 2 + 6}
+    far_ground = {2 + 0, 2 + 3}
     assert near <= seen and not (far_ground & seen)
     # a rotated box: the same slab test in its own frame
     rot = Boxes.from_buildings([_Building((10.0, 0.0), (2.0, 8.0, 5.0), yaw=90.0)])
@@ -241,6 +253,11 @@ def test_batched_over_drones_equals_one_drone_at_a_time_and_rotations_are_respec
         boxes, lamp_posts_xy=rng.uniform(-30, 30, (20, 2)), markers_xyz=rng.uniform(-30, 30, (5, 3))
     )
     assert lms.shape == (16 + 20 + 5, 3) and np.all(lms[16:36, 2] == 4.0)
+    # planar ids: ground and roof corner of a box share the footprint corner (the env's 2-D landmark order)
+    planar = planar_landmark_ids(np.arange(len(lms)), len(boxes))
+    flat = np.array([c for b in _BUILDINGS_FOR_IDS(boxes) for c in b] + list(lms[16:, :2]))
+    np.testing.assert_allclose(flat[planar], lms[:, :2], atol=1e-9)
+    assert planar_landmark_ids(np.array([-1]), 2)[0] == -1
     n = 12
     pos = np.column_stack([rng.uniform(-25, 25, (n, 2)), rng.uniform(1, 12, n)])
     R = quat_to_rotation(rpy_to_quat(np.column_stack([rng.normal(0, 0.2, (n, 2)), rng.uniform(-3, 3, n)])))

@@ -72,8 +72,8 @@ class Boxes:
 
     def corners(self) -> np.ndarray:
         """(8 B, 3): each box's four footprint corners at ground level, then the same four at roof level."""
-        sx = np.array([1.0, 1.0, -1.0, -1.0])
-        sy = np.array([1.0, -1.0, -1.0, 1.0])
+        sx = np.array([1.0, -1.0, -1.0, 1.0])  # the order of ``swarm.scenario.Building.corners_m``
+        sy = np.array([1.0, 1.0, -1.0, -1.0])
         lx = self.half_size_m[:, :1] * sx  # (B, 4)
         ly = self.half_size_m[:, 1:] * sy
         c, s = np.cos(self.yaw_rad)[:, None], np.sin(self.yaw_rad)[:, None]
@@ -98,6 +98,19 @@ def scene_landmarks(
     if markers_xyz is not None:
         pts.append(np.asarray(markers_xyz, dtype=float).reshape(-1, 3))
     return np.concatenate(pts, axis=0)
+
+
+def planar_landmark_ids(ids: np.ndarray, n_boxes: int) -> np.ndarray:
+    """Map :func:`scene_landmarks` ids to planar ids: a box's ground and roof corner share one (x, y).
+
+    Box ``b``'s corner ``k`` (ground ``8 b + k`` or roof ``8 b + 4 + k``) becomes ``4 b + k``, the order of the
+    env's planar landmark list (every building's four footprint corners, then the extra landmarks); later
+    ids shift down by ``4 n_boxes``. Negative ids (padding) stay -1.
+    """
+    ids = np.asarray(ids)
+    corner = ids < 8 * n_boxes
+    out = np.where(corner, 4 * (ids // 8) + ids % 4, ids - 4 * n_boxes)
+    return np.where(ids < 0, -1, out)
 
 
 @dataclass(frozen=True)
