@@ -67,15 +67,19 @@ class EkfSlam:
         return np.array(self._history)
 
     # ------------------------------------------------------------------ filter
-    def predict(self, odometry: np.ndarray, dt: float) -> None:
-        """Propagate the pose by body-frame odometry ``[vx, vy, yaw_rate]`` over ``dt`` seconds."""
+    def predict(self, odometry: np.ndarray, dt: float, u_cov: np.ndarray | None = None) -> None:
+        """Propagate the pose by body-frame odometry ``[vx, vy, yaw_rate]`` over ``dt`` seconds.
+
+        ``u_cov`` (3x3) is this step's odometry covariance; default ``config.Q``.
+        """
         u = np.asarray(odometry, dtype=float).reshape(3)
+        Q = self.config.Q if u_cov is None else np.asarray(u_cov, dtype=float).reshape(3, 3)
         new, F, G = motion(self.mu[:3], u, dt)
         self.mu[:3] = new
         P = self.P
         P[:3, :] = F @ P[:3, :]
         P[:, :3] = P[:, :3] @ F.T
-        P[:3, :3] += G @ self.config.Q @ G.T
+        P[:3, :3] += G @ Q @ G.T
         self._sym()
         self.step += 1
         self._history.append(self.mu[:3].copy())
