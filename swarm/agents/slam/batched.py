@@ -118,6 +118,28 @@ def _greedy_nn(d2: np.ndarray, gate: float) -> np.ndarray:
     return assign
 
 
+def _times_hlt(X: np.ndarray, Hl: np.ndarray) -> np.ndarray:
+    """``X (n, D, 2k)`` times the block-diagonal ``Hl^T`` (``Hl (n, k, 2, 2)``): ``(n, D, 2k)``."""
+    n, d, k2 = X.shape
+    Xr = X.reshape(n, d, k2 // 2, 2)
+    h = Hl[:, None]
+    out = np.empty_like(Xr)
+    out[..., 0] = Xr[..., 0] * h[..., 0, 0] + Xr[..., 1] * h[..., 0, 1]
+    out[..., 1] = Xr[..., 0] * h[..., 1, 0] + Xr[..., 1] * h[..., 1, 1]
+    return out.reshape(n, d, k2)
+
+
+def _hl_times(Hl: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """The block-diagonal ``Hl`` (``(n, k, 2, 2)``) times ``Y (n, 2k, m)``: ``(n, 2k, m)``."""
+    n, k2, m = Y.shape
+    Yr = Y.reshape(n, k2 // 2, 2, m)
+    h = Hl[..., None]
+    out = np.empty_like(Yr)
+    out[:, :, 0] = h[:, :, 0, 0] * Yr[:, :, 0] + h[:, :, 0, 1] * Yr[:, :, 1]
+    out[:, :, 1] = h[:, :, 1, 0] * Yr[:, :, 0] + h[:, :, 1, 1] * Yr[:, :, 1]
+    return out.reshape(n, k2, m)
+
+
 # ---------------------------------------------------------------------------------------------- input
 def _shape_text(shape: tuple) -> str:
     return "(" + ", ".join("K" if s is None else str(s) for s in shape) + ")"
@@ -623,9 +645,10 @@ class BatchedEkfSlam:
     def _correct_chunk(self, ci, z, s, pm) -> None:
         nb, kp = s.shape
         cap = self._slots
-        whole = nb == self.n
-        P = self.P if whole else self.P[ci]
-        mu = self.mu if whole else self.mu[ci]
+        contiguous = ci[-1] - ci[0] + 1 == nb  # then views, not copies
+        sel = slice(int(ci[0]), int(ci[-1]) + 1) if contiguous else ci
+        P = self.P[sel]
+        mu = self.mu[sel]
         lm = np.take_along_axis(mu[:, 3:].reshape(nb, cap, 2), s[..., None], axis=1)
         zh, Hx, Hl = _observe(mu[:, :3], lm)
         Hx = Hx * pm[..., None, None]
@@ -636,36 +659,32 @@ class BatchedEkfSlam:
         cols = ((3 + 2 * s)[..., None] + np.arange(2)).reshape(nb, 2 * kp)
         Hx2 = Hx.reshape(nb, 2 * kp, 3)
         Hx2T = Hx2.transpose(0, 2, 1)
-
-        def times_ht(X: np.ndarray) -> np.ndarray:  # X H^T with the sparse H: pose block + one landmark block
-            Xl = np.take_along_axis(X, cols[:, None, :], axis=2).reshape(nb, -1, kp, 2)
-            return X[:, :, :3] @ Hx2T + np.einsum("bdrc,brjc->bdrj", Xl, Hl).reshape(nb, -1, 2 * kp)
-
-        PHt = times_ht(P)
-        Lr = np.take_along_axis(PHt, cols[:, :, None], axis=1).reshape(nb, kp, 2, 2 * kp)
-        S = Hx2 @ PHt[:, :3, :] + np.einsum("brjc,brce->brje", Hl, Lr).reshape(nb, 2 * kp, 2 * kp)
+        rows = np.arange(nb)[:, None]
+        # P is symmetric, so its landmark columns are its (contiguous) landmark rows.
+        PlT = P[rows, cols, :]  # (nb, 2kp, D) = (P[:, :, cols])^T
+        PHt = P[:, :, :3] @ Hx2T + _times_hlt(PlT.transpose(0, 2, 1), Hl)  # P H^T with the sparse H
+        Lr = PHt[rows, cols, :]  # rows of P H^T at the paired landmarks
+        S = Hx2 @ PHt[:, :3, :] + _hl_times(Hl, Lr)
         rd = np.tile(self._r_diag, kp)
         diag = np.arange(2 * kp)
         S[:, diag, diag] += rd
-        Kt = np.linalg.solve(S, PHt.transpose(0, 2, 1))  # (nb, 2kp, D): K^T
+        sol = np.linalg.solve(S, np.concatenate([PHt.transpose(0, 2, 1), nu[..., None]], axis=2))
+        Kt = sol[:, :, :-1]  # (nb, 2kp, D): K^T
         K = Kt.transpose(0, 2, 1)
-        self._nis[ci] = np.einsum("bi,bi->b", nu, np.linalg.solve(S, nu[..., None])[..., 0])
+        self._nis[ci] = np.einsum("bi,bi->b", nu, sol[:, :, -1])
         self._nis_dof[ci] = 2 * pm.sum(axis=1)
         mu_new = mu + (K @ nu[..., None])[..., 0]
         mu_new[:, 2] = wrap_angle(mu_new[:, 2])
-        # Joseph form as EkfSlam: A = P - K (H P); P' = A - (A H^T) K^T + K R K^T (R diagonal), grouped as
-        # A - (A H^T - K R) K^T.
-        A = P - K @ PHt.transpose(0, 2, 1)
-        M = times_ht(A)
-        M -= K * rd
-        A -= M @ Kt
-        Pn = 0.5 * (A + A.transpose(0, 2, 1))
-        if whole:
-            self.P[...] = Pn
-            self.mu[...] = mu_new
-        else:
-            self.P[ci] = Pn
-            self.mu[ci] = mu_new
+        # Joseph form as EkfSlam: A = P - K (H P); P' = A - (A H^T) K^T + K R K^T (R diagonal), evaluated as
+        # P' = P - [K, M] [P H^T, K]^T with M = A H^T - K R; A H^T needs only A's pose and paired columns.
+        A3 = P[:, :, :3] - K @ PHt[:, :3, :].transpose(0, 2, 1)
+        Al = PlT.transpose(0, 2, 1) - K @ Lr.transpose(0, 2, 1)
+        M = A3 @ Hx2T + _times_hlt(Al, Hl) - K * rd
+        X = P - np.concatenate([K, M], axis=2) @ np.concatenate([PHt.transpose(0, 2, 1), Kt], axis=1)
+        X += X.transpose(0, 2, 1)
+        X *= 0.5
+        self.P[sel] = X
+        self.mu[sel] = mu_new
 
     # ------------------------------------------------------------------ map growth
     def _grow(self, need: int) -> None:
