@@ -1,0 +1,890 @@
+"""The cascaded PID law compiled with numba: one drone's update as a scalar loop (no numpy call overhead).
+
+:func:`control_step_drone` computes, for one drone's rows, exactly what :func:`swarm.agents.control.step`
+computes for that drone (every setpoint mode, the shaped reference and its feed-forward, tilt compensation,
+the derivative filter, integrator clamps and anti-windup, saturation and mixing, the mass-dependent trim and
+channel scale); :func:`control_step_fleet` loops it over a fleet and :class:`FastCascadedPID` wraps that in
+:class:`~swarm.agents.control.CascadedPID`'s API, so either controller can be used.
+``tests/test_control_kernel.py`` holds the two paths equal.
+
+The figures the law reads come in two flat float64 arrays built once by :func:`pack`: ``G`` (gains and
+rates, :data:`GAINS_LAYOUT`) and ``P`` (airframe parameters, :data:`PARAMS_LAYOUT`). Their slots are named by
+the module's index constants (``G_KP``, ``P_MIXING``, ...), in the spirit of Drake's ``NamedView``;
+:func:`named_view` reads a packed array back by name.
+
+A fused per-drone loop (controller, physics, sensors in one compiled function) calls
+:func:`control_step_drone` on row views of the fleet arrays; the controller-state rows are updated in place
+and the caller sets the drone's ``mode`` to ``sp_mode`` and ``initialised`` to True afterwards (as
+:func:`control_step_fleet` does).
+
+Compilation: every kernel is ``cache=True`` (compiled once per machine into ``__pycache__``; the first call
+of a fresh checkout compiles, a few seconds).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numba import njit, prange
+
+from swarm.agents.control import (
+    BRAKING_SHARE,
+    CascadedPID,
+    ControlGains,
+    ControllerState,
+    ControlParams,
+    FeedForward,
+    LoopGains,
+    Mode,
+    Setpoint,
+)
+from swarm.errors import SwarmInputError
+from swarm.world.airframe import GRAVITY_M_S2
+
+# ------------------------------------------------------------------------------------------------------
+# layouts of the packed arrays
+# ------------------------------------------------------------------------------------------------------
+#: ``G``: (name, size) per slot group, in order; loop groups are altitude, roll, pitch, yaw.
+GAINS_LAYOUT = (
+    ("kp", 4),
+    ("ki", 4),
+    ("kd", 4),
+    ("integrator_limit", 4),
+    ("position_kp", 1),
+    ("position_kd", 1),
+    ("command_rate_weight", 1),
+    ("max_tilt_rad", 1),
+    ("period_s", 1),
+    ("half_period_sq", 1),  # dt^2 / 2
+    ("sixth_period_cube", 1),  # dt^3 / 6
+    ("filter_alpha", 1),  # 1 - exp(-dt / T_f): the derivative filter's exact step
+    ("rate_gain", 1),  # alpha / dt: the discrete derivative estimate's factor
+    ("ff_enabled", 1),  # 1.0 or 0.0
+    ("ff_gain_1_s", 1),
+    ("ff_time_constant_s", 1),
+    ("ff_accel_time_constant_s", 1),
+    ("ff_max_speed_m_s", 1),
+    ("ff_max_climb_m_s", 1),
+    ("ff_max_accel_m_s2", 1),
+    ("ff_max_vertical_accel_m_s2", 1),
+    ("ff_leash_m", 1),
+)
+#: ``P``: (name, size) per slot group, in order.
+PARAMS_LAYOUT = (
+    ("mass_kg", 1),
+    ("weight_n", 1),  # mass_kg * g (the thrust-to-trim-speed scale's denominator)
+    ("trim_rotor_speed_rad_s", 4),
+    ("trim_throttle_pct", 4),
+    ("mixing", 16),  # row-major (motor, channel)
+    ("thrust_linear", 1),  # 1.0 for the thrust-linear throttle map, 0.0 for speed-linear
+    ("zero_throttle_speed_rad_s", 1),
+    ("max_rotor_speed_rad_s", 1),
+    ("throttle_cutoff_pct", 1),
+    ("altitude_authority_m_s2_per_pct", 1),
+    ("linear_drag_n_s_per_m", 3),
+)
+
+
+def _offsets(layout: tuple[tuple[str, int], ...]) -> dict[str, int]:
+    out, k = {}, 0
+    for name, size in layout:
+        out[name] = k
+        k += size
+    return out
+
+
+GAINS_SIZE = sum(n for _, n in GAINS_LAYOUT)
+PARAMS_SIZE = sum(n for _, n in PARAMS_LAYOUT)
+
+# Index constants (numba freezes module-level ints into the compiled code). tests check them against the
+# layouts above.
+G_KP = 0
+G_KI = 4
+G_KD = 8
+G_INTEGRATOR_LIMIT = 12
+G_POSITION_KP = 16
+G_POSITION_KD = 17
+G_COMMAND_RATE_WEIGHT = 18
+G_MAX_TILT = 19
+G_DT = 20
+G_DT2_HALF = 21
+G_DT3_SIXTH = 22
+G_FILTER_ALPHA = 23
+G_RATE_GAIN = 24
+G_FF_ENABLED = 25
+G_FF_GAIN = 26
+G_FF_TIME_CONSTANT = 27
+G_FF_ACCEL_TIME_CONSTANT = 28
+G_FF_MAX_SPEED = 29
+G_FF_MAX_CLIMB = 30
+G_FF_MAX_ACCEL = 31
+G_FF_MAX_VERTICAL_ACCEL = 32
+G_FF_LEASH = 33
+
+P_MASS = 0
+P_WEIGHT = 1
+P_TRIM_SPEED = 2
+P_TRIM_THROTTLE = 6
+P_MIXING = 10
+P_THRUST_LINEAR = 26
+P_ZERO_THROTTLE_SPEED = 27
+P_MAX_ROTOR_SPEED = 28
+P_CUTOFF = 29
+P_ALTITUDE_AUTHORITY = 30
+P_DRAG = 31
+
+#: Index constant of each layout group (the test holds them to :data:`GAINS_LAYOUT` / :data:`PARAMS_LAYOUT`).
+GAINS_INDEX = dict(
+    zip(
+        (name for name, _ in GAINS_LAYOUT),
+        (
+            G_KP,
+            G_KI,
+            G_KD,
+            G_INTEGRATOR_LIMIT,
+            G_POSITION_KP,
+            G_POSITION_KD,
+            G_COMMAND_RATE_WEIGHT,
+            G_MAX_TILT,
+            G_DT,
+            G_DT2_HALF,
+            G_DT3_SIXTH,
+            G_FILTER_ALPHA,
+            G_RATE_GAIN,
+            G_FF_ENABLED,
+            G_FF_GAIN,
+            G_FF_TIME_CONSTANT,
+            G_FF_ACCEL_TIME_CONSTANT,
+            G_FF_MAX_SPEED,
+            G_FF_MAX_CLIMB,
+            G_FF_MAX_ACCEL,
+            G_FF_MAX_VERTICAL_ACCEL,
+            G_FF_LEASH,
+        ),
+    )
+)
+PARAMS_INDEX = dict(
+    zip(
+        (name for name, _ in PARAMS_LAYOUT),
+        (
+            P_MASS,
+            P_WEIGHT,
+            P_TRIM_SPEED,
+            P_TRIM_THROTTLE,
+            P_MIXING,
+            P_THRUST_LINEAR,
+            P_ZERO_THROTTLE_SPEED,
+            P_MAX_ROTOR_SPEED,
+            P_CUTOFF,
+            P_ALTITUDE_AUTHORITY,
+            P_DRAG,
+        ),
+    )
+)
+
+MODE_POSITION = int(Mode.POSITION)
+MODE_VELOCITY = int(Mode.VELOCITY)
+MODE_ATTITUDE_THRUST = int(Mode.ATTITUDE_THRUST)
+MODE_ATTITUDE_ALTITUDE = int(Mode.ATTITUDE_ALTITUDE)
+MODE_ROTOR_SPEEDS = int(Mode.ROTOR_SPEEDS)
+GRAVITY = float(GRAVITY_M_S2)
+BRAKING = float(BRAKING_SHARE)
+
+#: The fields of the law's inputs the kernel implements. A field added later (a new loop structure) is
+#: accepted only at its default value; any other value makes :func:`pack` raise instead of silently ignoring it.
+_KNOWN_FIELDS = {
+    ControlGains: {
+        "name",
+        "altitude",
+        "roll",
+        "pitch",
+        "yaw",
+        "integrator_limit",
+        "position_kp",
+        "position_kd",
+        "command_rate_weight",
+        "max_tilt_rad",
+        "derivative_filter_s",
+        "rate_hz",
+        "notes",
+        "feedforward",
+    },
+    LoopGains: {"kp", "ki", "kd", "integrator_limit"},
+    FeedForward: {"enabled", *FeedForward.KEYS},
+    ControlParams: {
+        "mass_kg",
+        "thrust_coefficient",
+        "trim_rotor_speed_rad_s",
+        "trim_throttle_pct",
+        "mixing",
+        "throttle_map",
+        "zero_throttle_speed_rad_s",
+        "max_rotor_speed_rad_s",
+        "throttle_cutoff_pct",
+        "altitude_authority_m_s2_per_pct",
+        "linear_drag_n_s_per_m",
+    },
+}
+
+
+def _check_supported(obj: Any, where: str) -> None:
+    """Raise :class:`SwarmInputError` naming any field of ``obj`` the kernel does not implement (off default)."""
+    known = next((v for k, v in _KNOWN_FIELDS.items() if isinstance(obj, k)), None)
+    if known is None:
+        return
+    for f in dataclasses.fields(obj):
+        if f.name in known:
+            continue
+        default = f.default
+        if default is dataclasses.MISSING and f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        value = getattr(obj, f.name)
+        if default is dataclasses.MISSING or value != default:
+            raise SwarmInputError(
+                f"{where}.{f.name}",
+                f"the compiled control kernel does not implement {f.name} = {value!r}",
+                "use swarm.agents.control.CascadedPID (the numpy law) for these gains",
+            )
+
+
+def pack(gains: ControlGains, params: ControlParams) -> tuple[np.ndarray, np.ndarray]:
+    """``(G, P)``: the flat float64 arrays of gains (:data:`GAINS_LAYOUT`) and parameters
+    (:data:`PARAMS_LAYOUT`) the kernels read. Derived figures are computed here with the same expressions
+    as the numpy law, so both paths use identical constants.
+
+    Raises:
+        SwarmInputError: the gains or parameters use a structure the kernel does not implement.
+    """
+    _check_supported(gains, "gains")
+    for loop, g in zip(("altitude", "roll", "pitch", "yaw"), gains.loops()):
+        _check_supported(g, f"gains.{loop}")
+    _check_supported(gains.feedforward, "gains.feedforward")
+    _check_supported(params, "params")
+    if params.throttle_map not in ("speed_linear", "thrust_linear"):
+        raise SwarmInputError(
+            "params.throttle_map",
+            f"the compiled control kernel does not implement the {params.throttle_map!r} map",
+            "use speed_linear or thrust_linear, or swarm.agents.control.CascadedPID",
+        )
+    dt = gains.period_s
+    alpha = 1.0 - math.exp(-dt / gains.derivative_filter_s)
+    ff = gains.feedforward
+    k = gains.loop_array()
+    G = np.zeros(GAINS_SIZE)
+    G[G_KP : G_KP + 4] = k[0]
+    G[G_KI : G_KI + 4] = k[1]
+    G[G_KD : G_KD + 4] = k[2]
+    G[G_INTEGRATOR_LIMIT : G_INTEGRATOR_LIMIT + 4] = gains.integrator_limits()
+    G[G_POSITION_KP] = gains.position_kp
+    G[G_POSITION_KD] = gains.position_kd
+    G[G_COMMAND_RATE_WEIGHT] = gains.command_rate_weight
+    G[G_MAX_TILT] = gains.max_tilt_rad
+    G[G_DT] = dt
+    G[G_DT2_HALF] = dt * dt / 2.0
+    G[G_DT3_SIXTH] = dt**3 / 6.0
+    G[G_FILTER_ALPHA] = alpha
+    G[G_RATE_GAIN] = (1.0 - math.exp(-dt / gains.derivative_filter_s)) / dt
+    G[G_FF_ENABLED] = 1.0 if ff.enabled else 0.0
+    G[G_FF_GAIN] = ff.gain_1_s
+    G[G_FF_TIME_CONSTANT] = ff.time_constant_s
+    G[G_FF_ACCEL_TIME_CONSTANT] = ff.accel_time_constant_s
+    G[G_FF_MAX_SPEED] = ff.max_speed_m_s
+    G[G_FF_MAX_CLIMB] = ff.max_climb_m_s
+    G[G_FF_MAX_ACCEL] = ff.max_accel_m_s2
+    G[G_FF_MAX_VERTICAL_ACCEL] = ff.max_vertical_accel_m_s2
+    G[G_FF_LEASH] = ff.leash_m
+
+    P = np.zeros(PARAMS_SIZE)
+    P[P_MASS] = params.mass_kg
+    P[P_WEIGHT] = params.mass_kg * GRAVITY_M_S2
+    P[P_TRIM_SPEED : P_TRIM_SPEED + 4] = params.trim_rotor_speed_rad_s
+    P[P_TRIM_THROTTLE : P_TRIM_THROTTLE + 4] = params.trim_throttle_pct
+    P[P_MIXING : P_MIXING + 16] = np.array(params.mixing, dtype=float).reshape(16)
+    P[P_THRUST_LINEAR] = 1.0 if params.throttle_map == "thrust_linear" else 0.0
+    P[P_ZERO_THROTTLE_SPEED] = params.zero_throttle_speed_rad_s
+    P[P_MAX_ROTOR_SPEED] = params.max_rotor_speed_rad_s
+    P[P_CUTOFF] = params.throttle_cutoff_pct
+    P[P_ALTITUDE_AUTHORITY] = params.altitude_authority_m_s2_per_pct
+    P[P_DRAG : P_DRAG + 3] = params.linear_drag_n_s_per_m
+    return G, P
+
+
+def named_view(packed: np.ndarray, layout: tuple[tuple[str, int], ...]) -> dict[str, np.ndarray | float]:
+    """A packed array read back by slot name (scalars as floats, groups as views)."""
+    out: dict[str, np.ndarray | float] = {}
+    for name, k in _offsets(layout).items():
+        size = dict(layout)[name]
+        out[name] = float(packed[k]) if size == 1 else packed[k : k + size]
+    return out
+
+
+# ------------------------------------------------------------------------------------------------------
+# the kernels
+# ------------------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _wrap(a):
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@njit(cache=True)
+def _clip(x, lo, hi):
+    return min(max(x, lo), hi)
+
+
+@njit(cache=True)
+def _xy_scale(x, y, xy_max):
+    """Factor limiting the norm of (x, y) to ``xy_max`` (1 inside)."""
+    n2 = x * x + y * y
+    lim2 = xy_max * xy_max
+    if n2 > lim2:
+        return xy_max / max(n2, lim2) ** 0.5
+    return 1.0
+
+
+@njit(cache=True)
+def _approach_scale(e2, accel, k):
+    """The braking curve's factor of ``swarm.agents.control._approach_velocity`` for a squared error."""
+    a = BRAKING * accel
+    e0 = 2.0 * a / (k * k)
+    if e2 > e0 * e0:
+        e_n = max(e2, e0 * e0) ** 0.5
+        return (2.0 * a * e_n) ** 0.5 / (k * e_n)
+    return 1.0
+
+
+@njit(cache=True)
+def _throttle_for_speed(P, w):
+    wmax = P[P_MAX_ROTOR_SPEED]
+    if P[P_THRUST_LINEAR] > 0.5:
+        return 100.0 * (w / wmax) ** 2
+    w0 = P[P_ZERO_THROTTLE_SPEED]
+    return 100.0 * (w - w0) / (wmax - w0)
+
+
+@njit(cache=True)
+def _speed_for_throttle(P, throttle):
+    u = _clip(throttle, 0.0, 100.0) / 100.0
+    wmax = P[P_MAX_ROTOR_SPEED]
+    if P[P_THRUST_LINEAR] > 0.5:
+        w = wmax * math.sqrt(max(u, 1e-12))
+    else:
+        w0 = P[P_ZERO_THROTTLE_SPEED]
+        w = w0 + (wmax - w0) * u
+    if throttle < P[P_CUTOFF]:
+        return 0.0
+    return w
+
+
+@njit(cache=True)
+def _reference(
+    G,
+    state,
+    prev_mode,
+    initialised,
+    ref,
+    ref_vel,
+    ref_acc,
+    sp_mode,
+    sp_body,
+    sp_pos,
+    sp_yaw,
+    sp_vel,
+    sp_yaw_rate,
+    sp_att,
+):
+    """``swarm.agents.control.references`` for one drone: returns the reference in use now (x, y, z, yaw),
+    its rate (4), acceleration (3) and jerk (3); writes the next reference into ``ref``, ``ref_vel``,
+    ``ref_acc``."""
+    dt = G[G_DT]
+    x, y, z, yaw = state[0], state[1], state[2], state[5]
+    is_vel = sp_mode == MODE_VELOCITY
+    shaped = is_vel or sp_mode == MODE_POSITION
+    ff = G[G_FF_ENABLED] > 0.5
+    lead_s = G[G_FF_TIME_CONSTANT] if ff else 0.0
+    yaw_rate = sp_yaw_rate if is_vel else 0.0
+    vwx, vwy, vwz = sp_vel[0], sp_vel[1], sp_vel[2]
+    if sp_body:
+        yaw_body = yaw + lead_s * yaw_rate
+        cb, sb = math.cos(yaw_body), math.sin(yaw_body)
+        vwx = cb * sp_vel[0] - sb * sp_vel[1]
+        vwy = sb * sp_vel[0] + cb * sp_vel[1]
+    fresh = prev_mode != sp_mode or not initialised
+    if not shaped:  # attitude, rotor modes: a fixed reference at rest
+        if sp_mode == MODE_ATTITUDE_ALTITUDE or sp_mode == MODE_ATTITUDE_THRUST:
+            r0, r1, r2, r3 = x, y, sp_pos[2], sp_att[2]
+        else:
+            r0, r1, r2, r3 = sp_pos[0], sp_pos[1], sp_pos[2], sp_yaw
+        if not ff:
+            r3n = _wrap(r3 + dt * yaw_rate)
+        else:
+            r3n = r3
+        ref[0], ref[1], ref[2], ref[3] = r0, r1, r2, r3n
+        ref_vel[0], ref_vel[1], ref_vel[2], ref_vel[3] = 0.0, 0.0, 0.0, yaw_rate
+        ref_acc[0], ref_acc[1], ref_acc[2] = 0.0, 0.0, 0.0
+        return r0, r1, r2, r3, 0.0, 0.0, 0.0, yaw_rate, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if fresh:
+        m0, m1, m2, m3 = x, y, z, yaw
+    else:
+        m0, m1, m2, m3 = ref[0], ref[1], ref[2], ref[3]
+    if not ff:
+        if is_vel:
+            r0, r1, r2, r3 = m0, m1, m2, m3
+        else:
+            r0, r1, r2, r3 = sp_pos[0], sp_pos[1], sp_pos[2], sp_yaw
+        ref[0], ref[1], ref[2] = r0 + dt * vwx, r1 + dt * vwy, r2 + dt * vwz
+        ref[3] = _wrap(r3 + dt * yaw_rate)
+        ref_vel[0], ref_vel[1], ref_vel[2], ref_vel[3] = vwx, vwy, vwz, yaw_rate
+        ref_acc[0], ref_acc[1], ref_acc[2] = 0.0, 0.0, 0.0
+        return r0, r1, r2, r3, vwx, vwy, vwz, yaw_rate, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    # the shaped reference: a third-order generator
+    if fresh:
+        rv0, rv1, rv2 = state[6], state[7], state[8]
+        ra0, ra1, ra2 = 0.0, 0.0, 0.0
+    else:
+        rv0, rv1, rv2 = ref_vel[0], ref_vel[1], ref_vel[2]
+        ra0, ra1, ra2 = ref_acc[0], ref_acc[1], ref_acc[2]
+    if is_vel:
+        d0, d1, d2 = vwx, vwy, vwz
+    else:
+        k = G[G_FF_GAIN]
+        e0, e1, e2 = sp_pos[0] - m0, sp_pos[1] - m1, sp_pos[2] - m2
+        s_xy = _approach_scale(e0 * e0 + e1 * e1, G[G_FF_MAX_ACCEL], k)
+        s_z = _approach_scale(e2 * e2, G[G_FF_MAX_VERTICAL_ACCEL], k)
+        d0 = k * (e0 * s_xy) + sp_vel[0]
+        d1 = k * (e1 * s_xy) + sp_vel[1]
+        d2 = k * (e2 * s_z) + sp_vel[2]
+    sc = _xy_scale(d0, d1, G[G_FF_MAX_SPEED])
+    d2 = _clip(d2, -G[G_FF_MAX_CLIMB], G[G_FF_MAX_CLIMB])
+    tc = G[G_FF_TIME_CONSTANT]
+    a0, a1, a2 = (d0 * sc - rv0) / tc, (d1 * sc - rv1) / tc, (d2 - rv2) / tc
+    sa = _xy_scale(a0, a1, G[G_FF_MAX_ACCEL])
+    a2 = _clip(a2, -G[G_FF_MAX_VERTICAL_ACCEL], G[G_FF_MAX_VERTICAL_ACCEL])
+    atc = G[G_FF_ACCEL_TIME_CONSTANT]
+    j0, j1, j2 = (a0 * sa - ra0) / atc, (a1 * sa - ra1) / atc, (a2 - ra2) / atc
+    r3 = m3 if is_vel else sp_yaw
+    h2, h3 = G[G_DT2_HALF], G[G_DT3_SIXTH]
+    n0 = m0 + dt * rv0 + h2 * ra0 + h3 * j0
+    n1 = m1 + dt * rv1 + h2 * ra1 + h3 * j1
+    n2 = m2 + dt * rv2 + h2 * ra2 + h3 * j2
+    if is_vel:  # kept on the leash
+        leash = G[G_FF_LEASH]
+        l0, l1 = n0 - x, n1 - y
+        sl = _xy_scale(l0, l1, leash)
+        n0, n1, n2 = x + l0 * sl, y + l1 * sl, z + _clip(n2 - z, -leash, leash)
+    ref[0], ref[1], ref[2], ref[3] = n0, n1, n2, _wrap(r3 + dt * yaw_rate)
+    ref_vel[0] = rv0 + dt * ra0 + h2 * j0
+    ref_vel[1] = rv1 + dt * ra1 + h2 * j1
+    ref_vel[2] = rv2 + dt * ra2 + h2 * j2
+    ref_vel[3] = yaw_rate
+    ref_acc[0], ref_acc[1], ref_acc[2] = ra0 + dt * j0, ra1 + dt * j1, ra2 + dt * j2
+    return m0, m1, m2, r3, rv0, rv1, rv2, yaw_rate, ra0, ra1, ra2, j0, j1, j2
+
+
+@njit(cache=True)
+def _mix(P, v0, v1, v2, v3, sp_mode, sp_thrust, sp_w, mix_mass, mass_trim, cmd_out):
+    """``mix`` and ``rotor_commands`` for one drone: writes the rotor commands, returns whether any motor
+    saturates (throttle above 100 % or below the cutoff)."""
+    thrust_mode = sp_mode == MODE_ATTITUDE_THRUST
+    scale = 1.0
+    if thrust_mode:
+        scale = math.sqrt(max(sp_thrust, 0.0) / P[P_WEIGHT])
+        v0 = 0.0
+    elif mass_trim:
+        scale = math.sqrt(max(mix_mass * GRAVITY, 0.0) / P[P_WEIGHT])
+    rotor_mode = sp_mode == MODE_ROTOR_SPEEDS
+    saturated = False
+    for i in range(4):
+        if thrust_mode or mass_trim:
+            trim = _throttle_for_speed(P, scale * P[P_TRIM_SPEED + i])
+        else:
+            trim = P[P_TRIM_THROTTLE + i]
+        row = P_MIXING + 4 * i
+        throttle = trim + (v0 * P[row] + v1 * P[row + 1] + v2 * P[row + 2] + v3 * P[row + 3])
+        if throttle > 100.0 or throttle < P[P_CUTOFF]:
+            saturated = True
+        if rotor_mode:
+            cmd_out[i] = _clip(sp_w[i], 0.0, P[P_MAX_ROTOR_SPEED])
+        else:
+            cmd_out[i] = _speed_for_throttle(P, throttle)
+    return saturated
+
+
+@njit(cache=True)
+def control_step_drone(
+    G,
+    P,
+    integ,
+    filt,
+    ref,
+    ref_vel,
+    ref_acc,
+    prev_mode,
+    initialised,
+    state,
+    sp_mode,
+    sp_body,
+    sp_pos,
+    sp_yaw,
+    sp_vel,
+    sp_yaw_rate,
+    sp_att,
+    sp_thrust,
+    sp_w,
+    mass_kg,
+    mass_given,
+    cmd_out,
+):
+    """One drone's discrete update (``swarm.agents.control.step`` for one row).
+
+    Args:
+        G, P: :func:`pack`'s arrays.
+        integ, filt, ref: (4,) the drone's integrator, filtered measurement, reference rows (updated in place).
+        ref_vel, ref_acc: (4,), (3,) the shaped reference's velocity and acceleration (updated in place).
+        prev_mode, initialised: the drone's previous mode and whether it has been updated before; the
+            caller sets them to ``sp_mode`` and True afterwards.
+        state: (12,) the rigid-body state row (:mod:`swarm.agents.rigid_body`).
+        sp_*: the drone's setpoint fields (:class:`swarm.agents.control.Setpoint`); ``sp_pos``, ``sp_vel``,
+            ``sp_att`` (3,), ``sp_w`` (4,).
+        mass_kg: the drone's current total mass; read only when ``mass_given`` (else the airframe's mass and
+            trim are used, as the numpy law does for ``mass_kg=None``).
+        cmd_out: (4,) receives the rotor speed commands (rad/s).
+    """
+    dt = G[G_DT]
+    x, y, z = state[0], state[1], state[2]
+    roll, pitch, yaw = state[3], state[4], state[5]
+    vx, vy = state[6], state[7]
+    shaped = sp_mode == MODE_VELOCITY or sp_mode == MODE_POSITION
+    ff = G[G_FF_ENABLED] > 0.5
+    mass = mass_kg if mass_given else P[P_MASS]
+    r0, r1, r2, r3, q0, q1, q2, q3, acc0, acc1, acc2, j0, j1, j2 = _reference(
+        G,
+        state,
+        prev_mode,
+        initialised,
+        ref,
+        ref_vel,
+        ref_acc,
+        sp_mode,
+        sp_body,
+        sp_pos,
+        sp_yaw,
+        sp_vel,
+        sp_yaw_rate,
+        sp_att,
+    )
+
+    # ---- outer loop (attitude_command), with the drag-corrected acceleration feed-forward
+    c, s = math.cos(yaw), math.sin(yaw)
+    ex, ey = r0 - x, r1 - y
+    eh0, eh1 = c * ex + s * ey, -s * ex + c * ey
+    wx, wy = q0 - vx, q1 - vy
+    vh0, vh1 = c * wx + s * wy, -s * wx + c * wy
+    kp_o, kd_o = G[G_POSITION_KP], G[G_POSITION_KD]
+    lim = G[G_MAX_TILT]
+    pitch_c = kp_o * eh0 + kd_o * vh0
+    roll_c = -(kp_o * eh1 + kd_o * vh1)
+    f2 = 0.0
+    if ff:
+        drag_xy = 0.5 * (P[P_DRAG] + P[P_DRAG + 1])
+        f0 = acc0 + drag_xy * q0 / mass
+        f1 = acc1 + drag_xy * q1 / mass
+        f2 = acc2 + P[P_DRAG + 2] * q2 / mass
+        lift = max(GRAVITY + f2, 0.5 * GRAVITY)
+        pitch_c = pitch_c + (c * f0 + s * f1) / lift
+        roll_c = roll_c - (-s * f0 + c * f1) / lift
+    pitch_c = _clip(pitch_c, -lim, lim)
+    roll_c = _clip(roll_c, -lim, lim)
+    if not shaped:
+        roll_c, pitch_c = sp_att[0], sp_att[1]
+
+    # ---- loop errors and the filtered measurement rate
+    e_0 = r2 - z
+    e_1 = roll_c - roll
+    e_2 = pitch_c - pitch
+    e_3 = _wrap(r3 - yaw)
+    if initialised:
+        y0, y1, y2, y3 = filt[0], filt[1], filt[2], filt[3]
+    else:
+        y0, y1, y2, y3 = z, roll, pitch, yaw
+    dy0, dy1, dy2, dy3 = z - y0, roll - y1, pitch - y2, _wrap(yaw - y3)
+    rg = G[G_RATE_GAIN]
+
+    # ---- the attitude loops' setpoint rate (attitude_command_rate and the jerk feed-forward)
+    t_roll = 0.0
+    t_pitch = 0.0
+    w_cr = G[G_COMMAND_RATE_WEIGHT]
+    inside_r = abs(roll_c) < lim - 1e-9
+    inside_p = abs(pitch_c) < lim - 1e-9
+    if w_cr != 0.0 and shaped:
+        vbx, vby = c * vx + s * vy, -s * vx + c * vy
+        ae0 = (c * acc0 + s * acc1) - (GRAVITY * pitch - P[P_DRAG] * vbx / mass)
+        ae1 = (-s * acc0 + c * acc1) - (-GRAVITY * roll - P[P_DRAG + 1] * vby / mass)
+        if inside_r:
+            t_roll = w_cr * -(kp_o * vh1 + kd_o * ae1)
+        if inside_p:
+            t_pitch = w_cr * (kp_o * vh0 + kd_o * ae0)
+    if ff:
+        if inside_r:
+            t_roll = t_roll + -((-s * j0 + c * j1) / GRAVITY)
+        if inside_p:
+            t_pitch = t_pitch + (c * j0 + s * j1) / GRAVITY
+
+    # ---- PID channels, tilt compensation, the mass schedule
+    v0 = G[G_KP] * e_0 + G[G_KI] * integ[0] + G[G_KD] * (q2 - dy0 * rg)
+    v1 = G[G_KP + 1] * e_1 + G[G_KI + 1] * integ[1] + G[G_KD + 1] * (t_roll - dy1 * rg)
+    v2 = G[G_KP + 2] * e_2 + G[G_KI + 2] * integ[2] + G[G_KD + 2] * (t_pitch - dy2 * rg)
+    v3 = G[G_KP + 3] * e_3 + G[G_KI + 3] * integ[3] + G[G_KD + 3] * (q3 - dy3 * rg)
+    mix_mass = mass
+    if ff:
+        flying = 1.0 if shaped else 0.0
+        tilt = max(math.cos(roll) * math.cos(pitch), 0.5)
+        v0 = (v0 + flying * f2 / P[P_ALTITUDE_AUTHORITY]) / tilt
+        mix_mass = mass / tilt
+    if mass_given:
+        rm = math.sqrt(mass_kg / P[P_MASS])
+        if P[P_THRUST_LINEAR] > 0.5:
+            v0 = v0 * (rm * rm)
+        else:
+            v0, v1, v2, v3 = v0 * rm, v1 * (1.0 / rm), v2 * (1.0 / rm), v3 * (1.0 / rm)
+    saturated = _mix(P, v0, v1, v2, v3, sp_mode, sp_thrust, sp_w, mix_mass, ff or mass_given, cmd_out)
+
+    # ---- integrators (anti-windup) and the derivative filter (step)
+    run = not saturated and sp_mode != MODE_ROTOR_SPEEDS
+    a = 1.0 if run and sp_mode != MODE_ATTITUDE_THRUST else 0.0
+    b = 1.0 if run else 0.0
+    lim_i = G[G_INTEGRATOR_LIMIT : G_INTEGRATOR_LIMIT + 4]
+    integ[0] = _clip(integ[0] + dt * (e_0 * a), -lim_i[0], lim_i[0])
+    integ[1] = _clip(integ[1] + dt * (e_1 * b), -lim_i[1], lim_i[1])
+    integ[2] = _clip(integ[2] + dt * (e_2 * b), -lim_i[2], lim_i[2])
+    integ[3] = _clip(integ[3] + dt * (e_3 * b), -lim_i[3], lim_i[3])
+    alpha = G[G_FILTER_ALPHA]
+    filt[0] = y0 + alpha * dy0
+    filt[1] = y1 + alpha * dy1
+    filt[2] = y2 + alpha * dy2
+    filt[3] = _wrap(y3 + alpha * dy3)
+
+
+@njit(cache=True)
+def control_step_fleet(
+    G,
+    P,
+    integ,
+    filt,
+    ref,
+    ref_vel,
+    ref_acc,
+    mode,
+    initialised,
+    states,
+    sp_mode,
+    sp_body,
+    sp_pos,
+    sp_yaw,
+    sp_vel,
+    sp_yaw_rate,
+    sp_att,
+    sp_thrust,
+    sp_w,
+    mass_kg,
+    mass_given,
+    cmd_out,
+):
+    """:func:`control_step_drone` for every drone (fleet arrays: (N, 4), (N,), (N, 12), ...), in place."""
+    for i in range(states.shape[0]):
+        control_step_drone(
+            G,
+            P,
+            integ[i],
+            filt[i],
+            ref[i],
+            ref_vel[i],
+            ref_acc[i],
+            mode[i],
+            initialised[i],
+            states[i],
+            sp_mode[i],
+            sp_body[i],
+            sp_pos[i],
+            sp_yaw[i],
+            sp_vel[i],
+            sp_yaw_rate[i],
+            sp_att[i],
+            sp_thrust[i],
+            sp_w[i],
+            mass_kg[i],
+            mass_given,
+            cmd_out[i],
+        )
+        mode[i] = sp_mode[i]
+        initialised[i] = True
+
+
+@njit(cache=True, parallel=True)
+def control_step_fleet_parallel(
+    G,
+    P,
+    integ,
+    filt,
+    ref,
+    ref_vel,
+    ref_acc,
+    mode,
+    initialised,
+    states,
+    sp_mode,
+    sp_body,
+    sp_pos,
+    sp_yaw,
+    sp_vel,
+    sp_yaw_rate,
+    sp_att,
+    sp_thrust,
+    sp_w,
+    mass_kg,
+    mass_given,
+    cmd_out,
+):
+    """:func:`control_step_fleet` with the drones spread over numba's threads (``prange``)."""
+    for i in prange(states.shape[0]):
+        control_step_drone(
+            G,
+            P,
+            integ[i],
+            filt[i],
+            ref[i],
+            ref_vel[i],
+            ref_acc[i],
+            mode[i],
+            initialised[i],
+            states[i],
+            sp_mode[i],
+            sp_body[i],
+            sp_pos[i],
+            sp_yaw[i],
+            sp_vel[i],
+            sp_yaw_rate[i],
+            sp_att[i],
+            sp_thrust[i],
+            sp_w[i],
+            mass_kg[i],
+            mass_given,
+            cmd_out[i],
+        )
+        mode[i] = sp_mode[i]
+        initialised[i] = True
+
+
+# ------------------------------------------------------------------------------------------------------
+# array conversion and the object interface
+# ------------------------------------------------------------------------------------------------------
+def _f64(a: Any, shape: tuple[int, ...]) -> np.ndarray:
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), shape))
+
+
+def state_arrays(cstate: ControllerState) -> tuple[np.ndarray, ...]:
+    """Fresh contiguous copies ``(integ, filt, ref, ref_vel, ref_acc, mode, initialised)`` of a controller
+    state, in the kernels' dtypes (float64, int64 mode, bool initialised)."""
+    n = cstate.n
+    return (
+        np.array(cstate.integrator, dtype=np.float64, order="C").reshape(n, 4),
+        np.array(cstate.filtered, dtype=np.float64, order="C").reshape(n, 4),
+        np.array(cstate.reference, dtype=np.float64, order="C").reshape(n, 4),
+        np.array(cstate.reference_velocity, dtype=np.float64, order="C").reshape(n, 4),
+        np.array(cstate.reference_accel, dtype=np.float64, order="C").reshape(n, 3),
+        np.array(cstate.mode, dtype=np.int64, order="C").reshape(n),
+        np.array(cstate.initialised, dtype=np.bool_, order="C").reshape(n),
+    )
+
+
+def setpoint_arrays(sp: Setpoint) -> tuple[np.ndarray, ...]:
+    """Contiguous ``(mode, body, position, yaw, velocity, yaw_rate, attitude, thrust, rotor_speeds)``."""
+    n = sp.n
+    return (
+        np.ascontiguousarray(np.asarray(sp.mode).reshape(n), dtype=np.int64),
+        np.ascontiguousarray(np.asarray(sp.body_frame).reshape(n), dtype=np.bool_),
+        _f64(sp.position_m, (n, 3)),
+        _f64(sp.yaw_rad, (n,)),
+        _f64(sp.velocity_m_s, (n, 3)),
+        _f64(sp.yaw_rate_rad_s, (n,)),
+        _f64(sp.attitude_rad, (n, 3)),
+        _f64(sp.thrust_n, (n,)),
+        _f64(sp.rotor_speed_rad_s, (n, 4)),
+    )
+
+
+@dataclass(frozen=True)
+class FastCascadedPID(CascadedPID):
+    """:class:`~swarm.agents.control.CascadedPID` with its update compiled (:func:`control_step_fleet`).
+
+    Same constructor, ``for_airframe``, ``initial_state`` and ``step`` (same arguments, same errors, the same
+    results to rounding); ``parallel=True`` spreads the drones over numba's threads. The gains must use a
+    structure the kernel implements (:func:`pack` raises otherwise).
+    """
+
+    parallel: bool = False
+    packed: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "packed", pack(self.gains, self.params))
+
+    def step(
+        self,
+        cstate: ControllerState,
+        states: np.ndarray,
+        setpoint: Setpoint,
+        *,
+        mass_kg: np.ndarray | float | None = None,
+        payload_kg: np.ndarray | float | None = None,
+    ) -> tuple[ControllerState, np.ndarray]:
+        """One update for N drones (see :meth:`CascadedPID.step`); the input state is not modified."""
+        n = setpoint.n
+        mass = self._mass(n, mass_kg, payload_kg)
+        given = mass is not None
+        if mass is None:
+            mass = np.full(n, self.params.mass_kg)
+        x = np.ascontiguousarray(states, dtype=np.float64)
+        if x.shape != (n, 12):
+            raise SwarmInputError("states", f"expected ({n}, 12) states, got {x.shape}", "one row per drone")
+        integ, filt, ref, ref_vel, ref_acc, mode, init = state_arrays(cstate)
+        cmd = np.empty((n, 4))
+        kernel = control_step_fleet_parallel if self.parallel else control_step_fleet
+        G, P = self.packed
+        kernel(
+            G,
+            P,
+            integ,
+            filt,
+            ref,
+            ref_vel,
+            ref_acc,
+            mode,
+            init,
+            x,
+            *setpoint_arrays(setpoint),
+            mass,
+            given,
+            cmd,
+        )
+        return ControllerState(integ, filt, ref, mode, init, ref_vel, ref_acc), cmd
+
+    def _mass(self, n: int, mass_kg: Any, payload_kg: Any) -> np.ndarray | None:
+        """The (N,) masses :meth:`CascadedPID.step` would use (None: the airframe's), with its errors."""
+        if mass_kg is not None and payload_kg is not None:
+            raise SwarmInputError("mass_kg", "both mass_kg and payload_kg given", "give one of them")
+        if payload_kg is not None:
+            return np.ascontiguousarray(self.mass_with_payload(payload_kg, n), dtype=np.float64)
+        if mass_kg is None:
+            return None
+        mass = np.asarray(mass_kg, dtype=float)
+        if mass.shape in ((), (1,)):
+            mass = np.full(n, float(mass.reshape(-1)[0]))
+        if mass.shape != (n,) or not np.all(np.isfinite(mass)) or np.any(mass <= 0.0):
+            raise SwarmInputError(
+                "mass_kg", f"expected finite positive kg per drone, got {mass_kg!r}", "give (N,) kg > 0"
+            )
+        return np.ascontiguousarray(mass)
