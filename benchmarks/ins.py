@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python benchmarks/ins.py [--quick]``. Prints a table (microseconds per call and per drone)
 for N = 10, 100, 1000 drones and writes ``benchmarks/results/ins.json``. ``--quick`` repeats fewer times.
-The machine's load matters (the numbers are wall time, median of the repeats); pin one BLAS thread.
+Medians of the repeats, CPU time (steadier on a shared machine) and wall time; one BLAS thread.
 """
 
 from __future__ import annotations
@@ -40,14 +40,16 @@ class _Box:
         self.center_m, self.size_m, self.yaw_deg = c, size, 0.0
 
 
-def _median_us(fn, repeats: int) -> float:
+def _median_us(fn, repeats: int) -> tuple[float, float]:
+    """Median wall and median CPU time of one call (us). On a shared machine the CPU time is the steadier."""
     fn()  # warm-up
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return 1e6 * float(np.median(times))
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - t0)
+    return 1e6 * float(np.median(wall)), 1e6 * float(np.median(cpu))
 
 
 def bench(n: int, repeats: int, seed: int = 0) -> list[dict]:
@@ -84,8 +86,17 @@ def bench(n: int, repeats: int, seed: int = 0) -> list[dict]:
     )
     rows = []
     for name, fn in cases.items():
-        us = _median_us(fn, repeats)
-        rows.append({"n": n, "operation": name, "us_per_call": us, "us_per_drone": us / n})
+        wall, cpu = _median_us(fn, repeats)
+        rows.append(
+            {
+                "n": n,
+                "operation": name,
+                "cpu_us_per_call": cpu,
+                "cpu_us_per_drone": cpu / n,
+                "wall_us_per_call": wall,
+                "wall_us_per_drone": wall / n,
+            }
+        )
     return rows
 
 
@@ -96,9 +107,12 @@ def main() -> int:
     rows = []
     for n in (10, 100, 1000):
         rows += bench(n, repeats=(5 if args.quick else 30) if n == 1000 else (20 if args.quick else 100))
-    print(f"{'operation':<44}{'N':>6}{'us/call':>12}{'us/drone':>10}")
+    print(f"{'operation':<44}{'N':>6}{'cpu us/call':>12}{'cpu us/drone':>13}{'wall us/drone':>14}")
     for r in rows:
-        print(f"{r['operation']:<44}{r['n']:>6}{r['us_per_call']:>12.1f}{r['us_per_drone']:>10.2f}")
+        print(
+            f"{r['operation']:<44}{r['n']:>6}{r['cpu_us_per_call']:>12.1f}{r['cpu_us_per_drone']:>13.2f}"
+            f"{r['wall_us_per_drone']:>14.2f}"
+        )
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     write_json(
         RESULTS,

@@ -23,7 +23,15 @@ from swarm.agents.estimation import (
     update_position,
 )
 from swarm.agents.estimation.ins import attitude_error, initial_covariance
-from swarm.agents.estimation.rotations import quat_to_rotation, rotation_to_rpy, rpy_to_quat
+from swarm.agents.estimation.rotations import (
+    quat_exp,
+    quat_log,
+    quat_multiply,
+    quat_to_rotation,
+    rotation_to_quat,
+    rotation_to_rpy,
+    rpy_to_quat,
+)
 from swarm.world.barometer import Barometer, BarometerConfig
 from swarm.world.magnetometer import Magnetometer, MagnetometerConfig
 from swarm.world.sensors import GRAVITY_W, ImuArray, ImuConfig
@@ -68,8 +76,6 @@ def imu_truth(times: np.ndarray, phase: np.ndarray, yaw0: np.ndarray):
     ``R`` the mid-period attitude and ``accel_world = (v_k+1 - v_k) / dt`` (the exact delta velocity), so
     ``specific_force(accel_world, R)`` is the delta velocity in the mid-period body frame.
     """
-    from swarm.agents.estimation.rotations import quat_exp, quat_log, rotation_to_quat
-
     _, V, _, R = truth(times, phase, yaw0)
     dt = float(times[1, 0] - times[0, 0])
     rel = np.swapaxes(R[:-1], -1, -2) @ R[1:]
@@ -121,10 +127,7 @@ def fly(
     # the filter starts off the truth by a draw from its own prior
     P0 = initial_covariance(cfg, n)
     e = r_init.standard_normal((n, 9)) * np.sqrt(np.diagonal(P0, axis1=1, axis2=2)[:, :9])
-    rpy_est = rotation_to_rpy(quat_to_rotation(rpy_to_quat(rpy0)))
-    from swarm.agents.estimation.rotations import quat_exp, quat_multiply
-
-    q_est = quat_multiply(quat_exp(-e[:, 6:9]), rpy_to_quat(rpy_est))  # R_true = Exp(e) R_est
+    q_est = quat_multiply(quat_exp(-e[:, 6:9]), rpy_to_quat(rpy0))  # R_true = Exp(e) R_est
     rpy_est = rotation_to_rpy(quat_to_rotation(q_est))
     st = ins_init(p0 - e[:, :3], rpy_est[:, 2], cfg, velocity=v0 - e[:, 3:6], roll_pitch_rad=rpy_est[:, :2])
     dt = 1.0 / imu_hz

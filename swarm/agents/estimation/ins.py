@@ -353,13 +353,16 @@ def ins_predict(
     R_dt = R * d3
     tau_dt = dt[:, None] * inv_tau
     M = _f_times(state.cov, B_dt, R_dt, tau_dt, d3)
+    Mt = np.ascontiguousarray(np.swapaxes(M, 1, 2))
     P = state.cov + M
-    P += np.swapaxes(M, 1, 2)
-    P += _f_times(np.swapaxes(M, 1, 2), B_dt, R_dt, tau_dt, d3)
+    P += Mt  # P + M + M^T is symmetric to the last bit
+    T = _f_times(Mt, B_dt, R_dt, tau_dt, d3)  # dt^2 F P F^T: symmetrised on its own (cheaper than all of P)
+    T += np.swapaxes(T, 1, 2).copy()
+    T *= 0.5
+    P += T
     q_diag = _noise_rates(config) * dt[:, None]  # white-noise and random-walk terms: density^2 dt
     q_diag[:, BARO_BIAS] = config.baro_bias_sigma_m**2 * (1.0 - phi_b**2)  # exact Gauss-Markov
     P[:, _DIAG, _DIAG] += q_diag
-    P = 0.5 * (P + np.swapaxes(P, 1, 2))
     new = replace(state, position_m=pos, velocity_m_s=vel, quat_wxyz=quat, baro_bias_m=baro, cov=P)
     if active is None:
         return new
