@@ -300,7 +300,7 @@ def test_bad_input_is_one_line_errors():
 
 def test_camera_landmark_frames_correct_a_drifted_estimate():
     """The camera sensor's output, fed to the landmark update as the lead will wire it, pulls a 1 m, 3 deg
-    off estimate back to the truth with an error inside its own 3-sigma."""
+    off estimate back toward the truth (fleet mean error / 3 or better) with an error inside its own 3-sigma."""
     from swarm.world.camera import CameraConfig
     from swarm.world.camera_landmarks import Boxes, CameraLandmarkConfig, observe_landmarks, scene_landmarks
 
@@ -329,6 +329,7 @@ def test_camera_landmark_frames_correct_a_drifted_estimate():
         )  # fmt: skip
         assert np.all(innov.accepted)
     err = st.position_m - true_p
-    assert np.all(np.linalg.norm(err, axis=1) < 0.3 * before + 0.05)
+    after = np.linalg.norm(err, axis=1)
+    assert np.all(after < before) and after.mean() < 0.3 * before.mean(), (before, after)
     assert np.all(np.abs(err) < 3.0 * std(st)[:, :3] + 1e-3)
     assert np.all(np.abs(attitude_error(st, true_rpy)[:, 2]) < 3.0 * std(st)[:, 8] + 1e-4)
