@@ -305,3 +305,34 @@ def test_bad_configuration_is_refused():
         CameraLandmarkConfig(max_range_m=0.1, min_range_m=0.3)
     with pytest.raises(SwarmInputError, match="camera_landmarks.max_landmarks"):
         CameraLandmarkConfig(max_landmarks=0)
+
+
+def test_occlusion_agrees_with_a_dense_point_sampling_reference():
+    """The broad-phase + slab test against sampling 401 points along each segment (rotated boxes)."""
+    rng = np.random.default_rng(0)
+    bs = [
+        _Building(tuple(rng.uniform(-30, 30, 2)), (*rng.uniform(2, 10, 2), float(rng.uniform(3, 20))),
+                  float(rng.uniform(0, 90)))
+        for _ in range(10)
+    ]  # fmt: skip
+    boxes = Boxes.from_buildings(bs)
+    m = 600
+    a = np.column_stack([rng.uniform(-40, 40, (m, 2)), rng.uniform(0, 25, m)])
+    b = np.column_stack([rng.uniform(-40, 40, (m, 2)), rng.uniform(0, 25, m)])
+    fast = segments_blocked(a, b, boxes, 0.05)
+    ts = np.linspace(0.0, 1.0, 401)
+    ref = np.zeros(m, dtype=bool)
+    for bx in bs:
+        c, s = math.cos(math.radians(bx.yaw_deg)), math.sin(math.radians(bx.yaw_deg))
+        pts = a[:, None, :] + ts[None, :, None] * (b - a)[:, None, :]
+        dx, dy = pts[..., 0] - bx.center_m[0], pts[..., 1] - bx.center_m[1]
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        ref |= (
+            (np.abs(lx) < bx.size_m[0] / 2 - 0.05)
+            & (np.abs(ly) < bx.size_m[1] / 2 - 0.05)
+            & (pts[..., 2] > 0.05)
+            & (pts[..., 2] < bx.size_m[2] - 0.05)
+        ).any(axis=1)
+    assert ref.sum() > 60  # the case is not trivial
+    assert np.all(fast[ref])  # every sampled hit is found
+    assert np.sum(fast & ~ref) <= 0.01 * m  # the rest are grazing hits between the samples

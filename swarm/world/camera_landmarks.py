@@ -222,38 +222,52 @@ class CameraLandmarks:
 def segments_blocked(start: np.ndarray, end: np.ndarray, boxes: Boxes, margin_m: float = 0.0) -> np.ndarray:
     """(P,) whether each segment ``start -> end`` ((P, 3) each) passes through any box (shrunk by margin).
 
-    A slab test in every box's own frame, vectorised over segments and boxes (chunked to bound memory).
+    Broad phase over all segment-box pairs (chunked): the box's footprint circle against the segment's 2-D
+    closest point, and the segment's lowest point against the roof. Narrow phase on the surviving pairs only:
+    a slab test in the box's own frame.
     """
     start = np.asarray(start, dtype=float).reshape(-1, 3)
     end = np.asarray(end, dtype=float).reshape(-1, 3)
-    P = len(start)
+    P, B = len(start), len(boxes)
     out = np.zeros(P, dtype=bool)
-    if len(boxes) == 0 or P == 0:
+    if B == 0 or P == 0:
         return out
-    c, s = np.cos(boxes.yaw_rad), np.sin(boxes.yaw_rad)
-    hi = np.column_stack([boxes.half_size_m - margin_m, boxes.height_m - margin_m])  # (B, 3)
-    lo = np.column_stack([-(boxes.half_size_m - margin_m), np.full(len(boxes), margin_m)])
-    chunk = max(1, 400_000 // len(boxes))
+    radius2 = np.sum(boxes.half_size_m**2, axis=1)
+    chunk = max(1, 2_000_000 // B)
+    seg_i, box_i = [], []
+    for a in range(0, P, chunk):
+        o = start[a : a + chunk, :2]
+        d = end[a : a + chunk, :2] - o
+        dd = np.maximum(np.einsum("pk,pk->p", d, d), 1e-18)
+        rel = boxes.center_m[None, :, :] - o[:, None, :]  # (p, B, 2)
+        t = np.clip(np.einsum("pbk,pk->pb", rel, d) / dd[:, None], 0.0, 1.0)
+        gap = rel - t[..., None] * d[:, None, :]
+        near = np.einsum("pbk,pbk->pb", gap, gap) <= radius2[None, :]
+        low = np.minimum(start[a : a + chunk, 2], end[a : a + chunk, 2])
+        near &= low[:, None] < boxes.height_m[None, :] - margin_m
+        pi, bi = np.nonzero(near)
+        seg_i.append(pi + a)
+        box_i.append(bi)
+    pi, bi = np.concatenate(seg_i), np.concatenate(box_i)
+    if len(pi) == 0:
+        return out
+    c, s = np.cos(boxes.yaw_rad[bi]), np.sin(boxes.yaw_rad[bi])
+    o = start[pi]
+    d = end[pi] - o
+    ox, oy = o[:, 0] - boxes.center_m[bi, 0], o[:, 1] - boxes.center_m[bi, 1]
+    o_loc = np.column_stack([c * ox + s * oy, -s * ox + c * oy, o[:, 2]])
+    d_loc = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]])
+    hi = np.column_stack([boxes.half_size_m[bi] - margin_m, boxes.height_m[bi] - margin_m])
+    lo = np.column_stack([-(boxes.half_size_m[bi] - margin_m), np.full(len(bi), margin_m)])
     with np.errstate(divide="ignore", invalid="ignore"):
-        for a in range(0, P, chunk):
-            o = start[a : a + chunk, None, :]  # (p, 1, 3)
-            d = end[a : a + chunk, None, :] - o
-            ox, oy = o[..., 0] - boxes.center_m[:, 0], o[..., 1] - boxes.center_m[:, 1]
-            lo_xyz = np.stack([c * ox + s * oy, -s * ox + c * oy, np.broadcast_to(o[..., 2], ox.shape)], -1)
-            dx, dy = d[..., 0], d[..., 1]
-            ld_xyz = np.stack(
-                [c * dx + s * dy, -s * dx + c * dy, np.broadcast_to(d[..., 2], (d.shape[0], len(boxes)))], -1
-            )
-            t1 = (lo - lo_xyz) / ld_xyz
-            t2 = (hi - lo_xyz) / ld_xyz
-            parallel = ld_xyz == 0.0
-            inside = (lo_xyz >= lo) & (lo_xyz <= hi)
-            tmin_ax = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
-            tmax_ax = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
-            tmin = tmin_ax.max(axis=-1)
-            tmax = tmax_ax.min(axis=-1)
-            hit = (tmax >= np.maximum(tmin, 0.0)) & (tmin <= 1.0) & np.all(hi > lo, axis=-1)
-            out[a : a + chunk] = hit.any(axis=1)
+        t1 = (lo - o_loc) / d_loc
+        t2 = (hi - o_loc) / d_loc
+    parallel = d_loc == 0.0
+    inside = (o_loc >= lo) & (o_loc <= hi)
+    tmin = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)).max(axis=1)
+    tmax = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)).min(axis=1)
+    hit = (tmax >= np.maximum(tmin, 0.0)) & (tmin <= 1.0) & np.all(hi > lo, axis=1)
+    out[pi[hit]] = True
     return out
 
 
