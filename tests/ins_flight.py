@@ -159,3 +159,35 @@ def fly(
             log.att_err.append(attitude_error(st, rpy))
             log.pos_std.append(np.sqrt(np.diagonal(st.cov[:, :3, :3], axis1=1, axis2=2)))
     return st, log.arrays()
+
+
+def summary(log: dict[str, np.ndarray]) -> dict[str, float]:
+    """Fleet error figures of one flight log."""
+
+    def rmse(e: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum(e**2, axis=-1))))
+
+    t = log["t"]
+    horiz = np.sqrt(np.mean(np.sum(log["pos_err"][..., :2] ** 2, axis=-1), axis=1))
+    return {
+        "nees_mean": float(np.mean(log["nees"])),
+        "nees_drone_min": float(log["nees"].mean(axis=0).min()),
+        "nees_drone_max": float(log["nees"].mean(axis=0).max()),
+        "position_rmse_m": rmse(log["pos_err"]),
+        "altitude_rmse_m": float(np.sqrt(np.mean(log["pos_err"][..., 2] ** 2))),
+        "velocity_rmse_m_s": rmse(log["vel_err"]),
+        "attitude_rmse_deg": float(np.degrees(rmse(log["att_err"]))),
+        "roll_pitch_rmse_deg": float(np.degrees(rmse(log["att_err"][..., :2]))),
+        "horizontal_rms_3s_m": float(horiz[(t > 2) & (t < 4)].mean()),
+        "horizontal_rms_end_m": float(horiz[t > t[-1] - 2].mean()),
+    }
+
+
+if __name__ == "__main__":  # the figures quoted for the tests: PYTHONPATH=. python tests/ins_flight.py
+    for name, kw in [
+        ("baro + mag + 1 Hz fix", {"seed": 1}),
+        ("imu_noise_scale 20", {"seed": 1, "imu_noise_scale": 20.0}),
+        ("no position fix", {"seed": 2, "fix_period_s": None}),
+    ]:
+        _, flight = fly(n=8, duration_s=15.0, **kw)
+        print(name, {k: round(v, 3) for k, v in summary(flight).items()})
