@@ -146,11 +146,11 @@ def test_random_fleets_equal_the_numpy_law_step_for_step(name):
             )
         states = _random_states(rng, n, states)
         kwargs = [{}, {"mass_kg": slow.params.mass_kg * rng.uniform(0.8, 1.8, n)}, {"payload_kg": 0.5}][k % 3]
-        before = ck.state_arrays(cs_f)
+        before = ck.state_rows(cs_f)
         new_s = slow.step(cs_s, states, sp, **kwargs)
         new_f = fast.step(cs_f, states, sp, **kwargs)
         _assert_same(new_f, new_s)
-        for a, b in zip(before, ck.state_arrays(cs_f)):  # the input state is left alone
+        for a, b in zip(before, ck.state_rows(cs_f)):  # the input state is left alone
             np.testing.assert_array_equal(a, b)
         # the cases the draw must exercise
         mass = kwargs.get("mass_kg", slow.params.mass_kg + kwargs.get("payload_kg", 0.0) * np.ones(n))
@@ -182,29 +182,26 @@ def test_parallel_fleet_kernel_equals_the_serial_one():
 
 @pytest.mark.parametrize("name", PRESETS, ids=PRESETS)
 def test_closed_loop_hover_and_steps_match_over_5_s(name):
-    """Both controllers fly the pure rigid body (RK4, 2 substeps per control period): hover, 1 m steps."""
+    """Both controllers fly the pure rigid body (one RK4 step per 10 ms control period) side by side in one
+    fleet: hover and 1 m steps along x, y, z."""
     slow, fast = _controllers(name)
     body = rb.RigidBodyParams.from_airframe(Airframe.preset(name))
     start = np.array([0.0, 0.0, 2.0])
     targets = start + np.array([[0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
     n = len(targets)
     sp = law.Setpoint.position(targets, 0.0)
-    hover = np.tile(body.hover_rotor_speeds_rad_s(), (n, 1))
-    paths = []
-    for ctrl in (slow, fast):
-        x, w, cs = rb.hover_state(n, start), hover.copy(), ctrl.initial_state(n)
-        track = []
-        for _ in range(500):
-            cs, cmd = ctrl.step(cs, x, sp)
-            for _ in range(2):
-                x, w = rb.rk4_step(body, x, w, cmd, 0.005)
-            track.append(x[:, :3].copy())
-        paths.append(np.array(track))
-    gap = np.abs(paths[1] - paths[0]).max()
+    x = rb.hover_state(2 * n, start)  # rows 0..n-1 fly the numpy law, n..2n-1 the kernel
+    w = np.tile(body.hover_rotor_speeds_rad_s(), (2 * n, 1))
+    cs_s, cs_f = slow.initial_state(n), fast.initial_state(n)
+    gap = 0.0
+    for _ in range(500):
+        cs_s, cmd_s = slow.step(cs_s, x[:n], sp)
+        cs_f, cmd_f = fast.step(cs_f, x[n:], sp)
+        x, w = rb.rk4_step(body, x, w, np.concatenate([cmd_s, cmd_f]), slow.gains.period_s)
+        gap = max(gap, np.abs(x[n:, :3] - x[:n, :3]).max())
     assert gap < 1e-7, f"{name}: paths differ by {gap:.2e} m"
-    final = paths[0][-1]
-    assert np.abs(final[0] - start).max() < 1e-6  # hover stays put
-    moved = np.linalg.norm(final[1:] - start, axis=1)
+    assert np.abs(x[0, :3] - start).max() < 1e-6  # hover stays put
+    moved = np.linalg.norm(x[1:n, :3] - start, axis=1)
     assert np.all(moved > 0.2), moved  # the steps were flown, not just held
 
 

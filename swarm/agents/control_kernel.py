@@ -13,9 +13,9 @@ the module's index constants (``G_KP``, ``P_MIXING``, ...), in the spirit of Dra
 :func:`named_view` reads a packed array back by name.
 
 A fused per-drone loop (controller, physics, sensors in one compiled function) calls
-:func:`control_step_drone` on row views of the fleet arrays; the controller-state rows are updated in place
-and the caller sets the drone's ``mode`` to ``sp_mode`` and ``initialised`` to True afterwards (as
-:func:`control_step_fleet` does).
+:func:`control_step_drone` with the fleet arrays and a drone index; that drone's controller-state rows
+(integrators, filters, reference, mode, initialised) and command row are updated in place.
+:func:`state_arrays` and :func:`setpoint_arrays` give the arrays in the kernels' dtypes.
 
 Compilation: every kernel is ``cache=True`` (compiled once per machine into ``__pycache__``; the first call
 of a fresh checkout compiles, a few seconds).
@@ -33,6 +33,9 @@ from numba import njit, prange
 
 from swarm.agents.control import (
     BRAKING_SHARE,
+    CONTROLLER_STATE_SIZE,
+    SETPOINT_FIELDS,
+    SETPOINT_SIZE,
     CascadedPID,
     ControlGains,
     ControllerState,
@@ -186,6 +189,47 @@ PARAMS_INDEX = dict(
     )
 )
 
+# Offsets in one drone's controller-state row (ControllerState.to_vector's layout) and setpoint row
+# (Setpoint.to_vector's, SETPOINT_FIELDS); pack() checks them against swarm.agents.control.
+C_INTEGRATOR = 0
+C_FILTERED = 4
+C_REFERENCE = 8
+C_MODE = 12
+C_INITIALISED = 13
+C_REFERENCE_VELOCITY = 14
+C_REFERENCE_ACCEL = 18
+S_MODE = 0
+S_BODY = 1
+S_POSITION = 2
+S_YAW = 5
+S_VELOCITY = 6
+S_YAW_RATE = 9
+S_ATTITUDE = 10
+S_THRUST = 13
+S_ROTOR_SPEEDS = 14
+#: Setpoint field -> offset constant (held to SETPOINT_FIELDS).
+SETPOINT_INDEX = {
+    "mode": S_MODE,
+    "body_frame": S_BODY,
+    "position_m": S_POSITION,
+    "yaw_rad": S_YAW,
+    "velocity_m_s": S_VELOCITY,
+    "yaw_rate_rad_s": S_YAW_RATE,
+    "attitude_rad": S_ATTITUDE,
+    "thrust_n": S_THRUST,
+    "rotor_speed_rad_s": S_ROTOR_SPEEDS,
+}
+#: Controller-state field -> offset constant (held to ControllerState.to_vector).
+CONTROLLER_STATE_INDEX = {
+    "integrator": C_INTEGRATOR,
+    "filtered": C_FILTERED,
+    "reference": C_REFERENCE,
+    "mode": C_MODE,
+    "initialised": C_INITIALISED,
+    "reference_velocity": C_REFERENCE_VELOCITY,
+    "reference_accel": C_REFERENCE_ACCEL,
+}
+
 MODE_POSITION = int(Mode.POSITION)
 MODE_VELOCITY = int(Mode.VELOCITY)
 MODE_ATTITUDE_THRUST = int(Mode.ATTITUDE_THRUST)
@@ -251,6 +295,29 @@ def _check_supported(obj: Any, where: str) -> None:
             )
 
 
+def _check_row_layouts() -> None:
+    """The row offsets must be swarm.agents.control's layouts (they are frozen into the compiled code)."""
+    expected = dict(_offsets(SETPOINT_FIELDS))
+    probe = ControllerState(
+        *(np.full((1, 4), float(k)) for k in range(3)),
+        np.array([3]),
+        np.array([True]),
+        np.full((1, 4), 5.0),
+        np.full((1, 3), 6.0),
+    ).to_vector()
+    at = [probe[k] for k in (C_INTEGRATOR, C_FILTERED, C_REFERENCE, C_MODE, C_INITIALISED)]
+    at += [probe[C_REFERENCE_VELOCITY], probe[C_REFERENCE_ACCEL], probe[C_REFERENCE_ACCEL - 1]]
+    if (
+        expected != SETPOINT_INDEX
+        or SETPOINT_SIZE != 18
+        or CONTROLLER_STATE_SIZE != 21
+        or at != [0.0, 1.0, 2.0, 3.0, 1.0, 5.0, 6.0, 5.0]
+    ):
+        raise RuntimeError(
+            "swarm.agents.control changed the setpoint or controller-state layout: update control_kernel's S_*/C_*"
+        )
+
+
 def pack(gains: ControlGains, params: ControlParams) -> tuple[np.ndarray, np.ndarray]:
     """``(G, P)``: the flat float64 arrays of gains (:data:`GAINS_LAYOUT`) and parameters
     (:data:`PARAMS_LAYOUT`) the kernels read. Derived figures are computed here with the same expressions
@@ -264,6 +331,7 @@ def pack(gains: ControlGains, params: ControlParams) -> tuple[np.ndarray, np.nda
         _check_supported(g, f"gains.{loop}")
     _check_supported(gains.feedforward, "gains.feedforward")
     _check_supported(params, "params")
+    _check_row_layouts()
     if params.throttle_map not in ("speed_linear", "thrust_linear"):
         raise SwarmInputError(
             "params.throttle_map",
@@ -380,83 +448,87 @@ def _speed_for_throttle(P, throttle):
 
 
 @njit(cache=True)
-def _reference(
-    G,
-    state,
-    prev_mode,
-    initialised,
-    ref,
-    ref_vel,
-    ref_acc,
-    sp_mode,
-    sp_body,
-    sp_pos,
-    sp_yaw,
-    sp_vel,
-    sp_yaw_rate,
-    sp_att,
-):
-    """``swarm.agents.control.references`` for one drone: returns the reference in use now (x, y, z, yaw),
-    its rate (4), acceleration (3) and jerk (3); writes the next reference into ``ref``, ``ref_vel``,
-    ``ref_acc``."""
+def _reference(G, i, cs, states, sp, fresh):
+    """``swarm.agents.control.references`` for drone ``i``: returns the reference in use now (x, y, z, yaw),
+    its rate (4), acceleration (3) and jerk (3); writes the next reference into ``cs[i]``."""
     dt = G[G_DT]
-    x, y, z, yaw = state[0], state[1], state[2], state[5]
-    is_vel = sp_mode == MODE_VELOCITY
-    shaped = is_vel or sp_mode == MODE_POSITION
+    x, y, z, yaw = states[i, 0], states[i, 1], states[i, 2], states[i, 5]
+    mode = sp[i, S_MODE]
+    is_vel = mode == MODE_VELOCITY
+    shaped = is_vel or mode == MODE_POSITION
     ff = G[G_FF_ENABLED] > 0.5
     lead_s = G[G_FF_TIME_CONSTANT] if ff else 0.0
-    yaw_rate = sp_yaw_rate if is_vel else 0.0
-    vwx, vwy, vwz = sp_vel[0], sp_vel[1], sp_vel[2]
-    if sp_body:
+    yaw_rate = sp[i, S_YAW_RATE] if is_vel else 0.0
+    vwx, vwy, vwz = sp[i, S_VELOCITY], sp[i, S_VELOCITY + 1], sp[i, S_VELOCITY + 2]
+    if sp[i, S_BODY] > 0.5:
         yaw_body = yaw + lead_s * yaw_rate
         cb, sb = math.cos(yaw_body), math.sin(yaw_body)
-        vwx = cb * sp_vel[0] - sb * sp_vel[1]
-        vwy = sb * sp_vel[0] + cb * sp_vel[1]
-    fresh = prev_mode != sp_mode or not initialised
+        vwx = cb * sp[i, S_VELOCITY] - sb * sp[i, S_VELOCITY + 1]
+        vwy = sb * sp[i, S_VELOCITY] + cb * sp[i, S_VELOCITY + 1]
     if not shaped:  # attitude, rotor modes: a fixed reference at rest
-        if sp_mode == MODE_ATTITUDE_ALTITUDE or sp_mode == MODE_ATTITUDE_THRUST:
-            r0, r1, r2, r3 = x, y, sp_pos[2], sp_att[2]
+        if mode == MODE_ATTITUDE_ALTITUDE or mode == MODE_ATTITUDE_THRUST:
+            r0, r1, r2, r3 = x, y, sp[i, S_POSITION + 2], sp[i, S_ATTITUDE + 2]
         else:
-            r0, r1, r2, r3 = sp_pos[0], sp_pos[1], sp_pos[2], sp_yaw
-        if not ff:
-            r3n = _wrap(r3 + dt * yaw_rate)
-        else:
-            r3n = r3
-        ref[0], ref[1], ref[2], ref[3] = r0, r1, r2, r3n
-        ref_vel[0], ref_vel[1], ref_vel[2], ref_vel[3] = 0.0, 0.0, 0.0, yaw_rate
-        ref_acc[0], ref_acc[1], ref_acc[2] = 0.0, 0.0, 0.0
+            r0, r1, r2, r3 = sp[i, S_POSITION], sp[i, S_POSITION + 1], sp[i, S_POSITION + 2], sp[i, S_YAW]
+        cs[i, C_REFERENCE], cs[i, C_REFERENCE + 1], cs[i, C_REFERENCE + 2] = r0, r1, r2
+        cs[i, C_REFERENCE + 3] = r3 if ff else _wrap(r3 + dt * yaw_rate)
+        (
+            cs[i, C_REFERENCE_VELOCITY],
+            cs[i, C_REFERENCE_VELOCITY + 1],
+            cs[i, C_REFERENCE_VELOCITY + 2],
+            cs[i, C_REFERENCE_VELOCITY + 3],
+        ) = 0.0, 0.0, 0.0, yaw_rate
+        cs[i, C_REFERENCE_ACCEL], cs[i, C_REFERENCE_ACCEL + 1], cs[i, C_REFERENCE_ACCEL + 2] = 0.0, 0.0, 0.0
         return r0, r1, r2, r3, 0.0, 0.0, 0.0, yaw_rate, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    if fresh:
+    if fresh:  # the moving reference (re-)starts at the drone
         m0, m1, m2, m3 = x, y, z, yaw
     else:
-        m0, m1, m2, m3 = ref[0], ref[1], ref[2], ref[3]
+        m0, m1, m2, m3 = (
+            cs[i, C_REFERENCE],
+            cs[i, C_REFERENCE + 1],
+            cs[i, C_REFERENCE + 2],
+            cs[i, C_REFERENCE + 3],
+        )
     if not ff:
         if is_vel:
             r0, r1, r2, r3 = m0, m1, m2, m3
         else:
-            r0, r1, r2, r3 = sp_pos[0], sp_pos[1], sp_pos[2], sp_yaw
-        ref[0], ref[1], ref[2] = r0 + dt * vwx, r1 + dt * vwy, r2 + dt * vwz
-        ref[3] = _wrap(r3 + dt * yaw_rate)
-        ref_vel[0], ref_vel[1], ref_vel[2], ref_vel[3] = vwx, vwy, vwz, yaw_rate
-        ref_acc[0], ref_acc[1], ref_acc[2] = 0.0, 0.0, 0.0
+            r0, r1, r2, r3 = sp[i, S_POSITION], sp[i, S_POSITION + 1], sp[i, S_POSITION + 2], sp[i, S_YAW]
+        cs[i, C_REFERENCE], cs[i, C_REFERENCE + 1], cs[i, C_REFERENCE + 2] = (
+            r0 + dt * vwx,
+            r1 + dt * vwy,
+            r2 + dt * vwz,
+        )
+        cs[i, C_REFERENCE + 3] = _wrap(r3 + dt * yaw_rate)
+        (
+            cs[i, C_REFERENCE_VELOCITY],
+            cs[i, C_REFERENCE_VELOCITY + 1],
+            cs[i, C_REFERENCE_VELOCITY + 2],
+            cs[i, C_REFERENCE_VELOCITY + 3],
+        ) = vwx, vwy, vwz, yaw_rate
+        cs[i, C_REFERENCE_ACCEL], cs[i, C_REFERENCE_ACCEL + 1], cs[i, C_REFERENCE_ACCEL + 2] = 0.0, 0.0, 0.0
         return r0, r1, r2, r3, vwx, vwy, vwz, yaw_rate, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     # the shaped reference: a third-order generator
     if fresh:
-        rv0, rv1, rv2 = state[6], state[7], state[8]
+        rv0, rv1, rv2 = states[i, 6], states[i, 7], states[i, 8]
         ra0, ra1, ra2 = 0.0, 0.0, 0.0
     else:
-        rv0, rv1, rv2 = ref_vel[0], ref_vel[1], ref_vel[2]
-        ra0, ra1, ra2 = ref_acc[0], ref_acc[1], ref_acc[2]
+        rv0, rv1, rv2 = (
+            cs[i, C_REFERENCE_VELOCITY],
+            cs[i, C_REFERENCE_VELOCITY + 1],
+            cs[i, C_REFERENCE_VELOCITY + 2],
+        )
+        ra0, ra1, ra2 = cs[i, C_REFERENCE_ACCEL], cs[i, C_REFERENCE_ACCEL + 1], cs[i, C_REFERENCE_ACCEL + 2]
     if is_vel:
         d0, d1, d2 = vwx, vwy, vwz
     else:
         k = G[G_FF_GAIN]
-        e0, e1, e2 = sp_pos[0] - m0, sp_pos[1] - m1, sp_pos[2] - m2
+        e0, e1, e2 = sp[i, S_POSITION] - m0, sp[i, S_POSITION + 1] - m1, sp[i, S_POSITION + 2] - m2
         s_xy = _approach_scale(e0 * e0 + e1 * e1, G[G_FF_MAX_ACCEL], k)
         s_z = _approach_scale(e2 * e2, G[G_FF_MAX_VERTICAL_ACCEL], k)
-        d0 = k * (e0 * s_xy) + sp_vel[0]
-        d1 = k * (e1 * s_xy) + sp_vel[1]
-        d2 = k * (e2 * s_z) + sp_vel[2]
+        d0 = k * (e0 * s_xy) + sp[i, S_VELOCITY]
+        d1 = k * (e1 * s_xy) + sp[i, S_VELOCITY + 1]
+        d2 = k * (e2 * s_z) + sp[i, S_VELOCITY + 2]
     sc = _xy_scale(d0, d1, G[G_FF_MAX_SPEED])
     d2 = _clip(d2, -G[G_FF_MAX_CLIMB], G[G_FF_MAX_CLIMB])
     tc = G[G_FF_TIME_CONSTANT]
@@ -465,7 +537,7 @@ def _reference(
     a2 = _clip(a2, -G[G_FF_MAX_VERTICAL_ACCEL], G[G_FF_MAX_VERTICAL_ACCEL])
     atc = G[G_FF_ACCEL_TIME_CONSTANT]
     j0, j1, j2 = (a0 * sa - ra0) / atc, (a1 * sa - ra1) / atc, (a2 - ra2) / atc
-    r3 = m3 if is_vel else sp_yaw
+    r3 = m3 if is_vel else sp[i, S_YAW]
     h2, h3 = G[G_DT2_HALF], G[G_DT3_SIXTH]
     n0 = m0 + dt * rv0 + h2 * ra0 + h3 * j0
     n1 = m1 + dt * rv1 + h2 * ra1 + h3 * j1
@@ -475,111 +547,85 @@ def _reference(
         l0, l1 = n0 - x, n1 - y
         sl = _xy_scale(l0, l1, leash)
         n0, n1, n2 = x + l0 * sl, y + l1 * sl, z + _clip(n2 - z, -leash, leash)
-    ref[0], ref[1], ref[2], ref[3] = n0, n1, n2, _wrap(r3 + dt * yaw_rate)
-    ref_vel[0] = rv0 + dt * ra0 + h2 * j0
-    ref_vel[1] = rv1 + dt * ra1 + h2 * j1
-    ref_vel[2] = rv2 + dt * ra2 + h2 * j2
-    ref_vel[3] = yaw_rate
-    ref_acc[0], ref_acc[1], ref_acc[2] = ra0 + dt * j0, ra1 + dt * j1, ra2 + dt * j2
+    cs[i, C_REFERENCE], cs[i, C_REFERENCE + 1], cs[i, C_REFERENCE + 2], cs[i, C_REFERENCE + 3] = (
+        n0,
+        n1,
+        n2,
+        _wrap(r3 + dt * yaw_rate),
+    )
+    cs[i, C_REFERENCE_VELOCITY] = rv0 + dt * ra0 + h2 * j0
+    cs[i, C_REFERENCE_VELOCITY + 1] = rv1 + dt * ra1 + h2 * j1
+    cs[i, C_REFERENCE_VELOCITY + 2] = rv2 + dt * ra2 + h2 * j2
+    cs[i, C_REFERENCE_VELOCITY + 3] = yaw_rate
+    cs[i, C_REFERENCE_ACCEL], cs[i, C_REFERENCE_ACCEL + 1], cs[i, C_REFERENCE_ACCEL + 2] = (
+        ra0 + dt * j0,
+        ra1 + dt * j1,
+        ra2 + dt * j2,
+    )
     return m0, m1, m2, r3, rv0, rv1, rv2, yaw_rate, ra0, ra1, ra2, j0, j1, j2
 
 
 @njit(cache=True)
-def _mix(P, v0, v1, v2, v3, sp_mode, sp_thrust, sp_w, mix_mass, mass_trim, cmd_out):
-    """``mix`` and ``rotor_commands`` for one drone: writes the rotor commands, returns whether any motor
+def _mix(P, i, v0, v1, v2, v3, mode, thrust_n, sp, mix_mass, mass_trim, cmd_out):
+    """``mix`` and ``rotor_commands`` for drone ``i``: writes its rotor commands, returns whether any motor
     saturates (throttle above 100 % or below the cutoff)."""
-    thrust_mode = sp_mode == MODE_ATTITUDE_THRUST
+    thrust_mode = mode == MODE_ATTITUDE_THRUST
     scale = 1.0
     if thrust_mode:
-        scale = math.sqrt(max(sp_thrust, 0.0) / P[P_WEIGHT])
+        scale = math.sqrt(max(thrust_n, 0.0) / P[P_WEIGHT])
         v0 = 0.0
     elif mass_trim:
         scale = math.sqrt(max(mix_mass * GRAVITY, 0.0) / P[P_WEIGHT])
-    rotor_mode = sp_mode == MODE_ROTOR_SPEEDS
+    rotor_mode = mode == MODE_ROTOR_SPEEDS
     saturated = False
-    for i in range(4):
+    for k in range(4):
         if thrust_mode or mass_trim:
-            trim = _throttle_for_speed(P, scale * P[P_TRIM_SPEED + i])
+            trim = _throttle_for_speed(P, scale * P[P_TRIM_SPEED + k])
         else:
-            trim = P[P_TRIM_THROTTLE + i]
-        row = P_MIXING + 4 * i
+            trim = P[P_TRIM_THROTTLE + k]
+        row = P_MIXING + 4 * k
         throttle = trim + (v0 * P[row] + v1 * P[row + 1] + v2 * P[row + 2] + v3 * P[row + 3])
         if throttle > 100.0 or throttle < P[P_CUTOFF]:
             saturated = True
         if rotor_mode:
-            cmd_out[i] = _clip(sp_w[i], 0.0, P[P_MAX_ROTOR_SPEED])
+            cmd_out[i, k] = _clip(sp[i, S_ROTOR_SPEEDS + k], 0.0, P[P_MAX_ROTOR_SPEED])
         else:
-            cmd_out[i] = _speed_for_throttle(P, throttle)
+            cmd_out[i, k] = _speed_for_throttle(P, throttle)
     return saturated
 
 
 @njit(cache=True)
-def control_step_drone(
-    G,
-    P,
-    integ,
-    filt,
-    ref,
-    ref_vel,
-    ref_acc,
-    prev_mode,
-    initialised,
-    state,
-    sp_mode,
-    sp_body,
-    sp_pos,
-    sp_yaw,
-    sp_vel,
-    sp_yaw_rate,
-    sp_att,
-    sp_thrust,
-    sp_w,
-    mass_kg,
-    mass_given,
-    cmd_out,
-):
-    """One drone's discrete update (``swarm.agents.control.step`` for one row).
+def control_step_drone(G, P, i, cs, states, sp, mass_kg, mass_given, cmd_out):
+    """Drone ``i``'s discrete update (``swarm.agents.control.step`` for row ``i``), in place on the fleet
+    arrays (row views would cost a reference count each; indices cost nothing).
 
     Args:
         G, P: :func:`pack`'s arrays.
-        integ, filt, ref: (4,) the drone's integrator, filtered measurement, reference rows (updated in place).
-        ref_vel, ref_acc: (4,), (3,) the shaped reference's velocity and acceleration (updated in place).
-        prev_mode, initialised: the drone's previous mode and whether it has been updated before; the
-            caller sets them to ``sp_mode`` and True afterwards.
-        state: (12,) the rigid-body state row (:mod:`swarm.agents.rigid_body`).
-        sp_*: the drone's setpoint fields (:class:`swarm.agents.control.Setpoint`); ``sp_pos``, ``sp_vel``,
-            ``sp_att`` (3,), ``sp_w`` (4,).
-        mass_kg: the drone's current total mass; read only when ``mass_given`` (else the airframe's mass and
-            trim are used, as the numpy law does for ``mass_kg=None``).
-        cmd_out: (4,) receives the rotor speed commands (rad/s).
+        i: the drone's row.
+        cs: (N, CONTROLLER_STATE_SIZE) controller states, rows laid out as
+            :meth:`swarm.agents.control.ControllerState.to_vector` (``C_*`` offsets); row ``i`` is updated.
+        states: (N, 12) rigid-body states (:mod:`swarm.agents.rigid_body`).
+        sp: (N, SETPOINT_SIZE) setpoints, rows laid out as :meth:`swarm.agents.control.Setpoint.to_vector`
+            (``S_*`` offsets).
+        mass_kg: (N,) current total masses; read only when ``mass_given`` (else the airframe's mass and trim
+            are used, as the numpy law does for ``mass_kg=None``).
+        cmd_out: (N, 4) row ``i`` receives the rotor speed commands (rad/s).
     """
     dt = G[G_DT]
-    x, y, z = state[0], state[1], state[2]
-    roll, pitch, yaw = state[3], state[4], state[5]
-    vx, vy = state[6], state[7]
-    shaped = sp_mode == MODE_VELOCITY or sp_mode == MODE_POSITION
+    z = states[i, 2]
+    roll, pitch, yaw = states[i, 3], states[i, 4], states[i, 5]
+    vx, vy = states[i, 6], states[i, 7]
+    m_now = sp[i, S_MODE]
+    shaped = m_now == MODE_VELOCITY or m_now == MODE_POSITION
     ff = G[G_FF_ENABLED] > 0.5
-    mass = mass_kg if mass_given else P[P_MASS]
-    r0, r1, r2, r3, q0, q1, q2, q3, acc0, acc1, acc2, j0, j1, j2 = _reference(
-        G,
-        state,
-        prev_mode,
-        initialised,
-        ref,
-        ref_vel,
-        ref_acc,
-        sp_mode,
-        sp_body,
-        sp_pos,
-        sp_yaw,
-        sp_vel,
-        sp_yaw_rate,
-        sp_att,
-    )
+    mass = mass_kg[i] if mass_given else P[P_MASS]
+    was_init = cs[i, C_INITIALISED] > 0.5
+    fresh = cs[i, C_MODE] != m_now or not was_init
+    r0, r1, r2, r3, q0, q1, q2, q3, acc0, acc1, acc2, j0, j1, j2 = _reference(G, i, cs, states, sp, fresh)
 
     # ---- outer loop (attitude_command), with the drag-corrected acceleration feed-forward
     c, s = math.cos(yaw), math.sin(yaw)
-    ex, ey = r0 - x, r1 - y
+    ex, ey = r0 - states[i, 0], r1 - states[i, 1]
     eh0, eh1 = c * ex + s * ey, -s * ex + c * ey
     wx, wy = q0 - vx, q1 - vy
     vh0, vh1 = c * wx + s * wy, -s * wx + c * wy
@@ -599,15 +645,20 @@ def control_step_drone(
     pitch_c = _clip(pitch_c, -lim, lim)
     roll_c = _clip(roll_c, -lim, lim)
     if not shaped:
-        roll_c, pitch_c = sp_att[0], sp_att[1]
+        roll_c, pitch_c = sp[i, S_ATTITUDE], sp[i, S_ATTITUDE + 1]
 
     # ---- loop errors and the filtered measurement rate
     e_0 = r2 - z
     e_1 = roll_c - roll
     e_2 = pitch_c - pitch
     e_3 = _wrap(r3 - yaw)
-    if initialised:
-        y0, y1, y2, y3 = filt[0], filt[1], filt[2], filt[3]
+    if was_init:
+        y0, y1, y2, y3 = (
+            cs[i, C_FILTERED],
+            cs[i, C_FILTERED + 1],
+            cs[i, C_FILTERED + 2],
+            cs[i, C_FILTERED + 3],
+        )
     else:
         y0, y1, y2, y3 = z, roll, pitch, yaw
     dy0, dy1, dy2, dy3 = z - y0, roll - y1, pitch - y2, _wrap(yaw - y3)
@@ -634,10 +685,10 @@ def control_step_drone(
             t_pitch = t_pitch + (c * j0 + s * j1) / GRAVITY
 
     # ---- PID channels, tilt compensation, the mass schedule
-    v0 = G[G_KP] * e_0 + G[G_KI] * integ[0] + G[G_KD] * (q2 - dy0 * rg)
-    v1 = G[G_KP + 1] * e_1 + G[G_KI + 1] * integ[1] + G[G_KD + 1] * (t_roll - dy1 * rg)
-    v2 = G[G_KP + 2] * e_2 + G[G_KI + 2] * integ[2] + G[G_KD + 2] * (t_pitch - dy2 * rg)
-    v3 = G[G_KP + 3] * e_3 + G[G_KI + 3] * integ[3] + G[G_KD + 3] * (q3 - dy3 * rg)
+    v0 = G[G_KP] * e_0 + G[G_KI] * cs[i, C_INTEGRATOR] + G[G_KD] * (q2 - dy0 * rg)
+    v1 = G[G_KP + 1] * e_1 + G[G_KI + 1] * cs[i, C_INTEGRATOR + 1] + G[G_KD + 1] * (t_roll - dy1 * rg)
+    v2 = G[G_KP + 2] * e_2 + G[G_KI + 2] * cs[i, C_INTEGRATOR + 2] + G[G_KD + 2] * (t_pitch - dy2 * rg)
+    v3 = G[G_KP + 3] * e_3 + G[G_KI + 3] * cs[i, C_INTEGRATOR + 3] + G[G_KD + 3] * (q3 - dy3 * rg)
     mix_mass = mass
     if ff:
         flying = 1.0 if shaped else 0.0
@@ -645,175 +696,89 @@ def control_step_drone(
         v0 = (v0 + flying * f2 / P[P_ALTITUDE_AUTHORITY]) / tilt
         mix_mass = mass / tilt
     if mass_given:
-        rm = math.sqrt(mass_kg / P[P_MASS])
+        rm = math.sqrt(mass / P[P_MASS])
         if P[P_THRUST_LINEAR] > 0.5:
             v0 = v0 * (rm * rm)
         else:
             v0, v1, v2, v3 = v0 * rm, v1 * (1.0 / rm), v2 * (1.0 / rm), v3 * (1.0 / rm)
-    saturated = _mix(P, v0, v1, v2, v3, sp_mode, sp_thrust, sp_w, mix_mass, ff or mass_given, cmd_out)
+    saturated = _mix(P, i, v0, v1, v2, v3, m_now, sp[i, S_THRUST], sp, mix_mass, ff or mass_given, cmd_out)
 
     # ---- integrators (anti-windup) and the derivative filter (step)
-    run = not saturated and sp_mode != MODE_ROTOR_SPEEDS
-    a = 1.0 if run and sp_mode != MODE_ATTITUDE_THRUST else 0.0
+    run = not saturated and m_now != MODE_ROTOR_SPEEDS
+    a = 1.0 if run and m_now != MODE_ATTITUDE_THRUST else 0.0
     b = 1.0 if run else 0.0
-    lim_i = G[G_INTEGRATOR_LIMIT : G_INTEGRATOR_LIMIT + 4]
-    integ[0] = _clip(integ[0] + dt * (e_0 * a), -lim_i[0], lim_i[0])
-    integ[1] = _clip(integ[1] + dt * (e_1 * b), -lim_i[1], lim_i[1])
-    integ[2] = _clip(integ[2] + dt * (e_2 * b), -lim_i[2], lim_i[2])
-    integ[3] = _clip(integ[3] + dt * (e_3 * b), -lim_i[3], lim_i[3])
+    li = G_INTEGRATOR_LIMIT
+    cs[i, C_INTEGRATOR] = _clip(cs[i, C_INTEGRATOR] + dt * (e_0 * a), -G[li], G[li])
+    cs[i, C_INTEGRATOR + 1] = _clip(cs[i, C_INTEGRATOR + 1] + dt * (e_1 * b), -G[li + 1], G[li + 1])
+    cs[i, C_INTEGRATOR + 2] = _clip(cs[i, C_INTEGRATOR + 2] + dt * (e_2 * b), -G[li + 2], G[li + 2])
+    cs[i, C_INTEGRATOR + 3] = _clip(cs[i, C_INTEGRATOR + 3] + dt * (e_3 * b), -G[li + 3], G[li + 3])
     alpha = G[G_FILTER_ALPHA]
-    filt[0] = y0 + alpha * dy0
-    filt[1] = y1 + alpha * dy1
-    filt[2] = y2 + alpha * dy2
-    filt[3] = _wrap(y3 + alpha * dy3)
+    cs[i, C_FILTERED] = y0 + alpha * dy0
+    cs[i, C_FILTERED + 1] = y1 + alpha * dy1
+    cs[i, C_FILTERED + 2] = y2 + alpha * dy2
+    cs[i, C_FILTERED + 3] = _wrap(y3 + alpha * dy3)
+    cs[i, C_MODE] = m_now
+    cs[i, C_INITIALISED] = 1.0
 
 
 @njit(cache=True)
-def control_step_fleet(
-    G,
-    P,
-    integ,
-    filt,
-    ref,
-    ref_vel,
-    ref_acc,
-    mode,
-    initialised,
-    states,
-    sp_mode,
-    sp_body,
-    sp_pos,
-    sp_yaw,
-    sp_vel,
-    sp_yaw_rate,
-    sp_att,
-    sp_thrust,
-    sp_w,
-    mass_kg,
-    mass_given,
-    cmd_out,
-):
-    """:func:`control_step_drone` for every drone (fleet arrays: (N, 4), (N,), (N, 12), ...), in place."""
+def control_step_fleet(G, P, cs, states, sp, mass_kg, mass_given, cmd_out):
+    """:func:`control_step_drone` for every drone, in place (arguments as there, without ``i``)."""
     for i in range(states.shape[0]):
-        control_step_drone(
-            G,
-            P,
-            integ[i],
-            filt[i],
-            ref[i],
-            ref_vel[i],
-            ref_acc[i],
-            mode[i],
-            initialised[i],
-            states[i],
-            sp_mode[i],
-            sp_body[i],
-            sp_pos[i],
-            sp_yaw[i],
-            sp_vel[i],
-            sp_yaw_rate[i],
-            sp_att[i],
-            sp_thrust[i],
-            sp_w[i],
-            mass_kg[i],
-            mass_given,
-            cmd_out[i],
-        )
-        mode[i] = sp_mode[i]
-        initialised[i] = True
+        control_step_drone(G, P, i, cs, states, sp, mass_kg, mass_given, cmd_out)
 
 
 @njit(cache=True, parallel=True)
-def control_step_fleet_parallel(
-    G,
-    P,
-    integ,
-    filt,
-    ref,
-    ref_vel,
-    ref_acc,
-    mode,
-    initialised,
-    states,
-    sp_mode,
-    sp_body,
-    sp_pos,
-    sp_yaw,
-    sp_vel,
-    sp_yaw_rate,
-    sp_att,
-    sp_thrust,
-    sp_w,
-    mass_kg,
-    mass_given,
-    cmd_out,
-):
+def control_step_fleet_parallel(G, P, cs, states, sp, mass_kg, mass_given, cmd_out):
     """:func:`control_step_fleet` with the drones spread over numba's threads (``prange``)."""
-    for i in prange(states.shape[0]):
-        control_step_drone(
-            G,
-            P,
-            integ[i],
-            filt[i],
-            ref[i],
-            ref_vel[i],
-            ref_acc[i],
-            mode[i],
-            initialised[i],
-            states[i],
-            sp_mode[i],
-            sp_body[i],
-            sp_pos[i],
-            sp_yaw[i],
-            sp_vel[i],
-            sp_yaw_rate[i],
-            sp_att[i],
-            sp_thrust[i],
-            sp_w[i],
-            mass_kg[i],
-            mass_given,
-            cmd_out[i],
-        )
-        mode[i] = sp_mode[i]
-        initialised[i] = True
+    for i in prange(states.shape[0]):  # prange's index is unsigned: cast, or the drone kernel compiles twice
+        control_step_drone(G, P, np.int64(i), cs, states, sp, mass_kg, mass_given, cmd_out)
 
 
 # ------------------------------------------------------------------------------------------------------
 # array conversion and the object interface
 # ------------------------------------------------------------------------------------------------------
-def _f64(a: Any, shape: tuple[int, ...]) -> np.ndarray:
-    return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), shape))
+def state_rows(cstate: ControllerState) -> np.ndarray:
+    """(N, CONTROLLER_STATE_SIZE) fresh float64 rows of a controller state (the kernels' ``cs``; the layout of
+    :meth:`ControllerState.to_vector`)."""
+    out = np.empty((cstate.n, CONTROLLER_STATE_SIZE))
+    out[:, C_INTEGRATOR : C_INTEGRATOR + 4] = cstate.integrator
+    out[:, C_FILTERED : C_FILTERED + 4] = cstate.filtered
+    out[:, C_REFERENCE : C_REFERENCE + 4] = cstate.reference
+    out[:, C_MODE] = cstate.mode
+    out[:, C_INITIALISED] = cstate.initialised
+    out[:, C_REFERENCE_VELOCITY : C_REFERENCE_VELOCITY + 4] = cstate.reference_velocity
+    out[:, C_REFERENCE_ACCEL : C_REFERENCE_ACCEL + 3] = cstate.reference_accel
+    return out
 
 
-def state_arrays(cstate: ControllerState) -> tuple[np.ndarray, ...]:
-    """Fresh contiguous copies ``(integ, filt, ref, ref_vel, ref_acc, mode, initialised)`` of a controller
-    state, in the kernels' dtypes (float64, int64 mode, bool initialised)."""
-    n = cstate.n
-    return (
-        np.array(cstate.integrator, dtype=np.float64, order="C").reshape(n, 4),
-        np.array(cstate.filtered, dtype=np.float64, order="C").reshape(n, 4),
-        np.array(cstate.reference, dtype=np.float64, order="C").reshape(n, 4),
-        np.array(cstate.reference_velocity, dtype=np.float64, order="C").reshape(n, 4),
-        np.array(cstate.reference_accel, dtype=np.float64, order="C").reshape(n, 3),
-        np.array(cstate.mode, dtype=np.int64, order="C").reshape(n),
-        np.array(cstate.initialised, dtype=np.bool_, order="C").reshape(n),
+def controller_state(rows: np.ndarray) -> ControllerState:
+    """The :class:`ControllerState` of kernel rows (float fields are views of ``rows``)."""
+    return ControllerState(
+        rows[:, C_INTEGRATOR : C_INTEGRATOR + 4],
+        rows[:, C_FILTERED : C_FILTERED + 4],
+        rows[:, C_REFERENCE : C_REFERENCE + 4],
+        np.rint(rows[:, C_MODE]).astype(np.int64),
+        rows[:, C_INITIALISED] > 0.5,
+        rows[:, C_REFERENCE_VELOCITY : C_REFERENCE_VELOCITY + 4],
+        rows[:, C_REFERENCE_ACCEL : C_REFERENCE_ACCEL + 3],
     )
 
 
-def setpoint_arrays(sp: Setpoint) -> tuple[np.ndarray, ...]:
-    """Contiguous ``(mode, body, position, yaw, velocity, yaw_rate, attitude, thrust, rotor_speeds)``."""
-    n = sp.n
-    return (
-        np.ascontiguousarray(np.asarray(sp.mode).reshape(n), dtype=np.int64),
-        np.ascontiguousarray(np.asarray(sp.body_frame).reshape(n), dtype=np.bool_),
-        _f64(sp.position_m, (n, 3)),
-        _f64(sp.yaw_rad, (n,)),
-        _f64(sp.velocity_m_s, (n, 3)),
-        _f64(sp.yaw_rate_rad_s, (n,)),
-        _f64(sp.attitude_rad, (n, 3)),
-        _f64(sp.thrust_n, (n,)),
-        _f64(sp.rotor_speed_rad_s, (n, 4)),
-    )
+def setpoint_rows(sp: Setpoint) -> np.ndarray:
+    """(N, SETPOINT_SIZE) float64 rows of a setpoint (the kernels' ``sp``; the layout of
+    :meth:`Setpoint.to_vector`)."""
+    out = np.empty((np.shape(sp.mode)[0], SETPOINT_SIZE))
+    out[:, S_MODE] = sp.mode
+    out[:, S_BODY] = sp.body_frame
+    out[:, S_POSITION : S_POSITION + 3] = sp.position_m
+    out[:, S_YAW] = sp.yaw_rad
+    out[:, S_VELOCITY : S_VELOCITY + 3] = sp.velocity_m_s
+    out[:, S_YAW_RATE] = sp.yaw_rate_rad_s
+    out[:, S_ATTITUDE : S_ATTITUDE + 3] = sp.attitude_rad
+    out[:, S_THRUST] = sp.thrust_n
+    out[:, S_ROTOR_SPEEDS : S_ROTOR_SPEEDS + 4] = sp.rotor_speed_rad_s
+    return out
 
 
 @dataclass(frozen=True)
@@ -850,27 +815,12 @@ class FastCascadedPID(CascadedPID):
         x = np.ascontiguousarray(states, dtype=np.float64)
         if x.shape != (n, 12):
             raise SwarmInputError("states", f"expected ({n}, 12) states, got {x.shape}", "one row per drone")
-        integ, filt, ref, ref_vel, ref_acc, mode, init = state_arrays(cstate)
+        cs = state_rows(cstate)
         cmd = np.empty((n, 4))
         kernel = control_step_fleet_parallel if self.parallel else control_step_fleet
         G, P = self.packed
-        kernel(
-            G,
-            P,
-            integ,
-            filt,
-            ref,
-            ref_vel,
-            ref_acc,
-            mode,
-            init,
-            x,
-            *setpoint_arrays(setpoint),
-            mass,
-            given,
-            cmd,
-        )
-        return ControllerState(integ, filt, ref, mode, init, ref_vel, ref_acc), cmd
+        kernel(G, P, cs, x, setpoint_rows(setpoint), mass, given, cmd)
+        return controller_state(cs), cmd
 
     def _mass(self, n: int, mass_kg: Any, payload_kg: Any) -> np.ndarray | None:
         """The (N,) masses :meth:`CascadedPID.step` would use (None: the airframe's), with its errors."""
