@@ -13,9 +13,9 @@ each drone's mass given. Timed, per call of ``step(cstate, states, setpoint, mas
 - ``kernel``: :func:`swarm.agents.control_kernel.control_step_fleet` alone on preallocated arrays, updated in
   place (what a fused compiled env step pays for the controller).
 
-Before timing, the fast paths' commands are checked against numpy's (1e-9 relative). Each figure is the best of
-``--repeats`` batches of calls (wall clock, so it is sensitive to other jobs on a shared machine; the
-1-minute load average is recorded). Compilation is not timed (numba caches it; the first call of a fresh
+Before timing, the fast paths' commands are checked against numpy's (1e-9 relative). Each figure is the best
+of many ~5 ms batches of calls within ``--budget`` seconds per path (wall clock and process CPU time; the
+minimum is what survives other jobs on a shared machine; the 1-minute load average is recorded). Compilation is not timed (numba caches it; the first call of a fresh
 checkout compiles).
 """
 
@@ -41,17 +41,27 @@ def _fleet(n: int, seed: int = 0):
     return states, sp
 
 
-def _best_per_call(fn, calls: int, repeats: int) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+def _best_per_call(fn, budget_s: float, batch_s: float = 0.005) -> tuple[float, float]:
+    """(wall, CPU) seconds per call of ``fn``: the best of many short batches within ``budget_s``.
+
+    Short batches and the minimum are what survive other jobs on a shared machine: some batch runs on an
+    idle core. CPU time (``process_time``) sums all threads, so it exceeds wall time for parallel code.
+    """
+    t0 = time.perf_counter()
+    fn()
+    calls = max(1, int(batch_s / max(time.perf_counter() - t0, 1e-7)))
+    best_wall = best_cpu = float("inf")
+    start = time.perf_counter()
+    while time.perf_counter() - start < budget_s or best_wall == float("inf"):
+        w0, c0 = time.perf_counter(), time.process_time()
         for _ in range(calls):
             fn()
-        best = min(best, (time.perf_counter() - t0) / calls)
-    return best
+        best_wall = min(best_wall, (time.perf_counter() - w0) / calls)
+        best_cpu = min(best_cpu, (time.process_time() - c0) / calls)
+    return best_wall, best_cpu
 
 
-def run_case(n: int, repeats: int, budget_s: float = 0.2) -> dict:
+def run_case(n: int, budget_s: float) -> dict:
     from swarm.agents import control as law
     from swarm.agents import control_kernel as ck
     from swarm.world.airframe import Airframe
@@ -81,27 +91,23 @@ def run_case(n: int, repeats: int, budget_s: float = 0.2) -> dict:
     def kernel() -> None:
         ck.control_step_fleet(G, P, rows, x, sp_rows, mass, True, out)
 
-    kernel()
-    calls = {}
-    t_numpy = _best_per_call(lambda: slow.step(cs, states, sp, mass_kg=mass), 1, 1)
-    for name in ("numpy", "fast", "fast_parallel", "kernel"):
-        est = {"numpy": t_numpy}.get(name, t_numpy / 50)
-        calls[name] = int(np.clip(budget_s / max(est, 1e-7) / repeats, 3, 20000))
-    t = {
-        "numpy": _best_per_call(lambda: slow.step(cs, states, sp, mass_kg=mass), calls["numpy"], repeats),
-        "fast": _best_per_call(lambda: fast.step(cs, states, sp, mass_kg=mass), calls["fast"], repeats),
-        "fast_parallel": _best_per_call(
-            lambda: par.step(cs, states, sp, mass_kg=mass), calls["fast_parallel"], repeats
-        ),
-        "kernel": _best_per_call(kernel, calls["kernel"], repeats),
+    paths = {
+        "numpy": lambda: slow.step(cs, states, sp, mass_kg=mass),
+        "fast": lambda: fast.step(cs, states, sp, mass_kg=mass),
+        "fast_parallel": lambda: par.step(cs, states, sp, mass_kg=mass),
+        "kernel": kernel,
     }
+    timed = {name: _best_per_call(fn, budget_s) for name, fn in paths.items()}
+    t = {name: wall for name, (wall, _) in timed.items()}
+    cpu = {name: c for name, (_, c) in timed.items()}
     return {
         "drones": n,
         "seconds_per_call": t,
         "microseconds_per_drone": {k: 1e6 * v / n for k, v in t.items()},
+        "cpu_seconds_per_call": cpu,
         "speedup_vs_numpy": {k: t["numpy"] / v for k, v in t.items() if k != "numpy"},
-        "calls_per_batch": calls,
-        "repeats": repeats,
+        "cpu_speedup_vs_numpy": {k: cpu["numpy"] / v for k, v in cpu.items() if k != "numpy"},
+        "budget_seconds_per_path": budget_s,
         "load_average_1min": os.getloadavg()[0],
     }
 
@@ -109,7 +115,9 @@ def run_case(n: int, repeats: int, budget_s: float = 0.2) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--drones", type=int, nargs="*", default=[1, 10, 100, 1000])
-    parser.add_argument("--repeats", type=int, default=5, help="batches per path; the best is reported")
+    parser.add_argument(
+        "--budget", type=float, default=1.0, help="seconds of batches per path and size (the best is kept)"
+    )
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "control.json")
     args = parser.parse_args(argv)
 
@@ -118,20 +126,23 @@ def main(argv: list[str] | None = None) -> int:
     from swarm.io import write_json
 
     t0 = time.perf_counter()
-    run_case(2, 1, budget_s=0.001)  # compile or load the cached kernels
+    run_case(2, budget_s=0.001)  # compile or load the cached kernels
     load_s = time.perf_counter() - t0
-    rows = [run_case(n, max(1, args.repeats)) for n in args.drones]
+    rows = [run_case(n, args.budget) for n in args.drones]
     print(f"kernels ready in {load_s:.1f} s (numba {numba.__version__}, {numba.get_num_threads()} threads)")
     print(
         f"{'drones':>6} | {'numpy ms':>9} {'fast ms':>8} {'par ms':>8} {'kernel ms':>9} | "
-        f"{'us/drone numpy':>14} {'fast':>7} {'kernel':>7} | {'x fast':>7} {'x par':>7} {'x kernel':>8} | load"
+        f"{'us/drone numpy':>14} {'fast':>7} {'kernel':>7} | {'x fast':>7} {'x par':>7} {'x kernel':>8} | "
+        f"{'cpu x fast':>10} {'x kernel':>8} | load"
     )
     for r in rows:
         t, u, s = r["seconds_per_call"], r["microseconds_per_drone"], r["speedup_vs_numpy"]
+        c = r["cpu_speedup_vs_numpy"]
         print(
             f"{r['drones']:>6} | {1e3 * t['numpy']:>9.3f} {1e3 * t['fast']:>8.4f} {1e3 * t['fast_parallel']:>8.4f} "
             f"{1e3 * t['kernel']:>9.4f} | {u['numpy']:>14.2f} {u['fast']:>7.3f} {u['kernel']:>7.3f} | "
-            f"{s['fast']:>7.1f} {s['fast_parallel']:>7.1f} {s['kernel']:>8.1f} | {r['load_average_1min']:.1f}"
+            f"{s['fast']:>7.1f} {s['fast_parallel']:>7.1f} {s['kernel']:>8.1f} | "
+            f"{c['fast']:>10.1f} {c['kernel']:>8.1f} | {r['load_average_1min']:.1f}"
         )
     import platform
 

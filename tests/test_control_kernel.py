@@ -124,6 +124,23 @@ def test_layout_constants_name_the_packed_slots():
     np.testing.assert_array_equal(p["linear_drag_n_s_per_m"], params.linear_drag_n_s_per_m)
 
 
+def test_kernel_rows_are_the_drake_port_layouts():
+    """The kernels' setpoint and controller-state rows are Setpoint/ControllerState.to_vector's, both ways."""
+    assert ck.SETPOINT_INDEX == ck._offsets(law.SETPOINT_FIELDS)
+    rng = np.random.default_rng(1)
+    n = 7
+    states = _random_states(rng, n)
+    cs = _random_controller_state(rng, states, law.ControlGains.preset("seed"))
+    sp = _random_setpoint(rng, n, 20.0)
+    np.testing.assert_array_equal(ck.setpoint_rows(sp).reshape(-1), sp.to_vector())
+    rows = ck.state_rows(cs)
+    np.testing.assert_array_equal(rows.reshape(-1), cs.to_vector())
+    back = ck.controller_state(rows)
+    for f in dataclasses.fields(law.ControllerState):
+        np.testing.assert_array_equal(getattr(back, f.name), getattr(cs, f.name))
+    assert back.mode.dtype.kind == "i" and back.initialised.dtype == bool
+
+
 @pytest.mark.parametrize("name", PRESETS, ids=PRESETS)
 def test_random_fleets_equal_the_numpy_law_step_for_step(name):
     slow, fast = _controllers(name)
