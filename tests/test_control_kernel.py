@@ -10,20 +10,32 @@ import pytest
 
 from swarm.agents import control as law
 from swarm.agents import control_kernel as ck
-from swarm.agents import rigid_body as rb
 from swarm.errors import SwarmInputError
 from swarm.world.airframe import Airframe
 
+try:  # the rigid body moves from swarm.agents to swarm.world with the control package split (issue 10)
+    from swarm.world import rigid_body as rb
+except ImportError:
+    from swarm.agents import rigid_body as rb
+
 PRESETS = ["seed", "quad_sim"]
+#: Outer-loop structures of this checkout's law (``pd`` only before reference [7]'s loop landed).
+STRUCTURES = tuple(getattr(law, "OUTER_STRUCTURES", ("pd",)))
+CASES = [(name, s) for name in PRESETS for s in STRUCTURES]
 RTOL = 1e-9
 # absolute floor for entries that are zero in one path and rounding noise in the other (commands are ~1e2-1e3
 # rad/s, integrators and references ~1e-3-1e2)
 ATOL = 1e-12
 
 
-def _controllers(name: str) -> tuple[law.CascadedPID, ck.FastCascadedPID]:
+def _controllers(name: str, structure: str | None = None) -> tuple[law.CascadedPID, ck.FastCascadedPID]:
+    """The numpy and compiled controllers of a preset, with its gains' outer loop switched to ``structure``."""
     af = Airframe.preset(name)
-    return law.CascadedPID.for_airframe(af), ck.FastCascadedPID.for_airframe(af)
+    gains = law.ControlGains.preset(name)
+    if structure is not None and structure != getattr(gains, "outer_structure", "pd"):
+        rate_weight = 0.0 if structure == "reference_7" else gains.command_rate_weight  # ref. 7 has none
+        gains = gains.replace(outer_structure=structure, command_rate_weight=rate_weight)
+    return law.CascadedPID.for_airframe(af, gains), ck.FastCascadedPID.for_airframe(af, gains)
 
 
 def _assert_same(fast: tuple[law.ControllerState, np.ndarray], slow: tuple[law.ControllerState, np.ndarray]):
@@ -105,7 +117,7 @@ def _yaws(rng: np.random.Generator, n: int) -> np.ndarray:
 
 def test_layout_constants_name_the_packed_slots():
     offsets = ck._offsets(ck.GAINS_LAYOUT)
-    assert ck.GAINS_INDEX == offsets and ck.GAINS_SIZE == 34
+    assert ck.GAINS_INDEX == offsets and ck.GAINS_SIZE == 35
     assert ck.PARAMS_INDEX == ck._offsets(ck.PARAMS_LAYOUT) and ck.PARAMS_SIZE == 34
     gains = law.ControlGains.preset("seed")
     params = law.ControlParams.from_airframe(Airframe.preset("seed"))
@@ -141,9 +153,9 @@ def test_kernel_rows_are_the_drake_port_layouts():
     assert back.mode.dtype.kind == "i" and back.initialised.dtype == bool
 
 
-@pytest.mark.parametrize("name", PRESETS, ids=PRESETS)
-def test_random_fleets_equal_the_numpy_law_step_for_step(name):
-    slow, fast = _controllers(name)
+@pytest.mark.parametrize(("name", "structure"), CASES, ids=[f"{n}-{s}" for n, s in CASES])
+def test_random_fleets_equal_the_numpy_law_step_for_step(name, structure):
+    slow, fast = _controllers(name, structure)
     rng = np.random.default_rng(10)
     n = 96
     hover_thrust = slow.params.mass_kg * 9.80665
@@ -223,17 +235,21 @@ def test_closed_loop_hover_and_steps_match_over_5_s(name):
 
 
 def test_an_unsupported_gain_structure_is_named():
-    @dataclasses.dataclass(frozen=True)
-    class ReferenceSevenGains(law.ControlGains):
-        position_structure: str = "cascade"
+    """Gains the kernel cannot fly are refused by name, never flown with a different law."""
 
-    base = law.ControlGains.preset("quad_sim")
-    af = Airframe.preset("quad_sim")
-    same = ReferenceSevenGains(**{f.name: getattr(base, f.name) for f in dataclasses.fields(base)})
+    @dataclasses.dataclass(frozen=True)
+    class FutureGains(law.ControlGains):  # (outer_structure is a field of ControlGains once issue 15 landed)
+        outer_structure: str = "pd"
+        attitude_structure: str = "pid"
+
+    base = law.ControlGains.preset("seed")
+    af = Airframe.preset("seed")
+    same = FutureGains(**{f.name: getattr(base, f.name) for f in dataclasses.fields(base)})
     ck.FastCascadedPID.for_airframe(af, same)  # a new field at its default is the structure the kernel has
-    other = dataclasses.replace(same, position_structure="reference7")
-    with pytest.raises(SwarmInputError, match=r"^gains\.position_structure: .*'reference7'.*CascadedPID"):
-        ck.FastCascadedPID.for_airframe(af, other)
+    with pytest.raises(SwarmInputError, match=r"^gains\.attitude_structure: .*'lqr'.*CascadedPID"):
+        ck.FastCascadedPID.for_airframe(af, dataclasses.replace(same, attitude_structure="lqr"))
+    with pytest.raises(SwarmInputError, match=r"^gains\.outer_structure: .*'lqr' outer loop.*reference_7"):
+        ck.FastCascadedPID.for_airframe(af, dataclasses.replace(same, outer_structure="lqr"))
 
 
 def test_bad_mass_arguments_fail_as_in_the_numpy_controller():

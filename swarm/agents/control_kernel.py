@@ -75,6 +75,7 @@ GAINS_LAYOUT = (
     ("ff_max_accel_m_s2", 1),
     ("ff_max_vertical_accel_m_s2", 1),
     ("ff_leash_m", 1),
+    ("outer_reference_7", 1),  # 1.0: reference [7]'s outer loop (gains.outer_structure == "reference_7")
 )
 #: ``P``: (name, size) per slot group, in order.
 PARAMS_LAYOUT = (
@@ -127,6 +128,7 @@ G_FF_MAX_CLIMB = 30
 G_FF_MAX_ACCEL = 31
 G_FF_MAX_VERTICAL_ACCEL = 32
 G_FF_LEASH = 33
+G_OUTER_REFERENCE_7 = 34
 
 P_MASS = 0
 P_WEIGHT = 1
@@ -167,6 +169,7 @@ GAINS_INDEX = dict(
             G_FF_MAX_ACCEL,
             G_FF_MAX_VERTICAL_ACCEL,
             G_FF_LEASH,
+            G_OUTER_REFERENCE_7,
         ),
     )
 )
@@ -236,7 +239,12 @@ MODE_ATTITUDE_THRUST = int(Mode.ATTITUDE_THRUST)
 MODE_ATTITUDE_ALTITUDE = int(Mode.ATTITUDE_ALTITUDE)
 MODE_ROTOR_SPEEDS = int(Mode.ROTOR_SPEEDS)
 GRAVITY = float(GRAVITY_M_S2)
+TWO_PI = 2.0 * math.pi
 BRAKING = float(BRAKING_SHARE)
+
+#: Outer position-loop structures the kernel implements (``ControlGains.outer_structure``; gains without that
+#: field are ``pd``).
+KERNEL_OUTER_STRUCTURES = ("pd", "reference_7")
 
 #: The fields of the law's inputs the kernel implements. A field added later (a new loop structure) is
 #: accepted only at its default value; any other value makes :func:`pack` raise instead of silently ignoring it.
@@ -256,6 +264,7 @@ _KNOWN_FIELDS = {
         "rate_hz",
         "notes",
         "feedforward",
+        "outer_structure",
     },
     LoopGains: {"kp", "ki", "kd", "integrator_limit"},
     FeedForward: {"enabled", *FeedForward.KEYS},
@@ -338,6 +347,13 @@ def pack(gains: ControlGains, params: ControlParams) -> tuple[np.ndarray, np.nda
             f"the compiled control kernel does not implement the {params.throttle_map!r} map",
             "use speed_linear or thrust_linear, or swarm.agents.control.CascadedPID",
         )
+    structure = getattr(gains, "outer_structure", "pd")
+    if structure not in KERNEL_OUTER_STRUCTURES:
+        raise SwarmInputError(
+            "gains.outer_structure",
+            f"the compiled control kernel does not implement the {structure!r} outer loop",
+            f"use one of {', '.join(KERNEL_OUTER_STRUCTURES)}, or swarm.agents.control.CascadedPID",
+        )
     dt = gains.period_s
     alpha = 1.0 - math.exp(-dt / gains.derivative_filter_s)
     ff = gains.feedforward
@@ -365,6 +381,7 @@ def pack(gains: ControlGains, params: ControlParams) -> tuple[np.ndarray, np.nda
     G[G_FF_MAX_ACCEL] = ff.max_accel_m_s2
     G[G_FF_MAX_VERTICAL_ACCEL] = ff.max_vertical_accel_m_s2
     G[G_FF_LEASH] = ff.leash_m
+    G[G_OUTER_REFERENCE_7] = 1.0 if structure == "reference_7" else 0.0
 
     P = np.zeros(PARAMS_SIZE)
     P[P_MASS] = params.mass_kg
@@ -395,7 +412,8 @@ def named_view(packed: np.ndarray, layout: tuple[tuple[str, int], ...]) -> dict[
 # ------------------------------------------------------------------------------------------------------
 @njit(cache=True)
 def _wrap(a):
-    return math.atan2(math.sin(a), math.cos(a))
+    """``swarm.geometry.wrap_angle``: ``[-pi, pi)`` as ``(a + pi) mod 2 pi - pi`` (Python's floored modulo)."""
+    return (a + math.pi) % TWO_PI - math.pi
 
 
 @njit(cache=True)
@@ -438,6 +456,8 @@ def _speed_for_throttle(P, throttle):
     u = _clip(throttle, 0.0, 100.0) / 100.0
     wmax = P[P_MAX_ROTOR_SPEED]
     if P[P_THRUST_LINEAR] > 0.5:
+        if u <= 0.0:  # the thrust-linear map is off at zero throttle
+            return 0.0
         w = wmax * math.sqrt(max(u, 1e-12))
     else:
         w0 = P[P_ZERO_THROTTLE_SPEED]
@@ -595,6 +615,25 @@ def _mix(P, i, v0, v1, v2, v3, mode, thrust_n, sp, mix_mass, mass_trim, cmd_out)
 
 
 @njit(cache=True)
+def _reference_7_command(P, states, i, vd0, vd1, mass, kp, kd):
+    """(pitch, roll) of reference [7]'s position controller for drone ``i`` (before the feed-forward and the
+    limit): ``kp (v_des - U) - kd dU/dt`` with the body-axis velocity ``U, V`` (``R^T v``) and its rate
+    ``R^T a - w x R^T v`` from gravity and drag (``swarm.agents.control.position``)."""
+    cr, sr = math.cos(states[i, 3]), math.sin(states[i, 3])
+    cp, sp = math.cos(states[i, 4]), math.sin(states[i, 4])
+    cy, sy = math.cos(states[i, 5]), math.sin(states[i, 5])
+    vx, vy, vz = states[i, 6], states[i, 7], states[i, 8]
+    wx, wy, wz = states[i, 9], states[i, 10], states[i, 11]
+    r20, r21 = -sp, cp * sr
+    u = cy * cp * vx + sy * cp * vy + r20 * vz
+    v = (cy * sp * sr - sy * cr) * vx + (sy * sp * sr + cy * cr) * vy + r21 * vz
+    w = (cy * sp * cr + sy * sr) * vx + (sy * sp * cr - cy * sr) * vy + cp * cr * vz
+    du = -GRAVITY * r20 - (wy * w - wz * v) - P[P_DRAG] * u / mass
+    dv = -GRAVITY * r21 - (wz * u - wx * w) - P[P_DRAG + 1] * v / mass
+    return kp * (vd0 - u) - kd * du, -(kp * (vd1 - v) - kd * dv)
+
+
+@njit(cache=True)
 def control_step_drone(G, P, i, cs, states, sp, mass_kg, mass_given, cmd_out):
     """Drone ``i``'s discrete update (``swarm.agents.control.step`` for row ``i``), in place on the fleet
     arrays (row views would cost a reference count each; indices cost nothing).
@@ -631,8 +670,14 @@ def control_step_drone(G, P, i, cs, states, sp, mass_kg, mass_given, cmd_out):
     vh0, vh1 = c * wx + s * wy, -s * wx + c * wy
     kp_o, kd_o = G[G_POSITION_KP], G[G_POSITION_KD]
     lim = G[G_MAX_TILT]
-    pitch_c = kp_o * eh0 + kd_o * vh0
-    roll_c = -(kp_o * eh1 + kd_o * vh1)
+    reference_7 = G[G_OUTER_REFERENCE_7] > 0.5
+    if reference_7:  # reference [7]'s loop: P on the body-velocity error, D on the body acceleration
+        pitch_c, roll_c = _reference_7_command(
+            P, states, i, eh0 + (c * q0 + s * q1), eh1 + (-s * q0 + c * q1), mass, kp_o, kd_o
+        )
+    else:
+        pitch_c = kp_o * eh0 + kd_o * vh0
+        roll_c = -(kp_o * eh1 + kd_o * vh1)
     f2 = 0.0
     if ff:
         drag_xy = 0.5 * (P[P_DRAG] + P[P_DRAG + 1])
@@ -670,7 +715,7 @@ def control_step_drone(G, P, i, cs, states, sp, mass_kg, mass_given, cmd_out):
     w_cr = G[G_COMMAND_RATE_WEIGHT]
     inside_r = abs(roll_c) < lim - 1e-9
     inside_p = abs(pitch_c) < lim - 1e-9
-    if w_cr != 0.0 and shaped:
+    if w_cr != 0.0 and shaped and not reference_7:
         vbx, vby = c * vx + s * vy, -s * vx + c * vy
         ae0 = (c * acc0 + s * acc1) - (GRAVITY * pitch - P[P_DRAG] * vbx / mass)
         ae1 = (-s * acc0 + c * acc1) - (-GRAVITY * roll - P[P_DRAG + 1] * vby / mass)
