@@ -31,7 +31,11 @@ import numpy as np
 
 def _fleet(n: int, seed: int = 0):
     from swarm.agents import control as law
-    from swarm.agents import rigid_body as rb
+
+    try:  # swarm.world.rigid_body after the control package split
+        from swarm.world import rigid_body as rb
+    except ImportError:
+        from swarm.agents import rigid_body as rb
 
     rng = np.random.default_rng(seed)
     side = int(np.ceil(np.sqrt(n)))
