@@ -1,9 +1,9 @@
 """The cascaded PID law compiled with numba: one drone's update as a scalar loop (no numpy call overhead).
 
-:func:`control_step_drone` computes, for one drone's rows, exactly what :func:`swarm.agents.control.step`
+:func:`control_step_drone` computes, for one drone, exactly what :func:`swarm.agents.control.step`
 computes for that drone (every setpoint mode, the shaped reference and its feed-forward, tilt compensation,
 the derivative filter, integrator clamps and anti-windup, saturation and mixing, the mass-dependent trim and
-channel scale); :func:`control_step_fleet` loops it over a fleet and :class:`FastCascadedPID` wraps that in
+channel scale, both outer-loop structures ``pd`` and ``reference_7``); :func:`control_step_fleet` loops it over a fleet and :class:`FastCascadedPID` wraps that in
 :class:`~swarm.agents.control.CascadedPID`'s API, so either controller can be used.
 ``tests/test_control_kernel.py`` holds the two paths equal.
 
@@ -12,13 +12,18 @@ rates, :data:`GAINS_LAYOUT`) and ``P`` (airframe parameters, :data:`PARAMS_LAYOU
 the module's index constants (``G_KP``, ``P_MIXING``, ...), in the spirit of Drake's ``NamedView``;
 :func:`named_view` reads a packed array back by name.
 
-A fused per-drone loop (controller, physics, sensors in one compiled function) calls
-:func:`control_step_drone` with the fleet arrays and a drone index; that drone's controller-state rows
-(integrators, filters, reference, mode, initialised) and command row are updated in place.
-:func:`state_arrays` and :func:`setpoint_arrays` give the arrays in the kernels' dtypes.
+Fleet data are three float64 row arrays, one row per drone, in the layouts the Drake ports already use:
+controller states as :meth:`ControllerState.to_vector` (``C_*`` offsets, :func:`state_rows` /
+:func:`controller_state`), setpoints as :meth:`Setpoint.to_vector` (``S_*`` offsets, :func:`setpoint_rows`),
+rigid-body states (N, 12). A fused per-drone loop (controller, physics, sensors in one compiled function)
+calls :func:`control_step_drone` with those arrays and a drone index; that drone's controller-state row and
+command row are updated in place. (Indices, not row views: every array handed to a compiled call costs an
+atomic reference count on entry and exit.)
 
-Compilation: every kernel is ``cache=True`` (compiled once per machine into ``__pycache__``; the first call
-of a fresh checkout compiles, a few seconds).
+Compilation: every kernel is ``cache=True`` (compiled once per machine and source version into
+``__pycache__``): about 8 s of CPU for the serial kernels and 2 s more for the parallel one on this project's
+2-core machine, then about 1 s to load. A caller's own compiled loop should pass the same array types
+(C-contiguous float64, int64 index) or the drone kernel compiles again for the new signature.
 """
 
 from __future__ import annotations
@@ -636,7 +641,7 @@ def _reference_7_command(P, states, i, vd0, vd1, mass, kp, kd):
 @njit(cache=True)
 def control_step_drone(G, P, i, cs, states, sp, mass_kg, mass_given, cmd_out):
     """Drone ``i``'s discrete update (``swarm.agents.control.step`` for row ``i``), in place on the fleet
-    arrays (row views would cost a reference count each; indices cost nothing).
+    arrays.
 
     Args:
         G, P: :func:`pack`'s arrays.
