@@ -14,7 +14,7 @@ each drone's mass given. Timed, per call of ``step(cstate, states, setpoint, mas
   place (what a fused compiled env step pays for the controller).
 
 Before timing, the fast paths' commands are checked against numpy's (1e-9 relative). Each figure is the best
-of many ~5 ms batches of calls within ``--budget`` seconds per path (wall clock and process CPU time; the
+of many ~2 ms batches of calls, the paths taking turns, within ``--budget`` seconds per path (wall clock and process CPU time; the
 minimum is what survives other jobs on a shared machine; the 1-minute load average is recorded). Compilation is not timed (numba caches it; the first call of a fresh
 checkout compiles).
 """
@@ -45,24 +45,29 @@ def _fleet(n: int, seed: int = 0):
     return states, sp
 
 
-def _best_per_call(fn, budget_s: float, batch_s: float = 0.005) -> tuple[float, float]:
-    """(wall, CPU) seconds per call of ``fn``: the best of many short batches within ``budget_s``.
+def _best_per_call(paths: dict, budget_s: float, batch_s: float = 0.002) -> dict[str, tuple[float, float]]:
+    """name -> (wall, CPU) seconds per call: the best of many short batches, the paths taking turns.
 
-    Short batches and the minimum are what survive other jobs on a shared machine: some batch runs on an
-    idle core. CPU time (``process_time``) sums all threads, so it exceeds wall time for parallel code.
+    Short batches, their minimum and the paths interleaved (each sees the same load) are what survives other
+    jobs on a shared machine. CPU time (``process_time``) sums all threads, so it exceeds wall time for
+    parallel code.
     """
-    t0 = time.perf_counter()
-    fn()
-    calls = max(1, int(batch_s / max(time.perf_counter() - t0, 1e-7)))
-    best_wall = best_cpu = float("inf")
+    calls = {}
+    for name, fn in paths.items():
+        t0 = time.perf_counter()
+        fn()
+        calls[name] = max(1, int(batch_s / max(time.perf_counter() - t0, 1e-7)))
+    best = {name: [float("inf"), float("inf")] for name in paths}
     start = time.perf_counter()
-    while time.perf_counter() - start < budget_s or best_wall == float("inf"):
-        w0, c0 = time.perf_counter(), time.process_time()
-        for _ in range(calls):
-            fn()
-        best_wall = min(best_wall, (time.perf_counter() - w0) / calls)
-        best_cpu = min(best_cpu, (time.process_time() - c0) / calls)
-    return best_wall, best_cpu
+    while time.perf_counter() - start < budget_s * len(paths):
+        for name, fn in paths.items():
+            k = calls[name]
+            w0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(k):
+                fn()
+            w, c = (time.perf_counter() - w0) / k, (time.process_time() - c0) / k
+            best[name] = [min(best[name][0], w), min(best[name][1], c)]
+    return {name: (w, c) for name, (w, c) in best.items()}
 
 
 def run_case(n: int, budget_s: float) -> dict:
@@ -98,16 +103,19 @@ def run_case(n: int, budget_s: float) -> dict:
     paths = {
         "numpy": lambda: slow.step(cs, states, sp, mass_kg=mass),
         "fast": lambda: fast.step(cs, states, sp, mass_kg=mass),
-        "fast_parallel": lambda: par.step(cs, states, sp, mass_kg=mass),
         "kernel": kernel,
     }
-    timed = {name: _best_per_call(fn, budget_s) for name, fn in paths.items()}
+    timed = _best_per_call(paths, budget_s)
+    # the parallel path last and on its own: numba's worker threads keep spinning after a parallel region,
+    # which would bill CPU time to whatever runs next
+    timed.update(_best_per_call({"fast_parallel": lambda: par.step(cs, states, sp, mass_kg=mass)}, budget_s))
     t = {name: wall for name, (wall, _) in timed.items()}
     cpu = {name: c for name, (_, c) in timed.items()}
     return {
         "drones": n,
         "seconds_per_call": t,
         "microseconds_per_drone": {k: 1e6 * v / n for k, v in t.items()},
+        "cpu_microseconds_per_drone": {k: 1e6 * v / n for k, v in cpu.items()},
         "cpu_seconds_per_call": cpu,
         "speedup_vs_numpy": {k: t["numpy"] / v for k, v in t.items() if k != "numpy"},
         "cpu_speedup_vs_numpy": {k: cpu["numpy"] / v for k, v in cpu.items() if k != "numpy"},
@@ -135,18 +143,20 @@ def main(argv: list[str] | None = None) -> int:
     rows = [run_case(n, args.budget) for n in args.drones]
     print(f"kernels ready in {load_s:.1f} s (numba {numba.__version__}, {numba.get_num_threads()} threads)")
     print(
-        f"{'drones':>6} | {'numpy ms':>9} {'fast ms':>8} {'par ms':>8} {'kernel ms':>9} | "
-        f"{'us/drone numpy':>14} {'fast':>7} {'kernel':>7} | {'x fast':>7} {'x par':>7} {'x kernel':>8} | "
-        f"{'cpu x fast':>10} {'x kernel':>8} | load"
+        "CPU ms per call (serial paths; the wall clock of a loaded machine adds preemption) and wall ms (parallel)"
+    )
+    print(
+        f"{'drones':>6} | {'numpy':>8} {'fast':>8} {'kernel':>8} {'par wall':>8} | "
+        f"{'us/drone numpy':>14} {'fast':>6} {'kernel':>6} | {'x fast':>6} {'x kernel':>8} {'x par':>6} | load"
     )
     for r in rows:
-        t, u, s = r["seconds_per_call"], r["microseconds_per_drone"], r["speedup_vs_numpy"]
-        c = r["cpu_speedup_vs_numpy"]
+        c, t = r["cpu_seconds_per_call"], r["seconds_per_call"]
+        x, n = r["cpu_speedup_vs_numpy"], r["drones"]
         print(
-            f"{r['drones']:>6} | {1e3 * t['numpy']:>9.3f} {1e3 * t['fast']:>8.4f} {1e3 * t['fast_parallel']:>8.4f} "
-            f"{1e3 * t['kernel']:>9.4f} | {u['numpy']:>14.2f} {u['fast']:>7.3f} {u['kernel']:>7.3f} | "
-            f"{s['fast']:>7.1f} {s['fast_parallel']:>7.1f} {s['kernel']:>8.1f} | "
-            f"{c['fast']:>10.1f} {c['kernel']:>8.1f} | {r['load_average_1min']:.1f}"
+            f"{n:>6} | {1e3 * c['numpy']:>8.3f} {1e3 * c['fast']:>8.4f} {1e3 * c['kernel']:>8.4f} "
+            f"{1e3 * t['fast_parallel']:>8.4f} | {1e6 * c['numpy'] / n:>14.2f} {1e6 * c['fast'] / n:>6.2f} "
+            f"{1e6 * c['kernel'] / n:>6.2f} | {x['fast']:>6.1f} {x['kernel']:>8.1f} "
+            f"{r['speedup_vs_numpy']['fast_parallel']:>6.1f} | {r['load_average_1min']:.1f}"
         )
     import platform
 
