@@ -23,7 +23,15 @@ from swarm.agents.estimation import (
     update_position,
 )
 from swarm.agents.estimation.ins import attitude_error, initial_covariance
-from swarm.agents.estimation.rotations import quat_to_rotation, rotation_to_rpy, rpy_to_quat
+from swarm.agents.estimation.rotations import (
+    quat_exp,
+    quat_log,
+    quat_multiply,
+    quat_to_rotation,
+    rotation_to_quat,
+    rotation_to_rpy,
+    rpy_to_quat,
+)
 from swarm.world.barometer import Barometer, BarometerConfig
 from swarm.world.magnetometer import Magnetometer, MagnetometerConfig
 from swarm.world.sensors import GRAVITY_W, ImuArray, ImuConfig
@@ -68,8 +76,6 @@ def imu_truth(times: np.ndarray, phase: np.ndarray, yaw0: np.ndarray):
     ``R`` the mid-period attitude and ``accel_world = (v_k+1 - v_k) / dt`` (the exact delta velocity), so
     ``specific_force(accel_world, R)`` is the delta velocity in the mid-period body frame.
     """
-    from swarm.agents.estimation.rotations import quat_exp, quat_log, rotation_to_quat
-
     _, V, _, R = truth(times, phase, yaw0)
     dt = float(times[1, 0] - times[0, 0])
     rel = np.swapaxes(R[:-1], -1, -2) @ R[1:]
@@ -121,10 +127,7 @@ def fly(
     # the filter starts off the truth by a draw from its own prior
     P0 = initial_covariance(cfg, n)
     e = r_init.standard_normal((n, 9)) * np.sqrt(np.diagonal(P0, axis1=1, axis2=2)[:, :9])
-    rpy_est = rotation_to_rpy(quat_to_rotation(rpy_to_quat(rpy0)))
-    from swarm.agents.estimation.rotations import quat_exp, quat_multiply
-
-    q_est = quat_multiply(quat_exp(-e[:, 6:9]), rpy_to_quat(rpy_est))  # R_true = Exp(e) R_est
+    q_est = quat_multiply(quat_exp(-e[:, 6:9]), rpy_to_quat(rpy0))  # R_true = Exp(e) R_est
     rpy_est = rotation_to_rpy(quat_to_rotation(q_est))
     st = ins_init(p0 - e[:, :3], rpy_est[:, 2], cfg, velocity=v0 - e[:, 3:6], roll_pitch_rad=rpy_est[:, :2])
     dt = 1.0 / imu_hz
@@ -156,3 +159,35 @@ def fly(
             log.att_err.append(attitude_error(st, rpy))
             log.pos_std.append(np.sqrt(np.diagonal(st.cov[:, :3, :3], axis1=1, axis2=2)))
     return st, log.arrays()
+
+
+def summary(log: dict[str, np.ndarray]) -> dict[str, float]:
+    """Fleet error figures of one flight log."""
+
+    def rmse(e: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum(e**2, axis=-1))))
+
+    t = log["t"]
+    horiz = np.sqrt(np.mean(np.sum(log["pos_err"][..., :2] ** 2, axis=-1), axis=1))
+    return {
+        "nees_mean": float(np.mean(log["nees"])),
+        "nees_drone_min": float(log["nees"].mean(axis=0).min()),
+        "nees_drone_max": float(log["nees"].mean(axis=0).max()),
+        "position_rmse_m": rmse(log["pos_err"]),
+        "altitude_rmse_m": float(np.sqrt(np.mean(log["pos_err"][..., 2] ** 2))),
+        "velocity_rmse_m_s": rmse(log["vel_err"]),
+        "attitude_rmse_deg": float(np.degrees(rmse(log["att_err"]))),
+        "roll_pitch_rmse_deg": float(np.degrees(rmse(log["att_err"][..., :2]))),
+        "horizontal_rms_3s_m": float(horiz[(t > 2) & (t < 4)].mean()),
+        "horizontal_rms_end_m": float(horiz[t > t[-1] - 2].mean()),
+    }
+
+
+if __name__ == "__main__":  # the figures quoted for the tests: PYTHONPATH=. python tests/ins_flight.py
+    for name, kw in [
+        ("baro + mag + 1 Hz fix", {"seed": 1}),
+        ("imu_noise_scale 20", {"seed": 1, "imu_noise_scale": 20.0}),
+        ("no position fix", {"seed": 2, "fix_period_s": None}),
+    ]:
+        _, flight = fly(n=8, duration_s=15.0, **kw)
+        print(name, {k: round(v, 3) for k, v in summary(flight).items()})

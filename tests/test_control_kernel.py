@@ -10,20 +10,32 @@ import pytest
 
 from swarm.agents import control as law
 from swarm.agents import control_kernel as ck
-from swarm.agents import rigid_body as rb
 from swarm.errors import SwarmInputError
 from swarm.world.airframe import Airframe
 
+try:  # the rigid body moves from swarm.agents to swarm.world with the control package split (issue 10)
+    from swarm.world import rigid_body as rb
+except ImportError:
+    from swarm.agents import rigid_body as rb
+
 PRESETS = ["seed", "quad_sim"]
+#: Outer-loop structures of this checkout's law (``pd`` only before reference [7]'s loop landed).
+STRUCTURES = tuple(getattr(law, "OUTER_STRUCTURES", ("pd",)))
+CASES = [(name, s) for name in PRESETS for s in STRUCTURES]
 RTOL = 1e-9
 # absolute floor for entries that are zero in one path and rounding noise in the other (commands are ~1e2-1e3
 # rad/s, integrators and references ~1e-3-1e2)
 ATOL = 1e-12
 
 
-def _controllers(name: str) -> tuple[law.CascadedPID, ck.FastCascadedPID]:
+def _controllers(name: str, structure: str | None = None) -> tuple[law.CascadedPID, ck.FastCascadedPID]:
+    """The numpy and compiled controllers of a preset, with its gains' outer loop switched to ``structure``."""
     af = Airframe.preset(name)
-    return law.CascadedPID.for_airframe(af), ck.FastCascadedPID.for_airframe(af)
+    gains = law.ControlGains.preset(name)
+    if structure is not None and structure != getattr(gains, "outer_structure", "pd"):
+        rate_weight = 0.0 if structure == "reference_7" else gains.command_rate_weight  # ref. 7 has none
+        gains = gains.replace(outer_structure=structure, command_rate_weight=rate_weight)
+    return law.CascadedPID.for_airframe(af, gains), ck.FastCascadedPID.for_airframe(af, gains)
 
 
 def _assert_same(fast: tuple[law.ControllerState, np.ndarray], slow: tuple[law.ControllerState, np.ndarray]):
@@ -105,7 +117,7 @@ def _yaws(rng: np.random.Generator, n: int) -> np.ndarray:
 
 def test_layout_constants_name_the_packed_slots():
     offsets = ck._offsets(ck.GAINS_LAYOUT)
-    assert ck.GAINS_INDEX == offsets and ck.GAINS_SIZE == 34
+    assert ck.GAINS_INDEX == offsets and ck.GAINS_SIZE == 35
     assert ck.PARAMS_INDEX == ck._offsets(ck.PARAMS_LAYOUT) and ck.PARAMS_SIZE == 34
     gains = law.ControlGains.preset("seed")
     params = law.ControlParams.from_airframe(Airframe.preset("seed"))
@@ -124,9 +136,26 @@ def test_layout_constants_name_the_packed_slots():
     np.testing.assert_array_equal(p["linear_drag_n_s_per_m"], params.linear_drag_n_s_per_m)
 
 
-@pytest.mark.parametrize("name", PRESETS, ids=PRESETS)
-def test_random_fleets_equal_the_numpy_law_step_for_step(name):
-    slow, fast = _controllers(name)
+def test_kernel_rows_are_the_drake_port_layouts():
+    """The kernels' setpoint and controller-state rows are Setpoint/ControllerState.to_vector's, both ways."""
+    assert ck.SETPOINT_INDEX == ck._offsets(law.SETPOINT_FIELDS)
+    rng = np.random.default_rng(1)
+    n = 7
+    states = _random_states(rng, n)
+    cs = _random_controller_state(rng, states, law.ControlGains.preset("seed"))
+    sp = _random_setpoint(rng, n, 20.0)
+    np.testing.assert_array_equal(ck.setpoint_rows(sp).reshape(-1), sp.to_vector())
+    rows = ck.state_rows(cs)
+    np.testing.assert_array_equal(rows.reshape(-1), cs.to_vector())
+    back = ck.controller_state(rows)
+    for f in dataclasses.fields(law.ControllerState):
+        np.testing.assert_array_equal(getattr(back, f.name), getattr(cs, f.name))
+    assert back.mode.dtype.kind == "i" and back.initialised.dtype == bool
+
+
+@pytest.mark.parametrize(("name", "structure"), CASES, ids=[f"{n}-{s}" for n, s in CASES])
+def test_random_fleets_equal_the_numpy_law_step_for_step(name, structure):
+    slow, fast = _controllers(name, structure)
     rng = np.random.default_rng(10)
     n = 96
     hover_thrust = slow.params.mass_kg * 9.80665
@@ -146,11 +175,11 @@ def test_random_fleets_equal_the_numpy_law_step_for_step(name):
             )
         states = _random_states(rng, n, states)
         kwargs = [{}, {"mass_kg": slow.params.mass_kg * rng.uniform(0.8, 1.8, n)}, {"payload_kg": 0.5}][k % 3]
-        before = ck.state_arrays(cs_f)
+        before = ck.state_rows(cs_f)
         new_s = slow.step(cs_s, states, sp, **kwargs)
         new_f = fast.step(cs_f, states, sp, **kwargs)
         _assert_same(new_f, new_s)
-        for a, b in zip(before, ck.state_arrays(cs_f)):  # the input state is left alone
+        for a, b in zip(before, ck.state_rows(cs_f)):  # the input state is left alone
             np.testing.assert_array_equal(a, b)
         # the cases the draw must exercise
         mass = kwargs.get("mass_kg", slow.params.mass_kg + kwargs.get("payload_kg", 0.0) * np.ones(n))
@@ -182,44 +211,45 @@ def test_parallel_fleet_kernel_equals_the_serial_one():
 
 @pytest.mark.parametrize("name", PRESETS, ids=PRESETS)
 def test_closed_loop_hover_and_steps_match_over_5_s(name):
-    """Both controllers fly the pure rigid body (RK4, 2 substeps per control period): hover, 1 m steps."""
+    """Both controllers fly the pure rigid body (one RK4 step per 10 ms control period) side by side in one
+    fleet: hover and 1 m steps along x, y, z."""
     slow, fast = _controllers(name)
     body = rb.RigidBodyParams.from_airframe(Airframe.preset(name))
     start = np.array([0.0, 0.0, 2.0])
     targets = start + np.array([[0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
     n = len(targets)
     sp = law.Setpoint.position(targets, 0.0)
-    hover = np.tile(body.hover_rotor_speeds_rad_s(), (n, 1))
-    paths = []
-    for ctrl in (slow, fast):
-        x, w, cs = rb.hover_state(n, start), hover.copy(), ctrl.initial_state(n)
-        track = []
-        for _ in range(500):
-            cs, cmd = ctrl.step(cs, x, sp)
-            for _ in range(2):
-                x, w = rb.rk4_step(body, x, w, cmd, 0.005)
-            track.append(x[:, :3].copy())
-        paths.append(np.array(track))
-    gap = np.abs(paths[1] - paths[0]).max()
+    x = rb.hover_state(2 * n, start)  # rows 0..n-1 fly the numpy law, n..2n-1 the kernel
+    w = np.tile(body.hover_rotor_speeds_rad_s(), (2 * n, 1))
+    cs_s, cs_f = slow.initial_state(n), fast.initial_state(n)
+    gap = 0.0
+    for _ in range(500):
+        cs_s, cmd_s = slow.step(cs_s, x[:n], sp)
+        cs_f, cmd_f = fast.step(cs_f, x[n:], sp)
+        x, w = rb.rk4_step(body, x, w, np.concatenate([cmd_s, cmd_f]), slow.gains.period_s)
+        gap = max(gap, np.abs(x[n:, :3] - x[:n, :3]).max())
     assert gap < 1e-7, f"{name}: paths differ by {gap:.2e} m"
-    final = paths[0][-1]
-    assert np.abs(final[0] - start).max() < 1e-6  # hover stays put
-    moved = np.linalg.norm(final[1:] - start, axis=1)
+    assert np.abs(x[0, :3] - start).max() < 1e-6  # hover stays put
+    moved = np.linalg.norm(x[1:n, :3] - start, axis=1)
     assert np.all(moved > 0.2), moved  # the steps were flown, not just held
 
 
 def test_an_unsupported_gain_structure_is_named():
-    @dataclasses.dataclass(frozen=True)
-    class ReferenceSevenGains(law.ControlGains):
-        position_structure: str = "cascade"
+    """Gains the kernel cannot fly are refused by name, never flown with a different law."""
 
-    base = law.ControlGains.preset("quad_sim")
-    af = Airframe.preset("quad_sim")
-    same = ReferenceSevenGains(**{f.name: getattr(base, f.name) for f in dataclasses.fields(base)})
+    @dataclasses.dataclass(frozen=True)
+    class FutureGains(law.ControlGains):  # (outer_structure is a field of ControlGains once issue 15 landed)
+        outer_structure: str = "pd"
+        attitude_structure: str = "pid"
+
+    base = law.ControlGains.preset("seed")
+    af = Airframe.preset("seed")
+    same = FutureGains(**{f.name: getattr(base, f.name) for f in dataclasses.fields(base)})
     ck.FastCascadedPID.for_airframe(af, same)  # a new field at its default is the structure the kernel has
-    other = dataclasses.replace(same, position_structure="reference7")
-    with pytest.raises(SwarmInputError, match=r"^gains\.position_structure: .*'reference7'.*CascadedPID"):
-        ck.FastCascadedPID.for_airframe(af, other)
+    with pytest.raises(SwarmInputError, match=r"^gains\.attitude_structure: .*'lqr'.*CascadedPID"):
+        ck.FastCascadedPID.for_airframe(af, dataclasses.replace(same, attitude_structure="lqr"))
+    with pytest.raises(SwarmInputError, match=r"^gains\.outer_structure: .*'lqr' outer loop.*reference_7"):
+        ck.FastCascadedPID.for_airframe(af, dataclasses.replace(same, outer_structure="lqr"))
 
 
 def test_bad_mass_arguments_fail_as_in_the_numpy_controller():
