@@ -35,7 +35,9 @@ STAGES = ("actions", "controller", "physics", "sensors", "energy", "estimators",
           "observations", "plumbing")  # fmt: skip
 
 
-def run_swarm(n: int, sim_s: float, *, physics: str, hover: bool = False, seed: int = 0, **env_kwargs) -> dict[str, Any]:
+def run_swarm(
+    n: int, sim_s: float, *, physics: str, hover: bool = False, seed: int = 0, **env_kwargs
+) -> dict[str, Any]:
     """``sim_s`` simulated seconds of the env with ``n`` drones in velocity mode; ``env.step`` timed apart."""
     from swarm.env.delivery import DeliveryEnv
 
@@ -74,7 +76,9 @@ def _fmt(x: float | None) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description="Delivery env speed next to gym-pybullet-drones, PyFlyt, crazyflow")
+    p = argparse.ArgumentParser(
+        description="Delivery env speed next to gym-pybullet-drones, PyFlyt, crazyflow"
+    )
     p.add_argument("--drones", type=int, nargs="+", default=[1, 10, 30, 100, 1000])
     p.add_argument("--physics", nargs="+", default=["drake", "fast"], choices=["drake", "fast"])
     p.add_argument("--drake-max", type=int, default=100, help="largest fleet run on the Drake path")

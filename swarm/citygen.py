@@ -57,7 +57,9 @@ def generate_city(
                       f"size_m = [{block_m:.1f}, {block_m:.1f}, {h:.1f}]",
                       f"color = [{c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}]"]  # fmt: skip
     # stations on the street crossings, spread over the city
-    crossings = [(street_m / 2 + i * pitch, street_m / 2 + j * pitch) for i in range(bx + 1) for j in range(by + 1)]
+    crossings = [
+        (street_m / 2 + i * pitch, street_m / 2 + j * pitch) for i in range(bx + 1) for j in range(by + 1)
+    ]
     pick = rng.choice(len(crossings), size=stations, replace=False)
     for k, c in enumerate(sorted(pick)):
         x, y = crossings[c]

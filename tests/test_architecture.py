@@ -60,6 +60,8 @@ def test_the_check_finds_a_forbidden_import(tmp_path, monkeypatch):
     """The test itself can fail: a planted import is reported."""
     room = tmp_path / "swarm" / "world"
     room.mkdir(parents=True)
-    (room / "bad.py").write_text("def f():\n    from swarm.env.delivery import DeliveryEnv\n", encoding="utf-8")
+    (room / "bad.py").write_text(
+        "def f():\n    from swarm.env.delivery import DeliveryEnv\n", encoding="utf-8"
+    )
     monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
     assert _offenders("swarm/world", ("swarm.env",)) == ["swarm/world/bad.py imports swarm.env.delivery"]

@@ -175,7 +175,9 @@ def test_crash_into_a_building_is_found_on_both_paths():
         t_crash = None
         while env.agents and env.time_s < 30.0:
             z_err = 2.0 - env.true_states().z[0]
-            _, _, term, _, info = env.step({"drone_0": np.array([3.0, 1.2, np.clip(z_err, -1, 1), 0.0], np.float32)})
+            _, _, term, _, info = env.step(
+                {"drone_0": np.array([3.0, 1.2, np.clip(z_err, -1, 1), 0.0], np.float32)}
+            )
             if term.get("drone_0"):
                 t_crash = env.time_s
                 out[physics] = (info["drone_0"]["reason"], t_crash)

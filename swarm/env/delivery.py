@@ -28,7 +28,7 @@ from swarm.env.clock import StageClock
 from swarm.env.energy import step_energy
 from swarm.env.fleet import FleetStatus
 from swarm.env.observations import OpenRequests, build_observations, servable
-from swarm.env.perception import SwarmPerception
+from swarm.env.perception import FleetPerception
 from swarm.env.rewards import RewardWeights, step_rewards
 from swarm.env.spaces import ObservationLayout, action_space, observation_space
 from swarm.env.validate import check_actions, check_env_args
@@ -132,8 +132,8 @@ class DeliveryEnv(ParallelEnv):
         self._physics = self._physics or make_physics(w, self.physics_kind)
         self._physics.reset(int(rng_physics.integers(2**31 - 1)))
         states = FleetState(self._physics.states())
-        self.perception = SwarmPerception(
-            sc, states.pose2d, rng_sensors, slam=self.slam_kind, association=self.association
+        self.perception = FleetPerception(
+            w, states.array, rng_sensors, slam=self.slam_kind, association=self.association
         )
         self.board = RequestBoard.from_scenario(
             sc, rng_board, random_rate_per_min=self.random_requests_per_min
@@ -173,7 +173,8 @@ class DeliveryEnv(ParallelEnv):
         states = FleetState(self._physics.states())
         sp = self.mode.setpoints(acts, self._ctx)  # once per env step
         sp_groups = {name: take(sp, idx) for name, idx in self.world.groups.items()}
-        disarm = self.mode.disarm(acts, safety.landed(states))  # landed and asked to stay down: motors off
+        # landed (as the drone itself knows: contact switches, velocity estimate) and asked to stay down: disarm
+        disarm = self.mode.disarm(acts, self.perception.landed_estimate(states.array))
         for name, idx in self.world.groups.items():
             if disarm[idx].any():
                 self._cstate[name] = _reset_rows(self._cstate[name], disarm[idx])
@@ -195,7 +196,7 @@ class DeliveryEnv(ParallelEnv):
         st.soc = soc
         clock.lap("energy")
         self.board.advance(self.time_s)
-        self.perception.slam_update_all(states.pose2d, st.alive)
+        self.perception.step_update(states.array, st.alive, self.time_s)
         clock.lap("estimators")
         sites.station_events(self, states)
         sites.request_events(self, states)
@@ -350,7 +351,7 @@ class DeliveryEnv(ParallelEnv):
         clock.lap("physics")
         accel = (new[:, 6:9] - self._last_velocity) / self.control_dt_s
         self._last_velocity = new[:, 6:9].copy()
-        self.perception.integrate_all(new, accel, self.control_dt_s, self.time_s, self.status.alive)
+        self.perception.integrate(new, accel, self.control_dt_s, self.time_s, self.status.alive)
         clock.lap("sensors")
         return speeds
 

@@ -1,227 +1,368 @@
-"""What each drone senses and believes: IMU, landmark detector, odometry, SLAM and the navigation solution.
+"""What each drone senses and believes: IMU, barometer, magnetometer, camera landmarks, the INS and the SLAM.
 
-For every drone, each env step:
+For the whole fleet at once (no per-drone Python loop except iSAM2 and JCBB, which are per drone by nature):
 
-1. the IMU samples specific force and body rates (noise and bias random walk) at its own rate;
-2. odometry (body-frame ``[vx, vy, yaw_rate]`` with white noise, as visual-inertial odometry provides) is
-   averaged over the step and drives the SLAM prediction;
-3. the landmark detector scans the landmarks in line of sight (buildings occlude) within range and field of
-   view, with noise, misses and clutter, and the SLAM fuses the scan (EKF or iSAM2; association known, NN or
-   JCBB);
-4. the navigation solution is the SLAM pose, dead-reckoned with the odometry between SLAM updates (this is what
-   the position controller flies on with ``controller_feedback="estimate"``).
+1. **IMU** (every control period, at ``rates.imu_hz``): specific force and body rates with noise, bias random
+   walk and the scale ``sensors.imu_noise_scale`` (Bosch BMI088 figures, :class:`swarm.world.sensors.ImuConfig`).
+2. **INS** (:mod:`swarm.agents.estimation`): an error-state Kalman filter with position, velocity, attitude,
+   both IMU biases, the barometer bias and the magnetometer offset as states. As PX4's EKF2 does, the nominal
+   state is propagated at the IMU rate by strapdown integration (the output the controller flies on) and the
+   covariance and the corrections run once per env step (the step's mean specific force and rate set the
+   covariance's transition).
+3. **Aids**, once per env step: barometer altitude (MS5611), magnetometer heading (RM3100), zero velocity while
+   the legs' contact switches report ground contact and the accelerometer is quiet, and the SLAM pose fix.
+4. **Camera landmarks** at ``rates.slam_hz``: building corners (ground and roof) and lamp posts projected into
+   each drone's forward camera (``[camera]`` resolution and field of view, the mount of the rendered camera),
+   occluded by the buildings, missed with ``miss_probability``, with Poisson clutter; their horizontal range and
+   bearing (levelled with the drone's own attitude estimate) carry the scenario's noise.
+5. **SLAM** (EKF-SLAM batched over the fleet, or iSAM2 per drone): predicted with the INS's body velocity and
+   yaw rate over the SLAM period (their covariance as the odometry noise), updated with the camera's landmarks;
+   its pose corrects the INS's horizontal position and heading (loosely coupled, the fix's covariance inflated
+   by :data:`SLAM_FIX_INFLATION` for the correlation between the two filters).
 
-Altitude comes from a barometer fused with the accelerometer, and roll, pitch and heading from the IMU's
-attitude estimator (AHRS); their errors are first-order Gauss-Markov processes (smooth, as a filter's output is),
-of standard deviation ``BARO_SIGMA_M``, ``AHRS_SIGMA_RAD`` and ``HEADING_SIGMA_RAD``. All noise is drawn from the
-Generators passed in.
+``sensors.landmarks = false`` switches the camera landmarks off: the drones fly on IMU, barometer and
+magnetometer only, and their horizontal position drifts. All noise is drawn from the Generator passed in.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
-from swarm.agents.navigation import visible
-from swarm.agents.slam.ekf import EkfSlam
+from swarm.agents.estimation import ins as nav
+from swarm.agents.estimation.rotations import (
+    quat_conjugate,
+    quat_exp,
+    quat_log,
+    quat_multiply,
+    quat_normalize,
+    quat_to_rotation,
+    rpy_to_quat,
+)
+from swarm.agents.slam.batched import BatchedEkfSlam
 from swarm.agents.slam.models import SlamConfig
-from swarm.env.builder import footprints, world_landmarks
 from swarm.env.observations import NavView
-from swarm.scenario import Scenario
+from swarm.world.barometer import Barometer, BarometerConfig
+from swarm.world.camera import CameraConfig
+from swarm.world.camera_landmarks import (
+    Boxes,
+    CameraLandmarkConfig,
+    observe_landmarks,
+    planar_landmark_ids,
+    scene_landmarks,
+)
+from swarm.world.magnetometer import Magnetometer, MagnetometerConfig
 from swarm.world.plant import rpy_to_rotation
-from swarm.world.sensors import ImuConfig, LandmarkDetector, LandmarkDetectorConfig, specific_force
+from swarm.world.sensors import ImuArray, ImuConfig
 
-#: Altitude estimate (barometer fused with the accelerometer): error is a Gauss-Markov process of this size.
-BARO_SIGMA_M = 0.05
-BARO_TIME_CONSTANT_S = 2.0
-#: Attitude estimate (AHRS: gyro, accelerometer, magnetometer): roll/pitch and heading errors, likewise.
-AHRS_SIGMA_RAD = 0.005
-HEADING_SIGMA_RAD = 0.01
-AHRS_TIME_CONSTANT_S = 1.0
+#: The SLAM pose fix's covariance is inflated by this factor before it corrects the INS (the SLAM's
+#: prediction used the INS's velocity: the two errors are correlated, and fusing them as independent would
+#: make the INS overconfident).
+SLAM_FIX_INFLATION = 2.0
+#: The INS fuses the nearest this many camera detections per frame (bearing, elevation, depth).
+INS_LANDMARKS = 8
+#: A frame whose normalised innovation exceeds this per row is rejected as a whole (mis-detection).
+LANDMARK_GATE_NIS = 4.0
+#: Zero-velocity aiding while landed (contact switches closed and the accelerometer quiet).
+ZERO_VELOCITY_SIGMA_M_S = 0.02
+#: A contact switch in each leg closes below this height of the legs above the ground.
+CONTACT_HEIGHT_M = 0.01
 
 
-class SwarmPerception:
-    """Sensors and SLAM of every drone of a scenario (vectorised over drones; one SLAM estimator each).
+class FleetPerception:
+    """Sensors and estimators of every drone of a world (see the module docstring).
 
     Args:
-        scenario: The world (landmarks, sensor noise, rates).
-        start_poses: (N, 3) known start poses ``[x, y, yaw]`` (the SLAM's origin).
+        world: The :class:`~swarm.env.builder.WorldModel`.
+        start_states: (N, 12) true start states (the drones start at rest on known pads: the filters' origin).
         rng: Source of every sensor's noise.
-        slam: ``"ekf"``, ``"isam2"`` or ``"none"`` (dead reckoning only).
+        slam: ``"ekf"``, ``"isam2"`` or ``"none"`` (no SLAM: the INS alone).
         association: ``"known"``, ``"nn"`` or ``"jcbb"``.
-
-    Attributes:
-        nav_pose: (N, 3) navigation solution x, y, yaw.
-        altitude_m: (N,) barometric altitude.
-        roll_pitch: (N, 2) attitude estimate (AHRS).
-        heading_rad: (N,) heading estimate (AHRS).
-        accel: (N, 3) last accelerometer sample (body, m/s^2).
-        gyro: (N, 3) last gyroscope sample (body, rad/s).
     """
 
-    def __init__(
-        self,
-        scenario: Scenario,
-        start_poses: np.ndarray,
-        rng: np.random.Generator,
-        *,
-        slam: str = "ekf",
-        association: str = "nn",
-    ) -> None:
-        s = scenario.sensors
-        self.landmarks = world_landmarks(scenario)
-        self.footprints = footprints(scenario)
-        self.detector = LandmarkDetector(
-            LandmarkDetectorConfig(
-                max_range_m=s.detector_range_m,
-                fov_rad=math.radians(s.detector_fov_deg),
-                range_sigma_m=s.range_sigma_m,
-                bearing_sigma_rad=math.radians(s.bearing_sigma_deg),
-                miss_prob=s.miss_probability,
-                clutter_rate=s.clutter_rate,
-                rate_hz=scenario.rates.slam_hz,
-            ),
-            self.landmarks,
-        )
-        self.odometry_sigma = np.asarray(s.odometry_sigma, dtype=float)
-        self.slam_kind = slam
-        self.config = SlamConfig(
-            odometry_sigma=tuple(s.odometry_sigma),
-            range_sigma_m=s.range_sigma_m,
-            bearing_sigma_rad=math.radians(s.bearing_sigma_deg),
-            association=association,
-        )
-        start = np.asarray(start_poses, dtype=float).reshape(-1, 3)
-        n = len(start)
-        self.n = n
-        self.rng, self.rng_detect = rng.spawn(2)
-        self.imu_config = ImuConfig(rate_hz=scenario.rates.imu_hz)
-        c = self.imu_config
-        self.accel_bias = c.accel_bias_sigma * self.rng.standard_normal((n, 3))
-        self.gyro_bias = c.gyro_bias_sigma * self.rng.standard_normal((n, 3))
-        self._imu_next_t = 0.0
-        self.slams = [self._make_slam(p) for p in start]
-        self.nav_pose = start.copy()
-        self.odo_sum = np.zeros((n, 3))
-        self.odo_time_s = 0.0
-        self.altitude_m = np.zeros(n)
-        self.roll_pitch = np.zeros((n, 2))
-        self.heading_rad = start[:, 2].copy()
-        self._baro_err = BARO_SIGMA_M * self.rng.standard_normal(n)
-        self._ahrs_err = np.array(
-            [AHRS_SIGMA_RAD, AHRS_SIGMA_RAD, HEADING_SIGMA_RAD]
-        ) * self.rng.standard_normal((n, 3))
-        self.accel = np.zeros((n, 3))
+    def __init__(self, world, start_states: np.ndarray, rng: np.random.Generator, *, slam: str = "ekf",
+                 association: str = "nn") -> None:  # fmt: skip
+        sc = world.scenario
+        s = sc.sensors
+        n = world.n
+        self.n, self.world, self.slam_kind = n, world, slam
+        self.rng, self.rng_cam, self.rng_aid = rng.spawn(3)
+        self.imu_noise_scale = float(getattr(s, "imu_noise_scale", 1.0))
+        self.landmarks_on = bool(getattr(s, "landmarks", True))
+        self.imu_part = ImuConfig(rate_hz=sc.rates.imu_hz)
+        self.imu = ImuArray(self.imu_part.scaled(self.imu_noise_scale), n, self.rng)
+        self.baro_cfg, self.mag_cfg = BarometerConfig(), MagnetometerConfig()
+        self.baro = Barometer(self.baro_cfg, n, self.rng)
+        self.mag = Magnetometer(self.mag_cfg, n, self.rng)
+        # the drones start at rest on known pads: a static alignment levels the attitude from the accelerometer
+        # (tilt to the accelerometer bias over g) and the pad gives the position
+        self.config = nav.InsConfig.from_sensors(
+            self.imu_part, imu_noise_scale=self.imu_noise_scale, baro=self.baro_cfg, mag=self.mag_cfg,
+            position_sigma_m=0.05, velocity_sigma_m_s=0.01,
+            tilt_sigma_rad=max(self.imu_part.accel_bias_sigma / 9.80665, 1e-4),
+        )  # fmt: skip
+        st = np.asarray(start_states, dtype=float)
+        self.ins = nav.ins_init(st[:, 0:3], st[:, 5], self.config)
         self.gyro = np.zeros((n, 3))
-
-    def _make_slam(self, pose: np.ndarray):
-        if self.slam_kind == "none":
-            return None
-        if self.slam_kind == "isam2":
+        self._q_prev = rpy_to_quat(st[:, 3:6])
+        self.accel = np.tile([0.0, 0.0, self.config.gravity_m_s2], (n, 1))
+        self._imu_next_t = 0.0
+        self._sum_f, self._sum_w, self._sum_t = np.zeros((n, 3)), np.zeros((n, 3)), 0.0
+        self._cov_state = self.ins  # the state at the last covariance step (its biases set the transition)
+        # camera landmarks and SLAM
+        cam = sc.camera
+        self.camera = CameraLandmarkConfig(
+            camera=CameraConfig(width=cam.width_px, height=cam.height_px, fov_y_rad=math.radians(cam.fov_y_deg),
+                                rate_hz=sc.rates.slam_hz, mount_xyz_m=(0.1, 0.0, -0.03),
+                                mount_pitch_rad=math.radians(10.0)),
+            max_range_m=s.detector_range_m, max_landmarks=32,
+        )  # fmt: skip
+        self.boxes = Boxes.from_buildings(sc.buildings)
+        self.landmarks_3d = scene_landmarks(
+            self.boxes, np.array([lm.position_m for lm in sc.landmarks]).reshape(-1, 2)
+        )
+        self.landmarks = world.landmarks  # planar (x, y) per planar id
+        self.slam_config = SlamConfig(
+            odometry_sigma=tuple(s.odometry_sigma), range_sigma_m=s.range_sigma_m,
+            bearing_sigma_rad=math.radians(s.bearing_sigma_deg), association=association,
+        )  # fmt: skip
+        self.association = association
+        self.slam_period_s = 1.0 / sc.rates.slam_hz
+        self._slam_next_t = self.slam_period_s
+        self._slam_anchor = st[:, [0, 1, 5]].copy()  # INS pose at the previous SLAM update
+        self._slam_odo = np.zeros((n, 3))
+        self._slam_odo_cov = np.zeros((n, 3, 3))
+        self._slam_t = 0.0
+        self.slams = None
+        self.isams = None
+        if slam == "ekf":
+            self.slams = BatchedEkfSlam(
+                self.slam_config, st[:, [0, 1, 5]], max_landmarks=max(8, len(self.landmarks) + 8)
+            )
+        elif slam == "isam2":
             from swarm.agents.slam.isam2 import Isam2Slam
 
-            return Isam2Slam(self.config, pose)
-        return EkfSlam(self.config, pose)
+            self.isams = [Isam2Slam(self.slam_config, p) for p in st[:, [0, 1, 5]]]
+        self.legs_z_m = np.array([_lowest(af) for af in world.airframes])
+        self.errors = EstimationLog(n)
 
-    # ----- high rate: odometry, barometer, attitude, IMU ---------------------------------------------
-    def integrate_all(
+    # ----- every control period ----------------------------------------------------------------------
+    def integrate(
         self, states: np.ndarray, accel_world: np.ndarray, dt_s: float, t_s: float, alive: np.ndarray
     ) -> None:
-        """Called every controller period with the true (N, 12) states and (N, 3) world accelerations."""
-        n = self.n
-        rng = self.rng
-        yaw = states[:, 5]
-        c, s = np.cos(yaw), np.sin(yaw)
-        v = states[:, 6:9]
-        v_body = np.column_stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], yaw_rates(states)])
-        odo = v_body + self.odometry_sigma * rng.standard_normal((n, 3))
-        odo[~alive] = 0.0
-        self.odo_sum += odo * dt_s
-        self.odo_time_s += dt_s
-        cy, sy = np.cos(self.nav_pose[:, 2]), np.sin(self.nav_pose[:, 2])
-        self.nav_pose[:, 0] += dt_s * (cy * odo[:, 0] - sy * odo[:, 1])
-        self.nav_pose[:, 1] += dt_s * (sy * odo[:, 0] + cy * odo[:, 1])
-        self.nav_pose[:, 2] = np.arctan2(
-            np.sin(self.nav_pose[:, 2] + dt_s * odo[:, 2]), np.cos(self.nav_pose[:, 2] + dt_s * odo[:, 2])
-        )
-        self._baro_err = _gauss_markov(self._baro_err, BARO_SIGMA_M, BARO_TIME_CONSTANT_S, dt_s, rng)
-        sig = np.array([AHRS_SIGMA_RAD, AHRS_SIGMA_RAD, HEADING_SIGMA_RAD])
-        self._ahrs_err = _gauss_markov(self._ahrs_err, sig, AHRS_TIME_CONSTANT_S, dt_s, rng)
-        self.altitude_m = states[:, 2] + self._baro_err
-        self.roll_pitch = states[:, 3:5] + self._ahrs_err[:, :2]
-        self.heading_rad = np.arctan2(
-            np.sin(states[:, 5] + self._ahrs_err[:, 2]), np.cos(states[:, 5] + self._ahrs_err[:, 2])
-        )
+        """IMU sample (when due) and the INS's strapdown step, from the true (N, 12) states and accelerations."""
+        q_new = rpy_to_quat(states[:, 3:6])
         if t_s + 1e-12 >= self._imu_next_t:
-            cfg = self.imu_config
-            rot = rpy_to_rotation(states[:, 3:6])
-            sq = math.sqrt(cfg.rate_hz)
-            self.accel = (
-                specific_force(accel_world, rot)
-                + self.accel_bias
-                + cfg.accel_noise_density * sq * rng.standard_normal((n, 3))
-            )
-            self.gyro = (
-                states[:, 9:12] + self.gyro_bias + cfg.gyro_noise_density * sq * rng.standard_normal((n, 3))
-            )
-            sdt = math.sqrt(cfg.period_s)
-            self.accel_bias += cfg.accel_bias_random_walk * sdt * rng.standard_normal((n, 3))
-            self.gyro_bias += cfg.gyro_bias_random_walk * sdt * rng.standard_normal((n, 3))
-            self._imu_next_t = t_s + cfg.period_s
+            # the IMU outputs the period's mean (its delta-angle and delta-velocity): the mean body rate is
+            # the rotation over the period, the mean specific force the mean acceleration at the mid attitude
+            rotvec = quat_log(quat_multiply(quat_conjugate(self._q_prev), q_new))
+            w_mean = rotvec / dt_s
+            q_mid = quat_multiply(self._q_prev, quat_exp(0.5 * rotvec))
+            self.accel, self.gyro = self.imu.measure(accel_world, quat_to_rotation(q_mid), w_mean, self.rng)
+            self._imu_next_t = t_s + self.imu_part.period_s
+        self._q_prev = q_new
+        ins = self.ins
+        f = self.accel - ins.accel_bias_m_s2
+        w = self.gyro - ins.gyro_bias_rad_s
+        half = quat_exp(0.5 * w * dt_s)
+        q_mid = quat_multiply(ins.quat_wxyz, half)
+        acc = np.einsum("nij,nj->ni", quat_to_rotation(q_mid), f)
+        acc[:, 2] -= self.config.gravity_m_s2
+        on = alive[:, None]
+        pos = np.where(on, ins.position_m + ins.velocity_m_s * dt_s + 0.5 * acc * dt_s**2, ins.position_m)
+        vel = np.where(on, ins.velocity_m_s + acc * dt_s, ins.velocity_m_s)
+        quat = np.where(on, quat_normalize(quat_multiply(q_mid, half)), ins.quat_wxyz)
+        self.ins = dataclasses.replace(ins, position_m=pos, velocity_m_s=vel, quat_wxyz=quat)
+        self._sum_f += self.accel * dt_s
+        self._sum_w += self.gyro * dt_s
+        self._sum_t += dt_s
 
-    # ----- low rate: SLAM ----------------------------------------------------------------------------
-    def slam_update_all(self, true_poses: np.ndarray, alive: np.ndarray) -> None:
-        """Predict every live drone's SLAM with the step's mean odometry and fuse one landmark scan each."""
-        if self.odo_time_s <= 0.0:
+    # ----- once per env step -------------------------------------------------------------------------
+    def step_update(self, states: np.ndarray, alive: np.ndarray, t_s: float) -> None:
+        """Covariance propagation over the step, then the aids (baro, mag, contact, SLAM fix)."""
+        if self._sum_t <= 0.0:
             return
-        u_all = self.odo_sum / self.odo_time_s
-        dt = self.odo_time_s
-        self.odo_sum[:] = 0.0
-        self.odo_time_s = 0.0
-        for i, slam in enumerate(self.slams):
-            if slam is None or not alive[i]:
-                continue
-            slam.predict(u_all[i], dt)
-            det = self.detector.detect(true_poses[i], self.rng_detect)
-            keep = self._line_of_sight(true_poses[i], det)
-            ids = det.ids[keep] if self.config.association == "known" else None
-            slam.update(det.ranges[keep], det.bearings[keep], ids)
-            self.nav_pose[i] = np.asarray(slam.pose, dtype=float)
+        dt = self._sum_t
+        f_mean, w_mean = self._sum_f / dt, self._sum_w / dt
+        self._sum_f[:], self._sum_w[:], self._sum_t = 0.0, 0.0, 0.0
+        prior = nav.ins_predict(self._cov_state, f_mean, w_mean, dt, self.config, active=alive)
+        nominal = self.ins
+        ins = dataclasses.replace(nominal, cov=prior.cov, baro_bias_m=prior.baro_bias_m)
+        rng = self.rng_aid
+        ins, _ = nav.update_baro_altitude(
+            ins, self.baro.measure(states[:, 2], rng, dt_s=dt), self.baro_cfg.noise_sigma_m, valid=alive
+        )
+        ins, _ = nav.update_mag_heading(
+            ins, self.mag.measure(states[:, 5], rng), self.mag_cfg.heading_sigma_rad, valid=alive
+        )
+        contact = self.contact(states)
+        # at rest: the specific force is gravity alone and the gyro is still (not at take-off or touch-down)
+        quiet = (np.abs(np.linalg.norm(f_mean, axis=1) - self.config.gravity_m_s2) < 0.3) & (
+            np.linalg.norm(w_mean, axis=1) < 0.05
+        )
+        ins, _ = nav.update_velocity(
+            ins, np.zeros((self.n, 3)), ZERO_VELOCITY_SIGMA_M_S**2, valid=alive & contact & quiet
+        )
+        self._accumulate_odometry(ins, dt)
+        if t_s + 1e-9 >= self._slam_next_t:
+            self._slam_next_t += self.slam_period_s
+            ins = self._slam_step(states, ins, alive)
+        self.ins = self._cov_state = ins
+        self.errors.record(states, ins, alive)
 
-    def _line_of_sight(self, pose: np.ndarray, det) -> np.ndarray:
-        keep = np.ones(len(det.ranges), dtype=bool)
-        for k, lid in enumerate(det.ids):
-            if lid >= 0:  # a corner sits on its building's boundary: test against slightly shrunk footprints
-                keep[k] = visible(pose[:2], self.landmarks[lid], self.footprints, -0.05)
-        return keep
+    def contact(self, states: np.ndarray) -> np.ndarray:
+        """(N,) the legs' contact switches: some leg tip within :data:`CONTACT_HEIGHT_M` of the ground or a roof."""
+        legs = states[:, 2] + self.legs_z_m * np.cos(states[:, 3]) * np.cos(states[:, 4])
+        ground = np.zeros(self.n)
+        if len(self.boxes):
+            inside = self._inside_footprints(states[:, :2])
+            ground = np.where(inside >= 0, self.boxes.height_m[np.maximum(inside, 0)], 0.0)
+        return legs - ground < CONTACT_HEIGHT_M
+
+    def _inside_footprints(self, xy: np.ndarray) -> np.ndarray:
+        b = self.boxes
+        d = xy[:, None, :] - b.center_m[None]
+        c, s = np.cos(b.yaw_rad), np.sin(b.yaw_rad)
+        lx = c * d[..., 0] + s * d[..., 1]
+        ly = -s * d[..., 0] + c * d[..., 1]
+        hit = (np.abs(lx) <= b.half_size_m[:, 0]) & (np.abs(ly) <= b.half_size_m[:, 1])
+        return np.where(hit.any(axis=1), np.argmax(hit, axis=1), -1)
+
+    def _accumulate_odometry(self, ins, dt: float) -> None:
+        """The INS's planar motion over the step in the SLAM's body frame, and its covariance."""
+        rpy = nav.euler_rpy(ins)
+        yaw = rpy[:, 2]
+        c, s = np.cos(yaw), np.sin(yaw)
+        v = ins.velocity_m_s
+        rate = (self.gyro - ins.gyro_bias_rad_s)[:, 2]
+        u = np.column_stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], rate])
+        self._slam_odo += u * dt
+        rot = np.zeros((self.n, 3, 3))
+        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, s, -s, c
+        cov_v = np.zeros((self.n, 3, 3))
+        cov_v[:, :2, :2] = ins.cov[:, 3:5, 3:5]
+        cov = rot @ cov_v @ np.swapaxes(rot, 1, 2)
+        k = self.imu_noise_scale * self.config.gyro_noise_density
+        cov[:, 2, 2] += (k**2) * self.imu_part.rate_hz + ins.cov[:, 14, 14]
+        self._slam_odo_cov += cov * dt  # mean over the period: weighted by time
+        self._slam_t += dt
+
+    def _slam_step(self, states: np.ndarray, ins, alive: np.ndarray):
+        if self._slam_t <= 0.0:
+            return ins
+        dt = self._slam_t
+        u = self._slam_odo / dt
+        # odometry noise: the velocity estimate's uncertainty plus a floor (the filter's errors are correlated
+        # over the period, so the mean's variance is not divided down)
+        floor = np.diag(np.asarray(self.slam_config.odometry_sigma, dtype=float) ** 2)
+        u_cov = self._slam_odo_cov / dt + floor
+        self._slam_odo[:], self._slam_odo_cov[:], self._slam_t = 0.0, 0.0, 0.0
+        if self.slam_kind == "none":
+            return ins
+        frame, (r, b, valid, ids) = self.observe(states, ins)
+        if frame is not None:  # the INS: camera bearings and depth to the surveyed city landmarks
+            k = min(INS_LANDMARKS, frame.ids.shape[1])
+            sel = np.argsort(np.where(frame.valid, np.nan_to_num(frame.range_m, nan=1e3), np.inf), axis=1)[
+                :, :k
+            ]
+            take = lambda a: np.take_along_axis(a, sel, axis=1)  # noqa: E731
+            ok = take(frame.valid) & alive[:, None]
+            pts = self.landmarks_3d[np.maximum(take(frame.ids), 0)]
+            rng_m = take(frame.range_m)
+            sig_r = np.nan_to_num(self.camera.range_sigma_m(rng_m), nan=1.0)
+            az, el = take(frame.azimuth_rad), take(frame.elevation_rad)
+            # nearest first, then the rest: the second pass relinearises about the first's correction (an
+            # iterated update; a drone back in view after an outage can be metres off)
+            for cols in (slice(0, 1), slice(1, k)):
+                m = np.zeros_like(ok)
+                m[:, cols] = ok[:, cols]
+                ins, _ = nav.update_landmark_bearings(
+                    ins, pts, az, el, self.camera.bearing_sigma_rad, m, range_m=rng_m, range_sigma_m=sig_r,
+                    mount_xyz_m=frame.mount_xyz_m, gate_nis=LANDMARK_GATE_NIS * 3 * k,
+                )  # fmt: skip
+        # the SLAM (the paper's map and its own pose), on the same detections, predicted with the INS's motion
+        if self.slams is not None:
+            self.slams.predict(u, dt, active=alive, u_cov=u_cov)
+            self.slams.update(r, b, valid, ids if self.association == "known" else None, active=alive)
+        elif self.isams is not None:
+            for i, sl in enumerate(self.isams):
+                if alive[i]:
+                    sl.predict(u[i], dt)
+                    v = valid[i]
+                    sl.update(r[i, v], b[i, v], ids[i, v] if self.association == "known" else None)
+        return ins
+
+    def observe(self, states: np.ndarray, ins) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One camera frame per drone: planar (range, bearing, valid, planar id), padded (N, K)."""
+        n, cfg, s = self.n, self.camera, self.world.scenario.sensors
+        rng = self.rng_cam
+        k_clutter = 4
+        if not self.landmarks_on:
+            z = np.zeros((n, 1))
+            return None, (z, z, np.zeros((n, 1), dtype=bool), np.full((n, 1), -1))
+        frame = observe_landmarks(
+            cfg, self.landmarks_3d, self.boxes, states[:, 0:3], rpy_to_rotation(states[:, 3:6]), rng
+        )
+        rng_m, brg = frame.planar_range_bearing(nav.euler_rpy(ins)[:, :2])
+        missed = rng.random(frame.valid.shape) < s.miss_probability
+        valid = frame.valid & np.isfinite(rng_m) & ~missed
+        ids = planar_landmark_ids(frame.ids, len(self.boxes))
+        # the same planar landmark seen at ground and roof level: keep one (the first) per drone
+        order = np.argsort(np.where(valid, ids, 1 << 30), axis=1, kind="stable")
+        sid = np.take_along_axis(np.where(valid, ids, -1), order, axis=1)
+        dup = np.zeros_like(valid)
+        dup_sorted = np.zeros_like(sid, dtype=bool)
+        dup_sorted[:, 1:] = (sid[:, 1:] == sid[:, :-1]) & (sid[:, 1:] >= 0)
+        np.put_along_axis(dup, order, dup_sorted, axis=1)
+        valid &= ~dup
+        r = np.where(valid, rng_m, 0.0)  # the camera's own noise (pixels, depth) is in the frame already
+        b = np.where(valid, brg, 0.0)
+        # clutter: Poisson false detections inside the horizontal field of view
+        counts = np.minimum(rng.poisson(s.clutter_rate, n), k_clutter)
+        half_fov = math.atan(math.tan(cfg.camera.fov_y_rad / 2) * cfg.camera.width / cfg.camera.height)
+        cv = np.arange(k_clutter)[None, :] < counts[:, None]
+        cr = rng.uniform(1.0, cfg.max_range_m, (n, k_clutter))
+        cb = rng.uniform(-half_fov, half_fov, (n, k_clutter))
+        frame = dataclasses.replace(frame, valid=frame.valid & ~missed)
+        return frame, (np.concatenate([r, cr], axis=1), np.concatenate([b, cb], axis=1),
+                np.concatenate([valid, cv], axis=1), np.concatenate([np.where(valid, ids, -1), np.full((n, k_clutter), -1)], axis=1))  # fmt: skip
 
     # ----- what a drone believes ---------------------------------------------------------------------
     def feedback(self, states: np.ndarray) -> np.ndarray:
-        """(N, 12) states the controller flies on: the navigation solution where the drone has one."""
-        fb = states.copy()
-        fb[:, 0:2] = self.nav_pose[:, 0:2]  # SLAM position, dead-reckoned between updates
-        fb[:, 2] = self.altitude_m  # barometer + accelerometer
-        fb[:, 3:5] = self.roll_pitch  # AHRS
-        fb[:, 5] = self.heading_rad
+        """(N, 12) what the controller flies on: the INS's position, attitude, velocity; bias-corrected gyro."""
+        ins = self.ins
+        fb = np.empty_like(states)
+        fb[:, 0:3] = ins.position_m
+        fb[:, 3:6] = nav.euler_rpy(ins)
+        fb[:, 6:9] = ins.velocity_m_s
+        fb[:, 9:12] = nav.body_rates(self.gyro, ins)
         return fb
 
     def position_estimate(self) -> np.ndarray:
-        """(N, 3) estimated positions (what each drone broadcasts)."""
-        return np.column_stack([self.nav_pose[:, 0], self.nav_pose[:, 1], self.altitude_m])
+        return self.ins.position_m.copy()
 
-    def velocity_estimate(self, states: np.ndarray) -> np.ndarray:
-        """(N, 3) estimated world velocities (odometry)."""
-        return states[:, 6:9].copy()
+    def velocity_estimate(self, states: np.ndarray | None = None) -> np.ndarray:
+        return self.ins.velocity_m_s.copy()
+
+    @property
+    def nav_pose(self) -> np.ndarray:
+        """(N, 3) estimated x, y, yaw."""
+        return np.column_stack([self.ins.position_m[:, :2], nav.euler_rpy(self.ins)[:, 2]])
 
     def pose_std_all(self) -> np.ndarray:
-        return np.array([self.pose_std(i) for i in range(self.n)]).reshape(self.n, 3)
+        sd = nav.std(self.ins)
+        return sd[:, [0, 1, 8]]
+
+    def landed_estimate(self, states: np.ndarray) -> np.ndarray:
+        """(N,) the drone believes it rests: contact switches closed and its velocity estimate small."""
+        return self.contact(states) & (np.linalg.norm(self.ins.velocity_m_s, axis=1) < 0.3)
 
     def nav_view(self, states: np.ndarray) -> NavView:
-        v = self.velocity_estimate(states)
-        landed = (self.altitude_m < 0.35) & (np.linalg.norm(v, axis=1) < 0.3)
-        return NavView(self.nav_pose.copy(), self.pose_std_all(), self.altitude_m.copy(), v,
-                       self.roll_pitch.copy(), self.gyro.copy(), self.accel.copy(), landed)  # fmt: skip
+        rpy = nav.euler_rpy(self.ins)
+        return NavView(self.nav_pose, self.pose_std_all(), self.ins.position_m[:, 2].copy(), self.ins.velocity_m_s.copy(),
+                       rpy[:, :2].copy(), self.gyro.copy(), self.accel.copy(), self.landed_estimate(states))  # fmt: skip
 
     def truth_view(self, states: np.ndarray) -> NavView:
         v = states[:, 6:9]
@@ -229,30 +370,51 @@ class SwarmPerception:
         return NavView(states[:, [0, 1, 5]].copy(), self.pose_std_all(), states[:, 2].copy(), v.copy(),
                        states[:, 3:5].copy(), self.gyro.copy(), self.accel.copy(), landed)  # fmt: skip
 
-    def pose_estimate(self, i: int) -> np.ndarray:
-        return self.nav_pose[i].copy()
-
-    def pose_std(self, i: int) -> np.ndarray:
-        slam = self.slams[i]
-        if slam is None:
-            return np.full(3, np.nan)
-        return np.sqrt(np.maximum(np.diag(slam.pose_cov), 0.0))
-
     def map_estimate(self, i: int) -> np.ndarray:
-        slam = self.slams[i]
-        return np.zeros((0, 2)) if slam is None else np.asarray(slam.landmarks).reshape(-1, 2)
+        if self.slams is not None:
+            return np.asarray(self.slams.landmarks(i)).reshape(-1, 2)
+        if self.isams is not None:
+            return np.asarray(self.isams[i].landmarks).reshape(-1, 2)
+        return np.zeros((0, 2))
 
 
-def _gauss_markov(x: np.ndarray, sigma, tau_s: float, dt_s: float, rng: np.random.Generator) -> np.ndarray:
-    """One step of a stationary first-order Gauss-Markov process of standard deviation ``sigma``."""
-    phi = math.exp(-dt_s / tau_s)
-    return phi * x + np.asarray(sigma) * math.sqrt(1.0 - phi * phi) * rng.standard_normal(np.shape(x))
+class EstimationLog:
+    """Estimate-against-truth errors over a flight (per env step, live drones): RMSEs and NEES."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.sq_pos, self.sq_vel, self.sq_att = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.nees_sum, self.count = np.zeros(n), np.zeros(n)
+        self.series: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (errors (N, 9), 3-sigma (N, 9))
+
+    def record(self, states: np.ndarray, ins, alive: np.ndarray) -> None:
+        e_pos = ins.position_m - states[:, 0:3]
+        e_vel = ins.velocity_m_s - states[:, 6:9]
+        e_att = nav.attitude_error(ins, states[:, 3:6])
+        m = alive.astype(float)
+        self.sq_pos += m * np.einsum("ij,ij->i", e_pos, e_pos)
+        self.sq_vel += m * np.einsum("ij,ij->i", e_vel, e_vel)
+        self.sq_att += m * np.einsum("ij,ij->i", e_att, e_att)
+        self.nees_sum += m * nav.nees(ins, states[:, 0:3], states[:, 6:9], states[:, 3:6])
+        self.count += m
+        sd = nav.std(ins)[:, :9]
+        self.series.append((np.concatenate([e_pos, e_vel, e_att], axis=1), 3.0 * sd, alive.copy()))
+
+    def summary(self) -> dict:
+        c = np.maximum(self.count, 1)
+        per = {
+            "position_rmse_m": np.sqrt(self.sq_pos / c),
+            "velocity_rmse_m_s": np.sqrt(self.sq_vel / c),
+            "attitude_rmse_deg": np.degrees(np.sqrt(self.sq_att / c)),
+            "nees_mean": self.nees_sum / c,
+        }
+        return per
 
 
-def yaw_rates(states: np.ndarray) -> np.ndarray:
-    """(N,) world yaw rate from body rates and roll/pitch (ZYX Euler kinematics)."""
-    roll, pitch = states[:, 3], states[:, 4]
-    q, r = states[:, 10], states[:, 11]
-    cp = np.cos(pitch)
-    safe = np.where(np.abs(cp) < 1e-6, 1e-6, cp)
-    return (np.sin(roll) * q + np.cos(roll) * r) / safe
+def _lowest(airframe) -> float:
+    from swarm.world.plant import lowest_point_m
+
+    return lowest_point_m(airframe)
+
+
+__all__ = ["EstimationLog", "FleetPerception", "rpy_to_quat"]

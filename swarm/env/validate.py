@@ -61,7 +61,9 @@ def _int(name: str, value, minimum: int, allow_none: bool = False, what: str = "
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise SwarmInputError(name, f"{value!r} is not a whole number", f"give an integer >= {minimum}")
     if value < minimum:
-        raise SwarmInputError(name, f"{value} is {what or f'below {minimum}'}", f"give an integer >= {minimum}")
+        raise SwarmInputError(
+            name, f"{value} is {what or f'below {minimum}'}", f"give an integer >= {minimum}"
+        )
 
 
 def _choice(name: str, value, allowed) -> None:

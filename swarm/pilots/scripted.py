@@ -99,6 +99,7 @@ class ScriptedSwarm:
         self._alive: set[str] = set()
         self.planned_makespan_m: float | None = None
         self.bc: FleetBroadcast | None = None
+        self._yaw = np.array([math.radians(d.yaw_deg) for d in sc.drones])
 
     @classmethod
     def for_env(cls, env, **kwargs) -> ScriptedSwarm:
@@ -261,8 +262,17 @@ class ScriptedSwarm:
                 if pilot.index >= len(pilot.waypoints):
                     pilot.done = True
             target = self._separate(i, target)
-            acts[agent] = np.array([target[0], target[1], target[2], 0.0], dtype=np.float32)
+            acts[agent] = np.array(
+                [target[0], target[1], target[2], self._heading(i, pos, target)], dtype=np.float32
+            )
         return acts
+
+    def _heading(self, i: int, pos: np.ndarray, target: np.ndarray) -> float:
+        """Face the direction of travel (the forward camera sees what the drone flies into); hold it near the target."""
+        d = target[:2] - pos[:2]
+        if np.hypot(*d) > 1.5:
+            self._yaw[i] = math.atan2(d[1], d[0])
+        return float(self._yaw[i])
 
     def _station_stop(self, i, pilot: _Pilot, site, stations, positions, target: np.ndarray) -> bool:
         """At a station on the route: load what the next legs need; land and charge if the battery is short."""
