@@ -11,7 +11,10 @@ Instance JSON (the exact interface outside tools rely on; keys beginning with ``
                   {"name": "r2", "position": [90, 10], "items": {"water": -1}}]}
 
 Weights and capacity are in kg, positions and ``max_range`` in metres, ``charge`` is the battery fraction
-(1 = full). A request's item counts are deliveries when positive and pickups when negative. Every station
+(1 = full). Optional, for the time objective (seconds instead of metres): a top-level ``"timing"`` object
+(``cruise_speed_m_s``, ``climb_rate_m_s``, ``cruise_altitude_m``, ``service_s``, ``station_stop_s``), a drone's
+``battery_energy_j`` and ``airborne``, a station's ``charge_power_w``; see :class:`Timing` and
+:func:`route_seconds`. Without ``"timing"`` the objective is the paper's: the longest route in metres. A request's item counts are deliveries when positive and pickups when negative. Every station
 (a ground vehicle: charger and supply truck) recharges a drone fully and loads or unloads any item.
 
 Nodes are ordered as in the paper: requests, then drone starts (a start node carries its drone's name),
@@ -45,7 +48,11 @@ class Item:
 
 @dataclass(frozen=True)
 class Drone:
-    """A quadrotor: start position, payload capacity, range on a full battery, initial charge and load."""
+    """A quadrotor: start position, payload capacity, range on a full battery, initial charge and load.
+
+    ``battery_energy_j`` (usable energy of a full battery) and ``airborne`` (no take-off climb on its first
+    leg) matter for the time objective only.
+    """
 
     name: str
     start: tuple[float, ...]
@@ -53,14 +60,64 @@ class Drone:
     max_range_m: float
     charge: float = 1.0
     load: Mapping[str, int] = field(default_factory=lambda: MappingProxyType({}))
+    battery_energy_j: float | None = None
+    airborne: bool = False
 
 
 @dataclass(frozen=True)
 class Station:
-    """A ground vehicle: recharges drones fully and supplies or takes any item."""
+    """A ground vehicle: recharges drones fully and supplies or takes any item (``charge_power_w`` into a
+    landed drone's battery, for the time objective)."""
 
     name: str
     position: tuple[float, ...]
+    charge_power_w: float | None = None
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Parameters of the time objective (see :func:`route_seconds`).
+
+    Attributes:
+        cruise_speed_m_s: Horizontal speed along a leg.
+        climb_rate_m_s: Vertical speed of take-off and landing.
+        cruise_altitude_m: Height of the cruise layer above the ground (climbed after leaving a start or a
+            station, descended before a station).
+        service_s: Time spent at each request (hover, hand-over).
+        station_stop_s: Time spent at each station stop besides charging (loading).
+    """
+
+    cruise_speed_m_s: float
+    climb_rate_m_s: float = 1.0
+    cruise_altitude_m: float = 0.0
+    service_s: float = 0.0
+    station_stop_s: float = 0.0
+
+    @property
+    def vertical_s(self) -> float:
+        """One climb to (or descent from) the cruise layer."""
+        return self.cruise_altitude_m / self.climb_rate_m_s
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str = "timing") -> Timing:
+        keys = {"cruise_speed_m_s", "climb_rate_m_s", "cruise_altitude_m", "service_s", "station_stop_s"}
+        data = _check_keys(data, where, keys, {"cruise_speed_m_s"})
+        return cls(
+            cruise_speed_m_s=_number(data["cruise_speed_m_s"], f"{where}.cruise_speed_m_s", lo=0, lo_open=True),
+            climb_rate_m_s=_number(data.get("climb_rate_m_s", 1.0), f"{where}.climb_rate_m_s", lo=0, lo_open=True),
+            cruise_altitude_m=_number(data.get("cruise_altitude_m", 0.0), f"{where}.cruise_altitude_m", lo=0),
+            service_s=_number(data.get("service_s", 0.0), f"{where}.service_s", lo=0),
+            station_stop_s=_number(data.get("station_stop_s", 0.0), f"{where}.station_stop_s", lo=0),
+        )
+
+    def to_dict(self) -> dict[str, float]:
+        return {
+            "cruise_speed_m_s": self.cruise_speed_m_s,
+            "climb_rate_m_s": self.climb_rate_m_s,
+            "cruise_altitude_m": self.cruise_altitude_m,
+            "service_s": self.service_s,
+            "station_stop_s": self.station_stop_s,
+        }
 
 
 @dataclass(frozen=True)
@@ -147,12 +204,100 @@ class Instance:
     drones: tuple[Drone, ...]
     stations: tuple[Station, ...]
     requests: tuple[Request, ...]
+    timing: Timing | None = None
+
+    @property
+    def objective(self) -> str:
+        """``"time"`` (seconds, :func:`route_seconds`) when the instance carries :attr:`timing`, else
+        ``"distance"`` (metres, the paper's)."""
+        return "distance" if self.timing is None else "time"
+
+    # --- plain data (the scripted swarm) -----------------------------------------------------------------
+    @classmethod
+    def from_fleet(
+        cls,
+        *,
+        drones: Any,
+        stations: Any,
+        requests: Any,
+        item_weights_kg: Mapping[str, float],
+        timing: Timing | Mapping[str, float] | None = None,
+        name: str = "fleet",
+    ) -> Instance:
+        """Build an instance from plain data, without a JSON round trip (checked like :meth:`from_dict`).
+
+        Args:
+            drones: One mapping per drone: ``name``, ``position_m`` (x, y[, z]; only x, y are used),
+                ``capacity_kg``, ``max_range_m``, and optionally ``soc`` (charge fraction, clipped to
+                [0, 1]), ``cargo`` (item -> count; counts <= 0 dropped), ``battery_energy_j``, ``airborne``.
+            stations: One mapping per station: ``name``, ``position_m``, optionally ``charge_power_w``.
+            requests: One mapping per open request: ``name``, ``position_m``, ``items`` (item -> count,
+                deliveries positive, pickups negative).
+            item_weights_kg: Weight per unit of every item kind.
+            timing: :class:`Timing` (or its mapping) for the time objective; ``None`` keeps metres.
+            name: Instance name.
+        """
+
+        def xy(value: Any, where: str) -> list[float]:
+            try:
+                return [float(value[0]), float(value[1])]
+            except (TypeError, IndexError, ValueError) as exc:
+                raise SwarmInputError(where, f"expected (x, y[, z]) in metres, got {value!r}", "give x, y") from exc
+
+        def get(obj: Any, key: str, where: str) -> Any:
+            if not isinstance(obj, Mapping) or key not in obj:
+                raise SwarmInputError(f"{where}.{key}", "missing", "add it")
+            return obj[key]
+
+        data: dict[str, Any] = {
+            "name": name,
+            "items": {k: {"weight": float(v)} for k, v in item_weights_kg.items()},
+            "drones": [],
+            "stations": [],
+            "requests": [],
+        }
+        for i, d in enumerate(drones):
+            w = f"drones[{i}]"
+            entry = {
+                "name": get(d, "name", w),
+                "start": xy(get(d, "position_m", w), f"{w}.position_m"),
+                "capacity": get(d, "capacity_kg", w),
+                "max_range": get(d, "max_range_m", w),
+                "charge": min(max(float(d.get("soc", 1.0)), 0.0), 1.0),
+                "load": {k: int(v) for k, v in dict(d.get("cargo", {})).items() if v > 0},
+            }
+            if d.get("battery_energy_j") is not None:
+                entry["battery_energy_j"] = d["battery_energy_j"]
+            if d.get("airborne"):
+                entry["airborne"] = True
+            data["drones"].append(entry)
+        for i, st in enumerate(stations):
+            w = f"stations[{i}]"
+            entry = {"name": get(st, "name", w), "position": xy(get(st, "position_m", w), f"{w}.position_m")}
+            if st.get("charge_power_w") is not None:
+                entry["charge_power_w"] = st["charge_power_w"]
+            data["stations"].append(entry)
+        for i, r in enumerate(requests):
+            w = f"requests[{i}]"
+            data["requests"].append(
+                {
+                    "name": get(r, "name", w),
+                    "position": xy(get(r, "position_m", w), f"{w}.position_m"),
+                    "items": dict(r.get("items", {})),
+                }
+            )
+        if timing is not None:
+            data["timing"] = timing.to_dict() if isinstance(timing, Timing) else dict(timing)
+        return cls.from_dict(data)
 
     # --- JSON -------------------------------------------------------------------------------------------
     @classmethod
     def from_dict(cls, data: Any) -> Instance:
         """Build and validate an instance; bad input raises :class:`SwarmInputError` naming the field."""
-        data = _check_keys(data, "instance", {"name", "items", "drones", "stations", "requests"}, {"drones"})
+        data = _check_keys(
+            data, "instance", {"name", "items", "drones", "stations", "requests", "timing"}, {"drones"}
+        )
+        timing = Timing.from_dict(data["timing"]) if data.get("timing") is not None else None
         name = _name(data.get("name", "instance"), "instance.name")
         raw_items = data.get("items", {})
         if not isinstance(raw_items, Mapping):
@@ -176,9 +321,13 @@ class Instance:
             d = _check_keys(
                 d,
                 w,
-                {"name", "start", "capacity", "max_range", "charge", "load"},
+                {"name", "start", "capacity", "max_range", "charge", "load", "battery_energy_j", "airborne"},
                 {"name", "start", "capacity", "max_range"},
             )
+            energy = d.get("battery_energy_j")
+            airborne = d.get("airborne", False)
+            if not isinstance(airborne, bool):
+                raise SwarmInputError(f"{w}.airborne", f"expected true or false, got {airborne!r}", "write a boolean")
             drones.append(
                 Drone(
                     name=_name(d["name"], f"{w}.name"),
@@ -187,6 +336,10 @@ class Instance:
                     max_range_m=_number(d["max_range"], f"{w}.max_range", lo=0, lo_open=True),
                     charge=_number(d.get("charge", 1.0), f"{w}.charge", lo=0, hi=1),
                     load=_counts(d.get("load", {}), f"{w}.load", items, nonneg=True),
+                    battery_energy_j=None
+                    if energy is None
+                    else _number(energy, f"{w}.battery_energy_j", lo=0, lo_open=True),
+                    airborne=airborne,
                 )
             )
         stations = []
@@ -197,8 +350,15 @@ class Instance:
             )
         for i, s in enumerate(raw):
             w = f"stations[{i}]"
-            s = _check_keys(s, w, {"name", "position"}, {"name", "position"})
-            stations.append(Station(_name(s["name"], f"{w}.name"), _position(s["position"], f"{w}.position")))
+            s = _check_keys(s, w, {"name", "position", "charge_power_w"}, {"name", "position"})
+            power = s.get("charge_power_w")
+            stations.append(
+                Station(
+                    _name(s["name"], f"{w}.name"),
+                    _position(s["position"], f"{w}.position"),
+                    None if power is None else _number(power, f"{w}.charge_power_w", lo=0, lo_open=True),
+                )
+            )
         requests = []
         raw = data.get("requests", [])
         if not isinstance(raw, list):
@@ -213,7 +373,7 @@ class Instance:
                     _counts(r.get("items", {}), f"{w}.items", items, nonneg=False),
                 )
             )
-        inst = cls(name, tuple(items.values()), tuple(drones), tuple(stations), tuple(requests))
+        inst = cls(name, tuple(items.values()), tuple(drones), tuple(stations), tuple(requests), timing)
         seen: dict[str, str] = {}
         for kind, objs in (("requests", requests), ("drones", drones), ("stations", stations)):
             for i, obj in enumerate(objs):
@@ -256,7 +416,7 @@ class Instance:
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form (round-trips through :meth:`from_dict`)."""
-        return {
+        out = {
             "name": self.name,
             "items": {it.name: {"weight": it.weight_kg} for it in self.items},
             "drones": [
@@ -267,14 +427,26 @@ class Instance:
                     "max_range": d.max_range_m,
                     "charge": d.charge,
                     "load": dict(d.load),
+                    **({} if d.battery_energy_j is None else {"battery_energy_j": d.battery_energy_j}),
+                    **({"airborne": True} if d.airborne else {}),
                 }
                 for d in self.drones
             ],
-            "stations": [{"name": s.name, "position": list(s.position)} for s in self.stations],
+            "stations": [
+                {
+                    "name": s.name,
+                    "position": list(s.position),
+                    **({} if s.charge_power_w is None else {"charge_power_w": s.charge_power_w}),
+                }
+                for s in self.stations
+            ],
             "requests": [
                 {"name": r.name, "position": list(r.position), "items": dict(r.items)} for r in self.requests
             ],
         }
+        if self.timing is not None:
+            out["timing"] = self.timing.to_dict()
+        return out
 
     # --- node bookkeeping (paper order: requests, drone starts, stations) --------------------------------
     @property
@@ -332,6 +504,31 @@ class Instance:
 
     def weights(self) -> np.ndarray:
         return np.array([it.weight_kg for it in self.items], dtype=float)
+
+    def leg_seconds(self, h: int) -> np.ndarray:
+        """``sec[i, j]``: seconds drone h spends on leg (i, j) without charging (time objective; needs
+        :attr:`timing`): ``|ij| / cruise speed``, a climb when i is a station (or h's start, unless airborne),
+        a descent when j is a station, the service time at a request j and the stop time at a station j."""
+        tm = self.timing
+        if tm is None:
+            raise ValueError("the instance has no timing (the distance objective): use distances()")
+        sec = self.distances() / tm.cruise_speed_m_s
+        n_r = len(self.requests)
+        first = n_r + len(self.drones)
+        sec[first:, :] += tm.vertical_s
+        if not self.drones[h].airborne:
+            sec[self.start_node(h), :] += tm.vertical_s
+        sec[:, first:] += tm.vertical_s + tm.station_stop_s
+        sec[:, :n_r] += tm.service_s
+        return sec
+
+    def charge_seconds_per_fraction(self, h: int) -> float:
+        """Seconds to charge drone h by one full battery at the slowest station (0 without the data)."""
+        energy = self.drones[h].battery_energy_j
+        powers = [s.charge_power_w for s in self.stations if s.charge_power_w]
+        if not energy or not powers or len(powers) < len(self.stations):
+            return 0.0
+        return energy / min(powers)
 
 
 # --- pre-checks ---------------------------------------------------------------------------------------
@@ -427,6 +624,10 @@ class Plan:
         dual_bound: Best proven lower bound on the makespan (metres), when known.
         nodes: Branch-and-bound nodes explored, when known.
         reason: Why the instance is infeasible (or why no plan was found).
+        objective: ``distance`` (the paper's: ``gap`` and ``dual_bound`` in metres) or ``time`` (they are in
+            seconds, the makespan optimised is ``makespan_s``).
+        makespan_s: Longest :func:`route_seconds` (time objective only).
+        first_plan_seconds: Wall time until the backend's first plan, when known.
     """
 
     status: str
@@ -438,6 +639,9 @@ class Plan:
     dual_bound: float | None = None
     nodes: int | None = None
     reason: str | None = None
+    objective: str = "distance"
+    makespan_s: float | None = None
+    first_plan_seconds: float | None = None
 
     def __post_init__(self) -> None:
         if self.status not in PLAN_STATUSES:
@@ -461,6 +665,11 @@ class Plan:
         }
         if self.reason is not None:
             out["reason"] = self.reason
+        if self.objective != "distance":
+            out["objective"] = self.objective
+            out["makespan_s"] = None if self.makespan_s is None else round(float(self.makespan_s), 6)
+        if self.first_plan_seconds is not None:
+            out["first_plan_seconds"] = round(float(self.first_plan_seconds), 4)
         return out
 
     @classmethod
@@ -484,6 +693,9 @@ class Plan:
             dual_bound=data.get("dual_bound"),
             nodes=data.get("nodes"),
             reason=data.get("reason"),
+            objective=str(data.get("objective", "distance")),
+            makespan_s=data.get("makespan_s"),
+            first_plan_seconds=data.get("first_plan_seconds"),
         )
 
 
@@ -495,3 +707,53 @@ def route_lengths(instance: Instance, routes: Mapping[str, tuple[str, ...]]) -> 
         name: float(sum(dist[index[a], index[b]] for a, b in zip(route[:-1], route[1:])))
         for name, route in routes.items()
     }
+
+
+def route_seconds(instance: Instance, routes: Mapping[str, tuple[str, ...]]) -> dict[str, float]:
+    """Seconds each route takes under the time objective (the instance needs :attr:`Instance.timing`).
+
+    Flight, climbs, service and stops per :meth:`Instance.leg_seconds`, plus charging as the scripted pilot
+    does it: at a station stop with legs after it, the drone charges only when its battery is below what the
+    legs up to the next station need, and then up to that need; the charge taken over the station's
+    ``charge_power_w`` times the drone's ``battery_energy_j`` is the time. Over a route this charges
+    ``max(0, consumed - initial charge)`` in total (battery fractions). Without energy or power data,
+    charging takes no time.
+    """
+    index = {n: i for i, n in enumerate(instance.node_names)}
+    dist = instance.distances()
+    station_at = {instance.station_nodes()[k]: s for k, s in enumerate(instance.stations)}
+    out: dict[str, float] = {}
+    for h, d in enumerate(instance.drones):
+        if d.name not in routes:
+            continue
+        sec = instance.leg_seconds(h)
+        nodes = [index[v] for v in routes[d.name]]
+        total = float(sum(sec[a, b] for a, b in zip(nodes[:-1], nodes[1:])))
+        battery = d.charge
+        for k in range(len(nodes) - 1):
+            a = nodes[k]
+            if a in station_at and k > 0:
+                need, m = 0.0, k
+                while m < len(nodes) - 1:
+                    need += dist[nodes[m], nodes[m + 1]] / d.max_range_m
+                    m += 1
+                    if nodes[m] in station_at:
+                        break
+                if battery < need:
+                    power = station_at[a].charge_power_w
+                    if d.battery_energy_j and power:
+                        total += (need - battery) * d.battery_energy_j / power
+                    battery = need
+            battery -= dist[a, nodes[k + 1]] / d.max_range_m
+        out[d.name] = total
+    return out
+
+
+def plan_makespan_s(plan: Plan, instance: Instance) -> float | None:
+    """Planned makespan in seconds of ``plan`` (longest :func:`route_seconds`); ``None`` without routes.
+
+    ``instance`` must carry :attr:`Instance.timing` (build it with ``Instance.from_fleet(..., timing=...)``).
+    """
+    if not plan.routes:
+        return None
+    return max(route_seconds(instance, plan.routes).values())

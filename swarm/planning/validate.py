@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from swarm.planning.instance import Instance, Plan
+from swarm.planning.instance import Instance, Plan, route_seconds
 
 TOL = 1e-6
 
@@ -134,3 +134,11 @@ def validate_plan(instance: Instance, plan: Plan) -> None:
         raise PlanValidationError(
             f"plan makespan {plan.makespan} differs from its longest route {longest:.6f} m"
         )
+    if plan.makespan_s is not None:
+        if instance.timing is None:
+            raise PlanValidationError("the plan gives makespan_s but the instance has no timing")
+        seconds = max(route_seconds(instance, plan.routes).values())
+        if abs(plan.makespan_s - seconds) > 1e-6 * max(1.0, seconds) + 1e-6:
+            raise PlanValidationError(
+                f"plan makespan_s {plan.makespan_s} differs from its longest route {seconds:.6f} s"
+            )
