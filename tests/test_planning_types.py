@@ -14,7 +14,7 @@ from test_planning import TINY, brute_force
 
 from swarm.planning import Instance, Plan, PlanValidationError, validate_plan
 from swarm.planning.backends import solve_highs
-from swarm.planning.milp import RouteExtractionError, build_model, routes_from_solution
+from swarm.planning.milp import STRENGTHENINGS, RouteExtractionError, build_model, routes_from_solution
 
 TYPES = Path(__file__).parent / "data" / "planning" / "types"
 GROUPS = [
@@ -25,7 +25,7 @@ GROUPS = [
     "no_departure_from_other_starts",
     *[f"type{k}" for k in range(14) if k != 6],
 ]
-PAPER = {"extra_cuts"}
+PAPER = set(STRENGTHENINGS)
 
 
 def _is_invalid(inst: Instance, model, result) -> bool:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.planning.instance import Instance
+from swarm.planning.instance import Instance, nodes_seconds
 
 EPS = 1e-9
 INF = float("inf")
@@ -58,6 +58,15 @@ class Decoder:
         self.hop_paths = [self._hop_paths(d.max_range_m) for d in instance.drones]
         self.has_items = [any(c != 0 for c in row) for row in self.demand]
         self.back = [min(self.D[i][v] for v in self.stations) for i in range(instance.n_nodes)]
+        self.timed = instance.timing is not None
+        self._dist = instance.distances()
+        self._sec = [instance.leg_seconds(h) for h in range(len(instance.drones))] if self.timed else []
+
+    def cost(self, h: int, nodes: list[int], length: float) -> float:
+        """The objective's value of a route: its length (metres) or, with the time objective, its seconds."""
+        if not self.timed:
+            return length
+        return nodes_seconds(self.inst, h, nodes, self._sec[h], self._dist)
 
     def _hop_paths(self, max_range_m: float) -> dict[tuple[int, int], tuple[float, list[int]]]:
         """Shortest station-to-station chains flown on full batteries (Floyd-Warshall over the stations)."""
@@ -197,12 +206,12 @@ class Decoder:
         st = self.finish(st, h)
         if st is None:
             return None
-        return st.nodes, st.length, st.hops
+        return st.nodes, self.cost(h, st.nodes, st.length), st.hops
 
 
 @dataclass(frozen=True)
 class HeuristicResult:
-    """Routes (node names per drone), makespan (m) and the sequences the search ended with."""
+    """Routes (node names per drone), makespan (metres, or seconds with the time objective)."""
 
     routes: dict[str, tuple[str, ...]]
     makespan: float

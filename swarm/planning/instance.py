@@ -721,32 +721,35 @@ def route_seconds(instance: Instance, routes: Mapping[str, tuple[str, ...]]) -> 
     """
     index = {n: i for i, n in enumerate(instance.node_names)}
     dist = instance.distances()
-    station_at = {instance.station_nodes()[k]: s for k, s in enumerate(instance.stations)}
-    out: dict[str, float] = {}
-    for h, d in enumerate(instance.drones):
-        if d.name not in routes:
-            continue
-        sec = instance.leg_seconds(h)
-        nodes = [index[v] for v in routes[d.name]]
-        total = float(sum(sec[a, b] for a, b in zip(nodes[:-1], nodes[1:])))
-        battery = d.charge
-        for k in range(len(nodes) - 1):
-            a = nodes[k]
-            if a in station_at and k > 0:
-                need, m = 0.0, k
-                while m < len(nodes) - 1:
-                    need += dist[nodes[m], nodes[m + 1]] / d.max_range_m
-                    m += 1
-                    if nodes[m] in station_at:
-                        break
-                if battery < need:
-                    power = station_at[a].charge_power_w
-                    if d.battery_energy_j and power:
-                        total += (need - battery) * d.battery_energy_j / power
-                    battery = need
-            battery -= dist[a, nodes[k + 1]] / d.max_range_m
-        out[d.name] = total
-    return out
+    return {
+        d.name: nodes_seconds(instance, h, [index[v] for v in routes[d.name]], instance.leg_seconds(h), dist)
+        for h, d in enumerate(instance.drones)
+        if d.name in routes
+    }
+
+
+def nodes_seconds(instance: Instance, h: int, nodes: list[int], sec: np.ndarray, dist: np.ndarray) -> float:
+    """:func:`route_seconds` of one route given as node indices (``sec``: :meth:`Instance.leg_seconds`)."""
+    d = instance.drones[h]
+    first = len(instance.requests) + len(instance.drones)
+    total = float(sum(sec[a, b] for a, b in zip(nodes[:-1], nodes[1:])))
+    battery = d.charge
+    for k in range(len(nodes) - 1):
+        a = nodes[k]
+        if a >= first and k > 0:
+            need, m = 0.0, k
+            while m < len(nodes) - 1:
+                need += dist[nodes[m], nodes[m + 1]] / d.max_range_m
+                m += 1
+                if nodes[m] >= first:
+                    break
+            if battery < need:
+                power = instance.stations[a - first].charge_power_w
+                if d.battery_energy_j and power:
+                    total += (need - battery) * d.battery_energy_j / power
+                battery = need
+        battery -= dist[a, nodes[k + 1]] / d.max_range_m
+    return total
 
 
 def plan_makespan_s(plan: Plan, instance: Instance) -> float | None:

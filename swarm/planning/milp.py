@@ -39,7 +39,7 @@ import scipy.sparse as sp
 
 from swarm.planning.instance import Instance
 
-BLOCKS = ("x", "q", "z", "t", "T")
+BLOCKS = ("x", "q", "z", "t", "T", "w")
 
 #: every restriction group, in the order they are added; the names are what ``skip`` accepts
 RESTRICTIONS = (
@@ -65,7 +65,19 @@ RESTRICTIONS = (
     "type13",
     "additional_limits",
     "extra_cuts",
+    "battery_reach",
+    "symmetry",
+    "dp_bound",
 )
+
+#: our strengthenings (not in the paper); ``build_model(instance, skip=STRENGTHENINGS)`` is the paper's model
+#: as written (types 0-13, the preamble and the paper's additional limits). Each keeps the optimum:
+#:
+#: * ``extra_cuts``: edge-range and per-edge makespan cuts, T >= a combinatorial bound (:func:`add_extra_cuts`);
+#: * ``battery_reach``: the battery on arriving at a request still reaches a station (:func:`add_battery_reach`);
+#: * ``symmetry``: identical drones (same start, charge, load, capacity, range) ordered by route length;
+#: * ``dp_bound``: T >= the optimum of the subset-DP relaxation (:mod:`swarm.planning.subset_dp`).
+STRENGTHENINGS = ("extra_cuts", "battery_reach", "symmetry", "dp_bound")
 
 
 @dataclass(frozen=True)
@@ -75,6 +87,7 @@ class Layout:
     n_nodes: int
     n_drones: int
     n_items: int
+    timed: bool = False  # time objective: one charge variable w[h] per drone after T
 
     @property
     def edges(self) -> int:
@@ -89,6 +102,7 @@ class Layout:
             "z": e * self.n_drones,
             "t": e * self.n_drones,
             "T": 1,
+            "w": self.n_drones if self.timed else 0,
         }
 
     @property
@@ -120,6 +134,10 @@ class Layout:
         n = self.n_nodes
         if block == "T":
             return self.block_start("T")
+        if block == "w":
+            if not (self.timed and 0 <= k < self.n_drones):
+                raise IndexError(f"(w, {k}) is outside the charge block")
+            return self.block_start("w") + k
         count = self.n_items if block == "q" else self.n_drones
         if not (0 <= i < n and 0 <= j < n and 0 <= k < count):
             raise IndexError(f"({block}, {i}, {j}, {k}) is outside the {n}-node, {count}-wide block")
@@ -155,6 +173,13 @@ class PdpModel:
     skipped: frozenset[str]
     constraints: dict[str, list] = field(default_factory=dict)
     integer_indices: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    #: leg cost of the objective per drone: metres (the paper's), or seconds with the time objective
+    cost: tuple[np.ndarray, ...] = ()
+    #: seconds per battery fraction charged, per drone (time objective)
+    charge_rate: tuple[float, ...] = ()
+    #: lower bound on T in its unit per metre of a distance bound (1, or 1 / cruise speed)
+    per_metre: float = 1.0
+    dp: object = None
 
     def variable_index(self, block: str, i: int = 0, j: int = 0, k: int = 0) -> int:
         """See :meth:`Layout.variable_index`."""
@@ -198,6 +223,9 @@ class PdpModel:
     @property
     def T(self) -> int:
         return self.layout.variable_index("T")
+
+    def w(self, h: int) -> int:
+        return self.layout.variable_index("w", k=h)
 
     @property
     def num_constraint_rows(self) -> int:
@@ -435,14 +463,29 @@ def add_type11(m: PdpModel) -> None:
 
 
 def add_type12(m: PdpModel) -> None:
-    """Type 12: sum_e x[e, h] |e| - T <= 0 for every drone (T is the makespan)."""
+    """Type 12: sum_e x[e, h] |e| - T <= 0 for every drone (T is the makespan).
+
+    With the time objective |e| is the leg's seconds (:meth:`Instance.leg_seconds`) and the drone's charging
+    time ``rate_h w_h`` joins the sum, with ``w_h >= sum_e x[e, h] |e| / R_h - c_h`` the charge it takes in
+    total (battery fractions; :func:`swarm.planning.instance.route_seconds` charges exactly that when every
+    station charges at the same power, the slowest station's power is used otherwise).
+    """
     n = m.layout.n_nodes
-    rows = []
+    rows, charge_rows = [], []
     for h in range(m.layout.n_drones):
-        row = {m.x(i, j, h): float(m.dist[i, j]) for j in range(n) for i in range(n) if m.dist[i, j] > 0}
+        cost = m.cost[h]
+        row = {m.x(i, j, h): float(cost[i, j]) for j in range(n) for i in range(n) if cost[i, j] > 0}
         row[m.T] = -1.0
+        if m.layout.timed and m.charge_rate[h] > 0:
+            row[m.w(h)] = m.charge_rate[h]
+            d = m.instance.drones[h]
+            crow = {m.x(i, j, h): float(m.dist[i, j] / d.max_range_m) for j in range(n) for i in range(n)}
+            crow[m.w(h)] = -1.0
+            charge_rows.append((crow, d.charge))
         rows.append(row)
     m._add_rows("type12", rows, [-INF] * len(rows), [0.0] * len(rows))
+    if charge_rows:
+        m._add_rows("type12", [r for r, _ in charge_rows], [-INF] * len(charge_rows), [c for _, c in charge_rows])
 
 
 def add_type13(m: PdpModel) -> None:
@@ -524,14 +567,80 @@ def add_extra_cuts(m: PdpModel) -> None:
                 if budget < dist[i, j] + back[j] - 1e-9:
                     zero_rows.append({m.x(i, j, h): 1.0})
                 else:
-                    makespan_rows.append({m.x(i, j, h): float(dist[s, i] + dist[i, j] + back[j]), m.T: -1.0})
+                    length = float(dist[s, i] + dist[i, j] + back[j]) * m.per_metre
+                    makespan_rows.append({m.x(i, j, h): length, m.T: -1.0})
     rows = zero_rows + makespan_rows
     lo = [-INF] * len(rows)
     hi = [0.0] * len(rows)
     rows.append({m.T: 1.0})
-    lo.append(lower_bound(inst))
+    lo.append(lower_bound(inst) * m.per_metre)
     hi.append(INF)
     m._add_rows("extra_cuts", rows, lo, hi)
+
+
+def add_battery_reach(m: PdpModel) -> None:
+    """z[(i, r), h] >= (back(r) / R_h) x[(i, r), h] for requests r: arriving at a request, the battery still
+    reaches the nearest station (it is recharged nowhere else and straight lines are shortest), and
+    z[(i, j), h] <= (budget(i) - |ij|) / R_h x[(i, j), h] with budget(i) the range h can have left at i (R at a
+    station, c R at its start)."""
+    inst, n, dist = m.instance, m.layout.n_nodes, m.dist
+    stations = list(inst.station_nodes())
+    rows, lo, hi = [], [], []
+    for h, d in enumerate(inst.drones):
+        s = inst.start_node(h)
+        for r in inst.request_nodes():
+            back = min(dist[r, v] for v in stations) / d.max_range_m
+            for i in range(n):
+                if i != r and back > 0:
+                    rows.append({m.z(i, r, h): 1.0, m.x(i, r, h): -back})
+                    lo.append(0.0)
+                    hi.append(INF)
+        for j in range(n):
+            if j != s:
+                rows.append({m.z(s, j, h): 1.0, m.x(s, j, h): -max(0.0, d.charge - dist[s, j] / d.max_range_m)})
+                lo.append(-INF)
+                hi.append(0.0)
+    m._add_rows("battery_reach", rows, lo, hi)
+
+
+def identical_drone_pairs(instance: Instance) -> list[tuple[int, int]]:
+    """Consecutive pairs (h, g), h < g, of interchangeable drones (same start, charge, load, capacity, range
+    and, for the time objective, energy and airborne state)."""
+    groups: dict[tuple, list[int]] = {}
+    for h, d in enumerate(instance.drones):
+        key = (d.start, d.charge, tuple(sorted(d.load.items())), d.capacity_kg, d.max_range_m)
+        key += (d.battery_energy_j, d.airborne)
+        groups.setdefault(key, []).append(h)
+    return [(g[k], g[k + 1]) for g in groups.values() for k in range(len(g) - 1)]
+
+
+def add_symmetry(m: PdpModel) -> None:
+    """Symmetry breaking: for interchangeable drones h < g (:func:`identical_drone_pairs`), route cost of h >=
+    route cost of g. Swapping two such drones' routes maps plans onto plans of equal makespan, so some optimum
+    satisfies the ordering."""
+    n = m.layout.n_nodes
+    rows = []
+    for h, g in identical_drone_pairs(m.instance):
+        row = {m.x(i, j, h): float(m.cost[h][i, j]) for j in range(n) for i in range(n) if m.cost[h][i, j]}
+        for j in range(n):
+            for i in range(n):
+                if m.cost[g][i, j]:
+                    row[m.x(i, j, g)] = -float(m.cost[g][i, j])
+        rows.append(row)
+    m._add_rows("symmetry", rows, [0.0] * len(rows), [INF] * len(rows))
+
+
+def add_dp_bound(m: PdpModel) -> None:
+    """T >= the optimum of the subset-DP relaxation (distance objective; with the time objective its metres
+    over the cruise speed), when the instance is small enough for it (:data:`subset_dp.MAX_REQUESTS`)."""
+    from swarm.planning.subset_dp import solve_subset_dp
+
+    if m.dp is None:
+        m.dp = solve_subset_dp(m.instance)
+    if m.dp is None or m.dp.bound is None:
+        m._add_rows("dp_bound", [], [], [])
+        return
+    m._add_rows("dp_bound", [{m.T: 1.0}], [m.dp.bound * m.per_metre], [INF])
 
 
 ADDERS: Mapping[str, Callable[[PdpModel], None]] = {
@@ -557,6 +666,9 @@ ADDERS: Mapping[str, Callable[[PdpModel], None]] = {
     "type13": add_type13,
     "additional_limits": add_additional_limits,
     "extra_cuts": add_extra_cuts,
+    "battery_reach": add_battery_reach,
+    "symmetry": add_symmetry,
+    "dp_bound": add_dp_bound,
 }
 
 
@@ -577,7 +689,8 @@ def build_model(instance: Instance, *, skip: Iterable[str] = (), big_m: int | No
     unknown = skip - set(RESTRICTIONS)
     if unknown:
         raise ValueError(f"unknown restriction group(s) {sorted(unknown)}; use {RESTRICTIONS}")
-    lay = Layout(instance.n_nodes, len(instance.drones), len(instance.items))
+    timed = instance.timing is not None
+    lay = Layout(instance.n_nodes, len(instance.drones), len(instance.items), timed)
     prog = MathematicalProgram()
     e = lay.edges
     parts = [prog.NewBinaryVariables(e * lay.n_drones, "x")]
@@ -588,6 +701,8 @@ def build_model(instance: Instance, *, skip: Iterable[str] = (), big_m: int | No
         prog.NewContinuousVariables(e * lay.n_drones, "t"),
         prog.NewContinuousVariables(1, "T"),
     ]
+    if timed:
+        parts.append(prog.NewContinuousVariables(lay.n_drones, "w"))
     variables = np.concatenate(parts)
     qs = lay.block_start("q")
     model = PdpModel(
@@ -600,6 +715,13 @@ def build_model(instance: Instance, *, skip: Iterable[str] = (), big_m: int | No
         skipped=skip,
         integer_indices=np.arange(qs, qs + lay.block_sizes["q"]),
     )
+    dist = model.dist
+    if timed:
+        model.cost = tuple(instance.leg_seconds(h) for h in range(lay.n_drones))
+        model.charge_rate = tuple(instance.charge_seconds_per_fraction(h) for h in range(lay.n_drones))
+        model.per_metre = 1.0 / instance.timing.cruise_speed_m_s
+    else:
+        model.cost = tuple(dist for _ in range(lay.n_drones))
     for name in RESTRICTIONS:
         if name not in skip:
             ADDERS[name](model)
@@ -694,17 +816,23 @@ def solution_from_routes(model: PdpModel, routes: Mapping[str, tuple[str, ...]])
         loads = segment_loads(inst, route, h)
         battery = d.charge
         length = 0.0
+        consumed = 0.0
         for k in range(legs):
             i, j = route[k], route[k + 1]
             if i in stations:
                 battery = 1.0
             battery -= model.dist[i, j] / d.max_range_m
-            length += model.dist[i, j]
+            consumed += model.dist[i, j] / d.max_range_m
+            length += model.cost[h][i, j]
             vals[model.x(i, j, h)] = 1.0
             vals[model.z(i, j, h)] = max(battery, 0.0)
             vals[model.t(i, j, h)] = legs - 1 - k
             for s in range(model.layout.n_items):
                 vals[model.q(i, j, s)] = loads[k][s]
+        if model.layout.timed:
+            w = max(0.0, consumed - d.charge)
+            vals[model.w(h)] = w
+            length += model.charge_rate[h] * w
         makespan = max(makespan, length)
     vals[model.T] = makespan
     return vals

@@ -7,19 +7,21 @@ import time
 from types import MappingProxyType
 
 from swarm.errors import SwarmInputError
-from swarm.planning.instance import Instance, Plan, precheck, route_lengths
+from swarm.planning.instance import Instance, Plan, precheck, route_lengths, route_seconds
 from swarm.planning.validate import PlanValidationError, validate_plan
 
-SOLVERS = ("auto", "highs", "drake-bnb", "heuristic")
+SOLVERS = ("auto", "highs", "drake-bnb", "heuristic", "ortools")
+FORMULATIONS = ("strong", "paper")
 
-#: ``auto`` uses the MILP (HiGHS, warm-started by the heuristic) up to this many requests, else the heuristic
+#: ``auto`` proves with the MILP (HiGHS, strengthened, warm-started) up to this many requests ...
 AUTO_MILP_MAX_REQUESTS = 12
-#: ``auto`` also leaves the MILP to the heuristic when the model has more than this many edge binaries
-#: (drones x nodes^2): building the program alone then takes longer than the time limit (100 drones and 5
-#: requests are 1.1 million binaries); the benchmark's MILP instances stay below 1 500.
+#: ... and this many edge binaries (drones x nodes^2): building the program alone takes longer than the time
+#: limit past it (100 drones and 5 requests are 1.1 million binaries)
 AUTO_MILP_MAX_EDGE_BINARIES = 20_000
 #: ``auto`` polishes a heuristic plan with HiGHS when the model has at most this many nodes
 POLISH_MAX_NODES = 40
+#: past the MILP, ``auto`` takes OR-Tools from this many requests on, the heuristic below (benchmarks/planning.py)
+AUTO_ORTOOLS_MIN_REQUESTS = 150
 
 
 class PlanningError(RuntimeError):
@@ -27,30 +29,63 @@ class PlanningError(RuntimeError):
 
 
 def _plan(
-    instance: Instance, status: str, routes, solver: str, t0: float, *, bound=None, nodes=None, reason=None
+    instance: Instance,
+    status: str,
+    routes,
+    solver: str,
+    t0: float,
+    *,
+    bound=None,
+    nodes=None,
+    reason=None,
+    first=None,
 ):
     makespan = max(route_lengths(instance, routes).values()) if routes else None
+    seconds = max(route_seconds(instance, routes).values()) if routes and instance.timing else None
+    value = seconds if instance.timing else makespan
     gap = None
     if status == "optimal":
-        gap = 0.0 if bound is None else max(0.0, (makespan - bound) / max(makespan, 1e-9))
-    elif makespan is not None and bound is not None:
-        gap = max(0.0, (makespan - bound) / max(makespan, 1e-9))
+        gap = 0.0 if bound is None else max(0.0, (value - bound) / max(value, 1e-9))
+    elif value is not None and bound is not None:
+        gap = max(0.0, (value - bound) / max(value, 1e-9))
+    elapsed = time.perf_counter() - t0
     plan = Plan(
         status=status,
         makespan=makespan,
         routes=MappingProxyType({k: tuple(v) for k, v in (routes or {}).items()}),
         solver=solver,
         gap=gap,
-        solve_seconds=time.perf_counter() - t0,
+        solve_seconds=elapsed,
         dual_bound=bound,
         nodes=nodes,
         reason=reason,
+        objective=instance.objective,
+        makespan_s=seconds,
+        first_plan_seconds=(first if first is not None else elapsed) if routes else None,
     )
     try:
         validate_plan(instance, plan)
     except PlanValidationError as exc:
         raise PlanningError(f"{solver} returned an invalid plan: {exc}") from exc
     return plan
+
+
+def _simple_bound(instance: Instance) -> float:
+    from swarm.planning.heuristic import lower_bound
+
+    scale = 1.0 / instance.timing.cruise_speed_m_s if instance.timing else 1.0
+    return lower_bound(instance) * scale
+
+
+def auto_choice(instance: Instance) -> str:
+    """The backend ``auto`` runs (from the measurements in ``benchmarks/planning.py``)."""
+    small = len(instance.requests) <= AUTO_MILP_MAX_REQUESTS
+    small = small and len(instance.drones) * instance.n_nodes**2 <= AUTO_MILP_MAX_EDGE_BINARIES
+    if small:
+        return "highs"
+    if len(instance.requests) >= AUTO_ORTOOLS_MIN_REQUESTS:
+        return "ortools"
+    return "heuristic+polish"
 
 
 def solve(
@@ -61,19 +96,26 @@ def solve(
     *,
     warm_start: bool = True,
     seed: int = 0,
+    formulation: str = "strong",
+    skip: frozenset[str] | None = None,
 ) -> Plan:
-    """Plan routes for ``instance``.
+    """Plan routes for ``instance`` (distance objective, or seconds when it carries ``timing``).
 
     Args:
         instance: The instance.
         solver: ``highs`` (the MILP with HiGHS), ``drake-bnb`` (the MILP with Drake's branch-and-bound over
-            CLP; small instances), ``heuristic`` (construction + local search) or ``auto`` (HiGHS up to
+            CLP; small instances), ``heuristic`` (construction + local search), ``ortools`` (OR-Tools routing,
+            :mod:`swarm.planning.ortools_backend`) or ``auto`` (:func:`auto_choice`: HiGHS up to
             :data:`AUTO_MILP_MAX_REQUESTS` requests and :data:`AUTO_MILP_MAX_EDGE_BINARIES` edge binaries,
-            else the heuristic polished by HiGHS when the model is small enough and time remains).
+            OR-Tools from :data:`AUTO_ORTOOLS_MIN_REQUESTS`, the heuristic (polished by HiGHS when small
+            enough) between).
         time_limit_s: Wall-clock budget.
         mip_rel_gap: Relative optimality gap at which HiGHS stops.
-        warm_start: Seed HiGHS with the heuristic's plan.
+        warm_start: Seed HiGHS with a plan (the subset DP's when it has one, else the heuristic's).
         seed: Seed of the heuristic's perturbations and of HiGHS.
+        formulation: ``strong`` (the paper's MILP plus :data:`swarm.planning.milp.STRENGTHENINGS`) or
+            ``paper`` (types 0-13 as written, with the paper's additional limits).
+        skip: Restriction groups to leave out instead (overrides ``formulation``; for benchmarks and tests).
 
     Returns:
         A validated :class:`Plan`. ``status`` is ``infeasible`` with a ``reason`` when a pre-check or the MILP
@@ -83,35 +125,40 @@ def solve(
         SwarmInputError: Unknown solver or bad limits.
         PlanningError: A backend's plan failed the independent validator.
     """
+    from swarm.planning.milp import STRENGTHENINGS
+
     if solver not in SOLVERS:
         raise SwarmInputError("solver", f"unknown solver {solver!r}", f"use one of {', '.join(SOLVERS)}")
+    if formulation not in FORMULATIONS:
+        raise SwarmInputError(
+            "formulation", f"unknown formulation {formulation!r}", f"use one of {', '.join(FORMULATIONS)}"
+        )
     if not time_limit_s > 0:
         raise SwarmInputError(
             "time_limit_s", f"{time_limit_s!r} is not positive", "give a positive number of seconds"
         )
     if not 0 <= mip_rel_gap < 1:
         raise SwarmInputError("mip_rel_gap", f"{mip_rel_gap!r} is out of range", "use a value in [0, 1)")
+    if skip is None:
+        skip = frozenset(STRENGTHENINGS) if formulation == "paper" else frozenset()
     t0 = time.perf_counter()
     if solver == "auto":
-        small = len(instance.requests) <= AUTO_MILP_MAX_REQUESTS
-        small = small and len(instance.drones) * instance.n_nodes**2 <= AUTO_MILP_MAX_EDGE_BINARIES
-        solver = "highs" if small else "heuristic+polish"
+        solver = auto_choice(instance)
     reason = precheck(instance)
     if reason is not None:
         return _plan(instance, "infeasible", None, solver, t0, reason=f"pre-check: {reason}")
     if solver == "drake-bnb":
-        return _solve_milp(instance, "drake-bnb", t0, time_limit_s, mip_rel_gap, None, seed)
+        return _solve_milp(instance, "drake-bnb", t0, time_limit_s, mip_rel_gap, None, seed, skip)
     if solver == "highs":
-        heur = _heuristic(instance, min(2.0, 0.1 * time_limit_s), seed) if warm_start else None
-        return _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, heur, seed)
-    from swarm.planning.heuristic import lower_bound
-
+        return _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, warm_start, seed, skip)
+    if solver == "ortools":
+        return _solve_ortools(instance, t0, time_limit_s)
     polish = solver == "heuristic+polish" and instance.n_nodes <= POLISH_MAX_NODES
     budget = 0.5 * time_limit_s if polish else 0.95 * time_limit_s
     heur = _heuristic(instance, budget, seed, rounds=20)
     if heur is None:
         if solver == "heuristic+polish":
-            return _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, None, seed)
+            return _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, False, seed, skip)
         return _plan(
             instance,
             "unknown",
@@ -123,10 +170,9 @@ def solve(
     if polish:
         remaining = time_limit_s - (time.perf_counter() - t0)
         if remaining > 1.0:
-            plan = _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, heur, seed)
+            plan = _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, heur, seed, skip)
             return Plan(**{**_fields(plan), "solver": "heuristic+highs"})
-    bound = lower_bound(instance)
-    return _plan(instance, "feasible", heur.routes, "heuristic", t0, bound=bound)
+    return _plan(instance, "feasible", heur.routes, "heuristic", t0, bound=_simple_bound(instance))
 
 
 def _fields(plan: Plan) -> dict:
@@ -139,24 +185,58 @@ def _heuristic(instance: Instance, time_limit_s: float, seed: int, rounds: int =
     return solve_heuristic(instance, time_limit_s=time_limit_s, rounds=rounds, seed=seed)
 
 
-def _solve_milp(instance, backend, t0, time_limit_s, mip_rel_gap, heur, seed) -> Plan:
+def _solve_ortools(instance: Instance, t0: float, time_limit_s: float) -> Plan:
+    from swarm.planning.ortools_backend import solve_ortools
+
+    cost = None
+    if instance.timing is not None:
+        import numpy as np
+
+        cost = np.mean([instance.leg_seconds(h) for h in range(len(instance.drones))], axis=0)
+    before = time.perf_counter() - t0
+    res = solve_ortools(instance, time_limit_s=max(0.5, time_limit_s - before), cost_matrix=cost)
+    if res.routes is None:
+        return _plan(instance, "unknown", None, "ortools", t0, reason=res.reason)
+    first = None if res.first_seconds is None else before + res.first_seconds
+    return _plan(
+        instance, "feasible", res.routes, "ortools", t0, bound=_simple_bound(instance), first=first
+    )
+
+
+def _solve_milp(instance, backend, t0, time_limit_s, mip_rel_gap, warm, seed, skip) -> Plan:
+    """The MILP with ``backend``; ``warm``: True (find a warm start), False/None (none) or a heuristic result."""
     from swarm.planning.backends import solve_drake_bnb, solve_highs
     from swarm.planning.milp import build_model, routes_from_solution, solution_from_routes
 
-    model = build_model(instance)
+    model = build_model(instance, skip=skip)
+    first = None
+    start_routes = None
+    if backend == "highs" and warm is not None and warm is not False:
+        dp = model.dp
+        if warm is True:
+            if dp is not None and dp.valid and instance.timing is None:
+                start_routes = dp.routes
+            else:
+                heur = _heuristic(instance, min(2.0, 0.1 * time_limit_s), seed)
+                start_routes = heur.routes if heur is not None else None
+        else:
+            start_routes = warm.routes
+        if start_routes is not None:
+            first = time.perf_counter() - t0
     if backend == "highs":
-        warm = solution_from_routes(model, heur.routes) if heur is not None else None
+        values = solution_from_routes(model, start_routes) if start_routes is not None else None
         remaining = max(0.05, time_limit_s - (time.perf_counter() - t0))
-        raw = solve_highs(model, time_limit_s=remaining, mip_rel_gap=mip_rel_gap, warm_start=warm, seed=seed)
+        raw = solve_highs(
+            model, time_limit_s=remaining, mip_rel_gap=mip_rel_gap, warm_start=values, seed=seed
+        )
     else:
         raw = solve_drake_bnb(model)
-    from swarm.planning.heuristic import lower_bound
-
-    if raw.dual_bound is None or raw.dual_bound < lower_bound(instance):
-        raw = dataclasses.replace(raw, dual_bound=lower_bound(instance))
+    simple = _simple_bound(instance)
+    if raw.dual_bound is None or raw.dual_bound < simple:
+        raw = dataclasses.replace(raw, dual_bound=simple)
     if raw.status == "infeasible":
-        if heur is not None:
-            raise PlanningError("HiGHS reports the MILP infeasible although the heuristic found a valid plan")
+        if start_routes is not None:
+            raise PlanningError("HiGHS reports the MILP infeasible although a valid plan was found")
         return _plan(
             instance,
             "infeasible",
@@ -167,9 +247,16 @@ def _solve_milp(instance, backend, t0, time_limit_s, mip_rel_gap, heur, seed) ->
             reason=f"the MILP is infeasible ({backend})",
         )
     if raw.values is None:
-        if heur is not None:
+        if start_routes is not None:
             return _plan(
-                instance, "feasible", heur.routes, backend, t0, bound=raw.dual_bound, nodes=raw.nodes
+                instance,
+                "feasible",
+                start_routes,
+                backend,
+                t0,
+                bound=raw.dual_bound,
+                nodes=raw.nodes,
+                first=first,
             )
         return _plan(
             instance, "unknown", None, backend, t0, nodes=raw.nodes, reason="no plan found in the time limit"
@@ -178,5 +265,9 @@ def _solve_milp(instance, backend, t0, time_limit_s, mip_rel_gap, heur, seed) ->
     status = raw.status
     bound = raw.dual_bound
     if status == "optimal" and bound is not None:
-        bound = min(bound, max(route_lengths(instance, routes).values()))
-    return _plan(instance, status, routes, backend, t0, bound=bound, nodes=raw.nodes)
+        if instance.timing is None:
+            value = max(route_lengths(instance, routes).values())
+        else:
+            value = max(route_seconds(instance, routes).values())
+        bound = min(bound, value)
+    return _plan(instance, status, routes, backend, t0, bound=bound, nodes=raw.nodes, first=first)
