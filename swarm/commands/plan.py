@@ -17,13 +17,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--solver",
         default="auto",
-        choices=("auto", "highs", "drake-bnb", "heuristic"),
-        help="backend (default auto)",
+        choices=("auto", "highs", "drake-bnb", "heuristic", "ortools"),
+        help="backend (default auto: the MILP when small, else the heuristic or OR-Tools by size)",
     )
+    parser.add_argument(
+        "--formulation",
+        default="strong",
+        choices=("strong", "paper"),
+        help="MILP: the paper's types 0-13 as written, or with the strengthenings (default strong)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the city example and the search")
     parser.add_argument("--time-limit", type=float, default=60.0, metavar="S", help="time limit in seconds")
     parser.add_argument("--mip-rel-gap", type=float, default=1e-6, help="relative MIP gap (default 1e-6)")
     parser.add_argument("--out", type=Path, help="write the plan here (default stdout)")
-    parser.add_argument("--example", action="store_true", help="print an example instance and exit")
+    parser.add_argument(
+        "--example",
+        nargs="?",
+        const="small",
+        choices=("small", "city"),
+        help="print an example instance and exit (city: 300 requests, 40 drones, 6 stations, seeded)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,6 +44,14 @@ def run(args: argparse.Namespace) -> int:
 
     from swarm.errors import SwarmInputError
 
+    if args.example == "city":
+        import numpy as np
+
+        from swarm.planning.generate import city_instance
+
+        data = city_instance(np.random.default_rng(args.seed)).to_dict()
+        sys.stdout.write(json.dumps(data, indent=1) + "\n")
+        return 0
     if args.example:
         sys.stdout.write(
             resources.files("swarm.planning").joinpath("examples/example.json").read_text("utf-8")
@@ -44,7 +65,14 @@ def run(args: argparse.Namespace) -> int:
     from swarm.planning import Instance, solve
 
     instance = Instance.from_json(args.instance)
-    plan = solve(instance, args.solver, time_limit_s=args.time_limit, mip_rel_gap=args.mip_rel_gap)
+    plan = solve(
+        instance,
+        args.solver,
+        time_limit_s=args.time_limit,
+        mip_rel_gap=args.mip_rel_gap,
+        seed=args.seed,
+        formulation=args.formulation,
+    )
     data = plan.to_dict()
     if args.out:
         write_json(args.out, data)

@@ -77,3 +77,91 @@ def _serviceable(inst: Instance, max_range_m: float) -> bool:
                 reach.add(b)
                 frontier.append(b)
     return len(reach) == len(stations)
+
+
+CITY_ITEMS = {"medkit": 0.3, "water": 0.5, "sample": 0.2}
+
+
+def city_instance(
+    rng: np.random.Generator,
+    n_requests: int = 300,
+    n_drones: int = 40,
+    n_stations: int = 6,
+    *,
+    side_m: float = 4000.0,
+    max_range_m: float = 2500.0,
+    capacity_kg: float = 1.5,
+    name: str = "city",
+    timing: dict | None = None,
+) -> Instance:
+    """A seeded city: stations on a jittered grid, requests in neighbourhoods, drones parked at the stations.
+
+    The square of ``side_m`` holds ``n_stations`` stations (jittered grid cells) and a dozen neighbourhoods
+    (Gaussian clusters of requests, kept within 0.4 range of a station so each is servable from one). Items are
+    the default scenario's (medkit 0.3 kg, water 0.5 kg, sample 0.2 kg): half the requests deliver one or two
+    units, a third deliver two kinds, the rest pick up a sample. Drones start on their station's pad ring with
+    charge in [0.5, 1] and a quarter carry a medkit. With the defaults (300 requests, 40 drones, 6 stations,
+    4 km square, 2.5 km range, 1.5 kg) a drone serves ~8 requests in ~3 reloads, ~5 km: the battery binds.
+    ``timing`` (the :class:`~swarm.planning.instance.Timing` fields) adds the time objective, with a 200 kJ
+    battery per drone and 400 W per station.
+    """
+    cols = int(np.ceil(np.sqrt(n_stations)))
+    rows = int(np.ceil(n_stations / cols))
+    cells = [(c, r) for r in range(rows) for c in range(cols)][:n_stations]
+    stations = []
+    for k, (c, r) in enumerate(cells):
+        centre = np.array([(c + 0.5) * side_m / cols, (r + 0.5) * side_m / rows])
+        pos = centre + rng.uniform(-0.15, 0.15, 2) * side_m / max(cols, rows)
+        stations.append({"name": f"s{k + 1}", "position": np.round(pos, 1).tolist()})
+    spos = np.array([s["position"] for s in stations])
+    hoods = rng.uniform(0.1 * side_m, 0.9 * side_m, size=(max(4, n_requests // 25), 2))
+    requests = []
+    kinds = list(CITY_ITEMS)
+    while len(requests) < n_requests:
+        centre = hoods[int(rng.integers(len(hoods)))]
+        p = np.clip(centre + rng.normal(0.0, 0.06 * side_m, 2), 0.0, side_m)
+        if np.min(np.hypot(*(spos - p).T)) > 0.4 * max_range_m:
+            continue
+        u = rng.uniform()
+        if u < 0.5:
+            items = {kinds[int(rng.integers(2))]: int(rng.integers(1, 3))}
+        elif u < 0.83:
+            items = {"medkit": 1, "water": 1}
+        else:
+            items = {"sample": -1}
+        requests.append({"name": f"r{len(requests) + 1}", "position": np.round(p, 1).tolist(), "items": items})
+    drones = []
+    for h in range(n_drones):
+        base = spos[h % n_stations]
+        angle = 2 * np.pi * (h // n_stations) / max(1, int(np.ceil(n_drones / n_stations)))
+        start = base + 3.0 * np.array([np.cos(angle), np.sin(angle)])
+        drone = {
+            "name": f"d{h + 1}",
+            "start": np.round(start, 2).tolist(),
+            "capacity": capacity_kg,
+            "max_range": max_range_m,
+            "charge": round(float(rng.uniform(0.5, 1.0)), 3),
+            "load": {"medkit": 1} if rng.uniform() < 0.25 else {},
+        }
+        if timing is not None:
+            drone["battery_energy_j"] = 200_000.0
+        drones.append(drone)
+    if timing is not None:
+        for s in stations:
+            s["charge_power_w"] = 400.0
+    data = {
+        "name": name,
+        "_note": f"swarm.planning.generate.city_instance: {n_requests} requests, {n_drones} drones, "
+        f"{n_stations} stations, {side_m:g} m square, {max_range_m:g} m range",
+        "items": {k: {"weight": v} for k, v in CITY_ITEMS.items()},
+        "drones": drones,
+        "stations": stations,
+        "requests": requests,
+    }
+    if timing is not None:
+        data["timing"] = dict(timing)
+    inst = Instance.from_dict(data)
+    reason = precheck(inst)
+    if reason is not None:  # a guard: the construction keeps every request servable
+        raise RuntimeError(f"city instance failed its pre-check: {reason}")
+    return inst

@@ -254,6 +254,80 @@ def construct(dec: Decoder) -> list[list[int]] | None:
     return seqs
 
 
+#: ``solve_heuristic`` builds by station (:func:`construct_by_station`) past this many (requests x drones):
+#: the greedy :func:`construct` costs requests^2 x drones decoder steps (300 x 40 takes minutes)
+GREEDY_MAX_WORK = 3000
+#: local search moves requests only to this many of the shortest routes on large fleets
+MOVE_TARGETS = 10
+
+
+def construct_by_station(dec: Decoder) -> list[list[int]] | None:
+    """Fast construction for city-size instances (linear in the requests per drone).
+
+    Each request belongs to its nearest station, each drone to the nearest station it reaches. Requests, the
+    farthest first, go to the drone of their station (else any drone) whose estimated route (round trips of
+    ``2 |v r|``, plus a hop to the station) is shortest; each drone's requests are ordered nearest-neighbour
+    from its station and flown by the decoder, which inserts station stops as battery and load require. When
+    that fails, the drone returns to the request's station after every request.
+    """
+    inst, D = dec.inst, dec.D
+    n_h = len(inst.drones)
+    stations = dec.stations
+    home = [min(stations, key=lambda v, r=r: D[r][v]) for r in range(dec.n_r)]
+    base, est = [], []
+    for h, d in enumerate(inst.drones):
+        s = inst.start_node(h)
+        reach = [v for v in stations if D[s][v] <= d.charge * d.max_range_m + EPS] or stations
+        b = min(reach, key=lambda v, s=s: D[s][v])
+        base.append(b)
+        est.append(D[s][b])
+    assign: list[list[int]] = [[] for _ in range(n_h)]
+    for r in sorted(range(dec.n_r), key=lambda r: -D[home[r]][r]):
+        local = [h for h in range(n_h) if base[h] == home[r]] or list(range(n_h))
+        trip = 2.0 * D[home[r]][r]
+
+        def cost(h: int, r: int = r, trip: float = trip) -> float:
+            return est[h] + trip + (0.0 if base[h] == home[r] else D[base[h]][home[r]])
+
+        h = min(local, key=cost)
+        est[h] = cost(h)
+        assign[h].append(r)
+    seqs: list[list[int]] = []
+    used: set[tuple[int, int]] = set()
+    for h in range(n_h):
+        todo = list(assign[h])
+        here, seq = base[h], []
+        while todo:
+            nxt = min(todo, key=lambda r, here=here: D[here][r])
+            todo.remove(nxt)
+            seq.append(nxt)
+            here = nxt
+        res = dec.route(h, seq, frozenset(used))
+        if res is None:
+            seq = [x for r in seq for x in (r, home[r])]
+            res = dec.route(h, seq, frozenset(used))
+            if res is None:
+                return None
+        used.update(res[2])
+        seqs.append(seq)
+    return seqs
+
+
+def construction_routes(instance: Instance) -> dict[str, tuple[str, ...]] | None:
+    """The construction alone (greedy when small, by station past :data:`GREEDY_MAX_WORK`) as routes."""
+    dec = Decoder(instance)
+    seqs = construct(dec) if dec.n_r * len(instance.drones) <= GREEDY_MAX_WORK else None
+    if seqs is None:
+        seqs = construct_by_station(dec)
+    if seqs is None:
+        return None
+    decoded = decode_all(dec, seqs)
+    if decoded is None:
+        return None
+    names = instance.node_names
+    return {d.name: tuple(names[v] for v in decoded[h][0]) for h, d in enumerate(instance.drones)}
+
+
 def decode_all(dec: Decoder, seqs: list[list[int]]):
     """Decode every drone's sequence in turn, each avoiding the station hops of the routes before it."""
     out = []
@@ -309,6 +383,11 @@ class _Search:
     def _pass(self) -> bool:
         n_h = len(self.seqs)
         order = sorted(range(n_h), key=lambda h: -self.lengths[h])
+        if n_h > MOVE_TARGETS:  # large fleets: improve the longest routes, moving work to the shortest
+            order = order[:MOVE_TARGETS]
+            targets = sorted(range(n_h), key=lambda h: self.lengths[h])[:MOVE_TARGETS]
+        else:
+            targets = list(range(n_h))
         stations = self.dec.stations
         for a in order:
             sa = self.seqs[a]
@@ -318,7 +397,7 @@ class _Search:
                     return False
                 node = sa[i]
                 rest = sa[:i] + sa[i + 1 :]
-                for b in range(n_h):
+                for b in [a] + [t for t in targets if t != a]:
                     base = rest if b == a else self.seqs[b]
                     for p in range(len(base) + 1):
                         if b == a and p == i:
@@ -329,7 +408,9 @@ class _Search:
                             return True
             # swap with another route
             for i in range(len(sa)):
-                for b in range(n_h):
+                if time.perf_counter() > self.deadline:
+                    return False
+                for b in targets:
                     if b == a:
                         continue
                     sb = self.seqs[b]
@@ -363,7 +444,11 @@ def solve_heuristic(
     t0 = time.perf_counter()
     deadline = t0 + time_limit_s
     dec = Decoder(instance)
-    seqs = construct(dec)
+    seqs = None
+    if dec.n_r * len(instance.drones) <= GREEDY_MAX_WORK:
+        seqs = construct(dec)
+    if seqs is None:
+        seqs = construct_by_station(dec)
     if seqs is None:
         return None
     search = _Search(dec, seqs, deadline)

@@ -9,15 +9,14 @@ The instance maps onto a vehicle routing problem with reload stops:
   possible visit; two copies of one station never follow each other (that would be a self loop);
 * battery: a dimension holding the remaining charge (``SCALE`` = full, per-drone transits ``-|e|/R``), started
   at the drone's charge; at a station copy its slack refills it, with ``cumul + slack <= SCALE``;
-* loads, conservatively (every plan it accepts is valid): ``load`` is the carried weight (per-drone capacity),
-  ``stock`` the weight of deliveries still on board, with ``load >= stock`` at every node; on the start
-  segment one dimension per item keeps the drone's own counts non-negative (deliveries there come from the
-  initial load); a station copy's slack resets all of them. A pickup is never reused for a later delivery,
-  which the paper allows; the plan is then at most as good as the paper's optimum, never invalid;
+* loads: one dimension per item counts what the drone carries (started at its initial load, minus each
+  request's count, never negative), ``load`` is their weight (per-drone capacity; tied to the counts by a
+  constraint at every node); a station copy's slack sets every count afresh (load or unload anything), so
+  a pickup can serve a later delivery as the paper allows;
 * objective: the makespan (global span of the cost dimension, metres or seconds) first, the total second.
 
-OR-Tools cannot state the paper's "no directed edge twice" across routes; station-to-station hops flown twice
-are checked after the search (the solution is dropped then). The returned routes go through the independent
+The paper's "no directed edge twice" holds by construction: a request is entered and left once, and a station
+hop can only be flown from copy 0 to copy 0 of another station (a station-to-station edge once per plan). The returned routes go through the independent
 validator like every other backend's.
 """
 
@@ -52,7 +51,7 @@ class OrtoolsResult:
 def default_copies(instance: Instance) -> int:
     """Station visits allowed per station: enough for a reload every ~2 requests plus one per drone."""
     n_r, n_h, n_v = len(instance.requests), len(instance.drones), len(instance.stations)
-    return int(min(80, max(2, math.ceil((0.6 * n_r + n_h) / n_v) + 1)))
+    return int(min(80, max(3, math.ceil((0.4 * n_r + n_h) / n_v) + 2)))
 
 
 def solve_ortools(
@@ -63,6 +62,8 @@ def solve_ortools(
     copies: int | None = None,
     seed: int = 0,
     metaheuristic: str = "GUIDED_LOCAL_SEARCH",
+    first_solution: str = "PATH_CHEAPEST_ARC",
+    initial_routes: dict[str, tuple[str, ...]] | None = None,
 ) -> OrtoolsResult:
     """Plan with OR-Tools routing (see the module docstring).
 
@@ -74,6 +75,10 @@ def solve_ortools(
         copies: Station copies (visits) per station (default :func:`default_copies`).
         seed: Unused by OR-Tools' deterministic search; kept for a uniform backend signature.
         metaheuristic: OR-Tools ``LocalSearchMetaheuristic`` name.
+        first_solution: OR-Tools ``FirstSolutionStrategy`` name (used without ``initial_routes``).
+        initial_routes: A plan (node names per drone) to start the local search from instead; OR-Tools' own
+            first-solution strategies rarely find one past ~10 requests with reload stops. Ignored when it
+            does not fit the model (e.g. a pickup reused for a later delivery).
     """
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
@@ -84,6 +89,14 @@ def solve_ortools(
     n_r, n_h, n_v = len(instance.requests), len(instance.drones), len(instance.stations)
     k = default_copies(instance) if copies is None else int(copies)
     stations = list(instance.station_nodes())
+    where = {n: i for i, n in enumerate(instance.node_names)}
+    if initial_routes is not None:
+        visits = {v: 0 for v in stations}
+        for route in initial_routes.values():
+            for name in route[1:]:
+                if where[name] in visits:
+                    visits[where[name]] += 1
+        k = max(k, max(visits.values()) + 3)
     # OR nodes: requests, starts, station copies (station-major), ends
     phys = list(range(n_r)) + [instance.start_node(h) for h in range(n_h)]
     copy_of: list[int] = []
@@ -156,20 +169,16 @@ def solve_ortools(
     load_cb = routing.RegisterUnaryTransitVector(np.rint(pick_g - deliver_g + reset).astype(np.int64).tolist())
     routing.AddDimensionWithVehicleCapacity(load_cb, 2 * cap_max, caps, False, "load")
     load = routing.GetDimensionOrDie("load")
-    stock_cb = routing.RegisterUnaryTransitVector(np.rint(-deliver_g + reset).astype(np.int64).tolist())
-    routing.AddDimensionWithVehicleCapacity(stock_cb, 2 * cap_max, caps, False, "stock")
-    stock = routing.GetDimensionOrDie("stock")
     loads0 = instance.initial_load()
+    top = int(np.abs(demand).sum() + loads0.sum() + 1)
     item_dims = []
-    need_items = bool(loads0.any()) and bool((demand > 0).any())
-    if need_items:
-        top = int(np.clip(demand, 0, None).sum() + loads0.sum() + 1)
-        for s, item in enumerate(instance.items):
-            vec = np.zeros(n_or)
-            vec[:n_r] = -np.clip(demand[:, s], 0, None)
-            cb = routing.RegisterUnaryTransitVector(np.rint(vec).astype(np.int64).tolist())
-            routing.AddDimension(cb, top, top, False, f"item_{item.name}")
-            item_dims.append(routing.GetDimensionOrDie(f"item_{item.name}"))
+    for s, item in enumerate(instance.items):
+        vec = np.where(is_station, -top, 0).astype(float)
+        vec[:n_r] = -demand[:, s]
+        cb = routing.RegisterUnaryTransitVector(np.rint(vec).astype(np.int64).tolist())
+        routing.AddDimension(cb, 2 * top, top, False, f"item_{item.name}")
+        item_dims.append(routing.GetDimensionOrDie(f"item_{item.name}"))
+    grams = [int(round(x * GRAMS)) for x in w]
 
     init_w = loads0 @ w if len(w) else np.zeros(n_h)
     for h, d in enumerate(instance.drones):
@@ -177,7 +186,6 @@ def solve_ortools(
         bat.CumulVar(idx).SetValue(int(math.floor(d.charge * SCALE)))
         g = int(math.ceil(init_w[h] * GRAMS - 1e-6))
         load.CumulVar(idx).SetValue(g)
-        stock.CumulVar(idx).SetValue(g)
         for s, dim in enumerate(item_dims):
             dim.CumulVar(idx).SetValue(int(loads0[h, s]))
     for node in range(first_end):
@@ -187,25 +195,30 @@ def solve_ortools(
         else:
             bat.SlackVar(idx).SetValue(0)
             load.SlackVar(idx).SetValue(0)
-            stock.SlackVar(idx).SetValue(0)
             for dim in item_dims:
                 dim.SlackVar(idx).SetValue(0)
-        if node < n_r or is_station[node]:
-            solver.Add(load.CumulVar(idx) >= stock.CumulVar(idx))
-    for h in range(n_h):
-        e = routing.End(h)
-        solver.Add(load.CumulVar(e) >= stock.CumulVar(e))
+    # the carried weight is the weight of the carried counts (on arrival at every node)
+    if item_dims:
+        linked = [manager.NodeToIndex(c) for c in list(range(n_r)) + list(range(first_copy, first_end))]
+        for idx in linked + [routing.End(h) for h in range(n_h)]:
+            solver.Add(load.CumulVar(idx) == solver.Sum([g * dim.CumulVar(idx) for g, dim in zip(grams, item_dims)]))
     # requests are mandatory, station copies optional
     for c in range(first_copy, first_end):
         routing.AddDisjunction([manager.NodeToIndex(c)], 0)
-    # no self loops between copies of one station
+    # between station copies only copy 0 -> copy 0 of another station: no self loops, and every station hop
+    # (a directed edge between two stations) is flown once at most in the whole plan
+    all_copies = [manager.NodeToIndex(c) for c in range(first_copy, first_end)]
+    firsts = {manager.NodeToIndex(first_copy + vi * k) for vi in range(n_v)}
     for vi in range(n_v):
-        block = [manager.NodeToIndex(first_copy + vi * k + j) for j in range(k)]
-        for a in block:
-            routing.NextVar(a).RemoveValues([b for b in block if b != a])
+        for j in range(k):
+            a = manager.NodeToIndex(first_copy + vi * k + j)
+            own0 = manager.NodeToIndex(first_copy + vi * k)
+            allowed = (firsts - {own0}) if j == 0 else set()
+            # (a node's own index stays: Next(a) == a is how OR-Tools marks it unvisited)
+            routing.NextVar(a).RemoveValues([b for b in all_copies if b not in allowed and b != a])
 
     search = pywrapcp.DefaultRoutingSearchParameters()
-    search.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    search.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first_solution)
     search.local_search_metaheuristic = getattr(routing_enums_pb2.LocalSearchMetaheuristic, metaheuristic)
     remaining = max(0.5, time_limit_s - (time.perf_counter() - t0))
     search.time_limit.FromMilliseconds(int(remaining * 1000))
@@ -215,7 +228,37 @@ def solve_ortools(
         history.append((time.perf_counter() - t0, float(routing.CostVar().Value())))
 
     routing.AddAtSolutionCallback(on_solution)
-    solution = routing.SolveWithParameters(search)
+    initial = None
+    if initial_routes is not None:
+        seqs = []
+        used = {v: 1 for v in stations}  # copy 0 is kept for station hops
+        hop0: set[int] = set()
+        fits = True
+        for d in instance.drones:
+            route = [where[name] for name in initial_routes[d.name]]
+            seq = []
+            for m in range(1, len(route)):
+                v = route[m]
+                if v in used:
+                    hop = route[m - 1] in used or (m + 1 < len(route) and route[m + 1] in used)
+                    if hop:
+                        fits = fits and v not in hop0
+                        hop0.add(v)
+                        seq.append(first_copy + stations.index(v) * k)
+                    else:
+                        seq.append(first_copy + stations.index(v) * k + used[v])
+                        used[v] += 1
+                else:
+                    seq.append(v)
+            seqs.append([manager.NodeToIndex(x) for x in seq])
+        if fits:
+            initial = routing.ReadAssignmentFromRoutes(seqs, True)
+    if initial is not None:
+        solution = routing.SolveFromAssignmentWithParameters(initial, search)
+        if solution is None:
+            solution = routing.SolveWithParameters(search)
+    else:
+        solution = routing.SolveWithParameters(search)
     seconds = time.perf_counter() - t0
     if solution is None:
         return OrtoolsResult(None, None, None, None, seconds, len(history), "OR-Tools found no solution")
@@ -244,7 +287,6 @@ def solve_ortools(
                     f"OR-Tools flew the station hop {a} -> {b} twice",
                 )
             flown.add((a, b))
-    where = {n: i for i, n in enumerate(names)}
     makespan = max(sum(cost[where[a], where[b]] for a, b in zip(r[:-1], r[1:])) for r in routes.values())
     return OrtoolsResult(
         routes,

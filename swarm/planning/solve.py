@@ -186,15 +186,19 @@ def _heuristic(instance: Instance, time_limit_s: float, seed: int, rounds: int =
 
 
 def _solve_ortools(instance: Instance, t0: float, time_limit_s: float) -> Plan:
+    from swarm.planning.heuristic import construction_routes
     from swarm.planning.ortools_backend import solve_ortools
 
+    seed_routes = construction_routes(instance)
     cost = None
     if instance.timing is not None:
         import numpy as np
 
         cost = np.mean([instance.leg_seconds(h) for h in range(len(instance.drones))], axis=0)
     before = time.perf_counter() - t0
-    res = solve_ortools(instance, time_limit_s=max(0.5, time_limit_s - before), cost_matrix=cost)
+    res = solve_ortools(
+        instance, time_limit_s=max(0.5, time_limit_s - before), cost_matrix=cost, initial_routes=seed_routes
+    )
     if res.routes is None:
         return _plan(instance, "unknown", None, "ortools", t0, reason=res.reason)
     first = None if res.first_seconds is None else before + res.first_seconds
