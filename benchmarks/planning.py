@@ -1,15 +1,19 @@
-"""Planning benchmark: the paper's MILP with HiGHS and Drake's branch-and-bound, and the heuristic.
+"""Planning benchmark: proofs for mid-size fleets, and heuristic vs OR-Tools vs HiGHS from 5 to 1000 requests.
 
-Usage: ``.venv/bin/python benchmarks/planning.py [--quick] [--seeds N]``
+Usage: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/planning.py [--quick] [--paper] [--parts proofs,scale]``
 
-Part 1: seeded random instances (3-12 requests, 1-4 drones, 1-3 stations; 1 km square, 1.8 km range):
-time to proven optimum and final gap with ``highs`` (warm-started by the heuristic) and ``drake-bnb``
-(small instances only), and the heuristic's makespan over the optimum.
-Part 2: 25, 50 and 100 requests with the heuristic (``auto``: heuristic plus HiGHS polish when the model
-is small enough) within 60 s: makespan and the best dual bound.
-Aims (issue 7): every instance up to 6 requests optimal within 10 s with ``highs``; 8 requests, 3 drones,
-2 stations within 30 s; 100 requests planned within 60 s.
-Prints a table and writes ``benchmarks/results/planning.json``.
+Part ``proofs`` (issue 14): the MILP with HiGHS (``--solver highs``, strengthened formulation) on seeded random
+instances (1 km square, 1.8 km range, ``swarm.planning.generate.random_instance``): 8 requests / 3 drones /
+2 stations, 5 seeds, 30 s each; 10 requests / 3 drones / 2 stations, 3 seeds, 60 s each. ``--paper`` adds the
+paper's formulation as written on the 8-request instances (30 s each) for comparison.
+
+Part ``scale``: seeded city instances (``city_instance``: stations on a grid, requests in neighbourhoods,
+battery binding) from 5 to 1000 requests, each solver given the same time limit (10 s up to 10 requests,
+20 s up to 50, 60 s beyond): makespan, time to the first plan, time to the best plan, gap to the best dual
+bound any solver proved (the MILP's proof, else the combinatorial bound). HiGHS runs up to 12 requests.
+The big cases run once. ``--solver auto`` is chosen from this table (``swarm.planning.solve.auto_choice``).
+
+Prints tables and writes ``benchmarks/results/planning.json``.
 """
 
 from __future__ import annotations
@@ -24,131 +28,149 @@ from pathlib import Path
 import numpy as np
 
 from swarm.io import write_json
-from swarm.planning import solve
-from swarm.planning.generate import random_instance
-from swarm.planning.heuristic import solve_heuristic
+from swarm.planning import solve, validate_plan
+from swarm.planning.generate import city_instance, random_instance
+from swarm.planning.solve import auto_choice
 
-SMALL = [(3, 1, 1), (4, 2, 1), (5, 2, 2), (6, 2, 2), (6, 3, 2), (6, 4, 3), (8, 3, 2), (10, 3, 3), (12, 4, 3)]
-LARGE = [(25, 3, 2), (50, 4, 3), (100, 4, 3)]
-BNB_MAX_REQUESTS = 5
+PROOFS = [((8, 3, 2), 5, 30.0), ((10, 3, 2), 3, 60.0)]
+SCALE = [
+    (5, 2, 2),
+    (10, 3, 2),
+    (25, 4, 2),
+    (50, 6, 3),
+    (100, 12, 4),
+    (300, 40, 6),
+    (1000, 100, 10),
+]
+MILP_MAX_REQUESTS = 12
 
 
-def run(seeds: int, quick: bool, large_only: bool = False, previous: dict | None = None) -> dict:
-    rows = list(previous["small"]) if large_only and previous else []
-    small = [] if large_only else SMALL[:5] if quick else SMALL
-    for n_r, n_h, n_v in small:
-        for seed in range(seeds):
-            rng = np.random.default_rng(1000 * n_r + 100 * n_h + 10 * n_v + seed)
-            inst = random_instance(rng, n_r, n_h, n_v)
-            limit = 10.0 if n_r <= 6 else 30.0 if n_r <= 8 else 60.0
+def _limit(n_r: int) -> float:
+    return 10.0 if n_r <= 10 else 20.0 if n_r <= 50 else 60.0
+
+
+def proofs(quick: bool, paper: bool) -> list[dict]:
+    rows = []
+    for (n_r, n_h, n_v), seeds, limit in PROOFS:
+        for seed in range(2 if quick else seeds):
+            inst = random_instance(
+                np.random.default_rng(1000 * n_r + 100 * n_h + 10 * n_v + seed), n_r, n_h, n_v
+            )
+            forms = ["strong"] + (["paper"] if paper and n_r == 8 else [])
+            for form in forms:
+                plan = solve(inst, "highs", time_limit_s=limit, formulation=form)
+                validate_plan(inst, plan)
+                row = {
+                    "requests": n_r,
+                    "drones": n_h,
+                    "stations": n_v,
+                    "seed": seed,
+                    "formulation": form,
+                    "time_limit_s": limit,
+                    "status": plan.status,
+                    "seconds": plan.solve_seconds,
+                    "makespan_m": plan.makespan,
+                    "dual_bound_m": plan.dual_bound,
+                    "gap": plan.gap,
+                    "nodes": plan.nodes,
+                }
+                rows.append(row)
+                print(
+                    f"proof R={n_r:2d} H={n_h} V={n_v} seed={seed} {form:6s}: {plan.status:9s} "
+                    f"{plan.solve_seconds:6.1f} s  makespan {plan.makespan:8.1f} m  bound {plan.dual_bound:8.1f} m",
+                    flush=True,
+                )
+    return rows
+
+
+def scale(quick: bool) -> list[dict]:
+    rows = []
+    for n_r, n_h, n_v in SCALE[:4] if quick else SCALE:
+        inst = city_instance(np.random.default_rng(n_r), n_r, n_h, n_v)
+        limit = _limit(n_r)
+        solvers = ["heuristic", "ortools"] + (["highs"] if n_r <= MILP_MAX_REQUESTS else [])
+        found = {}
+        for solver in solvers:
             t0 = time.perf_counter()
-            heur = solve_heuristic(inst, time_limit_s=5.0, rounds=20)
-            heur_s = time.perf_counter() - t0
-            hp = solve(inst, "highs", time_limit_s=limit)
+            plan = solve(inst, solver, time_limit_s=limit)
+            wall = time.perf_counter() - t0
+            if plan.has_plan:
+                validate_plan(inst, plan)
+            found[solver] = (plan, wall)
+        best_bound = max(p.dual_bound for p, _ in found.values() if p.dual_bound is not None)
+        best_plan = min(p.makespan for p, _ in found.values() if p.makespan is not None)
+        for solver, (plan, wall) in found.items():
+            gap = None if plan.makespan is None else (plan.makespan - best_bound) / plan.makespan
             row = {
                 "requests": n_r,
                 "drones": n_h,
                 "stations": n_v,
-                "seed": seed,
+                "solver": solver,
                 "time_limit_s": limit,
-                "highs_status": hp.status,
-                "highs_seconds": hp.solve_seconds,
-                "highs_makespan_m": hp.makespan,
-                "highs_gap": hp.gap,
-                "highs_nodes": hp.nodes,
-                "highs_dual_bound_m": hp.dual_bound,
-                "heuristic_makespan_m": None if heur is None else heur.makespan,
-                "heuristic_seconds": heur_s,
-                "heuristic_over_best": None
-                if heur is None or not hp.makespan
-                else heur.makespan / hp.makespan,
+                "status": plan.status,
+                "wall_seconds": wall,
+                "makespan_m": plan.makespan,
+                "over_best_plan": None if plan.makespan is None else plan.makespan / best_plan,
+                "first_plan_seconds": plan.first_plan_seconds,
+                "best_plan_seconds": plan.best_plan_seconds,
+                "best_dual_bound_m": best_bound,
+                "gap_to_best_bound": gap,
+                "auto_picks": auto_choice(inst),
             }
-            if n_r <= BNB_MAX_REQUESTS:
-                bp = solve(inst, "drake-bnb", time_limit_s=limit)
-                row.update(
-                    bnb_status=bp.status,
-                    bnb_seconds=bp.solve_seconds,
-                    bnb_makespan_m=bp.makespan,
-                    bnb_gap=bp.gap,
-                )
             rows.append(row)
-            print(_fmt(row), flush=True)
-    large = []
-    for n_r, n_h, n_v in LARGE[:1] if quick else LARGE:
-        rng = np.random.default_rng(7 + n_r)
-        inst = random_instance(
-            rng, n_r, n_h, n_v, side_m=2000.0, max_range_m=3000.0, serviceable=True, max_tries=1000
-        )
-        plan = solve(inst, "auto", time_limit_s=60.0)
-        entry = {
-            "requests": n_r,
-            "drones": n_h,
-            "stations": n_v,
-            "solver": plan.solver,
-            "status": plan.status,
-            "seconds": plan.solve_seconds,
-            "makespan_m": plan.makespan,
-            "dual_bound_m": plan.dual_bound,
-            "gap": plan.gap,
-        }
-        large.append(entry)
-        print(
-            f"large R={n_r:3d} H={n_h} V={n_v}: {plan.solver:16s} {plan.status:9s} {plan.solve_seconds:6.1f} s "
-            f"makespan {plan.makespan or float('nan'):8.1f} m  bound {plan.dual_bound or float('nan'):8.1f} m  "
-            f"gap {plan.gap if plan.gap is not None else float('nan'):.3f}",
-            flush=True,
-        )
-    summary = _summary(rows, large)
-    return {
-        "machine": platform.processor() or platform.machine(),
-        "small": rows,
-        "large": large,
-        "summary": summary,
-    }
+            mk = f"{plan.makespan:9.1f}" if plan.makespan is not None else "        -"
+            fp = f"{plan.first_plan_seconds:6.2f}" if plan.first_plan_seconds is not None else "     -"
+            bp = f"{plan.best_plan_seconds:6.2f}" if plan.best_plan_seconds is not None else "     -"
+            gp = f"{gap:6.3f}" if gap is not None else "     -"
+            print(
+                f"scale R={n_r:4d} H={n_h:3d} V={n_v:2d} {solver:9s} {plan.status:9s} limit {limit:4.0f} s  "
+                f"makespan {mk} m  first {fp} s  best {bp} s  gap {gp}  (bound {best_bound:.1f} m)",
+                flush=True,
+            )
+    return rows
 
 
-def _fmt(row: dict) -> str:
-    text = (
-        f"R={row['requests']:2d} H={row['drones']} V={row['stations']} s={row['seed']}: "
-        f"highs {row['highs_status']:9s} {row['highs_seconds']:6.2f} s gap {row['highs_gap'] or 0:.4f} "
-        f"nodes {row['highs_nodes'] if row['highs_nodes'] is not None else '-':>6}"
-    )
-    if row.get("heuristic_over_best"):
-        text += f" | heur/best {row['heuristic_over_best']:.3f}"
-    if "bnb_status" in row:
-        text += f" | drake-bnb {row['bnb_status']:9s} {row['bnb_seconds']:6.2f} s"
-    return text
-
-
-def _summary(rows: list[dict], large: list[dict]) -> dict:
-    def ok(r):
-        return r["highs_status"] == "optimal"
-
-    upto6 = [r for r in rows if r["requests"] <= 6]
-    at8 = [r for r in rows if r["requests"] == 8 and r["drones"] == 3 and r["stations"] == 2]
-    ratio = [r["heuristic_over_best"] for r in rows if r["heuristic_over_best"]]
-    return {
-        "upto6_all_optimal_within_10s": all(ok(r) and r["highs_seconds"] <= 10.0 for r in upto6),
-        "upto6_max_seconds": max((r["highs_seconds"] for r in upto6), default=None),
-        "r8_h3_v2_optimal_within_30s": f"{sum(ok(r) and r['highs_seconds'] <= 30 for r in at8)}/{len(at8)}",
-        "r8_h3_v2_median_seconds": statistics.median([r["highs_seconds"] for r in at8]) if at8 else None,
-        "heuristic_over_best_median": statistics.median(ratio) if ratio else None,
-        "heuristic_over_best_max": max(ratio) if ratio else None,
-        "r100_planned_within_60s": any(e["requests"] == 100 and e["seconds"] <= 60.0 for e in large),
-    }
+def summary(proof_rows: list[dict], scale_rows: list[dict]) -> dict:
+    out: dict = {}
+    for (n_r, n_h, n_v), _, limit in PROOFS:
+        rows = [r for r in proof_rows if r["requests"] == n_r and r["formulation"] == "strong"]
+        if rows:
+            ok = sum(r["status"] == "optimal" and r["seconds"] <= limit for r in rows)
+            out[f"r{n_r}_h{n_h}_v{n_v}_proven_within_{limit:.0f}s"] = f"{ok}/{len(rows)}"
+            out[f"r{n_r}_h{n_h}_v{n_v}_median_seconds"] = statistics.median(r["seconds"] for r in rows)
+            out[f"r{n_r}_h{n_h}_v{n_v}_max_seconds"] = max(r["seconds"] for r in rows)
+        paper = [r for r in proof_rows if r["requests"] == n_r and r["formulation"] == "paper"]
+        if paper:
+            ok = sum(r["status"] == "optimal" and r["seconds"] <= limit for r in paper)
+            out[f"r{n_r}_paper_formulation_proven_within_{limit:.0f}s"] = f"{ok}/{len(paper)}"
+    for r in scale_rows:
+        if r["requests"] == 300:
+            out[f"r300_{r['solver']}_makespan_m"] = r["makespan_m"]
+            out[f"r300_{r['solver']}_valid_within_60s"] = r["status"] in ("optimal", "feasible") and (
+                r["wall_seconds"] <= 61.0
+            )
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=3, help="instances per size (default 3)")
-    parser.add_argument("--quick", action="store_true", help="small sizes and one large instance only")
-    parser.add_argument("--large-only", action="store_true", help="rerun part 2, keep part 1 from --out")
+    parser.add_argument("--quick", action="store_true", help="fewer seeds, sizes up to 50 requests")
+    parser.add_argument("--paper", action="store_true", help="also the paper's formulation on 8 requests")
+    parser.add_argument("--parts", default="proofs,scale", help="comma-separated: proofs, scale")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "planning.json")
     args = parser.parse_args()
-    previous = json.loads(args.out.read_text()) if args.large_only and args.out.exists() else None
-    result = run(args.seeds, args.quick, args.large_only, previous)
+    parts = set(args.parts.split(","))
+    previous = json.loads(args.out.read_text()) if args.out.exists() else {}
+    proof_rows = proofs(args.quick, args.paper) if "proofs" in parts else previous.get("proofs", [])
+    scale_rows = scale(args.quick) if "scale" in parts else previous.get("scale", [])
+    result = {
+        "machine": platform.processor() or platform.machine(),
+        "proofs": proof_rows,
+        "scale": scale_rows,
+        "summary": summary(proof_rows, scale_rows),
+    }
     for key, value in result["summary"].items():
-        print(f"{key:32s} {value}")
+        print(f"{key:44s} {value}")
     write_json(args.out, result)
     print(f"wrote {args.out}")
 

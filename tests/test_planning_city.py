@@ -158,7 +158,9 @@ def test_route_seconds_by_hand():
     plan = solve(inst, "highs")
     assert plan.objective == "time" and plan.status == "optimal"
     assert plan.makespan_s == pytest.approx(plan_makespan_s(plan, inst))
-    assert plan.routes["q"] == route and plan.makespan_s == pytest.approx(flight + vertical + stops + charging)
+    assert plan.routes["q"] == route and plan.makespan_s == pytest.approx(
+        flight + vertical + stops + charging
+    )
 
 
 def test_time_objective_changes_the_plan():

@@ -129,7 +129,9 @@ def city_instance(
             items = {"medkit": 1, "water": 1}
         else:
             items = {"sample": -1}
-        requests.append({"name": f"r{len(requests) + 1}", "position": np.round(p, 1).tolist(), "items": items})
+        requests.append(
+            {"name": f"r{len(requests) + 1}", "position": np.round(p, 1).tolist(), "items": items}
+        )
     drones = []
     for h in range(n_drones):
         base = spos[h % n_stations]

@@ -217,6 +217,8 @@ class HeuristicResult:
     makespan: float
     total_length_m: float
     seconds: float
+    first_seconds: float = 0.0  # construction decoded: the first plan
+    best_seconds: float = 0.0  # when the returned plan was found
 
 
 def _objective(lengths: list[float]) -> tuple[float, float]:
@@ -349,6 +351,7 @@ class _Search:
         decoded = decode_all(dec, seqs)
         if decoded is None:
             raise ValueError("initial sequences infeasible")
+        self.improved_at = time.perf_counter()
         self.nodes = [r[0] for r in decoded]
         self.lengths = [r[1] for r in decoded]
         self.hops = [r[2] for r in decoded]
@@ -372,6 +375,7 @@ class _Search:
             self.lengths = lengths
             self.hops = hops
             self.nodes = nodes
+            self.improved_at = time.perf_counter()
             return True
         return False
 
@@ -452,7 +456,9 @@ def solve_heuristic(
     if seqs is None:
         return None
     search = _Search(dec, seqs, deadline)
+    first = search.improved_at - t0
     search.improve()
+    best_at = search.improved_at - t0
     best_seqs = [list(s) for s in search.seqs]
     best_val = search.value()
     best_nodes = list(search.nodes)
@@ -475,12 +481,13 @@ def solve_heuristic(
         search = _Search(dec, trial, deadline)
         search.improve()
         if _better(search.value(), best_val):
+            best_at = search.improved_at - t0
             best_val = search.value()
             best_seqs = [list(s) for s in search.seqs]
             best_nodes = list(search.nodes)
     names = instance.node_names
     routes = {d.name: tuple(names[v] for v in best_nodes[h]) for h, d in enumerate(instance.drones)}
-    return HeuristicResult(routes, best_val[0], best_val[1], time.perf_counter() - t0)
+    return HeuristicResult(routes, best_val[0], best_val[1], time.perf_counter() - t0, first, best_at)
 
 
 def lower_bound(instance: Instance) -> float:

@@ -103,8 +103,12 @@ class Timing:
         keys = {"cruise_speed_m_s", "climb_rate_m_s", "cruise_altitude_m", "service_s", "station_stop_s"}
         data = _check_keys(data, where, keys, {"cruise_speed_m_s"})
         return cls(
-            cruise_speed_m_s=_number(data["cruise_speed_m_s"], f"{where}.cruise_speed_m_s", lo=0, lo_open=True),
-            climb_rate_m_s=_number(data.get("climb_rate_m_s", 1.0), f"{where}.climb_rate_m_s", lo=0, lo_open=True),
+            cruise_speed_m_s=_number(
+                data["cruise_speed_m_s"], f"{where}.cruise_speed_m_s", lo=0, lo_open=True
+            ),
+            climb_rate_m_s=_number(
+                data.get("climb_rate_m_s", 1.0), f"{where}.climb_rate_m_s", lo=0, lo_open=True
+            ),
             cruise_altitude_m=_number(data.get("cruise_altitude_m", 0.0), f"{where}.cruise_altitude_m", lo=0),
             service_s=_number(data.get("service_s", 0.0), f"{where}.service_s", lo=0),
             station_stop_s=_number(data.get("station_stop_s", 0.0), f"{where}.station_stop_s", lo=0),
@@ -242,7 +246,9 @@ class Instance:
             try:
                 return [float(value[0]), float(value[1])]
             except (TypeError, IndexError, ValueError) as exc:
-                raise SwarmInputError(where, f"expected (x, y[, z]) in metres, got {value!r}", "give x, y") from exc
+                raise SwarmInputError(
+                    where, f"expected (x, y[, z]) in metres, got {value!r}", "give x, y"
+                ) from exc
 
         def get(obj: Any, key: str, where: str) -> Any:
             if not isinstance(obj, Mapping) or key not in obj:
@@ -327,7 +333,9 @@ class Instance:
             energy = d.get("battery_energy_j")
             airborne = d.get("airborne", False)
             if not isinstance(airborne, bool):
-                raise SwarmInputError(f"{w}.airborne", f"expected true or false, got {airborne!r}", "write a boolean")
+                raise SwarmInputError(
+                    f"{w}.airborne", f"expected true or false, got {airborne!r}", "write a boolean"
+                )
             drones.append(
                 Drone(
                     name=_name(d["name"], f"{w}.name"),
@@ -628,6 +636,7 @@ class Plan:
             seconds, the makespan optimised is ``makespan_s``).
         makespan_s: Longest :func:`route_seconds` (time objective only).
         first_plan_seconds: Wall time until the backend's first plan, when known.
+        best_plan_seconds: Wall time until the returned plan was found, when known.
     """
 
     status: str
@@ -642,6 +651,7 @@ class Plan:
     objective: str = "distance"
     makespan_s: float | None = None
     first_plan_seconds: float | None = None
+    best_plan_seconds: float | None = None
 
     def __post_init__(self) -> None:
         if self.status not in PLAN_STATUSES:
@@ -670,6 +680,8 @@ class Plan:
             out["makespan_s"] = None if self.makespan_s is None else round(float(self.makespan_s), 6)
         if self.first_plan_seconds is not None:
             out["first_plan_seconds"] = round(float(self.first_plan_seconds), 4)
+        if self.best_plan_seconds is not None:
+            out["best_plan_seconds"] = round(float(self.best_plan_seconds), 4)
         return out
 
     @classmethod
@@ -696,6 +708,7 @@ class Plan:
             objective=str(data.get("objective", "distance")),
             makespan_s=data.get("makespan_s"),
             first_plan_seconds=data.get("first_plan_seconds"),
+            best_plan_seconds=data.get("best_plan_seconds"),
         )
 
 

@@ -485,7 +485,9 @@ def add_type12(m: PdpModel) -> None:
         rows.append(row)
     m._add_rows("type12", rows, [-INF] * len(rows), [0.0] * len(rows))
     if charge_rows:
-        m._add_rows("type12", [r for r, _ in charge_rows], [-INF] * len(charge_rows), [c for _, c in charge_rows])
+        m._add_rows(
+            "type12", [r for r, _ in charge_rows], [-INF] * len(charge_rows), [c for _, c in charge_rows]
+        )
 
 
 def add_type13(m: PdpModel) -> None:
@@ -597,7 +599,9 @@ def add_battery_reach(m: PdpModel) -> None:
                     hi.append(INF)
         for j in range(n):
             if j != s:
-                rows.append({m.z(s, j, h): 1.0, m.x(s, j, h): -max(0.0, d.charge - dist[s, j] / d.max_range_m)})
+                rows.append(
+                    {m.z(s, j, h): 1.0, m.x(s, j, h): -max(0.0, d.charge - dist[s, j] / d.max_range_m)}
+                )
                 lo.append(-INF)
                 hi.append(0.0)
     m._add_rows("battery_reach", rows, lo, hi)

@@ -149,9 +149,12 @@ def solve_ortools(
 
     # battery: remaining charge, per-drone consumption
     bat_cbs = []
+    by_range: dict[float, int] = {}
     for d in instance.drones:
-        use = np.ceil(dist_full / d.max_range_m * SCALE)
-        bat_cbs.append(routing.RegisterTransitMatrix((-use).astype(np.int64).tolist()))
+        if d.max_range_m not in by_range:  # one matrix per distinct range (building them dominates)
+            use = np.ceil(dist_full / d.max_range_m * SCALE)
+            by_range[d.max_range_m] = routing.RegisterTransitMatrix((-use).astype(np.int64).tolist())
+        bat_cbs.append(by_range[d.max_range_m])
     routing.AddDimensionWithVehicleTransits(bat_cbs, SCALE, SCALE, False, "battery")
     bat = routing.GetDimensionOrDie("battery")
 
@@ -166,7 +169,9 @@ def solve_ortools(
     caps = [int(math.floor(d.capacity_kg * GRAMS + 1e-6)) for d in instance.drones]
     cap_max = max(caps)
     reset = np.where(is_station, -cap_max, 0)
-    load_cb = routing.RegisterUnaryTransitVector(np.rint(pick_g - deliver_g + reset).astype(np.int64).tolist())
+    load_cb = routing.RegisterUnaryTransitVector(
+        np.rint(pick_g - deliver_g + reset).astype(np.int64).tolist()
+    )
     routing.AddDimensionWithVehicleCapacity(load_cb, 2 * cap_max, caps, False, "load")
     load = routing.GetDimensionOrDie("load")
     loads0 = instance.initial_load()
@@ -201,7 +206,9 @@ def solve_ortools(
     if item_dims:
         linked = [manager.NodeToIndex(c) for c in list(range(n_r)) + list(range(first_copy, first_end))]
         for idx in linked + [routing.End(h) for h in range(n_h)]:
-            solver.Add(load.CumulVar(idx) == solver.Sum([g * dim.CumulVar(idx) for g, dim in zip(grams, item_dims)]))
+            solver.Add(
+                load.CumulVar(idx) == solver.Sum([g * dim.CumulVar(idx) for g, dim in zip(grams, item_dims)])
+            )
     # requests are mandatory, station copies optional
     for c in range(first_copy, first_end):
         routing.AddDisjunction([manager.NodeToIndex(c)], 0)

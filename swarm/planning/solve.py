@@ -39,6 +39,7 @@ def _plan(
     nodes=None,
     reason=None,
     first=None,
+    best=None,
 ):
     makespan = max(route_lengths(instance, routes).values()) if routes else None
     seconds = max(route_seconds(instance, routes).values()) if routes and instance.timing else None
@@ -62,6 +63,7 @@ def _plan(
         objective=instance.objective,
         makespan_s=seconds,
         first_plan_seconds=(first if first is not None else elapsed) if routes else None,
+        best_plan_seconds=(best if best is not None else elapsed) if routes else None,
     )
     try:
         validate_plan(instance, plan)
@@ -172,7 +174,16 @@ def solve(
         if remaining > 1.0:
             plan = _solve_milp(instance, "highs", t0, time_limit_s, mip_rel_gap, heur, seed, skip)
             return Plan(**{**_fields(plan), "solver": "heuristic+highs"})
-    return _plan(instance, "feasible", heur.routes, "heuristic", t0, bound=_simple_bound(instance))
+    return _plan(
+        instance,
+        "feasible",
+        heur.routes,
+        "heuristic",
+        t0,
+        bound=_simple_bound(instance),
+        first=heur.first_seconds,
+        best=heur.best_seconds,
+    )
 
 
 def _fields(plan: Plan) -> dict:
@@ -202,8 +213,16 @@ def _solve_ortools(instance: Instance, t0: float, time_limit_s: float) -> Plan:
     if res.routes is None:
         return _plan(instance, "unknown", None, "ortools", t0, reason=res.reason)
     first = None if res.first_seconds is None else before + res.first_seconds
+    best = None if res.best_seconds is None else before + res.best_seconds
     return _plan(
-        instance, "feasible", res.routes, "ortools", t0, bound=_simple_bound(instance), first=first
+        instance,
+        "feasible",
+        res.routes,
+        "ortools",
+        t0,
+        bound=_simple_bound(instance),
+        first=first,
+        best=best,
     )
 
 
@@ -274,4 +293,15 @@ def _solve_milp(instance, backend, t0, time_limit_s, mip_rel_gap, warm, seed, sk
         else:
             value = max(route_seconds(instance, routes).values())
         bound = min(bound, value)
-    return _plan(instance, status, routes, backend, t0, bound=bound, nodes=raw.nodes, first=first)
+    same = start_routes is not None and {k: tuple(v) for k, v in start_routes.items()} == routes
+    return _plan(
+        instance,
+        status,
+        routes,
+        backend,
+        t0,
+        bound=bound,
+        nodes=raw.nodes,
+        first=first,
+        best=first if same else None,
+    )

@@ -159,11 +159,7 @@ class _Segments:
 
 def _dominates(a: tuple, b: tuple) -> bool:
     """Label a is at least as short and its load state at least as good (need <=, min cumulative weight >=)."""
-    return (
-        a[0] <= b[0] + 1e-12
-        and a[2] >= b[2] - 1e-12
-        and all(x <= y + 1e-12 for x, y in zip(a[1], b[1]))
-    )
+    return a[0] <= b[0] + 1e-12 and a[2] >= b[2] - 1e-12 and all(x <= y + 1e-12 for x, y in zip(a[1], b[1]))
 
 
 def _drone_table(inst: Instance, dist, h: int, seg_cache: dict) -> tuple[np.ndarray, dict]:
@@ -185,7 +181,10 @@ def _drone_table(inst: Instance, dist, h: int, seg_cache: dict) -> tuple[np.ndar
             if length < g[mask, sidx[u]]:
                 g[mask, sidx[u]] = length
                 ptr[(mask, sidx[u])] = ("start", lk, li)
-    hop = [[dist[a, b] if a != b and dist[a, b] <= d.max_range_m + EPS else INF for b in stations] for a in stations]
+    hop = [
+        [dist[a, b] if a != b and dist[a, b] <= d.max_range_m + EPS else INF for b in stations]
+        for a in stations
+    ]
     masks = sorted(range(1 << n), key=lambda m: bin(m).count("1"))
     for mask in masks:
         row = g[mask]
