@@ -370,12 +370,13 @@ class _Search:
                 return False
             nodes[h], lengths[h], hops[h] = res
         if _better(_objective(lengths), self.value()):
+            if max(lengths) < max(self.lengths) - 1e-9:
+                self.improved_at = time.perf_counter()  # the makespan (not just the total) improved
             for h, s in changes.items():
                 self.seqs[h] = s
             self.lengths = lengths
             self.hops = hops
             self.nodes = nodes
-            self.improved_at = time.perf_counter()
             return True
         return False
 
@@ -481,7 +482,8 @@ def solve_heuristic(
         search = _Search(dec, trial, deadline)
         search.improve()
         if _better(search.value(), best_val):
-            best_at = search.improved_at - t0
+            if search.value()[0] < best_val[0] - 1e-9:
+                best_at = search.improved_at - t0
             best_val = search.value()
             best_seqs = [list(s) for s in search.seqs]
             best_nodes = list(search.nodes)

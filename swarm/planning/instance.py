@@ -85,6 +85,8 @@ class Timing:
             station, descended before a station).
         service_s: Time spent at each request (hover, hand-over).
         station_stop_s: Time spent at each station stop besides charging (loading).
+        path_factor: Flown path length over the straight line (>= 1; e.g. detours around buildings), applied
+            to the cruise time only (battery and metres stay straight-line, as in the paper).
     """
 
     cruise_speed_m_s: float
@@ -92,6 +94,7 @@ class Timing:
     cruise_altitude_m: float = 0.0
     service_s: float = 0.0
     station_stop_s: float = 0.0
+    path_factor: float = 1.0
 
     @property
     def vertical_s(self) -> float:
@@ -101,6 +104,7 @@ class Timing:
     @classmethod
     def from_dict(cls, data: Any, where: str = "timing") -> Timing:
         keys = {"cruise_speed_m_s", "climb_rate_m_s", "cruise_altitude_m", "service_s", "station_stop_s"}
+        keys.add("path_factor")
         data = _check_keys(data, where, keys, {"cruise_speed_m_s"})
         return cls(
             cruise_speed_m_s=_number(
@@ -112,6 +116,7 @@ class Timing:
             cruise_altitude_m=_number(data.get("cruise_altitude_m", 0.0), f"{where}.cruise_altitude_m", lo=0),
             service_s=_number(data.get("service_s", 0.0), f"{where}.service_s", lo=0),
             station_stop_s=_number(data.get("station_stop_s", 0.0), f"{where}.station_stop_s", lo=0),
+            path_factor=_number(data.get("path_factor", 1.0), f"{where}.path_factor", lo=1.0),
         )
 
     def to_dict(self) -> dict[str, float]:
@@ -121,6 +126,7 @@ class Timing:
             "cruise_altitude_m": self.cruise_altitude_m,
             "service_s": self.service_s,
             "station_stop_s": self.station_stop_s,
+            "path_factor": self.path_factor,
         }
 
 
@@ -520,7 +526,7 @@ class Instance:
         tm = self.timing
         if tm is None:
             raise ValueError("the instance has no timing (the distance objective): use distances()")
-        sec = self.distances() / tm.cruise_speed_m_s
+        sec = self.distances() * (tm.path_factor / tm.cruise_speed_m_s)
         n_r = len(self.requests)
         first = n_r + len(self.drones)
         sec[first:, :] += tm.vertical_s

@@ -640,7 +640,7 @@ def add_dp_bound(m: PdpModel) -> None:
     from swarm.planning.subset_dp import solve_subset_dp
 
     if m.dp is None:
-        m.dp = solve_subset_dp(m.instance)
+        m.dp = solve_subset_dp(m.instance, time_limit_s=30.0)
     if m.dp is None or m.dp.bound is None:
         m._add_rows("dp_bound", [], [], [])
         return
@@ -723,7 +723,7 @@ def build_model(instance: Instance, *, skip: Iterable[str] = (), big_m: int | No
     if timed:
         model.cost = tuple(instance.leg_seconds(h) for h in range(lay.n_drones))
         model.charge_rate = tuple(instance.charge_seconds_per_fraction(h) for h in range(lay.n_drones))
-        model.per_metre = 1.0 / instance.timing.cruise_speed_m_s
+        model.per_metre = instance.timing.path_factor / instance.timing.cruise_speed_m_s
     else:
         model.cost = tuple(dist for _ in range(lay.n_drones))
     for name in RESTRICTIONS:

@@ -232,7 +232,9 @@ def solve_ortools(
     history: list[tuple[float, float]] = []
 
     def on_solution() -> None:
-        history.append((time.perf_counter() - t0, float(routing.CostVar().Value())))
+        span = max(cost_dim.CumulVar(routing.End(h)).Value() for h in range(n_h))
+        if not history or span < history[-1][1]:  # the makespan improved (not just the total)
+            history.append((time.perf_counter() - t0, span))
 
     routing.AddAtSolutionCallback(on_solution)
     initial = None

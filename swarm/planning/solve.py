@@ -75,7 +75,8 @@ def _plan(
 def _simple_bound(instance: Instance) -> float:
     from swarm.planning.heuristic import lower_bound
 
-    scale = 1.0 / instance.timing.cruise_speed_m_s if instance.timing else 1.0
+    tm = instance.timing
+    scale = tm.path_factor / tm.cruise_speed_m_s if tm else 1.0
     return lower_bound(instance) * scale
 
 

@@ -28,8 +28,11 @@ from swarm.planning.instance import Instance
 
 EPS = 1e-9
 INF = float("inf")
-#: above this many requests the program is not attempted (2^n subsets, 3^n subset pairs)
+#: above this many requests the program is not attempted (2^n subsets, 3^n subset pairs) ...
 MAX_REQUESTS = 13
+#: ... nor above this much work, 3^requests x stations^2 x drones (10 requests, 3 drones, 2 stations: 0.7 M,
+#: about 2 s here; 12 requests, 4 drones, 3 stations would be 19 M)
+MAX_WORK = 6_000_000
 
 
 @dataclass(frozen=True)
@@ -243,10 +246,11 @@ def _route(inst: Instance, h: int, mask: int, table: dict) -> list[int]:
 
 
 def solve_subset_dp(instance: Instance, *, time_limit_s: float = 60.0) -> SubsetDpResult | None:
-    """Solve the relaxation exactly (see the module docstring); ``None`` past :data:`MAX_REQUESTS`."""
+    """Solve the relaxation exactly (see the module docstring); ``None`` past :data:`MAX_REQUESTS` or
+    :data:`MAX_WORK`, or when it runs over ``time_limit_s``."""
     t0 = time.perf_counter()
     n = len(instance.requests)
-    if n > MAX_REQUESTS:
+    if n > MAX_REQUESTS or 3**n * len(instance.stations) ** 2 * len(instance.drones) > MAX_WORK:
         return None
     dist = instance.distances()
     seg_cache: dict = {}
