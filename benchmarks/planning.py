@@ -132,6 +132,13 @@ def scale(quick: bool) -> list[dict]:
 
 def summary(proof_rows: list[dict], scale_rows: list[dict]) -> dict:
     out: dict = {}
+    picks = {}
+    for r in scale_rows:  # what auto picks now (the thresholds come from this table)
+        key = (r["requests"], r["drones"], r["stations"])
+        if key not in picks:
+            picks[key] = auto_choice(city_instance(np.random.default_rng(key[0]), *key))
+        r["auto_picks"] = picks[key]
+    out["auto_picks_by_requests"] = {str(k[0]): v for k, v in picks.items()}
     for (n_r, n_h, n_v), _, limit in PROOFS:
         rows = [r for r in proof_rows if r["requests"] == n_r and r["formulation"] == "strong"]
         if rows:

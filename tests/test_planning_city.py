@@ -301,3 +301,12 @@ def test_cli_prints_the_city_example():
     assert len(inst.requests) >= 100 and len(inst.drones) >= 10 and len(inst.stations) >= 3
     assert inst == city_instance(np.random.default_rng(0))
     assert math.isclose(inst.drones[0].max_range_m, 2500.0)
+
+
+def test_auto_picks_by_size():
+    """The thresholds of benchmarks/planning.py: the MILP when small, OR-Tools mid-size, the heuristic at scale."""
+    from swarm.planning.solve import auto_choice
+
+    assert auto_choice(TINY[0]) == "highs"
+    assert auto_choice(city_instance(np.random.default_rng(0), 40, 6, 3)) == "ortools"
+    assert auto_choice(city_instance(np.random.default_rng(0))) == "heuristic+polish"

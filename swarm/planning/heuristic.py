@@ -258,7 +258,7 @@ def construct(dec: Decoder) -> list[list[int]] | None:
 
 #: ``solve_heuristic`` builds by station (:func:`construct_by_station`) past this many (requests x drones):
 #: the greedy :func:`construct` costs requests^2 x drones decoder steps (300 x 40 takes minutes)
-GREEDY_MAX_WORK = 3000
+GREEDY_MAX_WORK = 3000  # (100 requests x 12 drones: 16 s on the loaded benchmark machine)
 #: local search moves requests only to this many of the shortest routes on large fleets
 MOVE_TARGETS = 10
 

@@ -20,8 +20,10 @@ AUTO_MILP_MAX_REQUESTS = 12
 AUTO_MILP_MAX_EDGE_BINARIES = 20_000
 #: ``auto`` polishes a heuristic plan with HiGHS when the model has at most this many nodes
 POLISH_MAX_NODES = 40
-#: past the MILP, ``auto`` takes OR-Tools from this many requests on, the heuristic below (benchmarks/planning.py)
-AUTO_ORTOOLS_MIN_REQUESTS = 150
+#: past the MILP, ``auto`` takes OR-Tools for up to this many requests and the heuristic beyond: measured on
+#: seeded cities (benchmarks/planning.py, same time limit): OR-Tools ahead at 25 and 50 requests (by 0.3 % and
+#: 12 %), the heuristic ahead from 100 requests on (by 23 % at 100, see the README for 300 and 1000)
+AUTO_ORTOOLS_MAX_REQUESTS = 75
 
 
 class PlanningError(RuntimeError):
@@ -86,7 +88,9 @@ def auto_choice(instance: Instance) -> str:
     small = small and len(instance.drones) * instance.n_nodes**2 <= AUTO_MILP_MAX_EDGE_BINARIES
     if small:
         return "highs"
-    if len(instance.requests) >= AUTO_ORTOOLS_MIN_REQUESTS:
+    if len(instance.requests) <= AUTO_MILP_MAX_REQUESTS:  # a huge fleet for a few requests
+        return "heuristic+polish"
+    if len(instance.requests) <= AUTO_ORTOOLS_MAX_REQUESTS:
         return "ortools"
     return "heuristic+polish"
 
@@ -110,8 +114,8 @@ def solve(
             CLP; small instances), ``heuristic`` (construction + local search), ``ortools`` (OR-Tools routing,
             :mod:`swarm.planning.ortools_backend`) or ``auto`` (:func:`auto_choice`: HiGHS up to
             :data:`AUTO_MILP_MAX_REQUESTS` requests and :data:`AUTO_MILP_MAX_EDGE_BINARIES` edge binaries,
-            OR-Tools from :data:`AUTO_ORTOOLS_MIN_REQUESTS`, the heuristic (polished by HiGHS when small
-            enough) between).
+            OR-Tools past it up to :data:`AUTO_ORTOOLS_MAX_REQUESTS`, the heuristic (polished by HiGHS when
+            small enough) otherwise).
         time_limit_s: Wall-clock budget.
         mip_rel_gap: Relative optimality gap at which HiGHS stops.
         warm_start: Seed HiGHS with a plan (the subset DP's when it has one, else the heuristic's).
