@@ -220,10 +220,15 @@ FLEET = {
             "battery_energy_j": 80_000.0,
             "airborne": True,
         },
-        {"name": "d2", "position_m": np.array([5.0, 5.0, 0.0]), "capacity_kg": 1.0, "max_range_m": 900.0},
+        {
+            "name": "d2",
+            "position_m": np.array([5.0, 5.0, 0.0]),
+            "capacity_kg": np.float32(1.0),
+            "max_range_m": 900.0,
+        },
     ],
     "stations": [{"name": "s", "position_m": (0.0, 40.0, 0.0), "charge_power_w": 400.0}],
-    "requests": [{"name": "r", "position_m": np.array([30.0, 30.0]), "items": {"medkit": 1}}],
+    "requests": [{"name": "r", "position_m": np.array([30.0, 30.0]), "items": {"medkit": np.int64(1)}}],
     "item_weights_kg": {"medkit": 0.3, "water": 0.5},
 }
 

@@ -261,9 +261,20 @@ class Instance:
                 raise SwarmInputError(f"{where}.{key}", "missing", "add it")
             return obj[key]
 
+        def plain(value: Any) -> Any:
+            """NumPy scalars -> Python numbers (whole numbers -> int), anything else unchanged."""
+            if isinstance(value, np.generic):
+                value = value.item()
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            return value
+
+        def num(value: Any) -> Any:
+            return value.item() if isinstance(value, np.generic) else value
+
         data: dict[str, Any] = {
             "name": name,
-            "items": {k: {"weight": float(v)} for k, v in item_weights_kg.items()},
+            "items": {k: {"weight": num(v)} for k, v in item_weights_kg.items()},
             "drones": [],
             "stations": [],
             "requests": [],
@@ -273,13 +284,13 @@ class Instance:
             entry = {
                 "name": get(d, "name", w),
                 "start": xy(get(d, "position_m", w), f"{w}.position_m"),
-                "capacity": get(d, "capacity_kg", w),
-                "max_range": get(d, "max_range_m", w),
+                "capacity": num(get(d, "capacity_kg", w)),
+                "max_range": num(get(d, "max_range_m", w)),
                 "charge": min(max(float(d.get("soc", 1.0)), 0.0), 1.0),
                 "load": {k: int(v) for k, v in dict(d.get("cargo", {})).items() if v > 0},
             }
             if d.get("battery_energy_j") is not None:
-                entry["battery_energy_j"] = d["battery_energy_j"]
+                entry["battery_energy_j"] = num(d["battery_energy_j"])
             if d.get("airborne"):
                 entry["airborne"] = True
             data["drones"].append(entry)
@@ -287,7 +298,7 @@ class Instance:
             w = f"stations[{i}]"
             entry = {"name": get(st, "name", w), "position": xy(get(st, "position_m", w), f"{w}.position_m")}
             if st.get("charge_power_w") is not None:
-                entry["charge_power_w"] = st["charge_power_w"]
+                entry["charge_power_w"] = num(st["charge_power_w"])
             data["stations"].append(entry)
         for i, r in enumerate(requests):
             w = f"requests[{i}]"
@@ -295,7 +306,7 @@ class Instance:
                 {
                     "name": get(r, "name", w),
                     "position": xy(get(r, "position_m", w), f"{w}.position_m"),
-                    "items": dict(r.get("items", {})),
+                    "items": {k: plain(v) for k, v in dict(r.get("items", {})).items()},
                 }
             )
         if timing is not None:
