@@ -180,6 +180,7 @@ class PdpModel:
     #: lower bound on T in its unit per metre of a distance bound (1, or 1 / cruise speed)
     per_metre: float = 1.0
     dp: object = None
+    dp_time_limit_s: float = 30.0
 
     def variable_index(self, block: str, i: int = 0, j: int = 0, k: int = 0) -> int:
         """See :meth:`Layout.variable_index`."""
@@ -640,7 +641,7 @@ def add_dp_bound(m: PdpModel) -> None:
     from swarm.planning.subset_dp import solve_subset_dp
 
     if m.dp is None:
-        m.dp = solve_subset_dp(m.instance, time_limit_s=30.0)
+        m.dp = solve_subset_dp(m.instance, time_limit_s=m.dp_time_limit_s)
     if m.dp is None or m.dp.bound is None:
         m._add_rows("dp_bound", [], [], [])
         return
@@ -676,13 +677,16 @@ ADDERS: Mapping[str, Callable[[PdpModel], None]] = {
 }
 
 
-def build_model(instance: Instance, *, skip: Iterable[str] = (), big_m: int | None = None) -> PdpModel:
+def build_model(
+    instance: Instance, *, skip: Iterable[str] = (), big_m: int | None = None, dp_time_limit_s: float = 30.0
+) -> PdpModel:
     """Build the MILP of ``instance``.
 
     Args:
         instance: The instance.
         skip: Restriction groups (names in :data:`RESTRICTIONS`) to leave out, for tests.
         big_m: Override the type 10 bound (default :func:`leg_bound`), for tests.
+        dp_time_limit_s: Budget of the subset DP behind ``dp_bound`` (it is left out when over budget).
 
     Returns:
         The :class:`PdpModel`; ``model.prog`` minimises T.
@@ -719,6 +723,7 @@ def build_model(instance: Instance, *, skip: Iterable[str] = (), big_m: int | No
         skipped=skip,
         integer_indices=np.arange(qs, qs + lay.block_sizes["q"]),
     )
+    model.dp_time_limit_s = float(dp_time_limit_s)
     dist = model.dist
     if timed:
         model.cost = tuple(instance.leg_seconds(h) for h in range(lay.n_drones))

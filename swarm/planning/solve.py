@@ -236,7 +236,7 @@ def _solve_milp(instance, backend, t0, time_limit_s, mip_rel_gap, warm, seed, sk
     from swarm.planning.backends import solve_drake_bnb, solve_highs
     from swarm.planning.milp import build_model, routes_from_solution, solution_from_routes
 
-    model = build_model(instance, skip=skip)
+    model = build_model(instance, skip=skip, dp_time_limit_s=0.5 * time_limit_s)
     first = None
     start_routes = None
     if backend == "highs" and warm is not None and warm is not False:
