@@ -14,6 +14,9 @@ The instance maps onto a vehicle routing problem with reload stops:
   constraint at every node); a station copy's slack sets every count afresh (load or unload anything), so
   a pickup can serve a later delivery as the paper allows;
 * objective: the makespan (global span of the cost dimension, metres or seconds) first, the total second.
+  With the time objective (``solve(..., "ortools")`` on an instance with ``timing``) the arc cost is the
+  fleet's mean :meth:`~swarm.planning.instance.Instance.leg_seconds`; charging time is not in OR-Tools'
+  objective, the plan's ``makespan_s`` (:func:`~swarm.planning.instance.route_seconds`) counts it.
 
 The paper's "no directed edge twice" holds by construction: a request is entered and left once, and a station
 hop can only be flown from copy 0 to copy 0 of another station (a station-to-station edge once per plan). The returned routes go through the independent
