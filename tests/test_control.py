@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +26,79 @@ def test_quad_sim_inner_gains_are_reference_7s():
     assert (g.roll.kp, g.roll.ki, g.roll.kd) == (2.0, 1.1, 1.2) == (g.pitch.kp, g.pitch.ki, g.pitch.kd)
     assert (g.yaw.kp, g.yaw.ki, g.yaw.kd) == (4.0, 0.5, 3.5)
     assert g.integrator_limit == 1.0 and math.isclose(math.degrees(g.max_tilt_rad), 12.0)
-    published = law.ControlGains.preset("quad_sim_published")
-    assert (published.position_kp, published.position_kd) == (0.32, 0.10)
+    # the outer loop as published, with the structure of reference [7]'s Simulink "Position Controller"
+    assert (g.position_kp, g.position_kd, g.outer_structure) == (0.32, 0.10, "reference_7")
+    assert law.ControlGains.preset("seed").outer_structure == "pd"
+
+
+def _hand_reference_7(states: np.ndarray, waypoint: np.ndarray, rb_params: rb.RigidBodyParams) -> np.ndarray:
+    """(N, 2) roll, pitch commands of reference [7]'s position loop computed by hand (its block diagram)."""
+    from scipy.spatial.transform import Rotation
+
+    w_hover = rb_params.hover_rotor_speeds_rad_s()[None, :]
+    out = []
+    for x in states:
+        roll, pitch, yaw = x[3:6]
+
+        def body_uv(state):
+            r_wb = Rotation.from_euler("ZYX", state[[5, 4, 3]]).as_matrix()
+            return (r_wb.T @ state[6:9])[:2]
+
+        # "Error Rotations": world error rotated by yaw; it is the desired body velocity
+        e = waypoint[:2] - x[:2]
+        e_b = np.array(
+            [math.cos(yaw) * e[0] + math.sin(yaw) * e[1], -math.sin(yaw) * e[0] + math.cos(yaw) * e[1]]
+        )
+        u, v = body_uv(x)
+        # the derivative block on U, V: central difference along the project's rigid-body dynamics
+        xdot = rb.state_derivative(rb_params, x[None, :], w_hover)[0]
+        h = 1e-6
+        du, dv = (body_uv(x + h * xdot) - body_uv(x - h * xdot)) / (2 * h)
+        lim = math.radians(12.0)
+        theta = np.clip(0.32 * (e_b[0] - u) - 0.10 * du, -lim, lim)
+        phi = np.clip(-(0.32 * (e_b[1] - v) - 0.10 * dv), -lim, lim)
+        out.append([phi, theta])
+    return np.array(out)
+
+
+def test_reference_7_position_loop_matches_a_hand_computation():
+    """quad_sim's outer loop against the formula of reference [7]'s block diagram, for level, yawed, tilted,
+    spinning and saturated drones (with and without drag)."""
+    g = law.ControlGains.preset("quad_sim")
+    waypoint = np.array([1.5, -0.8, 3.0])
+    states = rb.hover_state(4, np.array([0.0, 0.0, 2.0]))
+    states[1, 5] = math.radians(60.0)  # yawed, moving
+    states[1, 6:9] = [0.4, -0.3, 0.1]
+    states[2, 3:6] = [0.05, -0.03, -2.5]  # tilted, spinning, yawed the other way
+    states[2, 6:12] = [-0.2, 0.5, -0.1, 0.1, 0.2, -0.3]
+    states[3, 0:2] = [-20.0, 10.0]  # far away: both commands saturate
+    states[3, 5] = 0.3
+    for drag in ((0.0, 0.0, 0.0), (0.3, 0.4, 0.5)):
+        af = Airframe.preset("quad_sim").replace(linear_drag_n_s_per_m=drag)  # centre of mass at the hub
+        params = law.ControlParams.from_airframe(af)
+        expected = _hand_reference_7(states, waypoint, rb.RigidBodyParams.from_airframe(af))
+        sp = law.Setpoint.position(np.tile(waypoint, (4, 1)), 0.0)
+        _, _, _, tel = law.evaluate(g, params, law.ControllerState.zeros(4), states, sp)
+        np.testing.assert_allclose(tel.attitude_command_rad, expected, atol=1e-8)
+        assert np.all(np.abs(tel.attitude_command_rad[3]) == pytest.approx(math.radians(12.0)))
+    # the PD reading of the same gains differs (no acceleration term, 0.10 of velocity damping)
+    pd = law.attitude_command(
+        g.replace(outer_structure="pd"), states, np.tile([*waypoint, 0.0], (4, 1)), np.zeros((4, 4)), sp
+    )
+    assert np.abs(pd[:3] - expected[:3]).max() > 0.01
+
+
+def test_outer_structure_in_the_gains_file_is_checked(tmp_path):
+    text = law.ControlGains.preset("quad_sim").to_toml()
+    assert 'structure = "reference_7"' in text
+    assert law.ControlGains.from_dict(tomllib.loads(text)).outer_structure == "reference_7"
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace('structure = "reference_7"', 'structure = "pid"'))
+    with pytest.raises(SwarmInputError, match=r"outer\.structure: unknown structure 'pid'"):
+        law.ControlGains.from_file(path)
+    path.write_text(text.replace("[outer]", "[outer]\ncommand_rate_weight = 1.0"))
+    with pytest.raises(SwarmInputError, match="no command-rate feed-forward"):
+        law.ControlGains.from_file(path)
 
 
 def test_seed_gains_are_the_loop_shaping_design():

@@ -67,7 +67,7 @@ def test_sign_flipped_attitude_derivative_is_unstable_and_verify_exits_1(tmp_pat
 
 
 @pytest.mark.parametrize(
-    ("name", "factor"), [("quad_sim", 15.0), ("seed", 5.0)], ids=["quad_sim_x15", "seed_x5"]
+    ("name", "factor"), [("quad_sim", 4.0), ("seed", 5.0)], ids=["quad_sim_x4", "seed_x5"]
 )
 def test_gains_too_high_for_the_sampled_loop_fail_it(name, factor):
     """Gains the continuous-time loop tolerates but the 100 Hz digital loop does not."""
@@ -79,9 +79,7 @@ def test_gains_too_high_for_the_sampled_loop_fail_it(name, factor):
 
 
 def test_gains_too_high_make_verify_exit_1(tmp_path, capsys):
-    code = main(
-        ["verify", "--airframe", "quad_sim", "--gain-scale", "15", "--no-roa", "--out", str(tmp_path)]
-    )
+    code = main(["verify", "--airframe", "quad_sim", "--gain-scale", "4", "--no-roa", "--out", str(tmp_path)])
     assert code == 1
     printed = capsys.readouterr().out
     assert "FAIL  sampled-data closed loop stable" in printed
@@ -119,14 +117,26 @@ def _chromium() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def test_swarm_verify_quad_sim_passes_and_its_html_shows_the_figures(tmp_path):
+def test_swarm_verify_quad_sim_published_gains_and_its_html_shows_the_figures(tmp_path, capsys):
+    """Reference [7]'s published gains with its position-loop structure: stable (continuous and 100 Hz), inner
+    loops within the margin targets, the position loops stable but short of the 45 deg phase target (verify
+    exits 1 on exactly those two checks)."""
     out = tmp_path / "report"
-    assert main(["verify", "--airframe", "quad_sim", "--out", str(out)]) == 0
+    assert main(["verify", "--airframe", "quad_sim", "--out", str(out)]) == 1
     doc = json.loads((out / "verification.json").read_text())
-    assert doc["stable"] is True and doc["passed"] is True
+    assert doc["stable"] is True and doc["passed"] is False
+    assert doc["continuous"]["max_real"] < 0 and doc["discrete"]["max_magnitude"] < 1
+    printed = capsys.readouterr().out
+    failed = sorted(line.split(":")[0] for line in printed.splitlines() if line.startswith("FAIL  "))
+    assert failed == ["FAIL  margins x position (pitch command)", "FAIL  margins y position (roll command)"]
     assert len(doc["continuous"]["eigenvalues"]) == 24
     assert {m["loop"] for m in doc["margins"]} == set(lin.BREAK_POINTS)
-    assert all(m["gain_margin_db"] >= 6 and m["phase_margin_deg"] >= 45 for m in doc["margins"])
+    assert all(m["gain_margin_db"] >= 6 for m in doc["margins"])
+    for m in doc["margins"]:
+        if "position" in m["loop"]:
+            assert 20.0 < m["phase_margin_deg"] < 45.0  # measured 25.2 deg
+        else:
+            assert m["phase_margin_deg"] >= 45.0
     assert doc["region_of_attraction"]["estimate_deg"] >= 12
     rows = doc["requirements"]
     assert rows and all({"name", "value", "limit", "pass"} <= set(r) for r in rows)

@@ -31,7 +31,7 @@ generator), :mod:`~.position` (the outer position loop), :mod:`~.law` (the pure 
 (authority matching). Every public name is re-exported here.
 """
 
-from swarm.agents.control.gains import LOOPS, ControlGains, FeedForward, LoopGains
+from swarm.agents.control.gains import LOOPS, OUTER_STRUCTURES, ControlGains, FeedForward, LoopGains
 from swarm.agents.control.law import (
     Telemetry,
     channels,
@@ -46,7 +46,13 @@ from swarm.agents.control.law import (
 )
 from swarm.agents.control.params import ControlParams
 from swarm.agents.control.pid import CascadedPID
-from swarm.agents.control.position import attitude_command, attitude_command_rate, heading_frame
+from swarm.agents.control.position import (
+    attitude_command,
+    attitude_command_rate,
+    body_acceleration,
+    body_velocity,
+    heading_frame,
+)
 from swarm.agents.control.protocol import Controller
 from swarm.agents.control.reference import BRAKING_SHARE, Reference, references
 from swarm.agents.control.setpoint import SETPOINT_FIELDS, SETPOINT_SIZE, Mode, Setpoint
@@ -58,6 +64,7 @@ __all__ = [
     "BRAKING_SHARE",
     "CONTROLLER_STATE_SIZE",
     "LOOPS",
+    "OUTER_STRUCTURES",
     "SETPOINT_FIELDS",
     "SETPOINT_SIZE",
     "CascadedPID",
@@ -73,6 +80,8 @@ __all__ = [
     "Telemetry",
     "attitude_command",
     "attitude_command_rate",
+    "body_acceleration",
+    "body_velocity",
     "channel_authority",
     "channels",
     "continuous_dynamics",

@@ -17,6 +17,14 @@ from swarm.errors import SwarmInputError
 #: Loop order of the integrator, filter and channel arrays.
 LOOPS = ("altitude", "roll", "pitch", "yaw")
 
+#: Structures of the outer position loop (``[outer] structure`` in a gains file; see
+#: :func:`swarm.agents.control.position.attitude_command`): ``pd``, a PD on the position error in the heading
+#: frame; ``reference_7``, reference [7]'s Simulink "Position Controller" (the body-frame position error is the
+#: desired body velocity; P on the body-velocity error, D on the measured body velocity).
+OUTER_STRUCTURES = ("pd", "reference_7")
+#: Keys of the ``[outer]`` table.
+OUTER_KEYS = ("structure", "position_kp", "position_kd", "command_rate_weight", "max_tilt_deg")
+
 
 @dataclass(frozen=True)
 class LoopGains:
@@ -81,8 +89,12 @@ class ControlGains:
         name: Identifier (the preset name or the gains file).
         altitude, roll, pitch, yaw: Inner PID loops (throttle percent per m, per rad).
         integrator_limit: Symmetric clamp of each integrator state (error times seconds).
-        position_kp: Outer loop, attitude command (rad) per metre of position error.
-        position_kd: Outer loop, attitude command (rad) per m/s of velocity error.
+        position_kp: Outer loop: ``pd``, attitude command (rad) per metre of position error; ``reference_7``,
+            rad per m/s of body-velocity error, the desired body velocity being the body-frame position error
+            (unit gain, 1/s), so also rad per metre.
+        position_kd: Outer loop: ``pd``, rad per m/s of velocity error; ``reference_7``, rad per m/s^2 of
+            measured body acceleration (the derivative block on the body velocity).
+        outer_structure: ``pd`` or ``reference_7`` (:data:`OUTER_STRUCTURES`).
         command_rate_weight: How much of the outer loop's command rate the attitude loops' derivative terms
             see (0: derivative on measurement only, reference [7]'s structure; 1: derivative on the error, the
             command rate computed from the state: ``kp (v_ref - v) + kd (a_ref - a)`` with the small-angle
@@ -104,6 +116,7 @@ class ControlGains:
     position_kp: float = 0.32
     position_kd: float = 0.10
     command_rate_weight: float = 0.0
+    outer_structure: str = "pd"
     max_tilt_rad: float = math.radians(12.0)
     derivative_filter_s: float = 0.01
     rate_hz: float = 100.0
@@ -203,6 +216,18 @@ class ControlGains:
                 *(num(t, k, f"{where}.loops.{loop}.{k}") for k in ("kp", "ki", "kd")), integrator_limit=limit
             )
         outer = data.get("outer", {})
+        outer_extra = set(outer) - set(OUTER_KEYS)
+        if outer_extra:
+            raise SwarmInputError(
+                f"{where}.outer.{sorted(outer_extra)[0]}", "unknown key", f"use {', '.join(OUTER_KEYS)}"
+            )
+        structure = outer.get("structure", "pd")
+        if structure not in OUTER_STRUCTURES:
+            raise SwarmInputError(
+                f"{where}.outer.structure",
+                f"unknown structure {structure!r}",
+                f"use {' or '.join(OUTER_STRUCTURES)}",
+            )
         timing = data.get("timing", {})
         ff_table = data.get("feedforward", {})
         ff_extra = set(ff_table) - {"enabled", *FeedForward.KEYS}
@@ -232,6 +257,7 @@ class ControlGains:
             position_kp=num(outer, "position_kp", f"{where}.outer.position_kp"),
             position_kd=num(outer, "position_kd", f"{where}.outer.position_kd"),
             command_rate_weight=num(outer, "command_rate_weight", f"{where}.outer.command_rate_weight", 0.0),
+            outer_structure=structure,
             max_tilt_rad=math.radians(num(outer, "max_tilt_deg", f"{where}.outer.max_tilt_deg")),
             derivative_filter_s=num(
                 timing, "derivative_filter_s", f"{where}.timing.derivative_filter_s", 0.02
@@ -242,6 +268,12 @@ class ControlGains:
         )
         if gains.rate_hz <= 0 or gains.derivative_filter_s <= 0:
             raise SwarmInputError(f"{where}.timing", "rate_hz and derivative_filter_s must be positive", None)
+        if gains.outer_structure == "reference_7" and gains.command_rate_weight:
+            raise SwarmInputError(
+                f"{where}.outer.command_rate_weight",
+                "the reference_7 structure has no command-rate feed-forward",
+                'remove command_rate_weight or use structure = "pd"',
+            )
         if gains.integrator_limit < 0 or gains.max_tilt_rad <= 0:
             raise SwarmInputError(f"{where}", "integrator_limit >= 0 and max_tilt_deg > 0 required", None)
         return gains
@@ -257,7 +289,10 @@ class ControlGains:
             if g.integrator_limit is not None:
                 lines.append(f"integrator_limit = {g.integrator_limit!r}")
             lines.append("")
-        lines += ["[outer]", f"position_kp = {self.position_kp!r}", f"position_kd = {self.position_kd!r}"]
+        lines += ["[outer]"]
+        if self.outer_structure != "pd":
+            lines.append(f'structure = "{self.outer_structure}"')
+        lines += [f"position_kp = {self.position_kp!r}", f"position_kd = {self.position_kd!r}"]
         if self.command_rate_weight:
             lines.append(f"command_rate_weight = {self.command_rate_weight!r}")
         lines += [f"max_tilt_deg = {round(math.degrees(self.max_tilt_rad), 9)!r}", ""]

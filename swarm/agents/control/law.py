@@ -155,7 +155,7 @@ def evaluate(
             [drag_xy * ref_rate[:, 0], drag_xy * ref_rate[:, 1], drag[2] * ref_rate[:, 2]], axis=1
         )
         accel = reference.accel + drag_acc / (np.asarray(m) * np.ones(sp.n))[:, None]
-    att = attitude_command(gains, states, ref, ref_rate, sp, accel)
+    att = attitude_command(gains, states, ref, ref_rate, sp, accel, params=params, mass_kg=mass_kg)
     att_in = att if injection is None else att + injection[:, :2]
     err, _ = loop_errors(gains, states, ref, att_in)
     rate = measurement_rate(gains, states, filtered, continuous=continuous)
