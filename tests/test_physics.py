@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from pydrake.math import RollPitchYaw
 from scipy.integrate import quad, solve_ivp
 
 from swarm.world import simulate_open_loop
@@ -153,9 +154,12 @@ def test_torque_step_follows_eulers_equations_with_gyroscopic_term(preset: str) 
     result = simulate_open_loop(airframe, w * RPM_PER_RAD_S, 1.0, initial_state={"body_rates": omega0})
     inertia = airframe.mass_properties.inertia
     torque = _body_torque_about_com(airframe, w)
+    # rotor angular momentum along body z: h = J_r sum_i s_i w_i
+    h_rotors = airframe.propulsion.rotor_inertia_kg_m2 * float(np.dot(airframe.spin_directions, w))
 
-    def euler(_t, omega):  # J dw/dt = tau - w x J w (body frame)
-        return np.linalg.solve(inertia, torque - np.cross(omega, inertia @ omega))
+    def euler(_t, omega):  # J dw/dt = tau - w x J w - w x h_rotors e_z (body frame)
+        gyro = -np.cross(omega, [0.0, 0.0, h_rotors])
+        return np.linalg.solve(inertia, torque - np.cross(omega, inertia @ omega) + gyro)
 
     ref = solve_ivp(euler, (0.0, 1.0), omega0, t_eval=result.t, rtol=1e-11, atol=1e-12)
     np.testing.assert_allclose(result.body_rates, ref.y.T, atol=2e-6)
@@ -165,6 +169,62 @@ def test_torque_step_follows_eulers_equations_with_gyroscopic_term(preset: str) 
     # Initial angular acceleration, from a central difference of the first samples.
     alpha = (result.body_rates[1] - result.body_rates[0]) / (result.t[1] - result.t[0])
     np.testing.assert_allclose(alpha, euler(0.0, omega0 + 0.5 * alpha * result.t[1]), rtol=2e-3, atol=1e-3)
+
+
+def test_rotor_gyroscopic_torque_of_a_spinning_rolling_drone_in_both_models() -> None:
+    """tau = -sum_i s_i J_r w_i (Omega x e_z) (body axes), by hand, in the Drake world and the own dynamics."""
+    from dataclasses import replace
+
+    from swarm.world import rigid_body as rb
+
+    airframe = Airframe.preset("quad_sim")
+    j_r = airframe.propulsion.rotor_inertia_kg_m2
+    assert j_r == 3.788e-6  # reference [7]'s Jm
+    w = airframe.hover_rotor_speeds_rad_s() * np.array([1.0, 1.1, 0.95, 1.1])  # counter-clockwise faster
+    omega_b = np.array([2.0, -0.5, 1.0])  # rolling fast, spinning about z
+    rpy = np.array([0.4, -0.2, 0.7])
+    spin = np.array(airframe.spin_directions, dtype=float)
+    np.testing.assert_array_equal(spin, [-1, 1, -1, 1])  # front and back clockwise
+    tau_hand = -sum(spin[i] * j_r * w[i] * np.cross(omega_b, [0.0, 0.0, 1.0]) for i in range(4))
+    assert np.linalg.norm(tau_hand) > 1e-4  # not a vanishing check: 0.2 mN m here
+
+    # Drake world: the generalized force on the drone's angular velocity rows (world axes)
+    swarm = make_swarm_diagram([airframe], [(0, 0, 5.0)], drag=False)
+    context = swarm.diagram.CreateDefaultContext()
+    swarm.set_drone_state(context, 0, position_m=[0, 0, 5.0], rpy_rad=rpy, body_rates_rad_s=omega_b)
+    swarm.set_rotor_speeds(context, w[None, :])
+    gyro = swarm.diagram.GetSubsystemByName("rotor_gyroscopic")
+    gen = gyro.GetOutputPort("generalized_force").Eval(swarm.diagram.GetSubsystemContext(gyro, context))
+    rot = RollPitchYaw(rpy).ToRotationMatrix().matrix()
+    body = swarm.plant.get_body(swarm.body_indices[0])
+    v0 = body.floating_velocities_start_in_v()
+    np.testing.assert_allclose(rot.T @ gen[v0 : v0 + 3], tau_hand, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(gen[v0 + 3 : v0 + 6], 0.0)
+
+    # own dynamics: the angular acceleration it adds is J^-1 tau
+    params = rb.RigidBodyParams.from_airframe(airframe)
+    state = rb.hover_state(1, np.array([0.0, 0.0, 5.0]))
+    state[0, 3:6], state[0, 9:12] = rpy, omega_b
+    with_gyro = rb.state_derivative(params, state, w[None, :])[0, 9:12]
+    without = rb.state_derivative(replace(params, rotor_inertia_kg_m2=0.0), state, w[None, :])[0, 9:12]
+    np.testing.assert_allclose(
+        with_gyro - without, np.linalg.solve(airframe.mass_properties.inertia, tau_hand), rtol=1e-9
+    )
+    np.testing.assert_allclose(
+        rb.rotor_gyroscopic_torque(params, omega_b[None], w[None])[0], tau_hand, rtol=1e-12
+    )
+
+    # the verification plant (Drake, RpyFloatingJoint, motors as states): world-axis torque on the joint
+    from verification.closed_loop import build_plant, set_hover
+
+    handles = build_plant(airframe)
+    context = handles.diagram.CreateDefaultContext()
+    set_hover(handles, context, state, w[None, :])
+    gen = handles.adapter.GetOutputPort("drag").Eval(
+        handles.diagram.GetSubsystemContext(handles.adapter, context)
+    )
+    v0 = handles.v_starts[0]
+    np.testing.assert_allclose(rot.T @ gen[v0 : v0 + 3], tau_hand, rtol=1e-12, atol=1e-15)
 
 
 SIGN_CASES = [

@@ -4,7 +4,8 @@ One ``MultibodyPlant`` holds N drones, each the SDF's ``body`` link on a ``RpyFl
 coordinates, so the linearisation's states are the Euler angles); Drake's ``Propeller`` applies ``k_f w^2``
 along each rotor axis and ``-k_m s_i w^2`` about it; first-order motors (a ``SymbolicVectorSystem``: state
 ``w``, input the command, output ``[w, w^2]``), linear drag at the centre of mass (generalised forces, also
-symbolic) and gravity ``9.80665 m/s^2`` close the plant. The controller is either the discrete
+symbolic), the rotors' gyroscopic torque ``-sum_i s_i J_r w_i (Omega x e_z)`` (body axes, from the motor
+states) and gravity ``9.80665 m/s^2`` close the plant. The controller is either the discrete
 :class:`~swarm.agents.control_system.DiscreteCascadedController` (for simulation) or its continuous-time
 equivalent (for ``Linearize``), fed by a symbolic adapter from the plant state to the controller's
 measurement layout (position, roll-pitch-yaw, velocity, body rates).
@@ -31,7 +32,13 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from swarm.agents import control as law
 from swarm.agents.control_system import ContinuousCascadedController, DiscreteCascadedController
 from swarm.world.airframe import GRAVITY_M_S2, Airframe
-from swarm.world.rigid_body import STATE_SIZE, RigidBodyParams, _cross, rotation_matrix
+from swarm.world.rigid_body import (
+    STATE_SIZE,
+    RigidBodyParams,
+    _cross,
+    rotation_matrix,
+    rotor_gyroscopic_torque,
+)
 from swarm.world.sdf import airframe_to_sdf
 
 
@@ -74,10 +81,13 @@ def _motors(rb: RigidBodyParams, n: int) -> SymbolicVectorSystem:
 @TemplateSystem.define("PlantAdapter_", T_list=(float, AutoDiffXd))
 def PlantAdapter_(T):  # noqa: N802 (Drake's template naming)
     class Impl(LeafSystem_[T]):
-        """Plant state in; the controller's measurement (N x 12) and the drag generalised forces out.
+        """Plant state and rotor speeds in; the controller's measurement (N x 12) and the drag and rotor
+        gyroscopic generalised forces out.
 
         Drag ``-D (R^T v_com)`` acts at the centre of mass; its generalised force on a ``RpyFloatingJoint``
-        (velocities: world angular velocity, world velocity of the body origin) is ``[(R c) x F, F]``.
+        (velocities: world angular velocity, world velocity of the body origin) is ``[(R c) x F, F]``. The
+        rotor gyroscopic torque (:func:`~swarm.world.rigid_body.rotor_gyroscopic_torque`, body axes) enters
+        rotated into the world: ``[R tau_g, 0]``.
         """
 
         def _construct(self, rb, n, q_starts, v_starts, nq, nv, converter=None):
@@ -91,7 +101,13 @@ def PlantAdapter_(T):  # noqa: N802 (Drake's template naming)
                 nv,
             )
             self._x = self.DeclareVectorInputPort("plant_state", BasicVector_[T](nq + nv))
-            self.DeclareVectorOutputPort("drone_states", BasicVector_[T](n * STATE_SIZE), self._states)
+            self._w = self.DeclareVectorInputPort("rotor_speeds", BasicVector_[T](4 * n))
+            self.DeclareVectorOutputPort(
+                "drone_states",
+                BasicVector_[T](n * STATE_SIZE),
+                self._states,
+                {self.input_port_ticket(self._x.get_index())},
+            )
             self.DeclareVectorOutputPort("drag", BasicVector_[T](nv), self._drag)
 
         def _construct_copy(self, other, converter=None):
@@ -129,7 +145,11 @@ def PlantAdapter_(T):  # noqa: N802 (Drake's template naming)
                 rot,
                 -np.array(self.rb.linear_drag_n_s_per_m) * np.einsum("nji,nj->ni", rot, v_com),
             )
-            torque = _cross(r_com, force)
+            rates = np.einsum("nji,nj->ni", rot, w_world)
+            gyro = rotor_gyroscopic_torque(
+                self.rb, rates, np.asarray(self._w.Eval(context)).reshape(self.n, 4)
+            )
+            torque = _cross(r_com, force) + np.einsum("nij,nj->ni", rot, gyro)
             gen = [0.0 * force[0, 0]] * self.nv
             for i, vs in enumerate(self.v_starts):
                 for k in range(3):
@@ -177,7 +197,8 @@ def _plant_and_actuators(builder: DiagramBuilder, airframe: Airframe, n: int):
     builder.Connect(plant.get_body_poses_output_port(), props.get_body_poses_input_port())
     builder.Connect(props.get_spatial_forces_output_port(), plant.get_applied_spatial_force_input_port())
     adapter = builder.AddSystem(PlantAdapter_[None](rb, n, q_starts, v_starts, nq, nv))
-    builder.Connect(plant.get_state_output_port(), adapter.get_input_port())
+    builder.Connect(plant.get_state_output_port(), adapter.GetInputPort("plant_state"))
+    builder.Connect(demux.get_output_port(0), adapter.GetInputPort("rotor_speeds"))
     builder.Connect(adapter.GetOutputPort("drag"), plant.get_applied_generalized_force_input_port())
     builder.ExportOutput(adapter.GetOutputPort("drone_states"), "drone_states")
     builder.ExportOutput(demux.get_output_port(0), "rotor_speeds")

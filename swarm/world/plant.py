@@ -22,6 +22,10 @@
   to ``[min_rotor_speed, max_rotor_speed]`` and held over each ``motor_period_s``; the lag
   ``dw/dt = (u - w) / tau_m`` is solved exactly over the period and the Propeller is fed the exact *mean* of
   ``w**2`` over it, so the rotor impulse per period is exact (no integration error from the motor).
+* **Rotor gyroscopics.** Each rotor's angular momentum ``J_r s_i w_i`` along body z (rotor inertia
+  ``rotor_inertia_kg_m2``, spin sign ``s_i``, actual speed ``w_i``) turns with the body, which feels
+  ``-sum_i s_i J_r w_i (omega x z_B)``: :class:`GyroscopicTorque_`, generalized forces from the plant state and
+  the rotor speeds, added to the aerodynamic ones.
 * **Aerodynamics.** Linear drag ``F_B = -diag(c) R^T (v - v_wind)`` at the centre of mass, body axes per the
   airframe's ``linear_drag_n_s_per_m``, applied as generalized forces; see :class:`AeroForces`. Wind is a steady
   world-frame vector plus per-drone gusts from a first-order Gauss-Markov process (Dryden-like low-pass noise)
@@ -75,7 +79,7 @@ from pydrake.multibody.plant import (
 from pydrake.multibody.tree import BodyIndex, ModelInstanceIndex, RpyFloatingJoint
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, LeafSystem_
-from pydrake.systems.primitives import Multiplexer
+from pydrake.systems.primitives import Adder, Multiplexer, PassThrough
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from swarm.errors import SwarmInputError
@@ -477,6 +481,81 @@ def Square_(T):  # noqa: N802 (Drake's template naming)
 Square = Square_[None]
 
 
+@TemplateSystem.define("GyroscopicTorque_")
+def GyroscopicTorque_(T):  # noqa: N802 (Drake's template naming)
+    """The rotors' gyroscopic torque on every drone, as generalized forces of the floating joints.
+
+    Rotor ``i`` of a drone holds the angular momentum ``J_r s_i w_i`` along body z (``s_i`` +1
+    counter-clockwise seen from above); turning it with the body at ``omega`` costs the body
+    ``-sum_i s_i J_r w_i (omega x z_B)`` (world axes; in body axes ``-sum_i s_i J_r w_i (Omega x e_z)``, as
+    :func:`swarm.world.rigid_body.rotor_gyroscopic_torque`). Inputs ``state`` (the plant's state) and
+    ``rotor_speed`` (4N, rad/s); output ``generalized_force`` (nv, on each joint's angular-velocity rows).
+    Scalar-convertible (double, AutoDiffXd, Expression), so a diagram holding it can still be linearised.
+    """
+
+    class Impl(LeafSystem_[T]):
+        def _construct(self, nq, nv, q_starts, v_starts, floating_joint, weights, converter=None) -> None:
+            LeafSystem_[T].__init__(self, converter)
+            weights = np.asarray(weights, dtype=float)
+            self._args = (nq, nv, tuple(q_starts), tuple(v_starts), floating_joint, weights)
+            n = len(q_starts)
+            self._n, self._nq, self._quat = n, nq, floating_joint == "quaternion"
+            self._weights = weights.reshape(n, 4)  # J_r s_i per rotor
+            self._q_rows = np.asarray(q_starts)[:, None] + np.arange(4 if self._quat else 3)
+            self._w_rows = nq + np.asarray(v_starts)[:, None] + np.arange(3)
+            self._out_rows = (np.asarray(v_starts)[:, None] + np.arange(3)).reshape(-1)
+            self._state = self.DeclareVectorInputPort("state", nq + nv)
+            self._speed = self.DeclareVectorInputPort("rotor_speed", 4 * n)
+            self.DeclareVectorOutputPort("generalized_force", nv, self._calc)
+
+        def _construct_copy(self, other, converter=None) -> None:
+            Impl._construct(self, *other._args, converter=converter)
+
+        def _calc(self, context, output) -> None:
+            with np.errstate(invalid="ignore"):  # Drake probes the output with NaN inputs while building
+                output.SetFromVector(self._torque(context))
+
+        def _torque(self, context) -> np.ndarray:
+            x = self._state.Eval(context)
+            big_w = (self._weights * self._speed.Eval(context).reshape(self._n, 4)).sum(axis=1)
+            q = x[self._q_rows]
+            if self._quat:  # third column of the rotation of the (normalised) quaternion
+                qw, qx, qy, qz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+                norm2 = qw * qw + qx * qx + qy * qy + qz * qz
+                z_b = (
+                    np.stack(
+                        [
+                            2 * (qx * qz + qw * qy),
+                            2 * (qy * qz - qw * qx),
+                            qw * qw - qx * qx - qy * qy + qz * qz,
+                        ],
+                        axis=1,
+                    )
+                    / norm2[:, None]
+                )
+            else:
+                cr, sr, cp, sp = np.cos(q[:, 0]), np.sin(q[:, 0]), np.cos(q[:, 1]), np.sin(q[:, 1])
+                cy, sy = np.cos(q[:, 2]), np.sin(q[:, 2])
+                z_b = np.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], axis=1)
+            om = x[self._w_rows]
+            torque = -big_w[:, None] * np.stack(
+                [
+                    om[:, 1] * z_b[:, 2] - om[:, 2] * z_b[:, 1],
+                    om[:, 2] * z_b[:, 0] - om[:, 0] * z_b[:, 2],
+                    om[:, 0] * z_b[:, 1] - om[:, 1] * z_b[:, 0],
+                ],
+                axis=1,
+            )
+            gen = 0.0 * x[self._nq :]
+            gen[self._out_rows] = torque.reshape(-1)
+            return gen
+
+    return Impl
+
+
+GyroscopicTorque = GyroscopicTorque_[None]
+
+
 class AeroForces(LeafSystem):
     """Wind (steady plus Gauss-Markov gusts) and linear drag for all drones, sampled and held.
 
@@ -791,10 +870,14 @@ def make_swarm_diagram(
         builder.Connect(motor_bank.GetOutputPort("mean_square_speed"), propeller.get_command_input_port())
         command_sink = motor_bank.get_input_port(0)
         builder.ExportOutput(motor_bank.GetOutputPort("rotor_speed"), "rotor_speed")
+        rotor_speed = motor_bank.GetOutputPort("rotor_speed")
     else:
         square = builder.AddNamedSystem("rotor_square", Square(4 * n))
         builder.Connect(square.get_output_port(0), propeller.get_command_input_port())
-        command_sink = square.get_input_port(0)
+        through = builder.AddNamedSystem("rotor_speed", PassThrough(4 * n))
+        builder.Connect(through.get_output_port(), square.get_input_port(0))
+        command_sink = through.get_input_port()
+        rotor_speed = through.get_output_port()
 
     if command_ports == "stacked":
         builder.ExportInput(command_sink, "rotor_speed_command")
@@ -814,10 +897,34 @@ def make_swarm_diagram(
             AeroForces(plant, airframes, q_starts, v_starts, floating_joint, wind or WindParams(), seed, drag),
         )  # fmt: skip
         builder.Connect(plant.get_state_output_port(), aero.get_input_port(0))
-        builder.Connect(
-            aero.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port()
-        )
         builder.ExportOutput(aero.GetOutputPort("wind_velocity"), "wind_velocity")
+    # Rotor gyroscopic torque (J_r s_i per rotor), summed with the aerodynamic generalized forces.
+    gyro_weights = np.concatenate(
+        [a.propulsion.rotor_inertia_kg_m2 * np.asarray(a.spin_directions, dtype=float) for a in airframes]
+    )
+    gen_sources = [] if aero is None else [aero.GetOutputPort("generalized_force")]
+    if np.any(gyro_weights != 0.0):
+        gyro = builder.AddNamedSystem(
+            "rotor_gyroscopic",
+            GyroscopicTorque(
+                plant.num_positions(),
+                plant.num_velocities(),
+                q_starts,
+                v_starts,
+                floating_joint,
+                gyro_weights,
+            ),
+        )
+        builder.Connect(plant.get_state_output_port(), gyro.GetInputPort("state"))
+        builder.Connect(rotor_speed, gyro.GetInputPort("rotor_speed"))
+        gen_sources.append(gyro.GetOutputPort("generalized_force"))
+    if len(gen_sources) == 1:
+        builder.Connect(gen_sources[0], plant.get_applied_generalized_force_input_port())
+    elif gen_sources:
+        total = builder.AddNamedSystem("generalized_forces", Adder(len(gen_sources), plant.num_velocities()))
+        for k, port in enumerate(gen_sources):
+            builder.Connect(port, total.get_input_port(k))
+        builder.Connect(total.get_output_port(), plant.get_applied_generalized_force_input_port())
 
     nx = 13 if floating_joint == "quaternion" else 12
     state_mux = builder.AddNamedSystem("state_mux", Multiplexer([nx] * n))

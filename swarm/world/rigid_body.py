@@ -3,7 +3,9 @@
 The model is the paper's eq. (1) generalised to a centre of mass that is not at the body origin: Newton's law
 for the centre of mass, Euler's law ``J w_dot = tau - w x J w`` about it (``J`` about the centre of mass, body
 axes), thrust ``k_f w_i^2`` along body +z at each rotor hub, reaction torque ``-k_m s_i w_i^2`` about body z
-(``s_i`` the spin sign; :attr:`Airframe.mixer` row 4), linear drag ``-D (R^T v_com)`` applied at the centre of
+(``s_i`` the spin sign, +1 counter-clockwise seen from above; :attr:`Airframe.mixer` row 4), the rotors'
+gyroscopic torque ``-sum_i s_i J_r w_i (Omega x e_z)`` (body axes; ``J_r`` the rotor inertia about its axis,
+``Omega`` the body rates), linear drag ``-D (R^T v_com)`` applied at the centre of
 mass in body axes, gravity, and first-order motors ``w_dot = (clip(w_cmd, 0, w_max) - w) / tau_m``.
 
 State layout per drone (the controller's measurement, see :data:`STATE_SIZE`): body-origin position (world,
@@ -43,6 +45,8 @@ class RigidBodyParams:
         max_rotor_speed_rad_s: Motor saturation.
         motor_time_constant_s: First-order motor lag.
         linear_drag_n_s_per_m: Drag coefficients along body x, y, z (at the centre of mass).
+        rotor_inertia_kg_m2: Inertia of one rotor (propeller plus motor bell) about its spin axis.
+        spin_directions: (4,) +1 for a counter-clockwise rotor seen from above, -1 clockwise.
     """
 
     mass_kg: float
@@ -54,6 +58,8 @@ class RigidBodyParams:
     max_rotor_speed_rad_s: float
     motor_time_constant_s: float
     linear_drag_n_s_per_m: tuple[float, float, float]
+    rotor_inertia_kg_m2: float = 0.0
+    spin_directions: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     @classmethod
     def from_airframe(cls, airframe: Airframe) -> RigidBodyParams:
@@ -69,6 +75,8 @@ class RigidBodyParams:
             max_rotor_speed_rad_s=float(prop.max_rotor_speed_rad_s),
             motor_time_constant_s=float(prop.motor_time_constant_s),
             linear_drag_n_s_per_m=tuple(float(v) for v in airframe.linear_drag_n_s_per_m),
+            rotor_inertia_kg_m2=float(prop.rotor_inertia_kg_m2),
+            spin_directions=tuple(float(v) for v in airframe.spin_directions),
         )
 
     @property
@@ -130,6 +138,17 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+def rotor_gyroscopic_torque(params: RigidBodyParams, rates_body: np.ndarray, rotor_speed_rad_s: np.ndarray):
+    """(N, 3) gyroscopic torque of the spinning rotors on the body, body axes.
+
+    Rotor ``i`` carries the angular momentum ``h_i = J_r s_i w_i e_z``; turning it with the body at ``Omega``
+    takes ``Omega x h_i``, so the body feels ``-sum_i s_i J_r w_i (Omega x e_z)
+    = J_r W (-Omega_y, Omega_x, 0)`` with ``W = sum_i s_i w_i``.
+    """
+    big_w = params.rotor_inertia_kg_m2 * (rotor_speed_rad_s @ np.array(params.spin_directions))
+    return np.stack([-big_w * rates_body[:, 1], big_w * rates_body[:, 0], 0.0 * big_w], axis=1)
+
+
 def _matvec(m: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.einsum("nij,nj->ni", m, v)
 
@@ -157,7 +176,7 @@ def state_derivative(params: RigidBodyParams, state: np.ndarray, rotor_speed_rad
     kf = params.thrust_coefficient
     torque = np.stack(
         [w2 @ (kf * arm[:, 1]), w2 @ (-kf * arm[:, 0]), w2 @ np.array(params.yaw_moment_per_w2)], axis=1
-    )
+    ) + rotor_gyroscopic_torque(params, omega, rotor_speed_rad_s)
     j_omega = omega @ inertia.T
     omega_dot = (torque - _cross(omega, j_omega)) @ inv_inertia.T
     acc_origin = acc_com - _matvec(rot, _cross(omega_dot, com) + _cross(omega, _cross(omega, com)))

@@ -2,10 +2,13 @@
 
 The law, per drone, as reference [7]'s attitude- and position-control models do it:
 
-1. **Outer position loop** (PD, in the heading frame): ``pitch_cmd = kp e_x + kd (v_sp,x - v_x)`` and
-   ``roll_cmd = -(kp e_y + kd (v_sp,y - v_y))`` (x forward, y left, z up: a positive pitch tilts the thrust
-   forward, a positive roll tilts it to the right), both limited to ``max_tilt_rad``. The velocity term uses
-   the measured velocity (derivative on measurement).
+1. **Outer position loop**, one of two structures (``[outer] structure`` of the gains file; see
+   :func:`~swarm.agents.control.position.attitude_command`): ``pd``, a PD in the heading frame,
+   ``pitch_cmd = kp e_x + kd (v_sp,x - v_x)`` and ``roll_cmd = -(kp e_y + kd (v_sp,y - v_y))``; or
+   ``reference_7``, reference [7]'s Simulink position controller, ``pitch_cmd = kp (e_x - U) - kd dU/dt`` and
+   ``roll_cmd = -(kp (e_y - V) - kd dV/dt)`` with ``U, V`` the body-axis velocity (x forward, y left, z up: a
+   positive pitch tilts the thrust forward, a positive roll tilts it to the right; errors rotated by yaw),
+   both limited to ``max_tilt_rad``.
 2. **Attitude PID** for roll, pitch and yaw and an **altitude PID**, each ``kp e + ki integral(e) + kd
    (r_dot - y_dot_f)`` with ``y_dot_f`` the derivative of the *measurement* through a first-order filter
    (time constant ``derivative_filter_s``) and ``r_dot`` the setpoint's rate (velocity mode only). The
