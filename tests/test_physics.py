@@ -201,6 +201,16 @@ def test_rotor_gyroscopic_torque_of_a_spinning_rolling_drone_in_both_models() ->
     np.testing.assert_allclose(rot.T @ gen[v0 : v0 + 3], tau_hand, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(gen[v0 + 3 : v0 + 6], 0.0)
 
+    # with aerodynamics on, AeroForces samples the same torque with the drag (still air, no drag here)
+    windy = make_swarm_diagram([airframe], [(0, 0, 5.0)], wind=WindParams())
+    assert not windy.diagram.HasSubsystemNamed("rotor_gyroscopic")
+    context = windy.diagram.CreateDefaultContext()
+    windy.set_drone_state(context, 0, position_m=[0, 0, 5.0], rpy_rad=rpy, body_rates_rad_s=omega_b)
+    windy.set_rotor_speeds(context, w[None, :])
+    sampled = windy.aero.EvalUniquePeriodicDiscreteUpdate(windy.aero.GetMyContextFromRoot(context))
+    gen = sampled.get_vector(2).get_value()  # the held generalized force
+    np.testing.assert_allclose(rot.T @ gen[v0 : v0 + 3], tau_hand, rtol=1e-12, atol=1e-15)
+
     # own dynamics: the angular acceleration it adds is J^-1 tau
     params = rb.RigidBodyParams.from_airframe(airframe)
     state = rb.hover_state(1, np.array([0.0, 0.0, 5.0]))

@@ -25,7 +25,8 @@
 * **Rotor gyroscopics.** Each rotor's angular momentum ``J_r s_i w_i`` along body z (rotor inertia
   ``rotor_inertia_kg_m2``, spin sign ``s_i``, actual speed ``w_i``) turns with the body, which feels
   ``-sum_i s_i J_r w_i (omega x z_B)``: :class:`GyroscopicTorque_`, generalized forces from the plant state and
-  the rotor speeds, added to the aerodynamic ones.
+  the rotor speeds; when the aerodynamics run (drag or wind) :class:`AeroForces` adds it instead, sampled and held
+  with the drag (one Python call per sample period, not per plant step).
 * **Aerodynamics.** Linear drag ``F_B = -diag(c) R^T (v - v_wind)`` at the centre of mass, body axes per the
   airframe's ``linear_drag_n_s_per_m``, applied as generalized forces; see :class:`AeroForces`. Wind is a steady
   world-frame vector plus per-drone gusts from a first-order Gauss-Markov process (Dryden-like low-pass noise)
@@ -561,7 +562,9 @@ class AeroForces(LeafSystem):
 
     Input ``state`` (the plant's full state). Outputs: ``generalized_force`` (nv; to the plant's applied
     generalized force input) and ``wind_velocity`` (3N, world). Both are state output ports: Python runs
-    once per sample period only.
+    once per sample period only. With ``rotor_weights`` (4N, ``J_r s_i`` per rotor) it also has the input
+    ``rotor_speed`` (4N, rad/s) and adds the rotors' gyroscopic torque (:class:`GyroscopicTorque_`), sampled
+    and held with the drag.
     """
 
     def __init__(
@@ -574,6 +577,7 @@ class AeroForces(LeafSystem):
         wind: WindParams,
         seed: int,
         drag: bool,
+        rotor_weights: np.ndarray | None = None,
     ):
         super().__init__()
         n = len(airframes)
@@ -591,6 +595,10 @@ class AeroForces(LeafSystem):
         self._drag = c if drag else np.zeros_like(c)
         self._com = np.array([a.mass_properties.com for a in airframes], dtype=float)
         self._state = self.DeclareVectorInputPort("state", self._nq + self._nv)
+        self._rotor_weights = None
+        if rotor_weights is not None:
+            self._rotor_weights = np.asarray(rotor_weights, dtype=float).reshape(n, 4)
+            self._rotor = self.DeclareVectorInputPort("rotor_speed", 4 * n)
         self._noise_cache: dict = {}
         self._q_rows = self._q0[:, None] + np.arange(4 if floating_joint == "quaternion" else 3)
         self._v_rows = self._v0[:, None] + np.arange(3, 6)
@@ -630,8 +638,13 @@ class AeroForces(LeafSystem):
         gust[:] = self._phi * gust + self._gust_gain * noise
         wind = discrete_state.get_mutable_value(self._wind_idx)
         wind[:] = self._steady_flat + gust
-        rot, vel = self._kinematics(self._state.Eval(context))
+        x = self._state.Eval(context)
+        rot, vel = self._kinematics(x)
         force, moment = drag_forces(rot, vel, wind.reshape(self._n, 3), self._drag, self._com)
+        if self._rotor_weights is not None:  # -J_r W (omega x z_B), world axes
+            big_w = (self._rotor_weights * self._rotor.Eval(context).reshape(self._n, 4)).sum(axis=1)
+            omega = x[self._nq + self._v0[:, None] + np.arange(3)]
+            moment = moment - big_w[:, None] * _cross(omega, np.ascontiguousarray(rot[:, :, 2]))
         gen = discrete_state.get_mutable_value(self._force_idx)
         gen[self._rows_w] = moment.reshape(-1)
         gen[self._rows_v] = force.reshape(-1)
@@ -889,21 +902,27 @@ def make_swarm_diagram(
         for i, name in enumerate(cmd_names):
             builder.ExportInput(mux.get_input_port(i), name)
 
+    # Rotor gyroscopic torque (J_r s_i per rotor): sampled with the aerodynamics when they run, else continuous.
+    gyro_weights = np.concatenate(
+        [a.propulsion.rotor_inertia_kg_m2 * np.asarray(a.spin_directions, dtype=float) for a in airframes]
+    )
+    has_gyro = bool(np.any(gyro_weights != 0.0))
     aero = None
     any_drag = drag and any(max(a.linear_drag_n_s_per_m) > 0 for a in airframes)
     if wind is not None or any_drag:
         aero = builder.AddNamedSystem(
             "aero",
-            AeroForces(plant, airframes, q_starts, v_starts, floating_joint, wind or WindParams(), seed, drag),
+            AeroForces(
+                plant, airframes, q_starts, v_starts, floating_joint, wind or WindParams(), seed, drag,
+                rotor_weights=gyro_weights if has_gyro else None,
+            ),
         )  # fmt: skip
         builder.Connect(plant.get_state_output_port(), aero.get_input_port(0))
+        if has_gyro:
+            builder.Connect(rotor_speed, aero.GetInputPort("rotor_speed"))
         builder.ExportOutput(aero.GetOutputPort("wind_velocity"), "wind_velocity")
-    # Rotor gyroscopic torque (J_r s_i per rotor), summed with the aerodynamic generalized forces.
-    gyro_weights = np.concatenate(
-        [a.propulsion.rotor_inertia_kg_m2 * np.asarray(a.spin_directions, dtype=float) for a in airframes]
-    )
     gen_sources = [] if aero is None else [aero.GetOutputPort("generalized_force")]
-    if np.any(gyro_weights != 0.0):
+    if has_gyro and aero is None:  # no sampled aerodynamics: the continuous (scalar-convertible) system
         gyro = builder.AddNamedSystem(
             "rotor_gyroscopic",
             GyroscopicTorque(
