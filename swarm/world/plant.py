@@ -22,6 +22,11 @@
   to ``[min_rotor_speed, max_rotor_speed]`` and held over each ``motor_period_s``; the lag
   ``dw/dt = (u - w) / tau_m`` is solved exactly over the period and the Propeller is fed the exact *mean* of
   ``w**2`` over it, so the rotor impulse per period is exact (no integration error from the motor).
+* **Rotor gyroscopics.** Each rotor's angular momentum ``J_r s_i w_i`` along body z (rotor inertia
+  ``rotor_inertia_kg_m2``, spin sign ``s_i``, actual speed ``w_i``) turns with the body, which feels
+  ``-sum_i s_i J_r w_i (omega x z_B)``: :class:`GyroscopicTorque_`, generalized forces from the plant state and
+  the rotor speeds; when the aerodynamics run (drag or wind) :class:`AeroForces` adds it instead, sampled and held
+  with the drag (one Python call per sample period, not per plant step).
 * **Aerodynamics.** Linear drag ``F_B = -diag(c) R^T (v - v_wind)`` at the centre of mass, body axes per the
   airframe's ``linear_drag_n_s_per_m``, applied as generalized forces; see :class:`AeroForces`. Wind is a steady
   world-frame vector plus per-drone gusts from a first-order Gauss-Markov process (Dryden-like low-pass noise)
@@ -75,7 +80,7 @@ from pydrake.multibody.plant import (
 from pydrake.multibody.tree import BodyIndex, ModelInstanceIndex, RpyFloatingJoint
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, LeafSystem_
-from pydrake.systems.primitives import Multiplexer
+from pydrake.systems.primitives import Adder, Multiplexer, PassThrough
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from swarm.errors import SwarmInputError
@@ -477,12 +482,89 @@ def Square_(T):  # noqa: N802 (Drake's template naming)
 Square = Square_[None]
 
 
+@TemplateSystem.define("GyroscopicTorque_")
+def GyroscopicTorque_(T):  # noqa: N802 (Drake's template naming)
+    """The rotors' gyroscopic torque on every drone, as generalized forces of the floating joints.
+
+    Rotor ``i`` of a drone holds the angular momentum ``J_r s_i w_i`` along body z (``s_i`` +1
+    counter-clockwise seen from above); turning it with the body at ``omega`` costs the body
+    ``-sum_i s_i J_r w_i (omega x z_B)`` (world axes; in body axes ``-sum_i s_i J_r w_i (Omega x e_z)``, as
+    :func:`swarm.world.rigid_body.rotor_gyroscopic_torque`). Inputs ``state`` (the plant's state) and
+    ``rotor_speed`` (4N, rad/s); output ``generalized_force`` (nv, on each joint's angular-velocity rows).
+    Scalar-convertible (double, AutoDiffXd, Expression), so a diagram holding it can still be linearised.
+    """
+
+    class Impl(LeafSystem_[T]):
+        def _construct(self, nq, nv, q_starts, v_starts, floating_joint, weights, converter=None) -> None:
+            LeafSystem_[T].__init__(self, converter)
+            weights = np.asarray(weights, dtype=float)
+            self._args = (nq, nv, tuple(q_starts), tuple(v_starts), floating_joint, weights)
+            n = len(q_starts)
+            self._n, self._nq, self._quat = n, nq, floating_joint == "quaternion"
+            self._weights = weights.reshape(n, 4)  # J_r s_i per rotor
+            self._q_rows = np.asarray(q_starts)[:, None] + np.arange(4 if self._quat else 3)
+            self._w_rows = nq + np.asarray(v_starts)[:, None] + np.arange(3)
+            self._out_rows = (np.asarray(v_starts)[:, None] + np.arange(3)).reshape(-1)
+            self._state = self.DeclareVectorInputPort("state", nq + nv)
+            self._speed = self.DeclareVectorInputPort("rotor_speed", 4 * n)
+            self.DeclareVectorOutputPort("generalized_force", nv, self._calc)
+
+        def _construct_copy(self, other, converter=None) -> None:
+            Impl._construct(self, *other._args, converter=converter)
+
+        def _calc(self, context, output) -> None:
+            with np.errstate(invalid="ignore"):  # Drake probes the output with NaN inputs while building
+                output.SetFromVector(self._torque(context))
+
+        def _torque(self, context) -> np.ndarray:
+            x = self._state.Eval(context)
+            big_w = (self._weights * self._speed.Eval(context).reshape(self._n, 4)).sum(axis=1)
+            q = x[self._q_rows]
+            if self._quat:  # third column of the rotation of the (normalised) quaternion
+                qw, qx, qy, qz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+                norm2 = qw * qw + qx * qx + qy * qy + qz * qz
+                z_b = (
+                    np.stack(
+                        [
+                            2 * (qx * qz + qw * qy),
+                            2 * (qy * qz - qw * qx),
+                            qw * qw - qx * qx - qy * qy + qz * qz,
+                        ],
+                        axis=1,
+                    )
+                    / norm2[:, None]
+                )
+            else:
+                cr, sr, cp, sp = np.cos(q[:, 0]), np.sin(q[:, 0]), np.cos(q[:, 1]), np.sin(q[:, 1])
+                cy, sy = np.cos(q[:, 2]), np.sin(q[:, 2])
+                z_b = np.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], axis=1)
+            om = x[self._w_rows]
+            torque = -big_w[:, None] * np.stack(
+                [
+                    om[:, 1] * z_b[:, 2] - om[:, 2] * z_b[:, 1],
+                    om[:, 2] * z_b[:, 0] - om[:, 0] * z_b[:, 2],
+                    om[:, 0] * z_b[:, 1] - om[:, 1] * z_b[:, 0],
+                ],
+                axis=1,
+            )
+            gen = 0.0 * x[self._nq :]
+            gen[self._out_rows] = torque.reshape(-1)
+            return gen
+
+    return Impl
+
+
+GyroscopicTorque = GyroscopicTorque_[None]
+
+
 class AeroForces(LeafSystem):
     """Wind (steady plus Gauss-Markov gusts) and linear drag for all drones, sampled and held.
 
     Input ``state`` (the plant's full state). Outputs: ``generalized_force`` (nv; to the plant's applied
     generalized force input) and ``wind_velocity`` (3N, world). Both are state output ports: Python runs
-    once per sample period only.
+    once per sample period only. With ``rotor_weights`` (4N, ``J_r s_i`` per rotor) it also has the input
+    ``rotor_speed`` (4N, rad/s) and adds the rotors' gyroscopic torque (:class:`GyroscopicTorque_`), sampled
+    and held with the drag.
     """
 
     def __init__(
@@ -495,6 +577,7 @@ class AeroForces(LeafSystem):
         wind: WindParams,
         seed: int,
         drag: bool,
+        rotor_weights: np.ndarray | None = None,
     ):
         super().__init__()
         n = len(airframes)
@@ -512,6 +595,10 @@ class AeroForces(LeafSystem):
         self._drag = c if drag else np.zeros_like(c)
         self._com = np.array([a.mass_properties.com for a in airframes], dtype=float)
         self._state = self.DeclareVectorInputPort("state", self._nq + self._nv)
+        self._rotor_weights = None
+        if rotor_weights is not None:
+            self._rotor_weights = np.asarray(rotor_weights, dtype=float).reshape(n, 4)
+            self._rotor = self.DeclareVectorInputPort("rotor_speed", 4 * n)
         self._noise_cache: dict = {}
         self._q_rows = self._q0[:, None] + np.arange(4 if floating_joint == "quaternion" else 3)
         self._v_rows = self._v0[:, None] + np.arange(3, 6)
@@ -551,8 +638,13 @@ class AeroForces(LeafSystem):
         gust[:] = self._phi * gust + self._gust_gain * noise
         wind = discrete_state.get_mutable_value(self._wind_idx)
         wind[:] = self._steady_flat + gust
-        rot, vel = self._kinematics(self._state.Eval(context))
+        x = self._state.Eval(context)
+        rot, vel = self._kinematics(x)
         force, moment = drag_forces(rot, vel, wind.reshape(self._n, 3), self._drag, self._com)
+        if self._rotor_weights is not None:  # -J_r W (omega x z_B), world axes
+            big_w = (self._rotor_weights * self._rotor.Eval(context).reshape(self._n, 4)).sum(axis=1)
+            omega = x[self._nq + self._v0[:, None] + np.arange(3)]
+            moment = moment - big_w[:, None] * _cross(omega, np.ascontiguousarray(rot[:, :, 2]))
         gen = discrete_state.get_mutable_value(self._force_idx)
         gen[self._rows_w] = moment.reshape(-1)
         gen[self._rows_v] = force.reshape(-1)
@@ -791,10 +883,14 @@ def make_swarm_diagram(
         builder.Connect(motor_bank.GetOutputPort("mean_square_speed"), propeller.get_command_input_port())
         command_sink = motor_bank.get_input_port(0)
         builder.ExportOutput(motor_bank.GetOutputPort("rotor_speed"), "rotor_speed")
+        rotor_speed = motor_bank.GetOutputPort("rotor_speed")
     else:
         square = builder.AddNamedSystem("rotor_square", Square(4 * n))
         builder.Connect(square.get_output_port(0), propeller.get_command_input_port())
-        command_sink = square.get_input_port(0)
+        through = builder.AddNamedSystem("rotor_speed", PassThrough(4 * n))
+        builder.Connect(through.get_output_port(), square.get_input_port(0))
+        command_sink = through.get_input_port()
+        rotor_speed = through.get_output_port()
 
     if command_ports == "stacked":
         builder.ExportInput(command_sink, "rotor_speed_command")
@@ -806,18 +902,48 @@ def make_swarm_diagram(
         for i, name in enumerate(cmd_names):
             builder.ExportInput(mux.get_input_port(i), name)
 
+    # Rotor gyroscopic torque (J_r s_i per rotor): sampled with the aerodynamics when they run, else continuous.
+    gyro_weights = np.concatenate(
+        [a.propulsion.rotor_inertia_kg_m2 * np.asarray(a.spin_directions, dtype=float) for a in airframes]
+    )
+    has_gyro = bool(np.any(gyro_weights != 0.0))
     aero = None
     any_drag = drag and any(max(a.linear_drag_n_s_per_m) > 0 for a in airframes)
     if wind is not None or any_drag:
         aero = builder.AddNamedSystem(
             "aero",
-            AeroForces(plant, airframes, q_starts, v_starts, floating_joint, wind or WindParams(), seed, drag),
+            AeroForces(
+                plant, airframes, q_starts, v_starts, floating_joint, wind or WindParams(), seed, drag,
+                rotor_weights=gyro_weights if has_gyro else None,
+            ),
         )  # fmt: skip
         builder.Connect(plant.get_state_output_port(), aero.get_input_port(0))
-        builder.Connect(
-            aero.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port()
-        )
+        if has_gyro:
+            builder.Connect(rotor_speed, aero.GetInputPort("rotor_speed"))
         builder.ExportOutput(aero.GetOutputPort("wind_velocity"), "wind_velocity")
+    gen_sources = [] if aero is None else [aero.GetOutputPort("generalized_force")]
+    if has_gyro and aero is None:  # no sampled aerodynamics: the continuous (scalar-convertible) system
+        gyro = builder.AddNamedSystem(
+            "rotor_gyroscopic",
+            GyroscopicTorque(
+                plant.num_positions(),
+                plant.num_velocities(),
+                q_starts,
+                v_starts,
+                floating_joint,
+                gyro_weights,
+            ),
+        )
+        builder.Connect(plant.get_state_output_port(), gyro.GetInputPort("state"))
+        builder.Connect(rotor_speed, gyro.GetInputPort("rotor_speed"))
+        gen_sources.append(gyro.GetOutputPort("generalized_force"))
+    if len(gen_sources) == 1:
+        builder.Connect(gen_sources[0], plant.get_applied_generalized_force_input_port())
+    elif gen_sources:
+        total = builder.AddNamedSystem("generalized_forces", Adder(len(gen_sources), plant.num_velocities()))
+        for k, port in enumerate(gen_sources):
+            builder.Connect(port, total.get_input_port(k))
+        builder.Connect(total.get_output_port(), plant.get_applied_generalized_force_input_port())
 
     nx = 13 if floating_joint == "quaternion" else 12
     state_mux = builder.AddNamedSystem("state_mux", Multiplexer([nx] * n))

@@ -2,10 +2,13 @@
 
 The law, per drone, as reference [7]'s attitude- and position-control models do it:
 
-1. **Outer position loop** (PD, in the heading frame): ``pitch_cmd = kp e_x + kd (v_sp,x - v_x)`` and
-   ``roll_cmd = -(kp e_y + kd (v_sp,y - v_y))`` (x forward, y left, z up: a positive pitch tilts the thrust
-   forward, a positive roll tilts it to the right), both limited to ``max_tilt_rad``. The velocity term uses
-   the measured velocity (derivative on measurement).
+1. **Outer position loop**, one of two structures (``[outer] structure`` of the gains file; see
+   :func:`~swarm.agents.control.position.attitude_command`): ``pd``, a PD in the heading frame,
+   ``pitch_cmd = kp e_x + kd (v_sp,x - v_x)`` and ``roll_cmd = -(kp e_y + kd (v_sp,y - v_y))``; or
+   ``reference_7``, reference [7]'s Simulink position controller, ``pitch_cmd = kp (e_x - U) - kd dU/dt`` and
+   ``roll_cmd = -(kp (e_y - V) - kd dV/dt)`` with ``U, V`` the body-axis velocity (x forward, y left, z up: a
+   positive pitch tilts the thrust forward, a positive roll tilts it to the right; errors rotated by yaw),
+   both limited to ``max_tilt_rad``.
 2. **Attitude PID** for roll, pitch and yaw and an **altitude PID**, each ``kp e + ki integral(e) + kd
    (r_dot - y_dot_f)`` with ``y_dot_f`` the derivative of the *measurement* through a first-order filter
    (time constant ``derivative_filter_s``) and ``r_dot`` the setpoint's rate (velocity mode only). The
@@ -31,7 +34,7 @@ generator), :mod:`~.position` (the outer position loop), :mod:`~.law` (the pure 
 (authority matching). Every public name is re-exported here.
 """
 
-from swarm.agents.control.gains import LOOPS, ControlGains, FeedForward, LoopGains
+from swarm.agents.control.gains import LOOPS, OUTER_STRUCTURES, ControlGains, FeedForward, LoopGains
 from swarm.agents.control.law import (
     Telemetry,
     channels,
@@ -46,7 +49,13 @@ from swarm.agents.control.law import (
 )
 from swarm.agents.control.params import ControlParams
 from swarm.agents.control.pid import CascadedPID
-from swarm.agents.control.position import attitude_command, attitude_command_rate, heading_frame
+from swarm.agents.control.position import (
+    attitude_command,
+    attitude_command_rate,
+    body_acceleration,
+    body_velocity,
+    heading_frame,
+)
 from swarm.agents.control.protocol import Controller
 from swarm.agents.control.reference import BRAKING_SHARE, Reference, references
 from swarm.agents.control.setpoint import SETPOINT_FIELDS, SETPOINT_SIZE, Mode, Setpoint
@@ -58,6 +67,7 @@ __all__ = [
     "BRAKING_SHARE",
     "CONTROLLER_STATE_SIZE",
     "LOOPS",
+    "OUTER_STRUCTURES",
     "SETPOINT_FIELDS",
     "SETPOINT_SIZE",
     "CascadedPID",
@@ -73,6 +83,8 @@ __all__ = [
     "Telemetry",
     "attitude_command",
     "attitude_command_rate",
+    "body_acceleration",
+    "body_velocity",
     "channel_authority",
     "channels",
     "continuous_dynamics",
