@@ -2,8 +2,10 @@
 
 Each drone circles slowly among its own ``V`` landmarks (all in view, 10 % missed, Poisson(1) clutter per scan)
 and fuses one scan per 10 Hz step; both paths are fed the same odometry and scans, step by step, and the table
-gives the wall time of one fleet step (predict + update of every drone) and the largest pose difference between
-the two paths at the end (a parity check). The maps are built first (``min_hits + 1`` untimed steps).
+gives the CPU time (``time.process_time``, median over the timed steps) of one fleet step (predict + update of
+every drone), the speedup in CPU and in wall time, and the largest pose difference between the two paths at the
+end (a parity check). CPU time is the headline because the machine is shared: with one BLAS thread it is what
+the step costs, while the wall time also holds the other processes' share of the cores. The maps are built first (``min_hits + 1`` untimed steps).
 
 Run: ``.venv/bin/python benchmarks/slam_batched.py [--quick]`` (writes ``benchmarks/results/slam_batched.json``).
 ``--quick`` stops at 100 drones.
@@ -72,7 +74,7 @@ def run_case(n: int, in_view: int, association: str, steps: int, seed: int = 0) 
     loop = [EkfSlam(cfg, p) for p in start]
     batched = BatchedEkfSlam(cfg, start, max_landmarks=64)
     warm = cfg.min_hits + 1
-    t_loop, t_batched = [], []
+    t_loop, t_batched, c_loop, c_batched = [], [], [], []
     for k in range(warm + steps):
         c, s = np.cos(true[:, 2]), np.sin(true[:, 2])
         true[:, 0] += DT_S * (c * vel[:, 0] - s * vel[:, 1])
@@ -81,31 +83,36 @@ def run_case(n: int, in_view: int, association: str, steps: int, seed: int = 0) 
         u = vel + np.asarray(cfg.odometry_sigma) * rng.standard_normal((n, 3))
         ranges, bearings, valid, ids = scan(rng, true, lms, cfg)
         known = association == "known"
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for i, slam in enumerate(loop):
             sel = valid[i]
             slam.predict(u[i], DT_S)
             slam.update(ranges[i, sel], bearings[i, sel], ids[i, sel] if known else None)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         batched.predict(u, DT_S)
         batched.update(ranges, bearings, valid, ids if known else None)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         if k >= warm:
             t_loop.append(t1 - t0)
             t_batched.append(t2 - t1)
+            c_loop.append(c1 - c0)
+            c_batched.append(c2 - c1)
     pose_loop = np.array([s.pose for s in loop])
     diff = np.abs(pose_loop - batched.pose).max()
-    ms_loop, ms_batched = 1e3 * float(np.median(t_loop)), 1e3 * float(np.median(t_batched))
+    ms_loop, ms_batched = 1e3 * float(np.median(c_loop)), 1e3 * float(np.median(c_batched))
     return {
         "drones": n,
         "in_view": in_view,
         "association": association,
         "steps_timed": steps,
         "map_size_mean": float(batched.landmark_count.mean()),
-        "ms_per_step_loop": ms_loop,
-        "ms_per_step_batched": ms_batched,
+        "cpu_ms_per_step_loop": ms_loop,
+        "cpu_ms_per_step_batched": ms_batched,
         "us_per_drone_step_batched": 1e3 * ms_batched / n,
         "speedup": ms_loop / ms_batched,
+        "wall_ms_per_step_loop": 1e3 * float(np.median(t_loop)),
+        "wall_ms_per_step_batched": 1e3 * float(np.median(t_batched)),
+        "speedup_wall": float(np.median(t_loop) / np.median(t_batched)),
         "max_pose_diff_m": float(diff),
     }
 
@@ -119,7 +126,7 @@ def main() -> None:
     rows = []
     print(
         f"{'drones':>6} {'in view':>7} {'assoc':>5} {'map':>5} {'loop ms':>9} {'batched ms':>10} "
-        f"{'us/drone':>8} {'speedup':>7} {'pose diff m':>11}"
+        f"{'us/drone':>8} {'speedup':>7} {'wall x':>6} {'pose diff m':>11}"
     )
     for n in sizes:
         for in_view in (16, 64):
@@ -128,8 +135,9 @@ def main() -> None:
                 rows.append(row)
                 print(
                     f"{n:>6} {in_view:>7} {association:>5} {row['map_size_mean']:>5.1f} "
-                    f"{row['ms_per_step_loop']:>9.1f} {row['ms_per_step_batched']:>10.1f} "
-                    f"{row['us_per_drone_step_batched']:>8.0f} {row['speedup']:>7.1f} {row['max_pose_diff_m']:>11.1e}",
+                    f"{row['cpu_ms_per_step_loop']:>9.1f} {row['cpu_ms_per_step_batched']:>10.1f} "
+                    f"{row['us_per_drone_step_batched']:>8.0f} {row['speedup']:>7.1f} {row['speedup_wall']:>6.1f} "
+                    f"{row['max_pose_diff_m']:>11.1e}",
                     flush=True,
                 )
     write_json(

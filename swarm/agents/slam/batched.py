@@ -118,26 +118,41 @@ def _greedy_nn(d2: np.ndarray, gate: float) -> np.ndarray:
     return assign
 
 
-def _times_hlt(X: np.ndarray, Hl: np.ndarray) -> np.ndarray:
-    """``X (n, D, 2k)`` times the block-diagonal ``Hl^T`` (``Hl (n, k, 2, 2)``): ``(n, D, 2k)``."""
-    n, d, k2 = X.shape
-    Xr = X.reshape(n, d, k2 // 2, 2)
-    h = Hl[:, None]
-    out = np.empty_like(Xr)
-    out[..., 0] = Xr[..., 0] * h[..., 0, 0] + Xr[..., 1] * h[..., 0, 1]
-    out[..., 1] = Xr[..., 0] * h[..., 1, 0] + Xr[..., 1] * h[..., 1, 1]
-    return out.reshape(n, d, k2)
+def _tri_inverse(L: np.ndarray) -> np.ndarray:
+    """Inverse of lower-triangular matrices ``(n, m, m)`` by recursive 2x2 blocking (batched matrix products)."""
+    n, m, _ = L.shape
+    if m <= 8:  # forward substitution, one column of the inverse a step
+        X = np.zeros_like(L)
+        for i in range(m):
+            acc = np.einsum("bj,bjk->bk", L[:, i, :i], X[:, :i, :])
+            acc[:, i] -= 1.0
+            X[:, i, :] = -acc / L[:, i, i, None]
+        return X
+    h = m // 2
+    if 2 * h == m:
+        both = _tri_inverse(np.concatenate([L[:, :h, :h], L[:, h:, h:]]))
+        Ai, Di = both[:n], both[n:]
+    else:
+        Ai, Di = _tri_inverse(L[:, :h, :h]), _tri_inverse(L[:, h:, h:])
+    X = np.zeros_like(L)
+    X[:, :h, :h] = Ai
+    X[:, h:, h:] = Di
+    X[:, h:, :h] = -(Di @ L[:, h:, :h]) @ Ai
+    return X
 
 
-def _hl_times(Hl: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """The block-diagonal ``Hl`` (``(n, k, 2, 2)``) times ``Y (n, 2k, m)``: ``(n, 2k, m)``."""
-    n, k2, m = Y.shape
-    Yr = Y.reshape(n, k2 // 2, 2, m)
-    h = Hl[..., None]
-    out = np.empty_like(Yr)
-    out[:, :, 0] = h[:, :, 0, 0] * Yr[:, :, 0] + h[:, :, 0, 1] * Yr[:, :, 1]
-    out[:, :, 1] = h[:, :, 1, 0] * Yr[:, :, 0] + h[:, :, 1, 1] * Yr[:, :, 1]
-    return out.reshape(n, k2, m)
+def _spd_solve(S: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``S^-1 B`` for symmetric positive definite ``S`` ``(n, m, m)``: Cholesky and a triangular inverse.
+
+    About five times faster than :func:`numpy.linalg.solve` (LU, one LAPACK call per matrix) on these batches;
+    falls back to it if a factorisation fails.
+    """
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return np.linalg.solve(S, B)
+    Li = _tri_inverse(L)
+    return Li.transpose(0, 2, 1) @ (Li @ B)
 
 
 # ---------------------------------------------------------------------------------------------- input
@@ -658,32 +673,38 @@ class BatchedEkfSlam:
         nu = np.where(pm[..., None], nu, 0.0).reshape(nb, 2 * kp)
         cols = ((3 + 2 * s)[..., None] + np.arange(2)).reshape(nb, 2 * kp)
         Hx2 = Hx.reshape(nb, 2 * kp, 3)
-        Hx2T = Hx2.transpose(0, 2, 1)
         rows = np.arange(nb)[:, None]
-        # P is symmetric, so its landmark columns are its (contiguous) landmark rows.
-        PlT = P[rows, cols, :]  # (nb, 2kp, D) = (P[:, :, cols])^T
-        PHt = P[:, :, :3] @ Hx2T + _times_hlt(PlT.transpose(0, 2, 1), Hl)  # P H^T with the sparse H
-        Lr = PHt[rows, cols, :]  # rows of P H^T at the paired landmarks
-        S = Hx2 @ PHt[:, :3, :] + _hl_times(Hl, Lr)
+
+        def h_times(
+            X: np.ndarray,
+        ) -> np.ndarray:  # H X for the sparse H (pose block + one landmark block a row)
+            Xl = X[rows, cols, :].reshape(nb, kp, 2, -1)
+            Y = Hx2 @ X[:, :3, :]
+            Y = Y.reshape(nb, kp, 2, -1)
+            Y += Hl @ Xl
+            return Y.reshape(nb, 2 * kp, -1)
+
+        # Everything in row layout (contiguous along the state): P is symmetric, so H P = (P H^T)^T.
+        HP = h_times(P)  # (nb, 2kp, D)
+        S = h_times(HP.transpose(0, 2, 1).copy())  # H P H^T, (nb, 2kp, 2kp)
         rd = np.tile(self._r_diag, kp)
         diag = np.arange(2 * kp)
         S[:, diag, diag] += rd
-        sol = np.linalg.solve(S, np.concatenate([PHt.transpose(0, 2, 1), nu[..., None]], axis=2))
-        Kt = sol[:, :, :-1]  # (nb, 2kp, D): K^T
-        K = Kt.transpose(0, 2, 1)
+        sol = _spd_solve(S, np.concatenate([HP, nu[..., None]], axis=2))
+        Kt = sol[:, :, :-1]  # (nb, 2kp, D): K^T = S^-1 H P
         self._nis[ci] = np.einsum("bi,bi->b", nu, sol[:, :, -1])
         self._nis_dof[ci] = 2 * pm.sum(axis=1)
-        mu_new = mu + (K @ nu[..., None])[..., 0]
+        mu_new = mu + (nu[:, None, :] @ Kt)[:, 0, :]
         mu_new[:, 2] = wrap_angle(mu_new[:, 2])
-        # Joseph form as EkfSlam: A = P - K (H P); P' = A - (A H^T) K^T + K R K^T (R diagonal), evaluated as
-        # P' = P - [K, M] [P H^T, K]^T with M = A H^T - K R; A H^T needs only A's pose and paired columns.
-        A3 = P[:, :, :3] - K @ PHt[:, :3, :].transpose(0, 2, 1)
-        Al = PlT.transpose(0, 2, 1) - K @ Lr.transpose(0, 2, 1)
-        M = A3 @ Hx2T + _times_hlt(Al, Hl) - K * rd
-        X = P - np.concatenate([K, M], axis=2) @ np.concatenate([PHt.transpose(0, 2, 1), Kt], axis=1)
-        X += X.transpose(0, 2, 1)
-        X *= 0.5
-        self.P[sel] = X
+        # Joseph form as EkfSlam, A = P - K H P and P' = A - (A H^T) K^T + K R K^T (R diagonal), evaluated on the
+        # transpose (the result is symmetrised): C = A^T = P - (H P)^T K^T; P'^T = C - K (H C - R K^T).
+        C = P - HP.transpose(0, 2, 1) @ Kt
+        N = h_times(C)
+        N -= rd[None, :, None] * Kt
+        C -= Kt.transpose(0, 2, 1) @ N
+        C += C.transpose(0, 2, 1)
+        C *= 0.5
+        self.P[sel] = C
         self.mu[sel] = mu_new
 
     # ------------------------------------------------------------------ map growth
