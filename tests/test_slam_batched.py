@@ -9,6 +9,8 @@ missed or started, a wrong angle wrap) moves them by 1e-4 or more, and the pairi
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -170,6 +172,15 @@ def test_full_map_drops_new_landmarks_and_counts_them():
     np.testing.assert_array_equal(out[0], [0, 1, -1, 2, 3, -1, -1])
     np.testing.assert_array_equal(batched.diagnostics()["dropped_landmarks"], [4, 0])
     assert batched.diagnostics()["paired"][0] == 4
+    # No slots at all: everything is dropped and counted, the pose still predicts.
+    for association in ("known", "nn"):
+        empty = BatchedEkfSlam(replace(cfg, association=association, min_hits=1), poses, max_landmarks=0)
+        empty.predict(u, DT_S)
+        assert np.all(empty.update(ranges, bearings, valid, ids) == -1)
+        np.testing.assert_array_equal(
+            empty.diagnostics()["dropped_landmarks"], [6, 3] if association == "known" else [7, 3]
+        )
+        np.testing.assert_array_equal(empty.landmark_count, [0, 0])
 
 
 def test_predict_u_cov_default_is_config_q():

@@ -4,7 +4,8 @@ Each drone ``i`` holds the state ``[x, y, yaw, l0x, l0y, ...]`` of :class:`~swar
 row ``i`` of one ``(N, 3 + 2C)`` mean and one ``(N, 3 + 2C, 3 + 2C)`` covariance, where ``C`` (the allocated
 landmark slots, grown by doubling up to ``max_landmarks``) is shared by the fleet. The slots a drone has not yet
 filled are exactly zero in the mean and in every row and column of the covariance, so they take part in no
-product: padding changes nothing but the rounding.
+product: padding changes nothing but the rounding. The cost per drone follows the largest map of the fleet (and
+the most detections paired by one drone in the scan), not the drone's own.
 
 What is computed is what N independent :class:`EkfSlam` filters compute, step by step:
 
@@ -19,12 +20,20 @@ What is computed is what N independent :class:`EkfSlam` filters compute, step by
 * the correction stacks the paired detections in detection order and applies the same Joseph form; new
   landmarks are initialised afterwards, in detection order, with their full cross-covariances.
 
+The correction exploits the sparsity of the measurement Jacobian (each row touches the pose and one landmark),
+works in row layout (``H P`` rather than ``P H^T``, equal because ``P`` is kept exactly symmetric) and solves
+with the innovation covariance by Cholesky and a batched triangular inverse instead of LU; the two big products
+(``D^2 x 2k`` each) are what is left. The results equal :class:`EkfSlam`'s to rounding (``tests/test_slam_batched.py``
+holds them to 1e-9).
+
 The greedy nearest neighbour runs in rounds: a pairing that is the smallest distance of both its row and its
 column is the one the sorted greedy pass takes (nothing before it in the order can block it), so each round
 takes all such pairings of every drone at once; rounds repeat until no gated pairing is left (usually 1-3). The
 tentative rule is sequential by nature within one scan (each detection may claim a tentative landmark the
 previous ones left): it loops over the detection index (at most the largest number of unexplained detections of
-one drone in the scan), vectorised over drones. There is no per-drone Python loop in ``"known"`` and ``"nn"``.
+one drone in the scan), vectorised over drones. The correction walks over chunks of drones (about
+``CHUNK_BYTES`` of covariance each) to bound memory. There is no per-drone Python loop in ``"known"`` and
+``"nn"``.
 Only exact ties of two floating-point distances (probability zero with noisy data) may be broken differently.
 
 Association ``"jcbb"`` (a tree search per drone) falls back to one :class:`EkfSlam` per drone inside this class
@@ -502,6 +511,8 @@ class BatchedEkfSlam:
         """Pair each id with the latest landmark of that id; unseen ids are new."""
         sid = self.slot_ids[drones]
         use = dm & (lids >= 0)
+        if sid.shape[1] == 0:  # no slots at all (max_landmarks = 0): every id is new (and will be dropped)
+            return np.full(dm.shape, -1, dtype=np.int64), use
         match = (sid[:, None, :] == lids[:, :, None]) & use[:, :, None]
         has = match.any(axis=2)
         last = sid.shape[1] - 1 - np.argmax(match[:, :, ::-1], axis=2)
