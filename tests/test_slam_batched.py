@@ -14,6 +14,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+import swarm.agents.slam.batched as batched_module
 from swarm.agents.slam.batched import BatchedEkfSlam, pad_scans
 from swarm.agents.slam.ekf import EkfSlam
 from swarm.agents.slam.models import SlamConfig, wrap_angle
@@ -119,7 +120,9 @@ def run_parity(association, *, seed, n=5, steps=50, min_hits=3, cap=None):
     ("association", "min_hits", "cap", "seed"),
     [("known", 3, None, 1), ("nn", 3, None, 2), ("nn", 1, None, 3), ("nn", 3, 6, 4), ("known", 3, 3, 5)],
 )
-def test_batched_equals_per_drone_ekf(association, min_hits, cap, seed):
+def test_batched_equals_per_drone_ekf(association, min_hits, cap, seed, monkeypatch):
+    if cap is not None:  # also run the correction one drone per chunk
+        monkeypatch.setattr(batched_module, "CHUNK_BYTES", 1)
     batched, refs, stats = run_parity(association, seed=seed, min_hits=min_hits, cap=cap)
     # The run exercised what it claims: idle drones, clutter, landmarks leaving view, fusion and growth.
     assert stats["inactive"] > 10 and stats["clutter"] > 50 and stats["left_view"] > 30

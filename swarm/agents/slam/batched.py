@@ -58,7 +58,7 @@ from swarm.errors import SwarmInputError
 #: Landmark slots allocated at first (doubled when a drone needs more, up to ``max_landmarks``).
 FIRST_SLOTS = 8
 #: The dense correction works on chunks of drones whose covariances total about this many bytes.
-CHUNK_BYTES = 16 * 2**20
+CHUNK_BYTES = 4 * 2**20
 
 
 # ---------------------------------------------------------------------------------------------- models
