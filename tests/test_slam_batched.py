@@ -26,8 +26,8 @@ DT_S = 0.1
 class _CappedEkf(EkfSlam):
     """Reference for the full-map rule: an EkfSlam that refuses (and counts) landmarks beyond ``cap``."""
 
-    def __init__(self, config, pose, cap):
-        super().__init__(config, pose)
+    def __init__(self, config, pose, cap, cov=None):
+        super().__init__(config, pose, cov)
         self.cap, self.dropped = cap, 0
 
     def _add_landmark(self, z, lid):
@@ -72,8 +72,10 @@ def run_parity(association, *, seed, n=5, steps=50, min_hits=3, cap=None):
     true = np.column_stack([rng.uniform(-8, 8, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
     vel = np.column_stack([rng.uniform(0.5, 2.5, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.5, 0.5, n)])
     big = 10_000 if cap is None else cap
-    batched = BatchedEkfSlam(cfg, true, max_landmarks=big)
-    refs = [_CappedEkf(cfg, p, big) for p in true]
+    a = rng.normal(0.0, 0.03, (n, 3, 3))
+    start_cov = a @ a.transpose(0, 2, 1) + np.diag([1e-4, 1e-4, 1e-5])  # a different one for each drone
+    batched = BatchedEkfSlam(cfg, true, max_landmarks=big, start_cov=start_cov)
+    refs = [_CappedEkf(cfg, p, big, c) for p, c in zip(true, start_cov)]
     stats = {"inactive": 0, "paired": 0, "new": 0, "clutter": 0, "left_view": 0}
     seen_before = [set() for _ in range(n)]
     for t in range(steps):

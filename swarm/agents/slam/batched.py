@@ -243,7 +243,8 @@ class BatchedEkfSlam:
         config: Noise models and association settings, shared by every drone.
         start_poses: ``(N, 3)`` start poses ``[x, y, yaw]``.
         max_landmarks: Landmark slots per drone; a new landmark beyond them is dropped and counted.
-        start_cov: Initial pose covariance, ``(3, 3)`` for every drone or ``(N, 3, 3)``; default ``config.P0``.
+        start_cov: Initial pose covariance, ``(3, 3)`` for every drone or ``(N, 3, 3)`` (symmetrised); default
+            ``config.P0``.
 
     Attributes:
         step: ``(N,)`` number of predictions so far (the clock of the tentative-landmark rule).
@@ -271,7 +272,7 @@ class BatchedEkfSlam:
         else:
             c = np.asarray(start_cov, dtype=float)
             cov = _floats("start_cov", c, (3, 3) if c.ndim == 2 else (n, 3, 3))
-            cov = np.broadcast_to(cov, (n, 3, 3))
+            cov = np.broadcast_to(0.5 * (cov + np.swapaxes(cov, -1, -2)), (n, 3, 3))  # kept exactly symmetric
         self.config = config
         self.n = n
         self.max_landmarks = int(max_landmarks)
