@@ -9,9 +9,12 @@ missed or started, a wrong angle wrap) moves them by 1e-4 or more, and the pairi
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+import swarm.agents.slam.batched as batched_module
 from swarm.agents.slam.batched import BatchedEkfSlam, pad_scans
 from swarm.agents.slam.ekf import EkfSlam
 from swarm.agents.slam.models import SlamConfig, wrap_angle
@@ -23,8 +26,8 @@ DT_S = 0.1
 class _CappedEkf(EkfSlam):
     """Reference for the full-map rule: an EkfSlam that refuses (and counts) landmarks beyond ``cap``."""
 
-    def __init__(self, config, pose, cap):
-        super().__init__(config, pose)
+    def __init__(self, config, pose, cap, cov=None):
+        super().__init__(config, pose, cov)
         self.cap, self.dropped = cap, 0
 
     def _add_landmark(self, z, lid):
@@ -69,8 +72,10 @@ def run_parity(association, *, seed, n=5, steps=50, min_hits=3, cap=None):
     true = np.column_stack([rng.uniform(-8, 8, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
     vel = np.column_stack([rng.uniform(0.5, 2.5, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.5, 0.5, n)])
     big = 10_000 if cap is None else cap
-    batched = BatchedEkfSlam(cfg, true, max_landmarks=big)
-    refs = [_CappedEkf(cfg, p, big) for p in true]
+    a = rng.normal(0.0, 0.03, (n, 3, 3))
+    start_cov = a @ a.transpose(0, 2, 1) + np.diag([1e-4, 1e-4, 1e-5])  # a different one for each drone
+    batched = BatchedEkfSlam(cfg, true, max_landmarks=big, start_cov=start_cov)
+    refs = [_CappedEkf(cfg, p, big, c) for p, c in zip(true, start_cov)]
     stats = {"inactive": 0, "paired": 0, "new": 0, "clutter": 0, "left_view": 0}
     seen_before = [set() for _ in range(n)]
     for t in range(steps):
@@ -117,7 +122,9 @@ def run_parity(association, *, seed, n=5, steps=50, min_hits=3, cap=None):
     ("association", "min_hits", "cap", "seed"),
     [("known", 3, None, 1), ("nn", 3, None, 2), ("nn", 1, None, 3), ("nn", 3, 6, 4), ("known", 3, 3, 5)],
 )
-def test_batched_equals_per_drone_ekf(association, min_hits, cap, seed):
+def test_batched_equals_per_drone_ekf(association, min_hits, cap, seed, monkeypatch):
+    if cap is not None:  # also run the correction one drone per chunk
+        monkeypatch.setattr(batched_module, "CHUNK_BYTES", 1)
     batched, refs, stats = run_parity(association, seed=seed, min_hits=min_hits, cap=cap)
     # The run exercised what it claims: idle drones, clutter, landmarks leaving view, fusion and growth.
     assert stats["inactive"] > 10 and stats["clutter"] > 50 and stats["left_view"] > 30
@@ -170,6 +177,15 @@ def test_full_map_drops_new_landmarks_and_counts_them():
     np.testing.assert_array_equal(out[0], [0, 1, -1, 2, 3, -1, -1])
     np.testing.assert_array_equal(batched.diagnostics()["dropped_landmarks"], [4, 0])
     assert batched.diagnostics()["paired"][0] == 4
+    # No slots at all: everything is dropped and counted, the pose still predicts.
+    for association in ("known", "nn"):
+        empty = BatchedEkfSlam(replace(cfg, association=association, min_hits=1), poses, max_landmarks=0)
+        empty.predict(u, DT_S)
+        assert np.all(empty.update(ranges, bearings, valid, ids) == -1)
+        np.testing.assert_array_equal(
+            empty.diagnostics()["dropped_landmarks"], [6, 3] if association == "known" else [7, 3]
+        )
+        np.testing.assert_array_equal(empty.landmark_count, [0, 0])
 
 
 def test_predict_u_cov_default_is_config_q():
