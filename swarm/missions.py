@@ -33,6 +33,7 @@ class MissionLog:
     position: list[np.ndarray]  # (N, 3) truth
     estimate: list[np.ndarray]  # (N, 3) x, y, yaw estimates
     soc: list[np.ndarray]  # (N,)
+    slam: list[np.ndarray]  # (N, 3) the SLAM's own pose
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
@@ -40,6 +41,7 @@ class MissionLog:
             "position": np.asarray(self.position),
             "estimate": np.asarray(self.estimate),
             "soc": np.asarray(self.soc),
+            "slam": np.asarray(self.slam),
         }
 
 
@@ -90,7 +92,7 @@ def run_mission(
     pilot = (
         ScriptedSwarm.for_env(env, solver=solver) if policy == "scripted" else RandomPolicy(env, seed=seed)
     )
-    log = MissionLog([], [], [], [])
+    log = MissionLog([], [], [], [], [])
     interrupted = False
     steps = int(round(env.scenario.max_duration_s / env.dt_s))
     bar = None
@@ -149,6 +151,20 @@ def _record(env, log: MissionLog) -> None:
     log.position.append(states.position.copy())
     log.estimate.append(env.broadcast_pose())
     log.soc.append(env.status.soc.copy())
+    log.slam.append(env.perception.slam_pose())
+
+
+def _last_landing_s(env, log: MissionLog) -> float | None:
+    """When the last live drone came down for good (the planner's makespan ends with that landing)."""
+    arr = log.arrays()
+    if not len(arr["t"]):
+        return None
+    airborne = arr["position"][:, :, 2] > 0.35  # (T, N)
+    flew = airborne.any(axis=0)
+    if not flew.any():
+        return None
+    last = [arr["t"][np.flatnonzero(airborne[:, i])[-1]] for i in np.flatnonzero(flew)]
+    return float(max(last))
 
 
 def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
@@ -157,6 +173,12 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
     pos, est = arr["position"], arr["estimate"]
     served = [r for r in env.board.requests if not r.open]
     ate = np.sqrt(np.mean(np.sum((est[:, :, :2] - pos[:, :, :2]) ** 2, axis=2), axis=0)) if len(pos) else []
+    slam = arr["slam"]
+    slam_ok = len(pos) and np.isfinite(slam).all()
+    slam_ate = (
+        np.sqrt(np.mean(np.sum((slam[:, :, :2] - pos[:, :, :2]) ** 2, axis=2), axis=0)) if slam_ok else []
+    )
+    est_summary = env.perception.errors.summary()
     flown = np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=2), axis=0) if len(pos) > 1 else np.zeros(env.n)
     drones = {}
     for i, agent in enumerate(env.possible_agents):
@@ -168,7 +190,9 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
             "deliveries": int(st.deliveries[i]),
             "pickups": int(st.pickups[i]),
             "distance_flown_m": float(flown[i]),
-            "slam_ate_m": float(ate[i]) if len(ate) else None,
+            "navigation_ate_m": float(ate[i]) if len(ate) else None,
+            "slam_ate_m": float(slam_ate[i]) if len(slam_ate) else None,
+            "estimation": {k: float(v[i]) for k, v in est_summary.items()},
             "status": st.reason[i] or ("alive" if st.alive[i] else "terminated"),
         }
     min_sep = min_horiz = None
@@ -200,14 +224,19 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
         "requests_served_names": [r.name for r in served],
         "all_served": env.board.all_served(),
         "planned_makespan_m": None if pilot is None else pilot.planned_makespan_m,
+        "planned_makespan_s": None if pilot is None else pilot.planned_service_makespan_s,
+        "planned_makespan_to_last_landing_s": None if pilot is None else pilot.planned_makespan_s,
         "flown_makespan_s": max((r.served_s for r in served), default=None),
+        "flown_makespan_to_last_landing_s": _last_landing_s(env, log),
         "sim_time_s": env.time_s,
         "wall_time_s": wall_s,
         "real_time_factor": env.time_s / max(wall_s, 1e-9),
         "replans": 0 if pilot is None else pilot.replans,
         "crashes": crashes,
         "drones": drones,
-        "mean_slam_ate_m": float(np.mean(ate)) if len(ate) else None,
+        "mean_slam_ate_m": float(np.mean(slam_ate)) if len(slam_ate) else None,
+        "mean_navigation_ate_m": float(np.mean(ate)) if len(ate) else None,
+        "estimation": {k: float(np.mean(v)) for k, v in est_summary.items()},
         "min_separation_m": min_sep,
         "min_horizontal_separation_m": min_horiz,
     }
@@ -227,6 +256,44 @@ def _series_figure(path: Path, t: np.ndarray, series: np.ndarray, ylabel: str) -
     if 0 < n <= 12:
         ax.legend(fontsize=7)
     saved = io.save_figure(fig, path, dpi=110)
+    plt.close(fig)
+    return saved
+
+
+def _estimation_figure(path: Path, env) -> Path:
+    """Estimation errors (position, velocity, attitude per axis) of every drone with their 3-sigma bands."""
+    import matplotlib.pyplot as plt
+
+    series = env.perception.errors.series
+    fig, axes = plt.subplots(3, 3, figsize=(11, 7), sharex=True)
+    if series:
+        e = np.array([s[0] for s in series])  # (T, N, 9)
+        sd3 = np.array([s[1] for s in series])
+        t = env.dt_s * np.arange(1, len(e) + 1)
+        labels = [
+            "x (m)",
+            "y (m)",
+            "z (m)",
+            "vx (m/s)",
+            "vy (m/s)",
+            "vz (m/s)",
+            "roll (deg)",
+            "pitch (deg)",
+            "yaw (deg)",
+        ]
+        for k, ax in enumerate(axes.T.ravel()):
+            scale = 180.0 / np.pi if k >= 6 else 1.0
+            for i in range(min(env.n, 6)):
+                (line,) = ax.plot(t, scale * e[:, i, k], lw=0.8)
+                ax.plot(t, scale * sd3[:, i, k], "--", lw=0.6, color=line.get_color())
+                ax.plot(t, -scale * sd3[:, i, k], "--", lw=0.6, color=line.get_color())
+            ax.set_ylabel(labels[k])
+            ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle("estimate minus truth (solid) and the filter's 3-sigma (dashed), per drone")
+    fig.tight_layout()
+    saved = io.save_figure(fig, path, dpi=100)
     plt.close(fig)
     return saved
 
@@ -272,7 +339,8 @@ def write_outputs(
     plt.close(fig)
     err = np.linalg.norm(est[:, :, :2] - pos[:, :, :2], axis=2) if len(pos) else np.zeros((0, env.n))
     written.append(_series_figure(out / "battery.png", t, 100 * soc, "state of charge (%)"))
-    written.append(_series_figure(out / "slam_error.png", t, err, "SLAM position error (m)"))
+    written.append(_series_figure(out / "slam_error.png", t, err, "navigation position error (m)"))
+    written.append(_estimation_figure(out / "estimation.png", env))
     if replay and env.renderer is not None and env.renderer.meshcat is not None:
         written.append(io.write_text(out / "replay.html", env.renderer.replay_html()))
     written.append(io.write_json(out / "summary.json", summary))

@@ -117,6 +117,10 @@ class Sensors:
         clutter_rate: Mean false detections per scan.
         odometry_sigma: Odometry noise [vx m/s, vy m/s, yaw rate rad/s].
         communication_radius_m: Drones see each other within this distance.
+        imu_noise_scale: One multiplier on every IMU noise density and bias random walk (1.0: the Bosch
+            BMI088 figures of :class:`swarm.world.sensors.ImuConfig`; 0..1000).
+        landmarks: Camera landmark measurements on (the INS and the SLAM use them) or off (the drones fly on
+            IMU, barometer and magnetometer alone and their horizontal position drifts).
     """
 
     detector_range_m: float = 25.0
@@ -127,6 +131,8 @@ class Sensors:
     clutter_rate: float = 0.1
     odometry_sigma: tuple[float, float, float] = (0.05, 0.05, 0.01)
     communication_radius_m: float = 30.0
+    imu_noise_scale: float = 1.0
+    landmarks: bool = True
 
 
 @dataclass(frozen=True)
@@ -523,6 +529,9 @@ def validate(sc: Scenario) -> None:
         raise SwarmInputError(
             "world.cruise_altitude_m", "must be between 0 and the ceiling", "e.g. 1.8 (5.9 ft)"
         )
+    if not (math.isfinite(sc.sensors.imu_noise_scale) and 0.0 <= sc.sensors.imu_noise_scale <= 1000.0):
+        raise SwarmInputError("sensors.imu_noise_scale", f"{sc.sensors.imu_noise_scale} is not a noise scale",
+                              "give a multiplier between 0 and 1000 (1.0: the BMI088 figures)")  # fmt: skip
     for name in ("control_hz", "env_step_s", "imu_hz", "camera_hz", "slam_hz"):
         _positive(getattr(sc.rates, name), f"rates.{name}")
     steps = sc.rates.env_step_s * sc.rates.control_hz

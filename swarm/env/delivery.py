@@ -87,7 +87,7 @@ class DeliveryEnv(ParallelEnv):
         for name, idx in self.world.groups.items():
             af = self.world.airframes[idx[0]]
             gains = ControlGains.preset(af.name if af.name in ("seed", "quad_sim") else "seed")
-            self._controllers[name] = CascadedPID.for_airframe(af, gains.replace(rate_hz=sc.rates.control_hz))
+            self._controllers[name] = _controller(af, gains.replace(rate_hz=sc.rates.control_hz))
         self.items = self.world.items
         self.item_weights = {k: self.world.item_weight(k) for k in self.items}
         self.layout = ObservationLayout(self.items, max_visible_requests, max_neighbors)
@@ -418,6 +418,18 @@ class DeliveryEnv(ParallelEnv):
         for idx in self.world.groups.values():
             out[idx] = self.world.airframes[idx[0]].propulsion.speed_for_throttle(throttle[idx])
         return out
+
+
+def _controller(airframe, gains):
+    """The compiled cascaded PID (held equal to the numpy law by tests/test_control_kernel.py); the numpy
+    law where the kernel does not support the gains."""
+    from swarm.agents.control_kernel import FastCascadedPID
+    from swarm.errors import SwarmInputError
+
+    try:
+        return FastCascadedPID.for_airframe(airframe, gains)
+    except SwarmInputError:
+        return CascadedPID.for_airframe(airframe, gains)
 
 
 def _reset_rows(cstate, rows: np.ndarray):

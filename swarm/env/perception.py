@@ -370,6 +370,14 @@ class FleetPerception:
         return NavView(states[:, [0, 1, 5]].copy(), self.pose_std_all(), states[:, 2].copy(), v.copy(),
                        states[:, 3:5].copy(), self.gyro.copy(), self.accel.copy(), landed)  # fmt: skip
 
+    def slam_pose(self) -> np.ndarray:
+        """(N, 3) the SLAM's own pose estimates (NaN without SLAM)."""
+        if self.slams is not None:
+            return self.slams.pose.copy()
+        if self.isams is not None:
+            return np.array([np.asarray(sl.pose, float) for sl in self.isams])
+        return np.full((self.n, 3), np.nan)
+
     def map_estimate(self, i: int) -> np.ndarray:
         if self.slams is not None:
             return np.asarray(self.slams.landmarks(i)).reshape(-1, 2)

@@ -33,6 +33,14 @@ from swarm.agents.navigation import Footprint, Roadmap, waypoints_for_route
 from swarm.env.broadcast import FleetBroadcast
 from swarm.scenario import Scenario
 
+#: Time model the planner is given (seconds): mean ground speed along the roadmap, climb rate, hover at a
+#: request until served, loading at a station, roadmap length over the straight line.
+CRUISE_SPEED_M_S = 3.5
+CLIMB_RATE_M_S = 1.0
+SERVICE_S = 2.0
+STATION_STOP_S = 3.0
+PATH_FACTOR = 1.15
+
 
 @dataclass
 class _Pilot:
@@ -98,6 +106,15 @@ class ScriptedSwarm:
         self._known_requests: set[str] = set()
         self._alive: set[str] = set()
         self.planned_makespan_m: float | None = None
+        self.planned_makespan_s: float | None = None
+        self.planned_service_makespan_s: float | None = None
+        self.cruise_speed_m_s = CRUISE_SPEED_M_S
+        from swarm.world.airframe import Airframe
+
+        energy = {
+            name: Airframe.load(name).battery.energy_wh * 3600.0 for name in {d.airframe for d in sc.drones}
+        }
+        self._battery_j = [energy[d.airframe] for d in sc.drones]
         self.bc: FleetBroadcast | None = None
         self._yaw = np.array([math.radians(d.yaw_deg) for d in sc.drones])
 
@@ -110,43 +127,27 @@ class ScriptedSwarm:
 
     # ----- planning ----------------------------------------------------------------------------------
     def instance(self):
-        """The PDP instance of the current situation (alive drones, open requests)."""
-        from swarm.planning import Instance
+        """The PDP instance of the current situation (alive drones, open requests), in seconds."""
+        from swarm.planning import Instance, Timing
 
-        bc = self.bc
-        sc = self.scenario
-        drones = []
-        for i, agent in enumerate(bc.agents):
-            if not bc.alive[i] or not bc.active[i]:
-                continue
-            drones.append(
-                {
-                    "name": agent,
-                    "start": [float(bc.position_m[i, 0]), float(bc.position_m[i, 1])],
-                    "capacity": float(bc.capacity_kg[i]),
-                    "max_range": float(bc.max_range_m[i]),
-                    "charge": float(min(max(bc.soc[i], 1e-3), 1.0)),
-                    "load": {k: int(v) for k, v in bc.cargo[i].items() if v > 0},
-                }
-            )
-        requests = [
-            {
-                "name": q.name,
-                "position": [float(q.position_m[0]), float(q.position_m[1])],
-                "items": dict(q.items),
-            }
-            for q in bc.open_requests()
-        ]
-        data = {
-            "name": sc.name,
-            "items": {k: {"weight": v.weight_kg} for k, v in sc.items.items()},
-            "drones": drones,
-            "stations": [
-                {"name": s.name, "position": [s.position_m[0], s.position_m[1]]} for s in sc.stations
-            ],
-            "requests": requests,
-        }
-        return Instance.from_dict(data)
+        bc, sc = self.bc, self.scenario
+        drones = [
+            dict(name=agent, position_m=bc.position_m[i], capacity_kg=bc.capacity_kg[i], max_range_m=bc.max_range_m[i],
+                 soc=max(float(bc.soc[i]), 1e-3), cargo=bc.cargo[i], battery_energy_j=self._battery_j[i],
+                 airborne=bool(bc.position_m[i, 2] > 0.5))
+            for i, agent in enumerate(bc.agents)
+            if bc.alive[i] and bc.active[i]
+        ]  # fmt: skip
+        return Instance.from_fleet(
+            drones=drones,
+            stations=[dict(name=s.name, position_m=s.position_m[:2], charge_power_w=s.charge_power_w) for s in sc.stations],
+            requests=[dict(name=q.name, position_m=q.position_m, items=q.items) for q in bc.open_requests()],
+            item_weights_kg={k: v.weight_kg for k, v in sc.items.items()},
+            timing=Timing(cruise_speed_m_s=self.cruise_speed_m_s, climb_rate_m_s=CLIMB_RATE_M_S,
+                          cruise_altitude_m=float(sc.world.cruise_altitude_m), service_s=SERVICE_S,
+                          station_stop_s=STATION_STOP_S, path_factor=PATH_FACTOR),
+            name=sc.name,
+        )  # fmt: skip
 
     def plan(self) -> None:
         """(Re)plan every alive drone's route."""
@@ -160,6 +161,19 @@ class ScriptedSwarm:
         self.plans.append(plan)
         if self.planned_makespan_m is None and plan.makespan is not None:
             self.planned_makespan_m = float(plan.makespan)
+        from swarm.planning import plan_makespan_s, route_seconds
+
+        span = plan_makespan_s(plan, inst)
+        if span is not None:  # mission time at which this plan expects its last drone down at its station
+            self.planned_makespan_s = bc.time_s + float(span)
+        requests = {q.name for q in inst.requests}
+        served_by = {}
+        for agent, route in plan.routes.items():  # each route up to its last request
+            last = max((k for k, v in enumerate(route) if v in requests), default=-1)
+            if last > 0:
+                served_by[agent] = tuple(route[: last + 1])
+        if served_by:  # when this plan expects the last request served (what the mission's makespan measures)
+            self.planned_service_makespan_s = bc.time_s + max(route_seconds(inst, served_by).values())
         positions = {n: np.asarray(p, dtype=float) for n, p in self._site_positions().items()}
         stations = {s.name: s for s in self.scenario.stations}
         for i, agent in enumerate(bc.agents):
