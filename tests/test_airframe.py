@@ -102,27 +102,32 @@ def test_mixer_signs_follow_plus_layout_and_spin():
 
 
 def test_seed_requirement_figures():
-    rows = {r.name.split(" with")[0]: r for r in requirement_rows(Airframe.preset("seed"))}
+    rows = {r.name: r for r in requirement_rows(Airframe.preset("seed"))}
     assert rows["total mass (empty)"].value == pytest.approx(1.3764, abs=1e-3)
     assert rows["total mass (empty)"].passed
     assert rows["maximum width"].value == pytest.approx((2 * 0.225 + 0.1524) / 0.0254)
-    assert rows["battery life (hover)"].value > 10.0 and rows["battery life (hover)"].passed
-    assert rows["hover throttle"].value == pytest.approx(49.9, abs=0.1)
+    life = rows["battery life (hover) with 0.5 kg payload"]
+    assert life.value > 10.0 and life.passed
+    throttle, tw = rows["hover throttle with 0.5 kg payload"], rows["thrust-to-weight with 0.5 kg payload"]
+    assert throttle.value == pytest.approx(49.9, abs=0.1)
     # thrust-linear throttle: hover throttle is the inverse of the thrust-to-weight ratio
-    assert rows["hover throttle"].value / 100 == pytest.approx(1 / rows["thrust-to-weight"].value, rel=1e-9)
-    assert rows["thrust-to-weight"].value == pytest.approx(2.005, abs=0.002)
-    assert not rows["thrust-to-weight"].passed  # misses the 2:1 upper bound by 0.005: reported, not bent
+    assert throttle.value / 100 == pytest.approx(1 / tw.value, rel=1e-9)
+    assert tw.value == pytest.approx(2.005, abs=0.002)
+    assert tw.passed is False  # misses the 2:1 upper bound by 0.005: reported, not bent
 
 
 def test_quad_sim_requirement_figures():
-    rows = {r.name: r for r in requirement_rows(Airframe.preset("quad_sim"))}
-    assert (
-        rows["hover throttle"].value == pytest.approx(38.86, abs=0.05) and not rows["hover throttle"].passed
-    )
-    assert (
-        rows["thrust-to-weight"].value == pytest.approx(4.838, abs=0.005)
-        and not rows["thrust-to-weight"].passed
-    )
+    af = Airframe.preset("quad_sim")
+    rows = {r.name: r for r in requirement_rows(af)}
+    assert "empty: 38.9 %" in rows["hover throttle with 0.5 kg payload"].detail
+    assert af.thrust_to_weight(0.0) == pytest.approx(4.838, abs=0.005)
+    for p in (0.5, 1.0):  # the weight grows by the payload, the full thrust stays
+        tw = rows[f"thrust-to-weight with {p:g} kg payload"]
+        assert tw.value == pytest.approx(af.thrust_to_weight(0.0) * af.mass_kg / (af.mass_kg + p), rel=1e-12)
+        assert tw.passed is False
+    # speed-linear map: 50.08 % at 0.5 kg, just above the 40-50 % band
+    assert rows["hover throttle with 0.5 kg payload"].value == pytest.approx(50.08, abs=0.05)
+    assert rows["hover throttle with 0.5 kg payload"].passed is False
     assert rows["maximum width"].passed and rows["total mass (empty)"].passed
 
 

@@ -1,4 +1,8 @@
-"""``swarm airframe [--airframe NAME|PATH] [--json]``: mass properties, propulsion and section 2 figures."""
+"""``swarm airframe [--airframe NAME|PATH] [--scenario FILE] [--json]``: mass properties, propulsion and section 2.
+
+The section 2 rows take the cruise height, ceiling, sensors and link from the scenario (the embedded default
+unless ``--scenario`` names a file).
+"""
 
 from __future__ import annotations
 
@@ -11,10 +15,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--airframe", default="seed", help="preset name (seed, quad_sim) or airframe TOML path"
     )
+    parser.add_argument(
+        "--scenario",
+        default=None,
+        metavar="FILE",
+        help="scenario TOML whose cruise height, ceiling, sensors and link the requirements use (default: embedded)",
+    )
     parser.add_argument("--json", action="store_true", help="print JSON instead of Markdown")
 
 
-def summary(airframe) -> dict:
+def summary(airframe, scenario=None) -> dict:
     """Everything the command prints, as plain data."""
     from swarm.world.battery import hover_power_w
     from swarm.world.requirements import requirement_rows
@@ -43,7 +53,7 @@ def summary(airframe) -> dict:
             "hover_rotor_speed_rad_s": airframe.hover_rotor_speed_rad_s(),
             "hover_power_w": hover_power_w(airframe),
         },
-        "requirements": [r.to_dict() for r in requirement_rows(airframe)],
+        "requirements": [r.to_dict() for r in requirement_rows(airframe, scenario)],
     }
 
 
@@ -51,11 +61,13 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from swarm.io import _json_default
+    from swarm.scenario import Scenario
     from swarm.world.airframe import Airframe
     from swarm.world.requirements import requirement_rows, requirements_markdown
 
     airframe = Airframe.load(args.airframe)
-    data = summary(airframe)
+    scenario = Scenario.load(args.scenario)
+    data = summary(airframe, scenario)
     if args.json:
         json.dump(data, sys.stdout, indent=2, default=_json_default)
         print()
@@ -75,5 +87,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"Propulsion: k_f {p['thrust_coefficient_n_per_rad2_s2']:.4e} N/(rad/s)^2, k_m "
           f"{p['drag_torque_coefficient_nm_per_rad2_s2']:.4e} N m/(rad/s)^2, max {p['max_rotor_speed_rpm']:.0f} rpm, "
           f"hover {p['hover_rotor_speed_rad_s'] * 60 / 6.283185307:.0f} rpm, hover power {p['hover_power_w']:.0f} W\n")  # fmt: skip
-    print(requirements_markdown(requirement_rows(airframe)))
+    where = args.scenario or "the embedded default scenario"
+    print(f"Section 2 requirements (payload-dependent rows at both ends of 0.5-1 kg; scenario: {where}):\n")
+    print(requirements_markdown(requirement_rows(airframe, scenario)))
     return 0
