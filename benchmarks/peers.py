@@ -49,6 +49,7 @@ DRIVERS = HERE / "peers"
 RESULTS = HERE / "results"
 PEERS_DIR = Path(os.environ.get("SWARM_PEERS_DIR", "/work/peers"))
 PYTHON = "python3.11"
+BUILD_TIMEOUT_S = 600.0  # imports, construction and (crazyflow) compilation, on top of the wall cap
 ONE_THREAD = {
     "OMP_NUM_THREADS": "1",
     "OPENBLAS_NUM_THREADS": "1",
@@ -182,13 +183,15 @@ def run_peers(
     peers: list[str] | None = None,
     echo: bool = False,
 ) -> list[dict]:
-    """Every available peer at every fleet size, in order; a missing peer gives one "not available" row per size."""
+    """Every available peer at every fleet size (sizes outer, so a cut-short run has all peers' small fleets).
+
+    A missing peer gives one "not available" row per size, with the command that installs it.
+    """
     rows = []
-    for peer in PEERS:
-        if peers and peer.name not in peers:
-            continue
-        for n in sizes:
-            row = run_one(peer, n, sim_seconds, wall_cap_s=wall_cap_s)
+    chosen = [q for q in PEERS if not peers or q.name in peers]
+    for n in sizes:
+        for peer in chosen:
+            row = run_one(peer, n, sim_seconds, wall_cap_s=wall_cap_s, timeout_s=wall_cap_s + BUILD_TIMEOUT_S)
             rows.append(row)
             if echo:
                 print(_line(row), flush=True)
