@@ -7,7 +7,7 @@ to the swarm env's.
 Each peer lives in its own virtualenv under ``/work/peers`` (``SWARM_PEERS_DIR`` overrides it), so its pins
 never touch the project's environment, and is driven through a subprocess running a small driver script of
 ours (``benchmarks/peers/*_hover.py``). Install all three (python3.11, PyPI, and gym-pybullet-drones from its
-source tree, which must first be placed at ``/work/peers/src/gym-pybullet-drones``)::
+source tree: a checkout of utiasDSL/gym-pybullet-drones placed at ``/work/peers/src/gym-pybullet-drones``)::
 
     python benchmarks/peers.py --install            # all three
     python benchmarks/peers.py --install pyflyt     # one
