@@ -1,8 +1,8 @@
 """Peer simulators side by side: real-time factor of gym-pybullet-drones, PyFlyt and crazyflow holding a hover.
 
 Run: ``python benchmarks/peers.py --drones 1 10 30 100 1000 --seconds 5`` (prints a table, writes
-``benchmarks/results/peers.json``). ``benchmarks/env.py`` imports :func:`run_peers` to put these figures next
-to the swarm env's.
+``benchmarks/results/peers.json``). :func:`run_peers` is the entry point for ``benchmarks/env.py`` to put these
+figures next to the swarm env's.
 
 Each peer lives in its own virtualenv under ``/work/peers`` (``SWARM_PEERS_DIR`` overrides it), so its pins
 never touch the project's environment, and is driven through a subprocess running a small driver script of
