@@ -136,12 +136,16 @@ def test_airframe_cli_takes_the_cruise_height_from_a_scenario_file(tmp_path):
         text=True,
     )
     assert out.returncode == 0, out.stderr
-    rows = {r["name"]: r for r in json.loads(out.stdout)["requirements"]}
+    doc = json.loads(out.stdout, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    rows = {r["name"]: r for r in doc["requirements"]}
     assert (
         rows["cruise height"]["value"] == pytest.approx(2.4 / 0.3048)
         and rows["cruise height"]["pass"] is False
     )
-    assert rows["propeller guards"]["pass"] is None and rows["propeller guards"]["modelled"] is False
+    guards = rows["propeller guards"]
+    assert (
+        guards["pass"] is None and guards["modelled"] is False and guards["value"] is None
+    )  # no NaN in JSON
     bad = subprocess.run(
         [sys.executable, "-m", "swarm.cli", "airframe", "--scenario", str(tmp_path / "nope.toml")],
         capture_output=True,

@@ -80,6 +80,8 @@ class Requirement:
 
     def to_dict(self) -> dict:
         d = asdict(self)
+        if not math.isfinite(self.value):
+            d["value"] = None  # strict JSON has no NaN
         d["limit"] = self.limit
         d["pass"] = self.passed
         return d
