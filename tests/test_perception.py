@@ -1,76 +1,75 @@
-"""The env's per-drone perception: batched IMU parity with the reference model, landmarks, occlusion."""
+"""The env's perception: each drone flies on what its IMU, barometer, magnetometer and camera tell it.
+
+Seeded flights on the fast physics path with the controller on the estimate (the default): a climb, then a
+square at 1.5 m/s with turns (velocity mode), 3 drones.
+"""
 
 from __future__ import annotations
 
-import math
-from pathlib import Path
+import dataclasses
 
 import numpy as np
+import pytest
 
-from swarm.env.perception import SwarmPerception, world_landmarks
+from swarm.env.delivery import DeliveryEnv
 from swarm.scenario import Scenario
-from swarm.world.plant import rpy_to_rotation
-from swarm.world.sensors import ImuConfig, ImuModel
-
-SMALL = Path(__file__).parent / "scenarios" / "small.toml"
-QUIET = ImuConfig(
-    rate_hz=100.0, accel_noise_density=0.0, gyro_noise_density=0.0, accel_bias_random_walk=0.0,
-    gyro_bias_random_walk=0.0, accel_bias_sigma=0.0, gyro_bias_sigma=0.0,
-)  # fmt: skip
 
 
-def test_batched_imu_equals_the_reference_imu_model():
-    sc = Scenario.from_file(SMALL)
-    rng = np.random.default_rng(0)
-    states = np.zeros((5, 12))
-    states[:, 3:6] = rng.uniform(-0.6, 0.6, (5, 3))
-    states[:, 9:12] = rng.normal(0, 1.0, (5, 3))
-    accel = rng.normal(0, 2.0, (5, 3))
-    per = SwarmPerception(sc.with_overrides({"num_drones": 5}), np.zeros((5, 3)), np.random.default_rng(1))
-    per.imu_config = QUIET
-    per.accel_bias[:] = 0.0
-    per.gyro_bias[:] = 0.0
-    per.integrate_all(states, accel, 0.01, 0.0, np.ones(5, dtype=bool))
-    for i in range(5):
-        ref = ImuModel(QUIET, np.random.default_rng(2)).measure(
-            accel[i], rpy_to_rotation(states[i : i + 1, 3:6])[0], states[i, 9:12], np.random.default_rng(3)
-        )
-        np.testing.assert_allclose(per.accel[i], ref.accel, atol=1e-12)
-        np.testing.assert_allclose(per.gyro[i], ref.gyro, atol=1e-12)
-    # at rest and level the accelerometer reads +g along body z
-    per.integrate_all(np.zeros((5, 12)), np.zeros((5, 3)), 0.01, 0.02, np.ones(5, dtype=bool))
-    np.testing.assert_allclose(per.accel, np.tile([0.0, 0.0, 9.80665], (5, 1)), atol=1e-12)
-
-
-def test_landmarks_are_building_corners_and_extras():
+def _fly(seconds: float, *, seed: int = 3, **sensors):
     sc = Scenario.default()
-    lm = world_landmarks(sc)
-    assert lm.shape == (4 * len(sc.buildings) + len(sc.landmarks), 2)
-    assert [21.0 + 10.0, 21.0 + 10.0] in lm.tolist()  # a corner of block_sw
+    sc = dataclasses.replace(sc, sensors=dataclasses.replace(sc.sensors, **sensors), requests=sc.requests[:1])
+    env = DeliveryEnv(sc, action_mode="velocity", physics="fast", max_duration_s=seconds + 1.0)
+    env.reset(seed=seed)
+    errs = []
+    while env.agents and env.time_s < seconds - 1e-9:
+        t = env.time_s
+        leg = int(t // 4.0) % 4
+        v = [(1.5, 0.0), (0.0, 1.5), (-1.5, 0.0), (0.0, -1.5)][leg] if t > 2.0 else (0.0, 0.0)
+        a = np.array([v[0], v[1], 1.0 if t < 2.0 else 0.0, 0.3 if t > 2.0 else 0.0], dtype=np.float32)
+        env.step({ag: a for ag in env.agents})
+        truth = env.true_states().array
+        errs.append(np.linalg.norm(env.perception.ins.position_m[:, :2] - truth[:, :2], axis=1))
+    return env, np.array(errs)
 
 
-def test_buildings_occlude_landmarks():
-    sc = Scenario.from_file(SMALL)
-    per = SwarmPerception(sc, np.array([[5.0, 3.0, 0.0], [3.0, 5.0, 0.0]]), np.random.default_rng(0))
-    corners = world_landmarks(sc)  # the tower's four corners (16..24 m)
-    pose = np.array([5.0, 20.0, 0.0])  # west of the tower: its two east corners are hidden
-    from swarm.world.sensors import Detections
-
-    det = Detections(np.ones(4), np.zeros(4), np.arange(4))
-    visible = per._line_of_sight(pose, det)
-    east = corners[:, 0] > 20.0
-    assert visible.tolist() == (~east).tolist()
+@pytest.fixture(scope="module")
+def nominal():
+    return _fly(16.0)
 
 
-def test_dead_reckoning_follows_the_odometry():
-    sc = Scenario.from_file(SMALL)
-    per = SwarmPerception(sc, np.array([[0.0, 0.0, 0.0], [0.0, 0.0, math.pi / 2]]), np.random.default_rng(4))
-    per.odometry_sigma = np.zeros(3)
-    states = np.zeros((2, 12))
-    states[:, 6] = 1.0  # 1 m/s east in the world
-    for k in range(100):
-        states[0, 0] = states[1, 0] = 0.01 * (k + 1)
-        states[1, 5] = math.pi / 2
-        per.integrate_all(states, np.zeros((2, 3)), 0.01, 0.01 * k, np.ones(2, dtype=bool))
-    np.testing.assert_allclose(per.nav_pose[:, 0], [1.0, 1.0], atol=1e-9)
-    np.testing.assert_allclose(per.nav_pose[:, 1], [0.0, 0.0], atol=1e-9)
+def test_the_fleet_flies_on_a_consistent_estimate(nominal):
+    env, errs = nominal
+    assert all(r == "" for r in env.status.reason), env.status.reason  # airborne, no crash
+    s = env.perception.errors.summary()
+    nees = float(np.mean(s["nees_mean"]))
+    assert 0.5 <= nees <= 2.0, s["nees_mean"]
+    assert np.max(s["position_rmse_m"]) < 1.0 and np.max(s["attitude_rmse_deg"]) < 1.0
+
+
+def test_imu_noise_drives_velocity_and_attitude_errors(nominal):
+    env, _ = nominal
+    noisy, _ = _fly(16.0, imu_noise_scale=30.0)
+    a, b = env.perception.errors.summary(), noisy.perception.errors.summary()
+    assert np.mean(b["velocity_rmse_m_s"]) > 1.5 * np.mean(a["velocity_rmse_m_s"])
+    assert np.mean(b["attitude_rmse_deg"]) > 1.5 * np.mean(a["attitude_rmse_deg"])
+
+
+def test_without_landmarks_the_position_drifts_while_the_drones_stay_up(nominal):
+    _, with_lm = nominal
+    env, errs = _fly(16.0, landmarks=False)
+    assert all(r == "" for r in env.status.reason), env.status.reason
+    assert (env.true_states().z > 1.0).all()  # still flying on IMU, barometer and magnetometer
+    early, late = errs[20:40].mean(), errs[-20:].mean()
+    assert late > 2.0 * early  # the horizontal error grows with time
+    assert late > 2.0 * with_lm[-20:].mean()
+
+
+def test_observations_carry_the_estimate_not_the_truth(nominal):
+    env, _ = nominal
+    lay = env.layout.OWN
+    obs = env._observations(env.true_states())["drone_0"]
+    est = env.perception.nav_pose[0]
+    truth = env.true_states().array[0]
+    np.testing.assert_allclose(obs[[lay.index("x_est_m"), lay.index("y_est_m")]], est[:2], atol=1e-4)
+    assert abs(obs[lay.index("x_est_m")] - truth[0]) > 1e-6
+    assert obs[lay.index("altitude_m")] == pytest.approx(env.perception.ins.position_m[0, 2], abs=1e-4)
