@@ -5,8 +5,9 @@ Each subcommand lives in its own module under :mod:`swarm.commands` and provides
 * ``add_arguments(parser: argparse.ArgumentParser) -> None`` (cheap; no heavy imports), and
 * ``run(args: argparse.Namespace) -> int`` (the exit status).
 
-Exit statuses: 0 success, 1 a check failed (``verify``), 2 bad input (one line on stderr naming the field and
-the fix), 3 an infeasible planning instance, 130 interrupted.
+Exit statuses: 0 success, 1 a check failed (``verify``), 2 bad input (one line on stderr naming the field or
+flag and the fix, before any work starts), 3 an infeasible planning instance, 130 interrupted by SIGINT
+(Ctrl-C), 143 stopped by SIGTERM (both after writing the partial outputs).
 """
 
 from __future__ import annotations
@@ -33,6 +34,27 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+class _UsageError(Exception):
+    """A bad command line, reported as one line like every other bad input."""
+
+    def __init__(self, prog: str, message: str) -> None:
+        self.prog = prog
+        super().__init__(message)
+
+    def line(self) -> str:
+        text = " ".join(str(self).split())
+        if text.startswith("argument "):  # "argument --seed: invalid int value: 'x'" -> "--seed: ..."
+            text = text[len("argument ") :]
+        return f"{text}; see `{self.prog} --help`"
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argparse parser whose errors are one line (``swarm: error: --flag: problem; see ...``), exit 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise _UsageError(self.prog, message)
+
+
 def _load(name: str):
     module_name, _ = COMMANDS[name]
     return importlib.import_module(f"swarm.commands.{module_name}")
@@ -40,7 +62,7 @@ def _load(name: str):
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """Build the parser; with ``only``, import just that subcommand's module (fast start-up)."""
-    parser = argparse.ArgumentParser(prog="swarm", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="swarm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
@@ -57,9 +79,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     only = argv[0] if argv and argv[0] in COMMANDS else None
     parser = build_parser(only)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except _UsageError as exc:
+        print(f"swarm: error: {exc.line()}", file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # --help
+        return exc.code if isinstance(exc.code, int) else 0
     if not args.command:
-        parser.print_help()
+        parser.print_help(sys.stderr)
         return 2
     if getattr(args, "_missing", None):
         print(f"swarm: error: '{args.command}' is not available: {args._missing}", file=sys.stderr)
@@ -69,9 +97,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SwarmInputError as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM as swarm.signals.Interrupted
+        from swarm.signals import exit_code
+
         print("swarm: interrupted", file=sys.stderr)
-        return 130
+        return exit_code(exc)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -9,7 +9,10 @@
 * ``replay.html``: the meshcat recording as a self-contained page (opens without a server);
 * ``log.npz``: the time series behind the plots.
 
-An interrupted run (Ctrl-C) still writes all of these for the part that ran, with ``"interrupted": true``.
+An interrupted run (Ctrl-C or SIGTERM; a second signal while writing is only counted) still writes all of these
+for the part that ran, with ``"interrupted": true`` and ``"signal"``. A re-run into the same folder replaces the
+previous set as a whole (a file this run does not write, e.g. ``replay.html`` with ``--no-replay``, is removed),
+and temporaries left by a killed run are removed first.
 """
 
 from __future__ import annotations
@@ -23,6 +26,17 @@ from typing import Any
 import numpy as np
 
 from swarm import io
+from swarm.signals import Interrupted, SignalGuard
+
+#: Every file a mission writes into its folder (a re-run replaces the whole set; see swarm.io.replace_outputs).
+MISSION_OUTPUTS = (
+    "log.npz",
+    "trajectories.png",
+    "battery.png",
+    "slam_error.png",
+    "replay.html",
+    "summary.json",
+)
 
 
 @dataclass
@@ -79,55 +93,65 @@ def run_mission(
         raise SwarmInputError("--policy", f"unknown policy {policy!r}", "use scripted or random")
     kwargs = dict(env_kwargs or {})
     kwargs.setdefault("action_mode", "waypoint")
-    env = DeliveryEnv(scenario, record=meshcat or (replay and out_dir is not None), **kwargs)
-    wall0 = time.perf_counter()
-    env.reset(seed=seed)
-    if env.record:
-        env.render_mode = env.render_mode or "human"
-        env.render()
-        if meshcat and env._renderer is not None:
-            print(f"meshcat: {env._renderer.url}", flush=True)
-    pilot = ScriptedSwarm(env, solver=solver) if policy == "scripted" else RandomPolicy(env, seed=seed)
-    log = MissionLog([], [], [], [])
-    interrupted = False
-    steps = int(round(env.scenario.max_duration_s / env.dt_s))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=steps, unit="step", desc=f"{env.scenario.name} ({policy})", leave=False)
-    collisions = 0
-    print(
-        f"flying {env.scenario.name}: {env.n} drones, {policy} policy, seed {seed}",
-        file=sys.stderr,
-        flush=True,
-    )
-    try:
-        _record(env, log)
-        while env.agents:
-            actions = pilot.actions()
-            if policy == "scripted" and env._renderer is not None:
-                env._renderer.set_routes(_route_lines(pilot))
-            _, _, _, _, infos = env.step(actions)
-            collisions += sum(1 for a in infos.values() if a["reason"] == "collision")
-            _record(env, log)
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(served=sum(not r.open for r in env.board.requests), agents=len(env.agents))
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        if bar is not None:
-            bar.close()
-    summary = summarize(env, pilot if policy == "scripted" else None, log, time.perf_counter() - wall0)
-    summary.update(policy=policy, seed=seed, interrupted=interrupted, collisions=collisions)
-    if log_sink is not None:
-        log_sink.update(log.arrays())
     if out_dir is not None:
-        write_outputs(Path(out_dir), env, log, summary, replay=replay)
-    env.close()
-    if interrupted:
-        raise KeyboardInterrupt
+        io.prepare_output_dir(out_dir, flag="out_dir")
+    with SignalGuard() as guard:
+        env = DeliveryEnv(scenario, record=meshcat or (replay and out_dir is not None), **kwargs)
+        wall0 = time.perf_counter()
+        env.reset(seed=seed)
+        if env.record:
+            env.render_mode = env.render_mode or "human"
+            env.render()
+            if meshcat and env._renderer is not None:
+                print(f"meshcat: {env._renderer.url}", flush=True)
+        pilot = ScriptedSwarm(env, solver=solver) if policy == "scripted" else RandomPolicy(env, seed=seed)
+        log = MissionLog([], [], [], [])
+        interrupted: KeyboardInterrupt | None = None
+        steps = int(round(env.scenario.max_duration_s / env.dt_s))
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=steps, unit="step", desc=f"{env.scenario.name} ({policy})", leave=False)
+        collisions = 0
+        print(
+            f"flying {env.scenario.name}: {env.n} drones, {policy} policy, seed {seed}",
+            file=sys.stderr,
+            flush=True,
+        )
+        try:
+            _record(env, log)
+            while env.agents:
+                actions = pilot.actions()
+                if policy == "scripted" and env._renderer is not None:
+                    env._renderer.set_routes(_route_lines(pilot))
+                _, _, _, _, infos = env.step(actions)
+                collisions += sum(1 for a in infos.values() if a["reason"] == "collision")
+                _record(env, log)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(
+                        served=sum(not r.open for r in env.board.requests), agents=len(env.agents)
+                    )
+        except KeyboardInterrupt as exc:  # SIGINT or SIGTERM (swarm.signals.Interrupted)
+            interrupted = exc
+        finally:
+            guard.hold()  # from here on a second signal cannot lose the outputs
+            if bar is not None:
+                bar.close()
+        summary = summarize(env, pilot if policy == "scripted" else None, log, time.perf_counter() - wall0)
+        summary.update(policy=policy, seed=seed, interrupted=interrupted is not None, collisions=collisions)
+        if interrupted is not None:
+            summary["signal"] = interrupted.signal_name if isinstance(interrupted, Interrupted) else "SIGINT"
+        if log_sink is not None:
+            log_sink.update(log.arrays())
+        if out_dir is not None:
+            with io.replace_outputs(out_dir, MISSION_OUTPUTS, marker="summary.json") as staging:
+                write_outputs(staging, env, log, summary, replay=replay)
+        env.close()
+    if interrupted is not None:
+        raise interrupted
+    guard.raise_if_received()  # a signal while a finished run's outputs were written
     return summary
 
 
@@ -169,16 +193,21 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
         }
     min_sep = min_horiz = None
     if len(pos) and env.n > 1:
-        airborne = pos[:, :, 2] > 0.35
-        dist = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=3)
         iu = np.triu_indices(env.n, 1)
-        both = airborne[:, iu[0]] & airborne[:, iu[1]]
-        pair = np.where(both, dist[:, iu[0], iu[1]], np.inf)
-        min_sep = float(pair.min()) if np.isfinite(pair).any() else None
-        dz = np.abs(pos[:, iu[0], 2] - pos[:, iu[1], 2])
-        horiz = np.linalg.norm(pos[:, iu[0], :2] - pos[:, iu[1], :2], axis=2)
-        same_layer = np.where(both & (dz < 0.5), horiz, np.inf)
-        min_horiz = float(same_layer.min()) if np.isfinite(same_layer).any() else None
+        sep = horiz_sep = np.inf
+        chunk = max(1, int(2e6 // len(iu[0])))  # steps per pass: a few tens of MB whatever the fleet size
+        for k in range(0, len(pos), chunk):
+            p = pos[k : k + chunk]
+            airborne = p[:, :, 2] > 0.35
+            both = airborne[:, iu[0]] & airborne[:, iu[1]]
+            delta = p[:, iu[0], :] - p[:, iu[1], :]
+            sep = min(sep, float(np.where(both, np.linalg.norm(delta, axis=2), np.inf).min()))
+            same_layer = both & (np.abs(delta[:, :, 2]) < 0.5)
+            horiz_sep = min(
+                horiz_sep, float(np.where(same_layer, np.linalg.norm(delta[:, :, :2], axis=2), np.inf).min())
+            )
+        min_sep = sep if np.isfinite(sep) else None
+        min_horiz = horiz_sep if np.isfinite(horiz_sep) else None
     crashes = {
         a: d["status"]
         for a, d in drones.items()

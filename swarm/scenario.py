@@ -2,7 +2,8 @@
 
 Every table and key of a scenario file is a dataclass and field below, with the same name, so the dataclasses
 document the format (and ``Scenario.to_dict()`` writes it back). A bad file stops with one line naming the
-field and the fix (:class:`swarm.errors.SwarmInputError`), e.g.::
+field and the fix (:class:`swarm.errors.SwarmInputError`); numbers outside the ranges stated below (finite but
+physically absurd values that would hang, overflow or exhaust memory) are refused the same way, e.g.::
 
     drones[1].start_m: the drone starts inside building 'block_b'; move it outside the footprint
 
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import tomllib
 import types
@@ -41,10 +43,13 @@ class World:
     """The flying area.
 
     Attributes:
-        size_m: Extent (x, y) of the area, from the origin; drones leaving it are out of bounds.
-        ceiling_m: Highest allowed altitude.
-        cruise_altitude_m: Cruise height of scripted missions (paper section 2: 5-7 ft = 1.52-2.13 m).
-        layer_spacing_m: Altitude separation between drones' cruise layers.
+        size_m: Extent (x, y) of the area, from the origin; drones leaving it are out of bounds. Each in
+            (0, 10 000] m.
+        ceiling_m: Highest allowed altitude, (0, 500] m.
+        cruise_altitude_m: Cruise height of scripted missions (paper section 2: 5-7 ft = 1.52-2.13 m), between
+            0 and the ceiling.
+        layer_spacing_m: Altitude separation between drones' cruise layers, >= 0, with the three layers
+            ``cruise_altitude_m +- layer_spacing_m`` above 0.3 m and below the ceiling.
     """
 
     size_m: tuple[float, float] = (80.0, 80.0)
@@ -58,11 +63,12 @@ class Rates:
     """Rates of the parts that run on a clock.
 
     Attributes:
-        control_hz: Controller rate (Drake integrates the plant continuously between updates).
-        env_step_s: Simulated seconds one ``env.step`` advances.
-        imu_hz: IMU sample rate.
-        camera_hz: Camera frame rate (when the camera is enabled).
-        slam_hz: SLAM update rate (odometry + landmark detections).
+        control_hz: Controller rate (Drake integrates the plant continuously between updates), [10, 2000] Hz.
+        env_step_s: Simulated seconds one ``env.step`` advances: a whole number of controller periods, at
+            most 10 s.
+        imu_hz: IMU sample rate, (0, 2000] Hz.
+        camera_hz: Camera frame rate (when the camera is enabled), (0, 120] Hz.
+        slam_hz: SLAM update rate (odometry + landmark detections), (0, 2000] Hz.
     """
 
     control_hz: float = 100.0
@@ -77,9 +83,10 @@ class Wind:
     """A steady wind plus gusts from a seeded first-order Gauss-Markov process per axis.
 
     Attributes:
-        mean_m_s: Steady wind velocity (world frame).
-        gust_std_m_s: Standard deviation of the gust velocity (per horizontal axis; half of it vertically).
-        gust_time_constant_s: Correlation time of the gusts.
+        mean_m_s: Steady wind velocity (world frame), each component in [-30, 30] m/s.
+        gust_std_m_s: Standard deviation of the gust velocity (per horizontal axis; half of it vertically),
+            [0, 15] m/s.
+        gust_time_constant_s: Correlation time of the gusts, (0, 3600] s.
     """
 
     mean_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -93,9 +100,9 @@ class Camera:
 
     Attributes:
         enabled: Render frames (costly; off for fast RL runs).
-        width_px: Image width.
-        height_px: Image height.
-        fov_y_deg: Vertical field of view.
+        width_px: Image width, [8, 4096] px.
+        height_px: Image height, [8, 4096] px.
+        fov_y_deg: Vertical field of view, [1, 170] deg.
     """
 
     enabled: bool = False
@@ -109,14 +116,14 @@ class Sensors:
     """Noise of the sensors the drones carry.
 
     Attributes:
-        detector_range_m: Landmark detector range.
-        detector_fov_deg: Landmark detector horizontal field of view.
-        range_sigma_m: Range noise.
-        bearing_sigma_deg: Bearing noise.
-        miss_probability: Chance a visible landmark is not detected.
-        clutter_rate: Mean false detections per scan.
-        odometry_sigma: Odometry noise [vx m/s, vy m/s, yaw rate rad/s].
-        communication_radius_m: Drones see each other within this distance.
+        detector_range_m: Landmark detector range, (0, 1000] m.
+        detector_fov_deg: Landmark detector horizontal field of view, (0, 360] deg.
+        range_sigma_m: Range noise, (0, 100] m.
+        bearing_sigma_deg: Bearing noise, (0, 180] deg.
+        miss_probability: Chance a visible landmark is not detected, [0, 1).
+        clutter_rate: Mean false detections per scan, [0, 1000].
+        odometry_sigma: Odometry noise [vx m/s, vy m/s, yaw rate rad/s], each in [0, 10].
+        communication_radius_m: Drones see each other within this distance, (0, 100 000] m.
     """
 
     detector_range_m: float = 25.0
@@ -135,9 +142,9 @@ class Building:
 
     Attributes:
         name: Identifier.
-        center_m: Footprint centre (x, y).
-        size_m: Extent (x, y, height) before the yaw rotation.
-        yaw_deg: Rotation of the footprint about z.
+        center_m: Footprint centre (x, y), inside the world.
+        size_m: Extent (x, y, height) before the yaw rotation: x, y in (0, 20 000] m, height in (0, 1000] m.
+        yaw_deg: Rotation of the footprint about z, [-360, 360] deg.
         color: RGB in 0..1 (distinct colours give the camera edges).
     """
 
@@ -176,8 +183,8 @@ class Station:
 
     Attributes:
         name: Identifier.
-        position_m: Landing pad (x, y, z).
-        charge_power_w: Charging power into a landed drone's battery.
+        position_m: Landing pad (x, y, z): inside the world, outside buildings, 0 <= z < the ceiling.
+        charge_power_w: Charging power into a landed drone's battery, [0, 100 000] W.
         supplies: Items a drone can load here (empty: every item).
     """
 
@@ -192,7 +199,7 @@ class Item:
     """A kind of item.
 
     Attributes:
-        weight_kg: Mass of one item.
+        weight_kg: Mass of one item, (0, 1000] kg.
     """
 
     weight_kg: float
@@ -204,14 +211,17 @@ class Drone:
 
     Attributes:
         name: Identifier (the env names agents ``drone_i`` in this order).
-        airframe: Airframe preset name or path to an airframe TOML file.
-        start_m: Start position (x, y, z); z is the height of the body origin.
-        yaw_deg: Start heading.
+        airframe: Airframe preset name or path to an airframe TOML file (the file is read and checked).
+        start_m: Start position (x, y, z); z is the height of the body origin: inside the world, outside
+            buildings, 0 <= z < the ceiling, and no closer to another drone than half their two rotor spans.
+        yaw_deg: Start heading, [-360, 360] deg.
         charge: Initial state of charge (0..1].
-        load: Items aboard at the start.
-        capacity_kg: Payload capacity (0: the airframe's ``max_payload_kg``).
-        max_range_m: Range on a full battery at cruise (0: derived from the battery at cruise speed).
-        rotor_failure_s: Time at which rotor 1 fails (negative: never); a scenario option for fault tests.
+        load: Items aboard at the start: counts in [0, 1 000 000], their mass within the payload capacity.
+        capacity_kg: Payload capacity (0: the airframe's ``max_payload_kg``), at most ``max_payload_kg``.
+        max_range_m: Range on a full battery at cruise (0: derived from the battery at cruise speed),
+            [0, 1 000 000] m.
+        rotor_failure_s: Time at which rotor 1 fails (negative: never; else at most 86 400 s); a scenario
+            option for fault tests.
     """
 
     name: str = ""
@@ -231,9 +241,9 @@ class Request:
 
     Attributes:
         name: Identifier.
-        position_m: Site (x, y).
-        items: Item counts: positive delivered there, negative picked up there.
-        arrival_s: When the request appears on the board (0: at the start).
+        position_m: Site (x, y), inside the world and outside buildings.
+        items: Item counts: positive delivered there, negative picked up there; nonzero, |count| <= 1 000 000.
+        arrival_s: When the request appears on the board (0: at the start), [0, 86 400] s.
     """
 
     name: str
@@ -260,8 +270,8 @@ class MovingObstacle:
     Attributes:
         start_m: One end (x, y, z).
         end_m: Other end (x, y, z).
-        speed_m_s: Speed along the segment.
-        radius_m: Collision radius.
+        speed_m_s: Speed along the segment, (0, 100] m/s.
+        radius_m: Collision radius, (0, 100] m.
     """
 
     start_m: tuple[float, float, float]
@@ -277,8 +287,8 @@ class Scenario:
     Attributes:
         name: Identifier.
         description: Free text.
-        seed: Default seed (``reset(seed=...)`` overrides it).
-        max_duration_s: Episode time limit (truncation).
+        seed: Default seed (``reset(seed=...)`` overrides it), an integer in [0, 2**63 - 1].
+        max_duration_s: Episode time limit (truncation), (0, 86 400] s.
         world: The area.
         rates: Clocks.
         wind: Wind.
@@ -287,11 +297,11 @@ class Scenario:
         items: Item kinds by name.
         buildings: Static boxes.
         stations: Chargers / supply trucks.
-        drones: The fleet.
+        drones: The fleet (1 to 100 000 drones; see :mod:`swarm.sizing` for what fits this machine).
         requests: Requests (some may arrive later).
         landmarks: Extra landmarks.
         moving_obstacles: Moving obstacles.
-        solar_irradiance_w_m2: Sunlight for drones with a solar panel.
+        solar_irradiance_w_m2: Sunlight for drones with a solar panel, [0, 1500] W/m^2.
     """
 
     name: str = "scenario"
@@ -356,7 +366,14 @@ class Scenario:
         num = None
         for key, value in overrides.items():
             if key == "num_drones":
-                num = int(value)
+                if isinstance(value, bool) or not isinstance(value, int | str):
+                    raise SwarmInputError("num_drones", f"expected an integer, got {value!r}", "e.g. 5")
+                try:
+                    num = int(value)
+                except ValueError:
+                    raise SwarmInputError(
+                        "num_drones", f"expected an integer, got {value!r}", "e.g. 5"
+                    ) from None
                 continue
             _set_dotted(data, key, value)
         out = Scenario.from_dict(data)
@@ -457,17 +474,30 @@ def _unparse(obj: Any) -> Any:
     return obj
 
 
+def _list_index(node: list, part: str, key: str) -> int:
+    if not part.isdigit() or int(part) >= len(node):
+        raise SwarmInputError(
+            key, f"{part!r} is not an index of a list of {len(node)}", "check the dotted path"
+        )
+    return int(part)
+
+
 def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     parts = key.split(".")
     node: Any = data
     for k, part in enumerate(parts[:-1]):
-        nxt = node[int(part)] if isinstance(node, list) else node.get(part)
+        if isinstance(node, list):
+            nxt = node[_list_index(node, part, key)]
+        elif isinstance(node, dict):
+            nxt = node.get(part)
+        else:
+            nxt = None
         if nxt is None:
             raise SwarmInputError(key, f"no such key {'.'.join(parts[: k + 1])!r}", "check the dotted path")
         node = nxt
     last = parts[-1]
     if isinstance(node, list):
-        node[int(last)] = value
+        node[_list_index(node, last, key)] = value
     else:
         if last not in node:
             raise SwarmInputError(key, "no such key", "check the dotted path against the scenario schema")
@@ -484,9 +514,45 @@ def _fill_names(sc: Scenario) -> Scenario:
 # ------------------------------------------------------------------------------------------------------
 # semantic validation
 # ------------------------------------------------------------------------------------------------------
+#: Upper limits of the schema (the ranges each docstring above states); beyond them a value is not a typo-free
+#: scenario of this simulator but a mistake, and would hang, overflow or exhaust memory.
+MAX_SEED = 2**63 - 1
+MAX_DURATION_S = 86_400.0
+MAX_WORLD_M = 10_000.0
+MAX_CEILING_M = 500.0
+MAX_CONTROL_HZ = 2_000.0
+MIN_CONTROL_HZ = 10.0
+MAX_ENV_STEP_S = 10.0
+MAX_SENSOR_HZ = 2_000.0
+MAX_CAMERA_HZ = 120.0
+MAX_WIND_M_S = 30.0
+MAX_GUST_STD_M_S = 15.0
+MAX_TIME_CONSTANT_S = 3_600.0
+MIN_CAMERA_PX, MAX_CAMERA_PX = 8, 4_096
+MAX_ITEM_KG = 1_000.0
+MAX_BUILDING_HEIGHT_M = 1_000.0
+MAX_CHARGE_POWER_W = 100_000.0
+MAX_RANGE_M = 1_000_000.0
+MAX_COUNT = 1_000_000
+MAX_SPEED_M_S = 100.0
+MAX_RADIUS_M = 100.0
+MAX_IRRADIANCE_W_M2 = 1_500.0
+MAX_DRONES = 100_000
+
+
 def _positive(value: float, where: str, what: str = "must be positive") -> None:
     if value <= 0:
         raise SwarmInputError(where, f"{what}, got {value}", "give a value > 0")
+
+
+def _range(value: float, where: str, lo: float, hi: float, unit: str = "", *, lo_open: bool = False) -> None:
+    """``lo <= value <= hi`` (``lo < value`` with ``lo_open``), else one line stating the range."""
+    if (value > lo if lo_open else value >= lo) and value <= hi:
+        return
+    u = f" {unit}" if unit else ""
+    bracket = "(" if lo_open else "["
+    raise SwarmInputError(where, f"{value:g}{u} is outside the range {bracket}{lo:g}, {hi:g}]{u}",
+                          f"give a value {'>' if lo_open else '>='} {lo:g} and <= {hi:g}{u}")  # fmt: skip
 
 
 def _inside_building(sc: Scenario, x: float, y: float, z: float, margin: float) -> Building | None:
@@ -511,52 +577,105 @@ def _unique(names: list[str], where: str) -> None:
         seen.add(n)
 
 
-def validate(sc: Scenario) -> None:
-    """Check meaning beyond types; raise :class:`SwarmInputError` on the first problem."""
+@functools.lru_cache(maxsize=64)
+def _cached_airframe(name_or_path: str, stamp: tuple[int, int]) -> Any:
+    from swarm.world.airframe import Airframe
+
+    return Airframe.load(name_or_path)
+
+
+def airframe_of(drone: Drone, where: str = "drones[0]") -> Any:
+    """The drone's :class:`~swarm.world.airframe.Airframe` (cached), or one line when its file is not one."""
     from swarm.world.airframe import preset_names
 
-    _positive(sc.max_duration_s, "max_duration_s")
-    _positive(sc.world.size_m[0], "world.size_m[0]")
-    _positive(sc.world.size_m[1], "world.size_m[1]")
-    _positive(sc.world.ceiling_m, "world.ceiling_m")
-    if not 0 < sc.world.cruise_altitude_m < sc.world.ceiling_m:
+    name = drone.airframe
+    presets = preset_names()
+    if name in presets:
+        return _cached_airframe(name, (0, 0))
+    path = Path(name)
+    if not path.is_file():
+        raise SwarmInputError(f"{where}.airframe", f"{name!r} is neither a preset nor a file",
+                              f"use one of {', '.join(presets)} or a path to an airframe .toml")  # fmt: skip
+    st = path.stat()
+    try:
+        return _cached_airframe(name, (st.st_mtime_ns, st.st_size))
+    except SwarmInputError as exc:
+        raise SwarmInputError(f"{where}.airframe", f"{name!r} is not a usable airframe file ({exc})",
+                              f"use one of {', '.join(presets)} or an airframe .toml (see `swarm airframe`)",
+                              ) from None  # fmt: skip
+
+
+def validate(sc: Scenario) -> None:
+    """Check meaning and physical plausibility beyond types; raise :class:`SwarmInputError` on the first problem.
+
+    The ranges are those stated in the dataclass docstrings (the ``MAX_*`` constants of this module).
+    """
+    _range(sc.seed, "seed", 0, MAX_SEED)
+    _range(sc.max_duration_s, "max_duration_s", 0.0, MAX_DURATION_S, "s", lo_open=True)
+    w = sc.world
+    _range(w.size_m[0], "world.size_m[0]", 0.0, MAX_WORLD_M, "m", lo_open=True)
+    _range(w.size_m[1], "world.size_m[1]", 0.0, MAX_WORLD_M, "m", lo_open=True)
+    _range(w.ceiling_m, "world.ceiling_m", 0.0, MAX_CEILING_M, "m", lo_open=True)
+    if not 0 < w.cruise_altitude_m < w.ceiling_m:
         raise SwarmInputError(
             "world.cruise_altitude_m", "must be between 0 and the ceiling", "e.g. 1.8 (5.9 ft)"
         )
-    for name in ("control_hz", "env_step_s", "imu_hz", "camera_hz", "slam_hz"):
-        _positive(getattr(sc.rates, name), f"rates.{name}")
-    steps = sc.rates.env_step_s * sc.rates.control_hz
+    _range(w.layer_spacing_m, "world.layer_spacing_m", 0.0, w.ceiling_m, "m")
+    if (
+        w.cruise_altitude_m - w.layer_spacing_m <= 0.3
+        or w.cruise_altitude_m + w.layer_spacing_m >= w.ceiling_m
+    ):
+        raise SwarmInputError("world.layer_spacing_m", f"the cruise layers {w.cruise_altitude_m:g} +- "
+                              f"{w.layer_spacing_m:g} m leave 0.3 m .. the ceiling ({w.ceiling_m:g} m)",
+                              "use a smaller spacing or move cruise_altitude_m")  # fmt: skip
+    r = sc.rates
+    _range(r.control_hz, "rates.control_hz", MIN_CONTROL_HZ, MAX_CONTROL_HZ, "Hz")
+    _range(r.env_step_s, "rates.env_step_s", 1.0 / r.control_hz, MAX_ENV_STEP_S, "s")
+    _range(r.imu_hz, "rates.imu_hz", 0.0, MAX_SENSOR_HZ, "Hz", lo_open=True)
+    _range(r.camera_hz, "rates.camera_hz", 0.0, MAX_CAMERA_HZ, "Hz", lo_open=True)
+    _range(r.slam_hz, "rates.slam_hz", 0.0, MAX_SENSOR_HZ, "Hz", lo_open=True)
+    steps = r.env_step_s * r.control_hz
     if abs(steps - round(steps)) > 1e-6:
         raise SwarmInputError("rates.env_step_s", "is not a whole number of controller periods",
                               "make env_step_s * control_hz an integer")  # fmt: skip
+    for j, v in enumerate(sc.wind.mean_m_s):
+        _range(v, f"wind.mean_m_s[{j}]", -MAX_WIND_M_S, MAX_WIND_M_S, "m/s")
     if sc.wind.gust_std_m_s < 0:
         raise SwarmInputError("wind.gust_std_m_s", "must not be negative", "give a value >= 0")
-    _positive(sc.wind.gust_time_constant_s, "wind.gust_time_constant_s")
-    _positive(sc.camera.width_px, "camera.width_px")
-    _positive(sc.camera.height_px, "camera.height_px")
+    _range(sc.wind.gust_std_m_s, "wind.gust_std_m_s", 0.0, MAX_GUST_STD_M_S, "m/s")
+    _range(sc.wind.gust_time_constant_s, "wind.gust_time_constant_s", 0.0, MAX_TIME_CONSTANT_S, "s",
+           lo_open=True)  # fmt: skip
+    _range(sc.camera.width_px, "camera.width_px", MIN_CAMERA_PX, MAX_CAMERA_PX, "px")
+    _range(sc.camera.height_px, "camera.height_px", MIN_CAMERA_PX, MAX_CAMERA_PX, "px")
     if not 1.0 <= sc.camera.fov_y_deg <= 170.0:
         raise SwarmInputError(
             "camera.fov_y_deg", f"{sc.camera.fov_y_deg} is not a usable field of view", "use 1-170"
         )
     s = sc.sensors
-    for name in (
-        "detector_range_m",
-        "detector_fov_deg",
-        "range_sigma_m",
-        "bearing_sigma_deg",
-        "communication_radius_m",
-    ):
-        _positive(getattr(s, name), f"sensors.{name}")
+    _range(s.detector_range_m, "sensors.detector_range_m", 0.0, 1_000.0, "m", lo_open=True)
+    _range(s.detector_fov_deg, "sensors.detector_fov_deg", 0.0, 360.0, "deg", lo_open=True)
+    _range(s.range_sigma_m, "sensors.range_sigma_m", 0.0, 100.0, "m", lo_open=True)
+    _range(s.bearing_sigma_deg, "sensors.bearing_sigma_deg", 0.0, 180.0, "deg", lo_open=True)
+    _range(
+        s.communication_radius_m, "sensors.communication_radius_m", 0.0, 10 * MAX_WORLD_M, "m", lo_open=True
+    )
     if not 0.0 <= s.miss_probability < 1.0:
         raise SwarmInputError("sensors.miss_probability", "must be in [0, 1)", "e.g. 0.05")
     if s.clutter_rate < 0:
         raise SwarmInputError("sensors.clutter_rate", "must not be negative", "e.g. 0.1")
+    _range(s.clutter_rate, "sensors.clutter_rate", 0.0, 1_000.0)
+    for j, v in enumerate(s.odometry_sigma):
+        _range(v, f"sensors.odometry_sigma[{j}]", 0.0, 10.0)
     for name, item in sc.items.items():
         _positive(item.weight_kg, f"items.{name}.weight_kg", "a mass must be positive")
+        _range(item.weight_kg, f"items.{name}.weight_kg", 0.0, MAX_ITEM_KG, "kg", lo_open=True)
     _unique([b.name for b in sc.buildings], "buildings")
     for k, b in enumerate(sc.buildings):
         for j, v in enumerate(b.size_m):
             _positive(v, f"buildings[{k}].size_m[{j}]")
+            hi = MAX_BUILDING_HEIGHT_M if j == 2 else 2 * MAX_WORLD_M
+            _range(v, f"buildings[{k}].size_m[{j}]", 0.0, hi, "m", lo_open=True)
+        _range(b.yaw_deg, f"buildings[{k}].yaw_deg", -360.0, 360.0, "deg")
         if any(not 0.0 <= c <= 1.0 for c in b.color):
             raise SwarmInputError(
                 f"buildings[{k}].color", "components must be in 0..1", "e.g. [0.7, 0.3, 0.3]"
@@ -566,6 +685,10 @@ def validate(sc: Scenario) -> None:
     for k, st in enumerate(sc.stations):
         x, y, z = st.position_m
         _in_world(sc, x, y, f"stations[{k}].position_m")
+        if not 0.0 <= z < w.ceiling_m:
+            raise SwarmInputError(f"stations[{k}].position_m", f"z = {z:g} m is "
+                                  f"{'below the ground' if z < 0 else 'at or above the ceiling'}",
+                                  f"give 0 <= z < {w.ceiling_m:g} (world.ceiling_m)")  # fmt: skip
         b = _inside_building(sc, x, y, z, 0.5)
         if b:
             raise SwarmInputError(f"stations[{k}].position_m", f"the station is inside building {b.name!r}",
@@ -574,6 +697,7 @@ def validate(sc: Scenario) -> None:
             raise SwarmInputError(
                 f"stations[{k}].charge_power_w", "must not be negative", "give a power >= 0 W"
             )
+        _range(st.charge_power_w, f"stations[{k}].charge_power_w", 0.0, MAX_CHARGE_POWER_W, "W")
         for it in st.supplies:
             if it not in sc.items:
                 raise SwarmInputError(
@@ -581,60 +705,94 @@ def validate(sc: Scenario) -> None:
                 )
     if not sc.drones:
         raise SwarmInputError("drones", "no drones", "add at least one [[drones]] table")
+    if len(sc.drones) > MAX_DRONES:
+        raise SwarmInputError("drones", f"{len(sc.drones)} drones", f"use at most {MAX_DRONES}")
     _unique([d.name for d in sc.drones], "drones")
-    presets = preset_names()
+    frames = []
     for k, d in enumerate(sc.drones):
-        w = f"drones[{k}]"
-        if d.airframe not in presets and not Path(d.airframe).is_file():
-            raise SwarmInputError(f"{w}.airframe", f"{d.airframe!r} is neither a preset nor a file",
-                                  f"use one of {', '.join(presets)} or a path to an airframe .toml")  # fmt: skip
+        wd = f"drones[{k}]"
+        af = airframe_of(d, wd)
+        frames.append(af)
         x, y, z = d.start_m
-        _in_world(sc, x, y, f"{w}.start_m")
+        _in_world(sc, x, y, f"{wd}.start_m")
         if z < 0:
-            raise SwarmInputError(f"{w}.start_m", f"z = {z} is below the ground", "give z >= 0")
+            raise SwarmInputError(f"{wd}.start_m", f"z = {z} is below the ground", "give z >= 0")
+        if z >= w.ceiling_m:
+            raise SwarmInputError(f"{wd}.start_m", f"z = {z:g} m is at or above the ceiling ({w.ceiling_m:g} m)",
+                                  "start below world.ceiling_m")  # fmt: skip
         b = _inside_building(sc, x, y, z, 0.4)
         if b:
-            raise SwarmInputError(f"{w}.start_m", f"the drone starts inside building {b.name!r}",
+            raise SwarmInputError(f"{wd}.start_m", f"the drone starts inside building {b.name!r}",
                                   "move it outside the footprint")  # fmt: skip
+        _range(d.yaw_deg, f"{wd}.yaw_deg", -360.0, 360.0, "deg")
         if not 0.0 < d.charge <= 1.0:
             raise SwarmInputError(
-                f"{w}.charge", f"{d.charge} is not a state of charge", "give a value in (0, 1]"
+                f"{wd}.charge", f"{d.charge} is not a state of charge", "give a value in (0, 1]"
             )
         if d.capacity_kg < 0:
             raise SwarmInputError(
-                f"{w}.capacity_kg", "a mass must not be negative", "give a value >= 0 (0: default)"
+                f"{wd}.capacity_kg", "a mass must not be negative", "give a value >= 0 (0: default)"
             )
+        if af.max_payload_kg > 0 and d.capacity_kg > af.max_payload_kg:
+            raise SwarmInputError(f"{wd}.capacity_kg", f"{d.capacity_kg:g} kg is over the airframe "
+                                  f"{af.name!r}'s max_payload_kg of {af.max_payload_kg:g} kg",
+                                  f"give at most {af.max_payload_kg:g} kg (0: the airframe's)")  # fmt: skip
         if d.max_range_m < 0:
             raise SwarmInputError(
-                f"{w}.max_range_m", "must not be negative", "give a value >= 0 (0: derived)"
+                f"{wd}.max_range_m", "must not be negative", "give a value >= 0 (0: derived)"
             )
+        _range(d.max_range_m, f"{wd}.max_range_m", 0.0, MAX_RANGE_M, "m")
+        if d.rotor_failure_s >= 0:
+            _range(d.rotor_failure_s, f"{wd}.rotor_failure_s", 0.0, MAX_DURATION_S, "s")
+        load_kg = 0.0
         for it, n in d.load.items():
             if it not in sc.items:
-                raise SwarmInputError(f"{w}.load.{it}", "unknown item", "declare it under [items]")
+                raise SwarmInputError(f"{wd}.load.{it}", "unknown item", "declare it under [items]")
             if n < 0:
-                raise SwarmInputError(f"{w}.load.{it}", f"count {n} is negative", "give a count >= 0")
+                raise SwarmInputError(f"{wd}.load.{it}", f"count {n} is negative", "give a count >= 0")
+            _range(n, f"{wd}.load.{it}", 0, MAX_COUNT)
+            load_kg += n * sc.items[it].weight_kg
+        capacity = d.capacity_kg or af.max_payload_kg
+        if load_kg > capacity + 1e-9:
+            raise SwarmInputError(f"{wd}.load", f"{load_kg:g} kg aboard is over the drone's payload capacity of "
+                                  f"{capacity:g} kg (airframe {af.name!r})",
+                                  "load less, or use an airframe with a larger max_payload_kg")  # fmt: skip
+    for k in range(len(sc.drones)):
+        pk = sc.drones[k].start_m
+        for j in range(k):
+            pj = sc.drones[j].start_m
+            gap = 0.5 * (frames[k].width_m + frames[j].width_m)
+            if sum((a - b) ** 2 for a, b in zip(pk, pj, strict=True)) < gap**2:
+                raise SwarmInputError(f"drones[{k}].start_m", f"drones {sc.drones[j].name!r} and "
+                                      f"{sc.drones[k].name!r} start {math.dist(pk, pj):.2f} m apart, closer than "
+                                      f"their rotors allow ({gap:.2f} m)", "move one of them")  # fmt: skip
     _unique([r.name for r in sc.requests], "requests")
     for k, r in enumerate(sc.requests):
-        w = f"requests[{k}]"
-        _in_world(sc, *r.position_m, f"{w}.position_m")
+        wr = f"requests[{k}]"
+        _in_world(sc, *r.position_m, f"{wr}.position_m")
         b = _inside_building(sc, *r.position_m, 0.0, 0.5)
         if b:
-            raise SwarmInputError(f"{w}.position_m", f"the site is inside building {b.name!r}",
+            raise SwarmInputError(f"{wr}.position_m", f"the site is inside building {b.name!r}",
                                   "move it to a street or a roof-free spot")  # fmt: skip
         if not r.items:
-            raise SwarmInputError(f"{w}.items", "no items", "give e.g. items = { medkit = 1 }")
+            raise SwarmInputError(f"{wr}.items", "no items", "give e.g. items = { medkit = 1 }")
         for it, n in r.items.items():
             if it not in sc.items:
-                raise SwarmInputError(f"{w}.items.{it}", "unknown item", "declare it under [items]")
+                raise SwarmInputError(f"{wr}.items.{it}", "unknown item", "declare it under [items]")
             if n == 0:
                 raise SwarmInputError(
-                    f"{w}.items.{it}", "count is 0", "positive to deliver, negative to pick up"
+                    f"{wr}.items.{it}", "count is 0", "positive to deliver, negative to pick up"
                 )
+            _range(n, f"{wr}.items.{it}", -MAX_COUNT, MAX_COUNT)
         if r.arrival_s < 0:
-            raise SwarmInputError(f"{w}.arrival_s", "must not be negative", "give a time >= 0 s")
+            raise SwarmInputError(f"{wr}.arrival_s", "must not be negative", "give a time >= 0 s")
+        _range(r.arrival_s, f"{wr}.arrival_s", 0.0, MAX_DURATION_S, "s")
     for k, m in enumerate(sc.moving_obstacles):
         _positive(m.speed_m_s, f"moving_obstacles[{k}].speed_m_s")
         _positive(m.radius_m, f"moving_obstacles[{k}].radius_m")
+        _range(m.speed_m_s, f"moving_obstacles[{k}].speed_m_s", 0.0, MAX_SPEED_M_S, "m/s", lo_open=True)
+        _range(m.radius_m, f"moving_obstacles[{k}].radius_m", 0.0, MAX_RADIUS_M, "m", lo_open=True)
+    _range(sc.solar_irradiance_w_m2, "solar_irradiance_w_m2", 0.0, MAX_IRRADIANCE_W_M2, "W/m^2")
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -648,8 +806,10 @@ def with_num_drones(sc: Scenario, num_drones: int | None) -> Scenario:
     """
     if num_drones is None or num_drones == len(sc.drones):
         return sc
-    if num_drones < 1:
-        raise SwarmInputError("num_drones", f"{num_drones} is not a fleet size", "give an integer >= 1")
+    if num_drones < 1 or num_drones > MAX_DRONES:
+        raise SwarmInputError(
+            "num_drones", f"{num_drones} is not a fleet size", f"give an integer 1..{MAX_DRONES}"
+        )
     drones = list(sc.drones[:num_drones])
     if len(drones) < num_drones and not sc.stations:
         raise SwarmInputError("num_drones", "extra drones are placed at stations, but there are none",

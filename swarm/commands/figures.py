@@ -11,6 +11,8 @@ import argparse
 import importlib
 from pathlib import Path
 
+from swarm.commands import _checks
+
 #: group name -> "module:function". Groups: control (Figs 12-15), vision (Fig 16), slam (Figs 19-20).
 PRODUCERS: dict[str, str] = {
     "control": "swarm.agents.control_figures:write_figures",
@@ -29,12 +31,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         help="airframe preset(s) for the control figures (default: seed and quad_sim)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--seed", type=_checks.seed, default=0, help="random seed (default 0)")
 
 
 def run(args: argparse.Namespace) -> int:
+    from swarm.io import check_output_dir
+    from swarm.world.airframe import Airframe
+
+    check_output_dir(args.out, flag="--out")
     groups = args.only or list(PRODUCERS)
     airframes = args.airframe or ["seed", "quad_sim"]
+    for name in airframes:
+        Airframe.load(name)  # a bad --airframe stops here, before any figure
     written: list[Path] = []
     for group in groups:
         module_name, func_name = PRODUCERS[group].split(":")

@@ -11,6 +11,8 @@ import json
 import sys
 from pathlib import Path
 
+from swarm.commands import _checks
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("instance", nargs="?", type=Path, help="instance JSON file")
@@ -20,9 +22,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("auto", "highs", "drake-bnb", "heuristic"),
         help="backend (default auto)",
     )
-    parser.add_argument("--time-limit", type=float, default=60.0, metavar="S", help="time limit in seconds")
-    parser.add_argument("--mip-rel-gap", type=float, default=1e-6, help="relative MIP gap (default 1e-6)")
-    parser.add_argument("--out", type=Path, help="write the plan here (default stdout)")
+    parser.add_argument(
+        "--time-limit",
+        type=_checks.float_range(0.0, 86_400.0, "a time limit in seconds", lo_open=True),
+        default=60.0,
+        metavar="S",
+        help="time limit in seconds, (0, 86400] (default 60)",
+    )
+    parser.add_argument(
+        "--mip-rel-gap",
+        type=_checks.float_range(0.0, 1.0, "a relative gap"),
+        default=1e-6,
+        help="relative MIP gap, [0, 1] (default 1e-6)",
+    )
+    parser.add_argument("--out", help="write the plan JSON to this file (default stdout)")
     parser.add_argument("--example", action="store_true", help="print an example instance and exit")
 
 
@@ -40,14 +53,20 @@ def run(args: argparse.Namespace) -> int:
         raise SwarmInputError(
             "INSTANCE", "missing", "give an instance JSON file (see `swarm plan --example`)"
         )
-    from swarm.io import write_json
+    from swarm import io
     from swarm.planning import Instance, solve
 
-    instance = Instance.from_json(args.instance)
+    if args.out is not None:
+        io.check_output_file(args.out, flag="--out")
+    if not Path(args.instance).exists():
+        raise SwarmInputError(
+            "INSTANCE", f"cannot read {str(args.instance)!r} (no such file)", "check the path"
+        )
+    instance = Instance.from_dict(io.read_json(args.instance, field="INSTANCE", what="an instance .json"))
     plan = solve(instance, args.solver, time_limit_s=args.time_limit, mip_rel_gap=args.mip_rel_gap)
     data = plan.to_dict()
     if args.out:
-        write_json(args.out, data)
+        io.write_json(args.out, data)
     else:
         sys.stdout.write(json.dumps(data, indent=2) + "\n")
     if plan.status == "infeasible":

@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from swarm.commands import _checks
+
 #: Odometry noise inflation used on Victoria Park without ids (the file's odometry covariance is too optimistic
 #: to predict loop closures; with ids it is not needed). See the README section on SLAM.
 VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE = 3.0
@@ -26,22 +28,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", nargs="?", type=Path, help="dataset .npz (see swarm.agents.slam.datasets)")
     parser.add_argument("--victoria-park", action="store_true", help="use GTSAM's Victoria Park dataset")
     parser.add_argument("--strip-ids", action="store_true", help="drop the landmark ids (Victoria Park)")
-    parser.add_argument("--steps", type=int, default=None, help="use only the first N steps")
+    parser.add_argument(
+        "--steps",
+        type=_checks.int_range(1, 10**9, "a step count"),
+        default=None,
+        help="use only the first N steps",
+    )
     parser.add_argument("--method", choices=("ekf", "isam2"), default="ekf")
     parser.add_argument("--association", choices=("known", "nn", "jcbb"), default="known")
     parser.add_argument(
         "--mode", choices=("smoothing", "ekf"), default="smoothing", help="iSAM2 mode (default smoothing)"
     )
-    parser.add_argument("--gate-prob", type=float, default=0.99, help="chi-square gate probability")
-    parser.add_argument("--min-hits", type=int, default=None, help="sightings before a new landmark is kept")
+    parser.add_argument(
+        "--gate-prob",
+        type=_checks.float_range(0.0, 1.0, "a probability", lo_open=True, hi_open=True),
+        default=0.99,
+        help="chi-square gate probability, (0, 1) (default 0.99)",
+    )
+    parser.add_argument(
+        "--min-hits",
+        type=_checks.int_range(1, 10**6, "a sighting count"),
+        default=None,
+        help="sightings before a new landmark is kept",
+    )
     parser.add_argument(
         "--odometry-sigma-scale",
-        type=float,
+        type=_checks.float_range(0.0, 1e6, "a scale", lo_open=True),
         default=None,
         help=f"inflate the odometry noise (default 1; {VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE:g} on Victoria Park "
         "without ids)",
     )
-    parser.add_argument("--out", type=Path, required=True, help="output .npz")
+    parser.add_argument("--out", required=True, help="output .npz file")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,13 +80,19 @@ def run(args: argparse.Namespace) -> int:
         raise SwarmInputError(
             "--association", "'known' needs ids but --strip-ids drops them", "use nn or jcbb"
         )
-    if args.out.suffix != ".npz":
-        raise SwarmInputError("--out", f"must end in .npz, got {str(args.out)!r}")
+    from swarm.io import check_output_file
+
+    check_output_file(args.out, flag="--out", suffix=".npz")
     if args.steps is not None and args.steps < 1:
         raise SwarmInputError("--steps", f"must be >= 1, got {args.steps}")
     ds = victoria_park(strip_ids=args.strip_ids) if args.victoria_park else load_dataset(args.data)
+    source = "victoria_park" if args.victoria_park else Path(args.data).name
+    ds = _check_truth(ds, source)
     if args.steps is not None:
         ds = ds.prefix(min(args.steps, ds.n_steps))
+    if ds.obs_step.size == 0:
+        raise SwarmInputError(f"{source}:obs_step", f"no landmark observations in the {ds.n_steps} steps used",
+                              "give a dataset with observations (SLAM has nothing to map)")  # fmt: skip
     if args.association == "known" and ds.obs_step.size and np.all(ds.obs_landmark < 0):
         raise SwarmInputError("--association", "'known' but every obs_landmark is -1", "use nn or jcbb")
     scale = args.odometry_sigma_scale
@@ -93,6 +116,18 @@ def run(args: argparse.Namespace) -> int:
     est = make_estimator(args.method, cfg, ds.initial_pose, **kwargs)
     res = run_slam(ds, est, use_ids=args.association == "known")
     elapsed = time.perf_counter() - t0
+    line = (
+        f"{args.method}/{args.association}: {ds.n_steps} steps, {len(ds.obs_step)} observations, "
+        f"{len(res.landmarks)} landmarks in {elapsed:.2f} s"
+    )
+    if ds.true_poses is not None:
+        line += f"; ATE {ate(res.poses, ds.true_poses):.3f} m"
+    if ds.true_landmarks is not None:
+        line += (
+            f"; map RMSE {map_rmse(res.landmarks, ds.true_landmarks):.3f} m"
+            if len(res.landmarks)
+            else "; map RMSE n/a (no landmark kept)"
+        )
     write_npz(
         args.out,
         poses=res.poses,
@@ -101,14 +136,41 @@ def run(args: argparse.Namespace) -> int:
         associations=res.associations,
         landmark_ids=res.landmark_ids,
     )
-    line = (
-        f"{args.method}/{args.association}: {ds.n_steps} steps, {len(ds.obs_step)} observations, "
-        f"{len(res.landmarks)} landmarks in {elapsed:.2f} s"
-    )
-    if ds.true_poses is not None:
-        line += f"; ATE {ate(res.poses, ds.true_poses):.3f} m"
-    if ds.true_landmarks is not None:
-        line += f"; map RMSE {map_rmse(res.landmarks, ds.true_landmarks):.3f} m"
     print(line)
     print(f"wrote {args.out}")
     return 0
+
+
+def _check_truth(ds, source: str):
+    """The ground truth of a dataset, when present, has the documented shapes and finite values."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from swarm.errors import SwarmInputError
+
+    changes = {}
+    for key, shape, text in (
+        ("true_poses", (ds.n_steps + 1, 3), f"({ds.n_steps + 1}, 3): a pose [x, y, yaw] per step 0..T"),
+        ("true_landmarks", (None, 2), "(M, 2) with M >= 1: landmark positions [x, y]"),
+    ):
+        raw = getattr(ds, key)
+        if raw is None:
+            continue
+        try:
+            arr = np.asarray(raw, dtype=float)
+        except (TypeError, ValueError):
+            raise SwarmInputError(f"{source}:{key}", f"is not numeric (dtype {np.asarray(raw).dtype})",
+                                  "store float64 values") from None  # fmt: skip
+        ok = (
+            arr.ndim == 2
+            and arr.shape[1] == shape[1]
+            and (arr.shape[0] == shape[0] if shape[0] else len(arr))
+        )
+        if not ok:
+            raise SwarmInputError(f"{source}:{key}", f"must have shape {text}, got {arr.shape}",
+                                  "fix the dataset or drop the key")  # fmt: skip
+        if not np.all(np.isfinite(arr)):
+            raise SwarmInputError(f"{source}:{key}", "contains NaN or infinite values", "give finite truth")
+        changes[key] = arr
+    return replace(ds, **changes) if changes else ds

@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from swarm.commands import _checks
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -30,24 +32,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "env.<DeliveryEnv argument> (env.slam=ekf,isam2), policy or solver; several axes form their product",
     )
     parser.add_argument(
-        "--workers", type=int, default=None, help="worker processes / local Ray CPUs (default: cores)"
+        "--workers",
+        type=_checks.int_range(1, 4096, "a worker count"),
+        default=None,
+        help="worker processes / local Ray CPUs (default: cores)",
     )
     parser.add_argument(
-        "--address", default=None, help="Ray cluster: auto or ray://HOST:10001 (default: local Ray)"
+        "--address", default=None, help="Ray cluster: auto or ray://HOST:10001 (default: none; see --backend)"
     )
     parser.add_argument(
         "--backend",
         choices=("auto", "ray", "processes", "serial"),
         default="auto",
-        help="where missions run (auto: Ray when installed, else local processes)",
+        help="where missions run (auto: the Ray cluster of --address, else local processes, which open no network "
+        "port; ray without --address starts a local Ray head, which listens on every interface)",
     )
     parser.add_argument("--policy", choices=("scripted", "random"), default="scripted")
     parser.add_argument(
         "--solver", default="auto", help="planner backend (auto, highs, heuristic, drake-bnb)"
     )
-    parser.add_argument("--max-duration", type=float, default=None, help="episode time limit per mission (s)")
     parser.add_argument(
-        "--retries", type=int, default=2, help="reruns of a mission whose worker died (default 2)"
+        "--max-duration",
+        type=_checks.duration_s,
+        default=None,
+        help="episode time limit per mission, (0, 86400] s",
+    )
+    parser.add_argument(
+        "--retries",
+        type=_checks.int_range(0, 100, "a retry count"),
+        default=2,
+        help="reruns of a mission whose worker died (default 2)",
     )
     parser.add_argument(
         "--retry-failed", action="store_true", help="on resume, also rerun the failed missions"
@@ -63,7 +77,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from swarm.io import check_output_dir
     from swarm.sweep import SweepConfig, parse_seeds, parse_vary, run_sweep
+
+    check_output_dir(args.out, flag="--out")
 
     config = SweepConfig(
         scenario=args.scenario,

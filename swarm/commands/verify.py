@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from swarm.commands import _checks
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--airframe", default="seed", help="airframe preset or TOML file (default seed)")
@@ -16,7 +18,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="multiply every feedback gain (robustness checks; default 1)",
     )
     parser.add_argument("--out", type=Path, required=True, help="output directory")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the region-of-attraction samples")
+    parser.add_argument(
+        "--seed", type=_checks.seed, default=0, help="seed of the region-of-attraction samples"
+    )
     parser.add_argument("--no-roa", action="store_true", help="skip the region-of-attraction simulations")
     parser.add_argument(
         "--strict-requirements", action="store_true", help="also fail when a section 2 requirement row fails"
@@ -28,9 +32,11 @@ def run(args: argparse.Namespace) -> int:
 
     from swarm.agents.control import ControlGains
     from swarm.errors import SwarmInputError
+    from swarm.io import check_output_dir
     from swarm.world.airframe import Airframe
     from verification.report import analyse, write_report
 
+    check_output_dir(args.out, flag="--out")
     airframe = Airframe.load(args.airframe)
     if args.gains_file:
         gains = ControlGains.from_file(args.gains_file)

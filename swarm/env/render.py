@@ -5,6 +5,11 @@
   arrive), every drone (hub, arms and rotor discs in its own colour), the planned routes and each drone's SLAM
   map. Every update is also recorded as an animation, so :meth:`SwarmRenderer.replay_html` returns a
   self-contained HTML page of the whole episode that opens without a server.
+  The server listens on ``localhost`` only (:data:`DEFAULT_MESHCAT_HOST`): nobody else on the network can open
+  the scene. Expose it explicitly with ``host="0.0.0.0"`` (or the ``SWARM_MESHCAT_HOST`` environment variable,
+  which ``swarm run --meshcat-host`` sets). Drake's Meshcat always runs its server, also when only the replay is
+  recorded, so recording without a server is not possible with it; the loopback binding keeps that server
+  private.
 * ``rgb_array``: a top-down map drawn with OpenCV (uint8, H x W x 3): buildings, stations, requests, drones
   with their headings, and recent trails.
 """
@@ -13,6 +18,7 @@ from __future__ import annotations
 
 import colorsys
 import math
+import os
 
 import cv2
 import numpy as np
@@ -21,6 +27,15 @@ DRONE_COLORS = [
     tuple(int(255 * c) for c in colorsys.hsv_to_rgb(h, 0.85, 0.95))
     for h in np.linspace(0, 1, 12, endpoint=False)
 ]
+
+
+#: Interface the meshcat server listens on unless told otherwise: loopback only.
+DEFAULT_MESHCAT_HOST = "localhost"
+
+
+def meshcat_host(host: str | None = None) -> str:
+    """``host``, else ``$SWARM_MESHCAT_HOST``, else :data:`DEFAULT_MESHCAT_HOST`."""
+    return host or os.environ.get("SWARM_MESHCAT_HOST") or DEFAULT_MESHCAT_HOST
 
 
 def _rgba(rgb, a: float = 1.0):
@@ -36,15 +51,19 @@ class SwarmRenderer:
         env: The :class:`~swarm.env.delivery.DeliveryEnv`.
         meshcat: Start a meshcat server (live view and recording).
         frame_size_px: Size of the ``rgb_array`` frames (square).
+        host: Interface the server listens on (default: :func:`meshcat_host`, loopback).
     """
 
-    def __init__(self, env, *, meshcat: bool = True, frame_size_px: int = 480) -> None:
+    def __init__(
+        self, env, *, meshcat: bool = True, frame_size_px: int = 480, host: str | None = None
+    ) -> None:
         self.frame_size_px = frame_size_px
         self.meshcat = None
         if meshcat:
             from pydrake.geometry import Meshcat, MeshcatParams
 
             params = MeshcatParams()
+            params.host = meshcat_host(host)
             params.port = None  # first free port from 7000
             self.meshcat = Meshcat(params)
         self._trails: list[list[tuple[float, float]]] = []

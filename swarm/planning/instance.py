@@ -33,6 +33,7 @@ import numpy as np
 from swarm.errors import SwarmInputError
 
 PLAN_STATUSES = ("optimal", "feasible", "infeasible", "unknown")
+MAX_COUNT = 1_000_000  # items of one kind at one node
 
 
 @dataclass(frozen=True)
@@ -127,9 +128,16 @@ def _counts(value: Any, where: str, items: Mapping[str, Item], *, nonneg: bool) 
             raise SwarmInputError(
                 f"{where}.{key}", "unknown item", f"declare it under 'items' (known: {sorted(items)})"
             )
-        if isinstance(count, bool) or not isinstance(count, int | float) or float(count) != int(count):
+        whole = isinstance(count, int) or (
+            isinstance(count, float) and math.isfinite(count) and count.is_integer()
+        )
+        if isinstance(count, bool) or not whole:
             raise SwarmInputError(
                 f"{where}.{key}", f"expected a whole number, got {count!r}", "write an integer"
+            )
+        if abs(count) > MAX_COUNT:
+            raise SwarmInputError(
+                f"{where}.{key}", f"count {count:g} is out of range", f"use at most {MAX_COUNT}"
             )
         if nonneg and count < 0:
             raise SwarmInputError(f"{where}.{key}", f"negative count {count}", "a drone's load is >= 0")

@@ -39,7 +39,8 @@ class SweepConfig:
         solver: Planner backend of the scripted policy.
         max_duration_s: Episode time limit (``None``: the scenario's).
         env_kwargs: Extra environment arguments for every mission.
-        backend: ``auto`` (Ray when installed, else processes), ``ray``, ``processes`` or ``serial``.
+        backend: ``auto`` (Ray with an ``address``, else local processes: a local Ray head would listen on every
+            network interface), ``ray``, ``processes`` or ``serial``.
         workers: Worker processes / local Ray CPUs (``None``: the machine's cores).
         address: Ray cluster address (``auto``, ``ray://host:10001``); ``None`` starts a local Ray.
         max_retries: Reruns of a mission whose worker process died.

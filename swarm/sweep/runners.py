@@ -17,6 +17,7 @@ mission is a pure function of its task (scenario, seed, variant), whichever proc
 from __future__ import annotations
 
 import multiprocessing
+import sys
 from collections import Counter, deque
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -167,6 +168,16 @@ def ray_available() -> bool:
     return True
 
 
+#: Ray (2.x) cannot keep a local head private: its GCS, raylet and worker gRPC servers listen on every
+#: interface, and ``ray.init(_node_ip_address="127.0.0.1")`` is rewritten to the machine's routable address. So
+#: ``--backend auto`` runs local sweeps in processes (no server at all), and a local Ray head starts only when
+#: asked for (``--backend ray``), with this warning.
+RAY_EXPOSED_WARNING = (
+    "swarm sweep: warning: a local Ray head listens on every network interface (Ray cannot bind it to "
+    "localhost); use --backend processes on an untrusted network"
+)
+
+
 class RayRunner:
     """One Ray task per mission.
 
@@ -198,6 +209,7 @@ class RayRunner:
                                           f"({_one_line(exc, 160)})", "start the cluster or check the address",
                                           ) from None  # fmt: skip
             else:
+                print(RAY_EXPOSED_WARNING, file=sys.stderr, flush=True)
                 ray.init(address="local", num_cpus=self.workers, include_dashboard=False, log_to_driver=False)
             started = True
         try:
@@ -223,11 +235,11 @@ class RayRunner:
 
 
 def make_runner(backend: str, workers: int, *, address: str | None = None, max_retries: int = 2) -> Runner:
-    """The runner for ``backend`` (``auto``: Ray when installed, else local processes)."""
+    """The runner for ``backend`` (``auto``: Ray for an ``address``, else local processes, which open no port)."""
     from swarm.errors import SwarmInputError
 
     if backend == "auto":
-        backend = "ray" if (ray_available() or address) else "processes"
+        backend = "ray" if address else "processes"
     if backend == "ray":
         if not ray_available():
             raise SwarmInputError("--address" if address else "--backend", "Ray is not installed",
