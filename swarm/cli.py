@@ -82,6 +82,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
     except _UsageError as exc:
+        if exc.prog == "swarm" and only:  # e.g. unrecognized arguments after a subcommand
+            exc.prog = f"swarm {only}"
         print(f"swarm: error: {exc.line()}", file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help

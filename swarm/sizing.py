@@ -111,18 +111,20 @@ def _poly(coef: tuple[float, float, float], n: float) -> float:
     return coef[0] + coef[1] * n + coef[2] * n * n
 
 
-def estimate(scenario, backend: str = "drake") -> SizeEstimate:
+def estimate(scenario, backend: str = "drake", *, num_drones: int | None = None) -> SizeEstimate:
     """Estimate memory and wall time of flying ``scenario`` (a :class:`~swarm.scenario.Scenario`).
 
     Args:
-        scenario: The scenario, already resized (``with_num_drones``) and with its final ``max_duration_s``.
+        scenario: The scenario, with its final ``max_duration_s``.
         backend: ``"drake"`` or ``"fast"``.
+        num_drones: The fleet size it will be resized to (default: its own), so the estimate comes before the
+            (slow, for thousands of drones) placement of the extra drones.
     """
     if backend not in BACKENDS:
         raise SwarmInputError(
             "backend", f"unknown physics backend {backend!r}", f"use one of {', '.join(BACKENDS)}"
         )
-    n = len(scenario.drones)
+    n = len(scenario.drones) if num_drones is None else int(num_drones)
     rates = scenario.rates
     rate_scale = rates.control_hz / 100.0  # the fits are at the default 100 Hz controller
     steps = scenario.max_duration_s / rates.env_step_s
@@ -171,6 +173,7 @@ def check_size(
     *,
     force: bool = False,
     available_bytes: float | None = None,
+    num_drones: int | None = None,
     flag: str = "--num-drones",
 ) -> SizeEstimate:
     """Return the estimate, or refuse (one line with the estimate) when it does not fit, unless ``force``.
@@ -178,7 +181,7 @@ def check_size(
     Refused: memory over half of what is available now, a build over 10 min, or over 120 s of wall time
     per simulated second.
     """
-    est = estimate(scenario, backend)
+    est = estimate(scenario, backend, num_drones=num_drones)
     if force:
         return est
     avail = available_memory_bytes() if available_bytes is None else available_bytes

@@ -63,3 +63,16 @@ def float_range(lo: float, hi: float, what: str = "a value", *, lo_open: bool = 
 seed = int_range(0, MAX_SEED, "a seed")
 fleet_size = int_range(1, MAX_DRONES, "a fleet size")
 duration_s = float_range(0.0, MAX_DURATION_S, "a duration in seconds", lo_open=True)
+
+
+def load_airframe(name: str, flag: str = "--airframe"):
+    """``Airframe.load(name)``, with a problem of the file reported under the flag's name."""
+    from swarm.errors import SwarmInputError
+    from swarm.world.airframe import Airframe
+
+    try:
+        return Airframe.load(name)
+    except SwarmInputError as exc:
+        if exc.field in ("airframe", "name_or_path"):
+            raise SwarmInputError(flag, exc.problem, exc.fix) from None
+        raise

@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+from swarm.commands import _checks
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -51,10 +53,9 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from swarm.io import _json_default
-    from swarm.world.airframe import Airframe
     from swarm.world.requirements import requirement_rows, requirements_markdown
 
-    airframe = Airframe.load(args.airframe)
+    airframe = _checks.load_airframe(args.airframe)
     data = summary(airframe)
     if args.json:
         json.dump(data, sys.stdout, indent=2, default=_json_default)

@@ -36,13 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from swarm.io import check_output_dir
-    from swarm.world.airframe import Airframe
 
     check_output_dir(args.out, flag="--out")
     groups = args.only or list(PRODUCERS)
     airframes = args.airframe or ["seed", "quad_sim"]
     for name in airframes:
-        Airframe.load(name)  # a bad --airframe stops here, before any figure
+        _checks.load_airframe(name)  # a bad --airframe stops here, before any figure
     written: list[Path] = []
     for group in groups:
         module_name, func_name = PRODUCERS[group].split(":")

@@ -59,10 +59,12 @@ def prepare(args: argparse.Namespace):
 
     io.check_output_dir(args.out, flag="--out")
     scenario = Scenario.load(args.scenario)
-    sized = with_num_drones(scenario, args.num_drones)
+    timed = scenario
     if args.max_duration is not None:
-        sized = dataclasses.replace(sized, max_duration_s=float(args.max_duration))
-    check_size(sized, "drake", force=args.force, flag="--num-drones" if args.num_drones else "scenario")
+        timed = dataclasses.replace(scenario, max_duration_s=float(args.max_duration))
+    check_size(timed, "drake", force=args.force, num_drones=args.num_drones,
+               flag="--num-drones" if args.num_drones else "scenario")  # fmt: skip
+    with_num_drones(scenario, args.num_drones)  # the extra drones' parking spots (one line if none is free)
     if args.meshcat_host is not None:
         os.environ["SWARM_MESHCAT_HOST"] = args.meshcat_host
     io.prepare_output_dir(args.out, flag="--out")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from swarm.commands import _checks
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -18,8 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from swarm.world.airframe import Airframe
 
-    airframe = Airframe.load(args.airframe)
+    airframe = _checks.load_airframe(args.airframe)
     sys.stdout.write(airframe.to_sdf(model_name=args.model_name))
     return 0

@@ -33,11 +33,10 @@ def run(args: argparse.Namespace) -> int:
     from swarm.agents.control import ControlGains
     from swarm.errors import SwarmInputError
     from swarm.io import check_output_dir
-    from swarm.world.airframe import Airframe
     from verification.report import analyse, write_report
 
     check_output_dir(args.out, flag="--out")
-    airframe = Airframe.load(args.airframe)
+    airframe = _checks.load_airframe(args.airframe)
     if args.gains_file:
         gains = ControlGains.from_file(args.gains_file)
     else:
