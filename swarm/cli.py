@@ -13,6 +13,7 @@ flag and the fix, before any work starts), 3 an infeasible planning instance, 13
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import sys
 from collections.abc import Sequence
@@ -60,6 +61,7 @@ def _load(name: str):
     return importlib.import_module(f"swarm.commands.{module_name}")
 
 
+@functools.lru_cache(maxsize=None)
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """Build the parser; with ``only``, import just that subcommand's module (fast start-up)."""
     parser = _Parser(prog="swarm", description=__doc__.splitlines()[0])

@@ -399,6 +399,8 @@ def _parse_value(tp: Any, value: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise _type_error(where, "a number", value)
+        if isinstance(value, int) and abs(value) > 1e300:
+            raise SwarmInputError(where, "is far too large", "write a number in the documented range")
         if not math.isfinite(value):
             raise SwarmInputError(where, "must be finite", "write a finite number")
         return float(value)
@@ -441,9 +443,13 @@ def _parse_value(tp: Any, value: Any, where: str) -> Any:
     raise TypeError(f"unsupported schema type {tp!r} at {where}")
 
 
+@functools.cache
+def _schema(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field]]:
+    return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls)}
+
+
 def _parse(cls: type, data: dict[str, Any], where: str) -> Any:
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints, fields = _schema(cls)
     kwargs = {}
     for key, value in data.items():
         if key.startswith("_"):
@@ -551,7 +557,12 @@ def _range(value: float, where: str, lo: float, hi: float, unit: str = "", *, lo
         return
     u = f" {unit}" if unit else ""
     bracket = "(" if lo_open else "["
-    raise SwarmInputError(where, f"{value:g}{u} is outside the range {bracket}{lo:g}, {hi:g}]{u}",
+    shown = (
+        f"{value:g}"
+        if isinstance(value, float) or abs(value) < 10**15
+        else f"an integer of {len(str(abs(value)))} digits"
+    )
+    raise SwarmInputError(where, f"{shown}{u} is outside the range {bracket}{lo:g}, {hi:g}]{u}",
                           f"give a value {'>' if lo_open else '>='} {lo:g} and <= {hi:g}{u}")  # fmt: skip
 
 

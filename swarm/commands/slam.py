@@ -85,9 +85,11 @@ def run(args: argparse.Namespace) -> int:
     check_output_file(args.out, flag="--out", suffix=".npz")
     if args.steps is not None and args.steps < 1:
         raise SwarmInputError("--steps", f"must be >= 1, got {args.steps}")
-    ds = victoria_park(strip_ids=args.strip_ids) if args.victoria_park else load_dataset(args.data)
+    with np.errstate(all="ignore"):  # a NaN cast to an index is reported by the validation, not as a warning
+        ds = victoria_park(strip_ids=args.strip_ids) if args.victoria_park else load_dataset(args.data)
     source = "victoria_park" if args.victoria_park else Path(args.data).name
     ds = _check_truth(ds, source)
+    _check_magnitudes(ds, source)
     if args.steps is not None:
         ds = ds.prefix(min(args.steps, ds.n_steps))
     if ds.obs_step.size == 0:
@@ -174,3 +176,28 @@ def _check_truth(ds, source: str):
             raise SwarmInputError(f"{source}:{key}", "contains NaN or infinite values", "give finite truth")
         changes[key] = arr
     return replace(ds, **changes) if changes else ds
+
+
+#: Largest magnitude each dataset field may have (finite values beyond these overflow the estimators).
+LIMITS = {
+    "dt": 3_600.0, "odometry": 1e4, "odometry_sigma": 1e3, "obs_range": 1e6, "obs_bearing": 1e3,
+    "range_sigma": 1e4, "bearing_sigma": 1e2, "initial_pose": 1e7, "true_poses": 1e9, "true_landmarks": 1e9,
+}  # fmt: skip
+
+
+def _check_magnitudes(ds, source: str) -> None:
+    import numpy as np
+
+    from swarm.errors import SwarmInputError
+
+    if ds.obs_step.ndim != 1:
+        raise SwarmInputError(f"{source}:obs_step", f"must have shape (K,), got {ds.obs_step.shape}",
+                              "one step index per observation")  # fmt: skip
+    for key, limit in LIMITS.items():
+        value = getattr(ds, key)
+        if value is None:
+            continue
+        arr = np.abs(np.asarray(value, dtype=float))
+        if arr.size and float(arr.max()) > limit:
+            raise SwarmInputError(f"{source}:{key}", f"holds {float(arr.max()):.3g}, beyond {limit:g}",
+                                  "check the units (SI: metres, seconds, radians)")  # fmt: skip
