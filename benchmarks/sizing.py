@@ -67,7 +67,9 @@ def main() -> None:
     from swarm.sizing import estimate
 
     rows = []
-    print("| drones | peak RSS MiB | est. MiB | build s | est. build s | wall/sim s | est. wall/sim s |")
+    print(
+        "| drones | peak RSS MiB | est. MiB | build CPU s (wall) | est. build s | CPU s per sim s (wall) | est. |"
+    )
     print("|---|---|---|---|---|---|---|")
     for n in args.sizes:
         out = subprocess.run(
@@ -80,8 +82,8 @@ def main() -> None:
         rows.append(row)
         print(
             f"| {n} | {row['rss_peak_bytes'] / 2**20:.0f} | {est.memory_bytes / 2**20:.0f} | "
-            f"{row['build_wall_s']:.2f} | {est.build_wall_s:.2f} | {row['wall_per_sim_s']:.2f} | "
-            f"{est.wall_per_sim_s:.2f} |",
+            f"{row['build_cpu_s']:.2f} ({row['build_wall_s']:.2f}) | {est.build_wall_s:.2f} | "
+            f"{row['cpu_per_sim_s']:.2f} ({row['wall_per_sim_s']:.2f}) | {est.wall_per_sim_s:.2f} |",
             flush=True,
         )
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -61,7 +61,7 @@ def _load(name: str):
     return importlib.import_module(f"swarm.commands.{module_name}")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """Build the parser; with ``only``, import just that subcommand's module (fast start-up)."""
     parser = _Parser(prog="swarm", description=__doc__.splitlines()[0])
