@@ -427,3 +427,17 @@ def test_meshcat_listens_on_loopback_only(monkeypatch):
     assert _reachable("127.0.0.1", port)  # the server is up ...
     assert not _reachable(addr, port)  # ... and not on the network address
     renderer.close()
+    monkeypatch.setenv(
+        "SWARM_MESHCAT_HOST", "0.0.0.0"
+    )  # what --meshcat-host 0.0.0.0 sets: exposed on purpose
+    exposed = SwarmRenderer(None, meshcat=True)
+    assert _reachable(addr, exposed.meshcat.port())
+    exposed.close()
+
+
+def test_meshcat_host_flag_is_accepted(tmp_path, capsys):
+    # the flag parses for run and demo (the next check is reached); its effect is the variable tested above
+    bad(["run", tmp_path / "none.toml", "--meshcat-host", "0.0.0.0", "--out", tmp_path / "o"], "scenario: no file",
+        capsys)  # fmt: skip
+    (tmp_path / "f").write_text("x")
+    bad(["demo", "--meshcat-host", "127.0.0.1", "--out", tmp_path / "f"], "--out: ", capsys)
