@@ -588,6 +588,13 @@ def _unique(names: list[str], where: str) -> None:
         seen.add(n)
 
 
+@functools.cache
+def _preset_names() -> tuple[str, ...]:
+    from swarm.world.airframe import preset_names
+
+    return tuple(preset_names())
+
+
 @functools.lru_cache(maxsize=64)
 def _cached_airframe(name_or_path: str, stamp: tuple[int, int]) -> Any:
     from swarm.world.airframe import Airframe
@@ -597,10 +604,8 @@ def _cached_airframe(name_or_path: str, stamp: tuple[int, int]) -> Any:
 
 def airframe_of(drone: Drone, where: str = "drones[0]") -> Any:
     """The drone's :class:`~swarm.world.airframe.Airframe` (cached), or one line when its file is not one."""
-    from swarm.world.airframe import preset_names
-
     name = drone.airframe
-    presets = preset_names()
+    presets = _preset_names()
     if name in presets:
         return _cached_airframe(name, (0, 0))
     path = Path(name)
@@ -614,6 +619,23 @@ def airframe_of(drone: Drone, where: str = "drones[0]") -> Any:
         raise SwarmInputError(f"{where}.airframe", f"{name!r} is not a usable airframe file ({exc})",
                               f"use one of {', '.join(presets)} or an airframe .toml (see `swarm airframe`)",
                               ) from None  # fmt: skip
+
+
+def _check_start_separation(sc: Scenario, widths: list[float]) -> None:
+    """No two drones start closer than half their two rotor spans (a sweep along x: near-linear in the fleet)."""
+    starts = [d.start_m for d in sc.drones]
+    order = sorted(range(len(starts)), key=lambda i: starts[i][0])
+    reach = max(widths)
+    for a, k in enumerate(order):
+        for j in order[a + 1 :]:
+            if starts[j][0] - starts[k][0] >= reach:
+                break
+            gap = 0.5 * (widths[k] + widths[j])
+            if math.dist(starts[k], starts[j]) < gap:
+                first, second = sorted((k, j))
+                raise SwarmInputError(f"drones[{second}].start_m", f"drones {sc.drones[first].name!r} and "
+                                      f"{sc.drones[second].name!r} start {math.dist(starts[k], starts[j]):.2f} m "
+                                      f"apart, closer than their rotors allow ({gap:.2f} m)", "move one of them")  # fmt: skip
 
 
 def validate(sc: Scenario) -> None:
@@ -768,15 +790,7 @@ def validate(sc: Scenario) -> None:
             raise SwarmInputError(f"{wd}.load", f"{load_kg:g} kg aboard is over the drone's payload capacity of "
                                   f"{capacity:g} kg (airframe {af.name!r})",
                                   "load less, or use an airframe with a larger max_payload_kg")  # fmt: skip
-    for k in range(len(sc.drones)):
-        pk = sc.drones[k].start_m
-        for j in range(k):
-            pj = sc.drones[j].start_m
-            gap = 0.5 * (frames[k].width_m + frames[j].width_m)
-            if sum((a - b) ** 2 for a, b in zip(pk, pj, strict=True)) < gap**2:
-                raise SwarmInputError(f"drones[{k}].start_m", f"drones {sc.drones[j].name!r} and "
-                                      f"{sc.drones[k].name!r} start {math.dist(pk, pj):.2f} m apart, closer than "
-                                      f"their rotors allow ({gap:.2f} m)", "move one of them")  # fmt: skip
+    _check_start_separation(sc, [f.width_m for f in frames])
     _unique([r.name for r in sc.requests], "requests")
     for k, r in enumerate(sc.requests):
         wr = f"requests[{k}]"
