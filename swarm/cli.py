@@ -91,7 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help
         return exc.code if isinstance(exc.code, int) else 0
     if not args.command:
-        parser.print_help(sys.stderr)
+        parser.print_help()
         return 2
     if getattr(args, "_missing", None):
         print(f"swarm: error: '{args.command}' is not available: {args._missing}", file=sys.stderr)
