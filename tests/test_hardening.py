@@ -441,3 +441,12 @@ def test_meshcat_host_flag_is_accepted(tmp_path, capsys):
         capsys)  # fmt: skip
     (tmp_path / "f").write_text("x")
     bad(["demo", "--meshcat-host", "127.0.0.1", "--out", tmp_path / "f"], "--out: ", capsys)
+
+
+def test_plan_positions_whose_distances_overflow_are_refused(tmp_path, capsys):
+    data = json.loads(EXAMPLE_JSON)
+    data["stations"][0]["position"] = [1e300, 0.0]
+    f = tmp_path / "far.json"
+    f.write_text(json.dumps(data))
+    bad(["plan", f, "--out", tmp_path / "plan.json"], "positions: coordinates so large", capsys,
+        never=tmp_path / "plan.json")  # fmt: skip

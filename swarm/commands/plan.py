@@ -63,6 +63,13 @@ def run(args: argparse.Namespace) -> int:
             "INSTANCE", f"cannot read {str(args.instance)!r} (no such file)", "check the path"
         )
     instance = Instance.from_dict(io.read_json(args.instance, field="INSTANCE", what="an instance .json"))
+    import numpy as np
+
+    with np.errstate(over="ignore", invalid="ignore"):
+        finite = bool(np.isfinite(instance.distances()).all())
+    if not finite:
+        raise SwarmInputError("positions", "coordinates so large that distances overflow",
+                              "give positions in metres (|x| well under 1e150)")  # fmt: skip
     plan = solve(instance, args.solver, time_limit_s=args.time_limit, mip_rel_gap=args.mip_rel_gap)
     data = plan.to_dict()
     if args.out:
