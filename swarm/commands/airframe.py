@@ -10,6 +10,8 @@ import argparse
 import json
 import sys
 
+from swarm.commands import _checks
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -62,10 +64,9 @@ def run(args: argparse.Namespace) -> int:
 
     from swarm.io import _json_default
     from swarm.scenario import Scenario
-    from swarm.world.airframe import Airframe
     from swarm.world.requirements import requirement_rows, requirements_markdown
 
-    airframe = Airframe.load(args.airframe)
+    airframe = _checks.load_airframe(args.airframe)
     scenario = Scenario.load(args.scenario)
     data = summary(airframe, scenario)
     if args.json:

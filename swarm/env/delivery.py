@@ -20,10 +20,10 @@ from pettingzoo import ParallelEnv
 
 from swarm.agents.control import CascadedPID, ControlGains
 from swarm.env import safety, sites
-from swarm.env.actions import ACTION_MODES, ActionContext, make_action_mode, take
+from swarm.env.actions import ActionContext, make_action_mode, take
 from swarm.env.board import RequestBoard
 from swarm.env.broadcast import FleetBroadcast, RequestReport
-from swarm.env.builder import PHYSICS_PATHS, build_world, make_physics
+from swarm.env.builder import build_world, make_physics
 from swarm.env.clock import StageClock
 from swarm.env.energy import step_energy
 from swarm.env.fleet import FleetStatus
@@ -64,7 +64,7 @@ class DeliveryEnv(ParallelEnv):
         physics: str = "drake",
     ) -> None:
         self._init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
-        check_env_args(**self._init_kwargs, action_modes=ACTION_MODES, physics_paths=PHYSICS_PATHS)
+        check_env_args(**self._init_kwargs)
         sc = with_num_drones(Scenario.load(scenario), num_drones)
         if max_duration_s is not None:
             sc = dataclasses.replace(sc, max_duration_s=float(max_duration_s))
