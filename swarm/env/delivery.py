@@ -164,11 +164,10 @@ class DeliveryEnv(ParallelEnv):
         clock.start()
         st = self.status
         live = np.isin(self.possible_agents, self.agents)
-        acts, clipped = check_actions(
+        acts, clipped, given = check_actions(
             actions, self.agents, self.possible_agents, self._act_low, self._act_high
         )
-        missing = live & np.isnan(acts).any(axis=1)
-        acts[missing | ~live] = self.mode.default_actions(self._ctx)[missing | ~live]
+        acts[~given] = self.mode.default_actions(self._ctx)[~given]
         before = st.counters()
         states = FleetState(self._physics.states())
         sp = self.mode.setpoints(acts, self._ctx)  # once per env step

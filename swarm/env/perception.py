@@ -33,14 +33,9 @@ import numpy as np
 
 from swarm.agents.estimation import ins as nav
 from swarm.agents.estimation.rotations import (
-    quat_conjugate,
-    quat_exp,
-    quat_log,
-    quat_multiply,
-    quat_normalize,
-    quat_to_rotation,
     rpy_to_quat,
 )
+from swarm.agents.estimation.strapdown import nav_feedback, strapdown_fleet
 from swarm.agents.slam.batched import BatchedEkfSlam
 from swarm.agents.slam.models import SlamConfig
 from swarm.env.observations import NavView
@@ -53,6 +48,7 @@ from swarm.world.camera_landmarks import (
     planar_landmark_ids,
     scene_landmarks,
 )
+from swarm.world.imu_kinematics import imu_kinematics
 from swarm.world.magnetometer import Magnetometer, MagnetometerConfig
 from swarm.world.plant import rpy_to_rotation
 from swarm.world.sensors import ImuArray, ImuConfig
@@ -104,7 +100,10 @@ class FleetPerception:
             tilt_sigma_rad=max(self.imu_part.accel_bias_sigma / 9.80665, 1e-4),
         )  # fmt: skip
         st = np.asarray(start_states, dtype=float)
-        self.ins = nav.ins_init(st[:, 0:3], st[:, 5], self.config)
+        ins0 = nav.ins_init(st[:, 0:3].copy(), st[:, 5].copy(), self.config)
+        self.ins = dataclasses.replace(ins0, position_m=np.ascontiguousarray(ins0.position_m, dtype=float).copy(),
+                                       velocity_m_s=np.ascontiguousarray(ins0.velocity_m_s, dtype=float).copy(),
+                                       quat_wxyz=np.ascontiguousarray(ins0.quat_wxyz, dtype=float).copy())  # fmt: skip
         self.gyro = np.zeros((n, 3))
         self._q_prev = rpy_to_quat(st[:, 3:6])
         self.accel = np.tile([0.0, 0.0, self.config.gravity_m_s2], (n, 1))
@@ -153,28 +152,19 @@ class FleetPerception:
         self, states: np.ndarray, accel_world: np.ndarray, dt_s: float, t_s: float, alive: np.ndarray
     ) -> None:
         """IMU sample (when due) and the INS's strapdown step, from the true (N, 12) states and accelerations."""
-        q_new = rpy_to_quat(states[:, 3:6])
-        if t_s + 1e-12 >= self._imu_next_t:
-            # the IMU outputs the period's mean (its delta-angle and delta-velocity): the mean body rate is
-            # the rotation over the period, the mean specific force the mean acceleration at the mid attitude
-            rotvec = quat_log(quat_multiply(quat_conjugate(self._q_prev), q_new))
-            w_mean = rotvec / dt_s
-            q_mid = quat_multiply(self._q_prev, quat_exp(0.5 * rotvec))
-            self.accel, self.gyro = self.imu.measure(accel_world, quat_to_rotation(q_mid), w_mean, self.rng)
-            self._imu_next_t = t_s + self.imu_part.period_s
+        n = self.n
+        f_true, w_true, q_new = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))
+        # the IMU outputs the period's mean (its delta-angle and delta-velocity): the rotation over the period
+        # and the mean acceleration at the mid attitude
+        imu_kinematics(self._q_prev, np.ascontiguousarray(states[:, 3:6]), np.ascontiguousarray(accel_world),
+                       float(dt_s), self.config.gravity_m_s2, f_true, w_true, q_new)  # fmt: skip
         self._q_prev = q_new
+        if t_s + 1e-12 >= self._imu_next_t:
+            self.accel, self.gyro = self.imu.measure_body(f_true, w_true, self.rng)
+            self._imu_next_t = t_s + self.imu_part.period_s
         ins = self.ins
-        f = self.accel - ins.accel_bias_m_s2
-        w = self.gyro - ins.gyro_bias_rad_s
-        half = quat_exp(0.5 * w * dt_s)
-        q_mid = quat_multiply(ins.quat_wxyz, half)
-        acc = np.einsum("nij,nj->ni", quat_to_rotation(q_mid), f)
-        acc[:, 2] -= self.config.gravity_m_s2
-        on = alive[:, None]
-        pos = np.where(on, ins.position_m + ins.velocity_m_s * dt_s + 0.5 * acc * dt_s**2, ins.position_m)
-        vel = np.where(on, ins.velocity_m_s + acc * dt_s, ins.velocity_m_s)
-        quat = np.where(on, quat_normalize(quat_multiply(q_mid, half)), ins.quat_wxyz)
-        self.ins = dataclasses.replace(ins, position_m=pos, velocity_m_s=vel, quat_wxyz=quat)
+        strapdown_fleet(ins.position_m, ins.velocity_m_s, ins.quat_wxyz, ins.accel_bias_m_s2, ins.gyro_bias_rad_s,
+                        self.accel, self.gyro, float(dt_s), self.config.gravity_m_s2, np.asarray(alive, dtype=bool))  # fmt: skip
         self._sum_f += self.accel * dt_s
         self._sum_w += self.gyro * dt_s
         self._sum_t += dt_s
@@ -202,14 +192,17 @@ class FleetPerception:
         quiet = (np.abs(np.linalg.norm(f_mean, axis=1) - self.config.gravity_m_s2) < 0.3) & (
             np.linalg.norm(w_mean, axis=1) < 0.05
         )
-        ins, _ = nav.update_velocity(
-            ins, np.zeros((self.n, 3)), ZERO_VELOCITY_SIGMA_M_S**2, valid=alive & contact & quiet
-        )
+        rest = alive & contact & quiet
+        if rest.any():
+            ins, _ = nav.update_velocity(ins, np.zeros((self.n, 3)), ZERO_VELOCITY_SIGMA_M_S**2, valid=rest)
         self._accumulate_odometry(ins, dt)
         if t_s + 1e-9 >= self._slam_next_t:
             self._slam_next_t += self.slam_period_s
             ins = self._slam_step(states, ins, alive)
-        self.ins = self._cov_state = ins
+        self._cov_state = ins
+        # the strapdown advances the nominal in place: give it arrays of its own
+        self.ins = dataclasses.replace(ins, position_m=ins.position_m.copy(), velocity_m_s=ins.velocity_m_s.copy(),
+                                       quat_wxyz=ins.quat_wxyz.copy())  # fmt: skip
         self.errors.record(states, ins, alive)
 
     def contact(self, states: np.ndarray) -> np.ndarray:
@@ -278,6 +271,8 @@ class FleetPerception:
             for cols in (slice(0, 1), slice(1, k)):
                 m = np.zeros_like(ok)
                 m[:, cols] = ok[:, cols]
+                if not m.any():
+                    continue
                 ins, _ = nav.update_landmark_bearings(
                     ins, pts, az, el, self.camera.bearing_sigma_rad, m, range_m=rng_m, range_sigma_m=sig_r,
                     mount_xyz_m=frame.mount_xyz_m, gate_nis=LANDMARK_GATE_NIS * 3 * k,
@@ -333,11 +328,8 @@ class FleetPerception:
     def feedback(self, states: np.ndarray) -> np.ndarray:
         """(N, 12) what the controller flies on: the INS's position, attitude, velocity; bias-corrected gyro."""
         ins = self.ins
-        fb = np.empty_like(states)
-        fb[:, 0:3] = ins.position_m
-        fb[:, 3:6] = nav.euler_rpy(ins)
-        fb[:, 6:9] = ins.velocity_m_s
-        fb[:, 9:12] = nav.body_rates(self.gyro, ins)
+        fb = np.empty((self.n, 12))
+        nav_feedback(ins.position_m, ins.velocity_m_s, ins.quat_wxyz, self.gyro, ins.gyro_bias_rad_s, fb)
         return fb
 
     def position_estimate(self) -> np.ndarray:

@@ -198,10 +198,16 @@ class ImuArray:
             omega_body: (n, 3) body angular velocity (rad/s).
             rng: Source of the noise.
         """
+        return self.measure_body(specific_force(accel_world, R_world_body), omega_body, rng)
+
+    def measure_body(
+        self, specific_force_body: np.ndarray, omega_body: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`measure` from the true specific force already in the body frame."""
         c = self.config
         n = len(self.accel_bias)
         sq = np.sqrt(c.rate_hz)
-        accel = specific_force(accel_world, R_world_body) + self.accel_bias
+        accel = np.asarray(specific_force_body, dtype=float) + self.accel_bias
         accel = accel + c.accel_noise_density * sq * rng.standard_normal((n, 3))
         gyro = np.asarray(omega_body, dtype=float) + self.gyro_bias
         gyro = gyro + c.gyro_noise_density * sq * rng.standard_normal((n, 3))
