@@ -85,6 +85,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds-scale", type=float, default=1.0)
     p.add_argument("--hover", action="store_true", help="climb for the first second: the fleet flies")
     p.add_argument("--no-peers", action="store_true")
+    p.add_argument(
+        "--peer-drones",
+        type=int,
+        nargs="+",
+        default=[1, 10, 30, 100],
+        help="fleet sizes for the peers (their 1000-drone builds take 7-10 min)",
+    )
+    p.add_argument("--peer-wall-cap", type=float, default=60.0, help="wall seconds per peer run")
     p.add_argument("--out", type=Path, default=RESULTS / "env.json")
     a = p.parse_args(argv)
     rows: list[dict[str, Any]] = []
@@ -104,9 +112,9 @@ def main(argv: list[str] | None = None) -> int:
         except ImportError as e:
             print(f"peers: not available ({e})", file=sys.stderr)
         else:
-            peers = run_peers(a.drones, max(SIM_SECONDS.get(n, 1.0) for n in a.drones) * a.seconds_scale)
+            peers = run_peers(a.peer_drones, 10.0 * a.seconds_scale, wall_cap_s=a.peer_wall_cap)
     # table: real-time factor per fleet size
-    names = [f"swarm {ph}" for ph in a.physics] + sorted({q.get("sim", "?") for q in peers})
+    names = [f"swarm {ph}" for ph in a.physics] + sorted({q.get("peer", "?") for q in peers})
     print("\n| drones | " + " | ".join(names) + " |")
     print("|---" * (len(names) + 1) + "|")
     for n in a.drones:
@@ -115,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             if name.startswith("swarm "):
                 hit = [r for r in rows if r["drones"] == n and r["physics"] == name.split()[1]]
             else:
-                hit = [q for q in peers if q.get("sim") == name and q.get("drones") == n]
+                hit = [q for q in peers if q.get("peer") == name and q.get("drones") == n]
             cells.append(_fmt(hit[0].get("rtf")) if hit and hit[0].get("rtf") else "-")
         print(f"| {n} | " + " | ".join(cells) + " |")
     print("\nper-stage share of env.step (swarm):")

@@ -65,7 +65,7 @@ def test_env_pickles_to_an_equivalent_env():
 def test_nan_action_raises_and_out_of_range_is_clipped_and_counted():
     env = delivery_v0.parallel_env(scenario=SMALL, action_mode="velocity", max_duration_s=1.0)
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="drone_0 contains NaN"):
+    with pytest.raises(ValueError, match=r"actions\['drone_0'\]: has NaN values"):
         env.step(
             {"drone_0": np.array([np.nan, 0, 0, 0], dtype=np.float32), "drone_1": np.zeros(4, np.float32)}
         )
@@ -79,8 +79,8 @@ def test_nan_action_raises_and_out_of_range_is_clipped_and_counted():
     ("kwargs", "message"),
     [
         ({"action_mode": "joystick"}, "action_mode: unknown value 'joystick'"),
-        ({"num_drones": 0}, "num_drones: 0 is not a fleet size"),
-        ({"max_duration_s": -1.0}, "max_duration_s: -1.0 is not a duration"),
+        ({"num_drones": 0}, "num_drones: 0 is out of range; give an integer 1..100000"),
+        ({"max_duration_s": -1.0}, "max_duration_s: -1 is out of range; give a number > 0"),
         ({"slam": "orb"}, "slam: unknown value 'orb'"),
     ],
     ids=["action-mode", "num-drones", "duration", "slam"],

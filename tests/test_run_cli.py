@@ -64,7 +64,9 @@ def test_interrupted_run_still_writes_its_outputs(tmp_path):
     deadline = time.time() + 120
     while time.time() < deadline and not (proc.stderr.readline() or "").startswith("flying recharge"):
         pass
-    time.sleep(5.0)  # fly for a while
+    time.sleep(
+        15.0
+    )  # fly for a while (the first plan and, on a fresh checkout, the kernels' compilation come first)
     proc.send_signal(signal.SIGINT)
     stdout, _ = proc.communicate(timeout=300)
     assert proc.returncode == 130

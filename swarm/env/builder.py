@@ -82,10 +82,19 @@ def start_poses(scenario: Scenario, airframes) -> np.ndarray:
 
 
 def world_landmarks(scenario: Scenario) -> np.ndarray:
-    """(M, 2): every building's footprint corners, then the scenario's extra landmarks."""
+    """(M, 2): every building's footprint corners, the scenario's extra landmarks (lamp posts), then the
+    markers on the ground: each station's pad and each request's delivery point."""
     pts = [c for b in scenario.buildings for c in b.corners_m()]
     pts += [lm.position_m for lm in scenario.landmarks]
+    pts += [marker for marker in ground_markers(scenario)]
     return np.array(pts, dtype=float).reshape(-1, 2)
+
+
+def ground_markers(scenario: Scenario) -> list[tuple[float, float]]:
+    """(x, y) of the visual markers on the ground: station pads, then request delivery points."""
+    return [tuple(s.position_m[:2]) for s in scenario.stations] + [
+        tuple(r.position_m) for r in scenario.requests
+    ]
 
 
 def footprints(scenario: Scenario) -> tuple[Footprint, ...]:

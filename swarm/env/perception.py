@@ -38,6 +38,7 @@ from swarm.agents.estimation.rotations import (
 from swarm.agents.estimation.strapdown import nav_feedback, strapdown_fleet
 from swarm.agents.slam.batched import BatchedEkfSlam
 from swarm.agents.slam.models import SlamConfig
+from swarm.env.builder import ground_markers
 from swarm.env.observations import NavView
 from swarm.world.barometer import Barometer, BarometerConfig
 from swarm.world.camera import CameraConfig
@@ -119,9 +120,11 @@ class FleetPerception:
             max_range_m=s.detector_range_m, max_landmarks=32,
         )  # fmt: skip
         self.boxes = Boxes.from_buildings(sc.buildings)
+        markers = np.array(ground_markers(sc), dtype=float).reshape(-1, 2)
         self.landmarks_3d = scene_landmarks(
-            self.boxes, np.array([lm.position_m for lm in sc.landmarks]).reshape(-1, 2)
-        )
+            self.boxes, np.array([lm.position_m for lm in sc.landmarks]).reshape(-1, 2),
+            markers_xyz=np.column_stack([markers, np.zeros(len(markers))]),
+        )  # fmt: skip
         self.landmarks = world.landmarks  # planar (x, y) per planar id
         self.slam_config = SlamConfig(
             odometry_sigma=tuple(s.odometry_sigma), range_sigma_m=s.range_sigma_m,
@@ -294,7 +297,7 @@ class FleetPerception:
         n, cfg, s = self.n, self.camera, self.world.scenario.sensors
         rng = self.rng_cam
         k_clutter = 4
-        if not self.landmarks_on:
+        if not self.landmarks_on or len(self.landmarks_3d) == 0:
             z = np.zeros((n, 1))
             return None, (z, z, np.zeros((n, 1), dtype=bool), np.full((n, 1), -1))
         frame = observe_landmarks(
