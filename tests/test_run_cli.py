@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import re
 import signal
 import subprocess
 import sys
@@ -55,18 +57,18 @@ def test_interrupted_run_still_writes_its_outputs(tmp_path):
             str(SCENARIOS / "recharge.toml"),
             "--out",
             str(out),
-            "--quiet",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.time() + 120
-    while time.time() < deadline and not (proc.stderr.readline() or "").startswith("flying recharge"):
-        pass
-    time.sleep(
-        15.0
-    )  # fly for a while (the first plan and, on a fresh checkout, the kernels' compilation come first)
+    # interrupt once the progress bar shows the flight under way (past the first plan)
+    deadline, seen = time.time() + 240, ""
+    while time.time() < deadline and proc.poll() is None:
+        seen += os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
+        steps = [int(m) for m in re.findall(r"\| *(\d+)/\d+ \[", seen)]
+        if steps and max(steps) >= 30:
+            break
     proc.send_signal(signal.SIGINT)
     stdout, _ = proc.communicate(timeout=300)
     assert proc.returncode == 130

@@ -80,6 +80,7 @@ def test_sigterm_and_double_sigint_keep_the_outputs(tmp_path):
     # the stale temporaries are gone, the old replay is not left beside the new summary, other files stay
     assert names == [
         "battery.png",
+        "estimation.png",
         "log.npz",
         "notes.txt",
         "slam_error.png",
