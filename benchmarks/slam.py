@@ -1,7 +1,9 @@
 """SLAM speed: time per update against the map size (EKF, iSAM2) and whole Victoria Park runs.
 
-Run: ``.venv/bin/python benchmarks/slam.py [--quick]``. Prints two tables and writes
-``benchmarks/results/slam.json``. ``--quick`` uses smaller maps and a 2000-step Victoria Park prefix.
+Run: ``.venv/bin/python benchmarks/slam.py [--quick]``. Prints three tables (time per update; JCBB against the
+true ids on the simulated regimes; Victoria Park with and without ids side by side) and writes
+``benchmarks/results/slam.json``. ``--quick`` uses smaller maps, one seed, 400-step regimes and a 2000-step
+Victoria Park prefix.
 """
 
 from __future__ import annotations
@@ -78,8 +80,12 @@ def time_per_update(
     }
 
 
-def victoria_park_run(method: str, association: str, steps: int | None) -> dict:
-    """One whole (or prefix) Victoria Park run; with ids, compare iSAM2 to batch Levenberg-Marquardt."""
+def victoria_park_run(method: str, association: str, steps: int | None, known_poses=None) -> dict:
+    """One whole (or prefix) Victoria Park run; with ids, compare iSAM2 to batch Levenberg-Marquardt.
+
+    Without ids the trajectory is compared with ``known_poses`` (the same method's run with ids): the RMS of
+    the position difference over every pose. Wall and process CPU time are both reported (the CPU time is
+    what a quiet machine's wall time would be; this 2-core machine is shared)."""
     import gtsam
 
     ds = victoria_park()
@@ -91,19 +97,26 @@ def victoria_park_run(method: str, association: str, steps: int | None) -> dict:
         ds = replace(ds.strip_ids(), odometry_sigma=ds.odometry_sigma * VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE)
         base = replace(base, min_hits=1, candidate_radius_m=10.0)
     kwargs = {"track_pose_cov": False} if method == "isam2" else {}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     est = make_estimator(method, config_for(ds, association, base), ds.initial_pose, **kwargs)
     res = run_slam(ds, est, use_ids=association == "known")
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     out = {
         "method": method,
         "association": association,
         "steps": ds.n_steps,
         "observations": len(ds.obs_step),
         "seconds": elapsed,
+        "cpu_seconds": cpu,
         "landmarks": len(res.landmarks),
         "true_landmarks": truth,
+        "diagnostics": res.diagnostics,
+        "poses": res.poses,
     }
+    if known_poses is not None:
+        d = res.poses[:, :2] - known_poses[:, :2]
+        out["rms_vs_ids_m"] = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
+        out["max_vs_ids_m"] = float(np.max(np.hypot(d[:, 0], d[:, 1])))
     if method == "isam2" and association == "known":
         graph = est.graph()
         t1 = time.perf_counter()
@@ -113,13 +126,53 @@ def victoria_park_run(method: str, association: str, steps: int | None) -> dict:
         out["rms_vs_batch_lm_m"] = float(np.sqrt(np.mean(np.sum((poses[:, :2] - res.poses[:, :2]) ** 2, 1))))
         out["graph_error_isam2"] = float(graph.error(est.isam.calculateEstimate()))
         out["graph_error_batch_lm"] = float(graph.error(lm))
-        refined = gtsam.LevenbergMarquardtOptimizer(graph, est.isam.calculateEstimate()).optimize()
-        rposes = gtsam.utilities.extractPose2(refined)
-        out["rms_vs_lm_from_isam2_m"] = float(
-            np.sqrt(np.mean(np.sum((rposes[:, :2] - res.poses[:, :2]) ** 2, 1)))
-        )
-        out["graph_error_lm_from_isam2"] = float(graph.error(refined))
     return out
+
+
+def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
+    """JCBB against the true ids on the simulated regimes: EKF vs EKF with ids, iSAM2 vs batch LM with ids."""
+    from swarm.agents.slam.datasets import REGIMES, regime_dataset
+    from swarm.agents.slam.isam2 import batch_with_ids
+    from swarm.agents.slam.metrics import ate
+
+    rows = []
+    for name in REGIMES:
+        for seed in seeds:
+            ds = regime_dataset(name, seed)
+            if steps:
+                ds = ds.prefix(steps)
+            cfg_known, cfg = config_for(ds, "known"), config_for(ds, "jcbb")
+            seen = len(np.unique(ds.obs_landmark[ds.obs_landmark >= 0]))
+            known = run_slam(ds, make_estimator("ekf", cfg_known, ds.initial_pose), use_ids=True)
+            ekf = run_slam(ds, make_estimator("ekf", cfg, ds.initial_pose))
+            lm = batch_with_ids(ds, cfg)
+            t0 = time.process_time()
+            isam = run_slam(ds, make_estimator("isam2", cfg, ds.initial_pose, track_pose_cov=False))
+            rows.append(
+                {
+                    "regime": name,
+                    "seed": seed,
+                    "steps": ds.n_steps,
+                    "landmarks_seen": seen,
+                    "ekf_known_ate_m": ate(known.poses, ds.true_poses),
+                    "ekf_jcbb_ate_m": ate(ekf.poses, ds.true_poses),
+                    "ekf_jcbb_landmarks": len(ekf.landmarks),
+                    "batch_lm_known_ate_m": ate(lm, ds.true_poses),
+                    "isam2_jcbb_ate_m": ate(isam.poses, ds.true_poses),
+                    "isam2_jcbb_landmarks": len(isam.landmarks),
+                    "isam2_jcbb_cpu_seconds": time.process_time() - t0,
+                    "ekf_diagnostics": ekf.diagnostics,
+                    "isam2_diagnostics": isam.diagnostics,
+                }
+            )
+            r = rows[-1]
+            print(
+                f"{name:<10}{seed:>5}{seen:>6}{r['ekf_jcbb_ate_m'] / r['ekf_known_ate_m']:>9.2f}"
+                f"{r['ekf_jcbb_landmarks']:>6}{r['isam2_jcbb_ate_m'] / r['batch_lm_known_ate_m']:>11.2f}"
+                f"{r['isam2_jcbb_landmarks']:>6}",
+                flush=True,
+            )
+    return rows
 
 
 def main() -> int:
@@ -138,22 +191,32 @@ def main() -> int:
     for r in rows:
         print(f"{r['method']:<7}{r['association']:<7}{r['landmarks']:>10}{r['ms_per_update']:>11.2f}")
 
+    print(f"\n{'regime':<10}{'seed':>5}{'seen':>6}{'EKF x':>9}{'M':>6}{'iSAM2 x':>11}{'M':>6}   (ATE ratios)")
+    regimes = regime_rows([0] if args.quick else [0, 1, 2], 400 if args.quick else None)
+
     runs = []
-    for method, association in [("isam2", "known"), ("isam2", "jcbb"), ("ekf", "known"), ("ekf", "jcbb")]:
-        runs.append(victoria_park_run(method, association, vp_steps))
+    for method in ("isam2", "ekf"):
+        known = victoria_park_run(method, "known", vp_steps)
+        runs.append(known)
+        runs.append(victoria_park_run(method, "jcbb", vp_steps, known_poses=known["poses"]))
     print()
-    print(f"{'Victoria Park':<16}{'steps':>6}{'seconds':>9}{'landmarks':>10}{'truth':>6}  notes")
+    print(f"{'Victoria Park':<16}{'steps':>6}{'wall s':>8}{'CPU s':>8}{'landmarks':>10}{'truth':>6}  notes")
     for r in runs:
         note = ""
         if "rms_vs_batch_lm_m" in r:
             note = (
                 f"RMS vs batch LM {r['rms_vs_batch_lm_m']:.3f} m (error {r['graph_error_isam2']:.0f} vs "
-                f"{r['graph_error_batch_lm']:.0f}); vs LM from iSAM2 {r['rms_vs_lm_from_isam2_m']:.3f} m"
+                f"{r['graph_error_batch_lm']:.0f})"
             )
+        if "rms_vs_ids_m" in r:
+            note = f"RMS vs the run with ids {r['rms_vs_ids_m']:.2f} m (max {r['max_vs_ids_m']:.2f} m)"
         name = f"{r['method']}/{r['association']}"
         print(
-            f"{name:<16}{r['steps']:>6}{r['seconds']:>9.2f}{r['landmarks']:>10}{r['true_landmarks']:>6}  {note}"
+            f"{name:<16}{r['steps']:>6}{r['seconds']:>8.1f}{r['cpu_seconds']:>8.1f}{r['landmarks']:>10}"
+            f"{r['true_landmarks']:>6}  {note}"
         )
+    for r in runs:
+        r.pop("poses")
     write_json(
         RESULTS,
         {
@@ -163,6 +226,7 @@ def main() -> int:
                 "quick": args.quick,
             },
             "per_update": rows,
+            "regimes": regimes,
             "victoria_park": runs,
         },
     )

@@ -8,7 +8,11 @@ Examples::
 
 The output ``.npz`` holds ``poses`` (T+1, 3), ``landmarks`` (M, 2), ``pose_cov`` (T+1, 3, 3) (each pose's
 marginal when it was the newest), ``associations`` (K,) (map index per observation, -1 none) and
-``landmark_ids`` (M,) (the dataset id of each landmark with ``--association known``, else -1). It is written
+``landmark_ids`` (M,) (the dataset id of each landmark with ``--association known``, else -1), ``spawned`` (K,)
+(which observations started a landmark) and ``diagnostics_json`` (the association diagnostics of
+:func:`swarm.agents.slam.metrics.association_diagnostics` as a JSON string: observations associated, left
+unassociated, starting new landmarks; with the true ids in the file also matched clutter, mismatched and split
+landmarks; with the true landmarks also duplicates). The diagnostics are printed too. The file is written
 atomically, after the run, so a failed run leaves nothing behind.
 """
 
@@ -45,13 +49,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import json
     import time
     from dataclasses import replace
 
     import numpy as np
 
     from swarm.agents.slam.datasets import load_dataset, victoria_park
-    from swarm.agents.slam.metrics import ate, map_rmse
+    from swarm.agents.slam.metrics import ate, format_diagnostics, map_rmse
     from swarm.agents.slam.models import SlamConfig
     from swarm.agents.slam.runner import config_for, make_estimator, run_slam
     from swarm.errors import SwarmInputError
@@ -100,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
         pose_cov=res.pose_cov,
         associations=res.associations,
         landmark_ids=res.landmark_ids,
+        spawned=res.spawned,
+        diagnostics_json=np.array(json.dumps(res.diagnostics)),
     )
     line = (
         f"{args.method}/{args.association}: {ds.n_steps} steps, {len(ds.obs_step)} observations, "
@@ -110,5 +117,6 @@ def run(args: argparse.Namespace) -> int:
     if ds.true_landmarks is not None:
         line += f"; map RMSE {map_rmse(res.landmarks, ds.true_landmarks):.3f} m"
     print(line)
+    print(f"association: {format_diagnostics(res.diagnostics)}")
     print(f"wrote {args.out}")
     return 0

@@ -149,13 +149,16 @@ def jcbb(
     gate_prob: float = 0.99,
     new_landmark_prob: float = 0.9999,
     max_nodes: int = 20000,
+    recover_prob: float | None = None,
 ) -> AssociationResult:
     """Joint Compatibility Branch and Bound (Neira and Tardos, 2001).
 
     Individual compatibility prunes the candidates of each detection; the search then explores hypotheses
     depth first, extending one only while it stays jointly compatible, and skips the "unpaired" branch
     whenever it cannot beat the best number of pairings found. Ties are broken by the joint distance.
-    ``max_nodes`` bounds the search (the best hypothesis so far is returned).
+    ``max_nodes`` bounds the search (the best hypothesis so far is returned). With ``recover_prob``, detections
+    left out that have exactly one candidate within that wider gate, not taken by another, are added while the
+    hypothesis stays jointly compatible at ``recover_prob``.
     """
     d2 = individual_d2(z, z_hat, Hx, Hl, P, R)
     m = len(z)
@@ -198,7 +201,26 @@ def jcbb(
             search(k + 1, pairs, dist, used)
 
     search(0, [], 0.0, frozenset())
-    for i, j in best["pairs"]:
+    pairs = list(best["pairs"])
+    if recover_prob is not None:
+        # A 99 % gate drops 1 % of the true pairings. A detection left out whose only candidate within the
+        # wider ``recover_prob`` gate is a landmark nobody took is paired if the whole hypothesis stays jointly
+        # compatible at that probability (no ambiguity, so no risk of a wrong pairing JCBB avoided).
+        wide = chi2_quantile(recover_prob, 2)
+        used = {j for _, j in pairs}
+        paired = {i for i, _ in pairs}
+        for i in np.argsort(d2.min(axis=1)):
+            i = int(i)
+            if i in paired:
+                continue
+            near = np.flatnonzero(d2[i] <= wide)
+            if len(near) != 1 or int(near[0]) in used:
+                continue
+            trial = [*pairs, (i, int(near[0]))]
+            if joint_d2(trial, z, z_hat, Hx, Hl, P, R) <= chi2_quantile(recover_prob, 2 * len(trial)):
+                pairs = trial
+                used.add(int(near[0]))
+    for i, j in pairs:
         assign[i] = j
     return _result(assign, d2, new_landmark_prob)
 
@@ -214,10 +236,23 @@ def associate(
     *,
     gate_prob: float,
     new_landmark_prob: float,
+    recover: bool = False,
 ) -> AssociationResult:
-    """Dispatch to :func:`nearest_neighbour` (``"nn"``) or :func:`jcbb` (``"jcbb"``)."""
-    fn = {"nn": nearest_neighbour, "jcbb": jcbb}[method]
-    return fn(z, z_hat, Hx, Hl, P, R, gate_prob=gate_prob, new_landmark_prob=new_landmark_prob)
+    """Dispatch to :func:`nearest_neighbour` (``"nn"``) or :func:`jcbb` (``"jcbb"``; with ``recover``,
+    unambiguous pairings are recovered up to the ``new_landmark_prob`` gate)."""
+    if method == "jcbb":
+        return jcbb(
+            z,
+            z_hat,
+            Hx,
+            Hl,
+            P,
+            R,
+            gate_prob=gate_prob,
+            new_landmark_prob=new_landmark_prob,
+            recover_prob=new_landmark_prob if recover else None,
+        )
+    return nearest_neighbour(z, z_hat, Hx, Hl, P, R, gate_prob=gate_prob, new_landmark_prob=new_landmark_prob)
 
 
 def candidates_near(points: np.ndarray, landmarks: np.ndarray, radius_m: float) -> np.ndarray:
@@ -281,3 +316,47 @@ class TentativeLandmarks:
             self.hits = [h for k, h in enumerate(self.hits) if k not in done]
             self.last_step = [s for k, s in enumerate(self.last_step) if k not in done]
         return confirmed
+
+
+@dataclass
+class AssociationLog:
+    """What every detection became, in stable landmark keys, so that diagnostics survive map edits.
+
+    One entry per :meth:`update` call (a scan): the key of the landmark each detection was paired with (-1:
+    none) and whether it started a landmark. Keys never change: a tentative landmark that is deleted keeps its
+    key (which then resolves to -1), a merged landmark resolves to the one it was merged into, and sightings
+    attached after the fact (a smoother confirming a tentative landmark) are written back into their scan.
+    """
+
+    keys: list[np.ndarray] = field(default_factory=list)
+    spawned: list[np.ndarray] = field(default_factory=list)
+    alias: dict[int, int] = field(default_factory=dict)
+
+    def record(self, keys: np.ndarray, spawned: np.ndarray) -> int:
+        """Append one scan; return its index."""
+        self.keys.append(np.asarray(keys, dtype=int).copy())
+        self.spawned.append(np.asarray(spawned, dtype=bool).copy())
+        return len(self.keys) - 1
+
+    def attach(self, scan: int, detection: int, key: int, spawned: bool = False) -> None:
+        """Write a sighting's landmark into an earlier scan."""
+        self.keys[scan][detection] = key
+        if spawned:
+            self.spawned[scan][detection] = True
+
+    def merge(self, gone: int, into: int) -> None:
+        """Landmark ``gone`` was fused into ``into``."""
+        self.alias[gone] = into
+
+    def _final(self, key: int) -> int:
+        while key in self.alias:
+            key = self.alias[key]
+        return key
+
+    def resolve(self, live_keys: list[int]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Per scan: the final map row of each detection (-1: none or deleted) and its spawned flag."""
+        row = {k: i for i, k in enumerate(live_keys)}
+        finals = {k: row.get(self._final(k), -1) for k in {int(k) for s in self.keys for k in s if k >= 0}}
+        rows = [np.array([finals.get(int(k), -1) if k >= 0 else -1 for k in s], dtype=int) for s in self.keys]
+        spawned = [sp & (r >= 0) for sp, r in zip(self.spawned, rows)]
+        return rows, spawned

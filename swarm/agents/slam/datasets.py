@@ -334,3 +334,60 @@ def victoria_park(path: str | os.PathLike[str] | None = None, *, strip_ids: bool
     )
     ds = validate(ds, "victoria_park")
     return ds.strip_ids() if strip_ids else ds
+
+
+#: Test regimes for association without ids (each a :class:`SimConfig`; see :func:`regime_config`).
+REGIMES: tuple[str, ...] = ("dense", "noisy", "cluttered", "long_loop")
+
+
+def regime_config(name: str) -> SimConfig:
+    """A simulator configuration for one regime where association without ids is hard.
+
+    * ``"dense"``: 80 landmarks at least 1.5 m apart in a 12 m band around a 10 m loop, seen within 6 m over a
+      180 degree field of view (about 5 detections a step), two laps;
+    * ``"noisy"``: 40 landmarks, odometry noise ``(0.2 m/s, 0.1 m/s, 0.04 rad/s)`` and range-bearing noise
+      ``(0.25 m, 2.5 degrees)``, two laps;
+    * ``"cluttered"``: 50 landmarks, 20 % misses and 1.5 clutter detections a scan, two laps;
+    * ``"long_loop"``: 120 landmarks around a 40 m loop driven at 4 m/s, one lap and a half.
+    """
+    if name == "dense":
+        det = LandmarkDetectorConfig(
+            max_range_m=6.0, fov_rad=np.pi, range_sigma_m=0.1, bearing_sigma_rad=np.deg2rad(1.0)
+        )
+        return SimConfig(n_steps=630, n_landmarks=80, min_separation_m=1.5, detector=det)
+    if name == "noisy":
+        det = LandmarkDetectorConfig(
+            max_range_m=10.0, fov_rad=np.pi, range_sigma_m=0.25, bearing_sigma_rad=np.deg2rad(2.5)
+        )
+        return SimConfig(
+            n_steps=630, n_landmarks=40, min_separation_m=3.0, odometry_sigma=(0.2, 0.1, 0.04), detector=det
+        )
+    if name == "cluttered":
+        det = LandmarkDetectorConfig(
+            max_range_m=8.0,
+            fov_rad=np.pi,
+            range_sigma_m=0.1,
+            bearing_sigma_rad=np.deg2rad(1.0),
+            miss_prob=0.2,
+            clutter_rate=1.5,
+        )
+        return SimConfig(n_steps=630, n_landmarks=50, min_separation_m=2.5, detector=det)
+    if name == "long_loop":
+        det = LandmarkDetectorConfig(
+            max_range_m=10.0, fov_rad=np.pi, range_sigma_m=0.1, bearing_sigma_rad=np.deg2rad(1.0)
+        )
+        return SimConfig(
+            n_steps=950,
+            speed_mps=4.0,
+            yaw_rate_rps=0.1,
+            n_landmarks=120,
+            min_separation_m=2.5,
+            landmark_band_m=8.0,
+            detector=det,
+        )
+    raise SwarmInputError("regime", f"unknown regime {name!r}", f"use one of {', '.join(REGIMES)}")
+
+
+def regime_dataset(name: str, seed: int) -> SlamDataset:
+    """The seeded dataset of regime ``name`` (with ground truth)."""
+    return simulate_dataset(regime_config(name), np.random.default_rng(seed))

@@ -23,7 +23,13 @@ from typing import Literal
 import gtsam
 import numpy as np
 
-from swarm.agents.slam.association import TentativeLandmarks, associate, candidates_near
+from swarm.agents.slam.association import (
+    AssociationLog,
+    TentativeLandmarks,
+    associate,
+    candidates_near,
+    chi2_quantile,
+)
 from swarm.agents.slam.models import SlamConfig, inverse_observe, motion, observe, rot2, wrap_angle
 from swarm.errors import SwarmInputError
 
@@ -117,6 +123,13 @@ class Isam2Slam:
             config.min_hits, config.tentative_window_steps, config.tentative_radius_m
         )
         self.n_updates = 1
+        # Landmark management (JCBB): tentative landmarks wait outside the graph with every sighting
+        # (pose index, scan, detection, measurement); confirmed, they enter with all of them as factors.
+        self.managed = config.association == "jcbb"
+        self._tentative: list[dict] = []
+        self._confirming: list[tuple[int, dict]] = []
+        self.log = AssociationLog()
+        self.n_deleted = 0
 
     # ------------------------------------------------------------------ protocol
     @property
@@ -136,6 +149,17 @@ class Isam2Slam:
     @property
     def n_landmarks(self) -> int:
         return len(self.ids)
+
+    @property
+    def keys(self) -> list[int]:
+        """Stable key of each map landmark (landmarks are never removed from the graph: the row)."""
+        return list(range(self.n_landmarks))
+
+    def finalize(self) -> None:
+        """End of a run: commit a queued step and forget the tentative landmarks (never in the graph)."""
+        self.flush()
+        self.n_deleted += len(self._tentative)
+        self._tentative = []
 
     @property
     def landmarks(self) -> np.ndarray:
@@ -242,14 +266,20 @@ class Isam2Slam:
                     cfg.R,
                     gate_prob=cfg.gate_prob,
                     new_landmark_prob=cfg.new_landmark_prob,
+                    recover=cfg.recover_unambiguous,
                 )
                 out[res.assignment >= 0] = cand[res.assignment[res.assignment >= 0]]
                 unexplained = res.unexplained
             if np.any(unexplained):
                 rows = np.flatnonzero(unexplained)
-                confirmed = self.tentative.observe(pts[rows], self.step)
-                new_rows = [int(r) for r in rows[confirmed]]
+                if self.managed:
+                    new_rows = self._tentative_step(z, rows, pred)
+                else:
+                    confirmed = self.tentative.observe(pts[rows], self.step)
+                    new_rows = [int(r) for r in rows[confirmed]]
                 new_ids = [-1] * len(new_rows)
+        elif self.managed:
+            self._tentative_step(z, np.zeros(0, dtype=int), pred)
         paired = list(np.flatnonzero(out >= 0))
         first_new = self.n_landmarks
         for n, (i, lid) in enumerate(zip(new_rows, new_ids)):
@@ -257,11 +287,90 @@ class Isam2Slam:
             self.ids.append(lid)
             if lid >= 0:
                 self._id_index[lid] = first_new + n
-        self._commit(paired + new_rows, list(out[paired + new_rows]), z, new_rows)
+        spawned = np.zeros(m, dtype=bool)
+        scan = self.log.record(out, spawned)
+        extra = self._confirm_tentatives(new_rows, out, scan) if self.managed else []
+        self._commit(paired + new_rows, list(out[paired + new_rows]), z, new_rows, extra)
         return out
 
+    def _tentative_step(self, z: np.ndarray, rows: np.ndarray, pred: np.ndarray) -> list[int]:
+        """Match unexplained detections to tentative landmarks; return the rows whose tentative is confirmed.
+
+        The gate is the chi-square ``new_landmark_prob`` on the difference of the two projected points, with the
+        covariance of both measurements plus the odometry noise accumulated since the tentative was last seen
+        (the pose drift they share cancels)."""
+        cfg = self.config
+        k1 = self.k + 1
+        kept = [t for t in self._tentative if self.step - t["born"] < cfg.tentative_window_steps]
+        self.n_deleted += len(self._tentative) - len(kept)
+        self._tentative = kept
+        self._confirming = []
+        if len(rows) == 0:
+            return []
+        pts, Gx, Gz = inverse_observe(pred, z[rows])
+        GQG = self._pending[4]
+        Cz = Gz @ cfg.R @ Gz.transpose(0, 2, 1)
+        gate = chi2_quantile(cfg.new_landmark_prob, 2)  # only detections no landmark explains come here
+        d2 = np.full((len(rows), len(self._tentative)), np.inf)
+        for n, t in enumerate(self._tentative):
+            steps = max(k1 - t["last_k"], 1)
+            S = Cz + t["cov"] + steps * (Gx @ GQG @ Gx.transpose(0, 2, 1))
+            d = pts - t["point"]
+            d2[:, n] = np.einsum("mi,mij,mj->m", d, np.linalg.inv(S), d)
+        match: dict[int, int] = {}  # detection -> tentative
+        if d2.size:
+            for flat in np.argsort(d2, axis=None):  # mutual exclusion: one detection per tentative
+                a, n = (int(v) for v in np.unravel_index(flat, d2.shape))
+                if d2[a, n] > gate:
+                    break
+                if a not in match and n not in match.values():
+                    match[a] = n
+        new_rows: list[int] = []
+        scan = len(self.log.keys)  # the scan about to be recorded
+        for a, row in enumerate(rows):
+            row = int(row)
+            if a in match:
+                t = self._tentative[match[a]]
+                t["sightings"].append((k1, scan, row, z[row].copy()))
+                t["point"] = pts[a]
+                t["cov"] = Cz[a]
+                t["last_k"] = k1
+                if len(t["sightings"]) >= cfg.min_hits:
+                    new_rows.append(row)
+                    self._confirming.append((row, t))
+            else:
+                t = {
+                    "sightings": [(k1, scan, row, z[row].copy())],
+                    "point": pts[a],
+                    "cov": Cz[a],
+                    "born": self.step,
+                    "last_k": k1,
+                }
+                if cfg.min_hits <= 1:
+                    new_rows.append(row)
+                    self._confirming.append((row, t))
+                else:
+                    self._tentative.append(t)
+        done = {id(t) for _, t in self._confirming}
+        self._tentative = [t for t in self._tentative if id(t) not in done]
+        return new_rows
+
+    def _confirm_tentatives(self, new_rows: list[int], out: np.ndarray, scan: int) -> list[tuple]:
+        """Factors of the earlier sightings of the landmarks confirmed in this scan; log them."""
+        extra = []
+        for row, t in self._confirming:
+            key = int(out[row])
+            for n, (k, sc, det, zz) in enumerate(t["sightings"]):
+                self.log.attach(sc, det, key, spawned=n == 0)
+                if sc != scan:
+                    extra.append((k, key, float(zz[0]), float(zz[1])))
+        self._confirming = []
+        return extra
+
     # ------------------------------------------------------------------ internals
-    def _commit(self, rows: list[int], lms: list[int], z: np.ndarray, new_rows: list[int]) -> None:
+    def _commit(
+        self, rows: list[int], lms: list[int], z: np.ndarray, new_rows: list[int], extra: list | None = None
+    ) -> None:
         assert self._pending is not None
         delta, noise, pred = self._pending[:3]
         k1 = self.k + 1
@@ -279,6 +388,8 @@ class Isam2Slam:
             if i in new_set:
                 p, _, _ = inverse_observe(pred, z[i][None, :])
                 values.insert(L(int(j)), gtsam.Point2(*p[0]))
+        for k, j, r, b in extra or []:  # earlier sightings of a landmark confirmed now
+            graph.add(gtsam.BearingRangeFactor2D(X(k), L(j), gtsam.Rot2(b), r, obs_noise))
         self.initial.insert(values)
         self.isam.update(graph, values)
         self.n_updates += 1
@@ -325,3 +436,49 @@ class Isam2Slam:
         P[:, :3] = P[:, :3] @ F.T
         P[:3, :3] += GQG
         return 0.5 * (P + P.T)
+
+
+def batch_with_ids(ds, config: SlamConfig, initial_cov: np.ndarray | None = None) -> np.ndarray:
+    """GTSAM batch Levenberg-Marquardt on the whole problem with the true ids (the reference for iSAM2).
+
+    The graph holds exactly the factors :class:`Isam2Slam` builds with ``association="known"``: the prior on
+    ``x_0``, one ``BetweenFactorPose2`` per step and one ``BearingRangeFactor2D`` per observation of a true
+    landmark (clutter, id -1, left out). It starts from dead reckoning, landmarks from their first sighting.
+    Returns the optimised poses ``(T+1, 3)``.
+    """
+    pose0 = np.array(ds.initial_pose, dtype=float).reshape(3)
+    P0w = np.array(config.P0 if initial_cov is None else initial_cov, dtype=float).reshape(3, 3)
+    Tinv = np.linalg.inv(_tangent_to_world(pose0[2]))
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    graph.add(
+        gtsam.PriorFactorPose2(
+            X(0), gtsam.Pose2(*pose0), gtsam.noiseModel.Gaussian.Covariance(Tinv @ P0w @ Tinv.T)
+        )
+    )
+    obs_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([config.bearing_sigma_rad, config.range_sigma_m]))
+    pose = pose0
+    values.insert(X(0), gtsam.Pose2(*pose))
+    scans = ds.scans()
+    seen: set[int] = set()
+    for t in range(1, ds.n_steps + 1):
+        u = ds.odometry[t - 1]
+        delta = u * ds.dt
+        J = np.eye(3)
+        J[:2, :2] = rot2(-delta[2])
+        noise = gtsam.noiseModel.Gaussian.Covariance(J @ (ds.dt**2 * config.Q) @ J.T)
+        graph.add(gtsam.BetweenFactorPose2(X(t - 1), X(t), gtsam.Pose2(*delta), noise))
+        pose = motion(pose, u, ds.dt)[0]
+        values.insert(X(t), gtsam.Pose2(*pose))
+        for i in scans[t]:
+            j = int(ds.obs_landmark[i])
+            if j < 0:
+                continue
+            r, b = float(ds.obs_range[i]), float(ds.obs_bearing[i])
+            graph.add(gtsam.BearingRangeFactor2D(X(t), L(j), gtsam.Rot2(b), r, obs_noise))
+            if j not in seen:
+                seen.add(j)
+                p = inverse_observe(pose, np.array([[r, b]]))[0][0]
+                values.insert(L(j), gtsam.Point2(*p))
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
+    return gtsam.utilities.extractPose2(result)

@@ -100,13 +100,26 @@ class SlamConfig:
         gate_prob: Chi-square probability of the individual/joint compatibility gates.
         new_landmark_prob: A detection starts a landmark only if its Mahalanobis distance to every landmark
             exceeds this chi-square quantile (2 dof): no landmark explains it.
-        min_hits: A new landmark enters the map after this many sightings (tentative rule against clutter);
-            1 disables the rule.
-        tentative_window_steps: A tentative landmark not seen again within this many steps is dropped.
-        tentative_radius_m: Distance within which a detection re-observes a tentative landmark.
+        min_hits: A new landmark is kept only once seen this many times (tentative rule against clutter);
+            1 disables the rule. With ``"nn"`` the sightings wait outside the map and the confirming one
+            initialises the landmark. With ``"jcbb"`` no sighting is lost: the EKF puts a tentative landmark in
+            the state at once (it is associated like any other) and deletes it, marginalising it out, if it is
+            not confirmed in time; iSAM2 buffers the sightings and, on confirmation, adds every one of them as a
+            factor on the pose it was seen from.
+        tentative_window_steps: A tentative landmark not confirmed within this many steps is dropped.
+        tentative_radius_m: ``"nn"`` only: distance within which a detection re-observes a tentative landmark
+            (``"jcbb"`` gates tentative landmarks by Mahalanobis distance like mapped ones).
         candidate_radius_m: Only landmarks within this distance of a detection's projected position are
             considered for association (a cheap pre-filter; the gates decide).
         initial_pose_sigma: Standard deviations of the initial pose ``[x, y, yaw]``.
+        merge_duplicates: ``"jcbb"`` only: re-association. After each scan, two landmarks whose difference
+            passes the ``gate_prob`` chi-square gate (2 dof, with their joint covariance) and that were never
+            seen in one scan (mutual exclusion: one scan sees distinct landmarks) are fused into one, the
+            duplicate a drifted estimate leaves when a loop closes.
+        recover_unambiguous: ``"jcbb"`` only: after the search, a detection left out by the ``gate_prob`` gate
+            whose only candidate within the ``new_landmark_prob`` gate is a landmark no other detection took is
+            paired with it if the hypothesis stays jointly compatible at ``new_landmark_prob`` (the 1 % of true
+            pairings a 99 % gate rejects are not lost).
     """
 
     odometry_sigma: tuple[float, float, float] = (0.05, 0.05, 0.02)
@@ -120,6 +133,8 @@ class SlamConfig:
     tentative_radius_m: float = 1.0
     candidate_radius_m: float = 5.0
     initial_pose_sigma: tuple[float, float, float] = (1e-3, 1e-3, 1e-4)
+    merge_duplicates: bool = True
+    recover_unambiguous: bool = True
 
     def __post_init__(self) -> None:
         if self.association not in ASSOCIATIONS:

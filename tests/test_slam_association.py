@@ -1,0 +1,152 @@
+"""SLAM without ids: JCBB with landmark management on dense, noisy and cluttered fields, against the true ids.
+
+The datasets are the project's own seeded regimes (:func:`swarm.agents.slam.datasets.regime_dataset`): dense
+(80 landmarks, about 5.5 detections a step), noisy (odometry and range-bearing noise 2-2.5x the defaults) and
+cluttered (20 % misses, 1.5 false detections a scan), each two laps of a 10 m loop so the loop closes; the
+tests use the first 400 steps (one lap and a quarter). References with the true ids: the EKF given the ids,
+and GTSAM's batch Levenberg-Marquardt on the same factors with the ids.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from swarm.agents.slam.association import AssociationLog
+from swarm.agents.slam.datasets import regime_dataset, save_dataset
+from swarm.agents.slam.ekf import EkfSlam
+from swarm.agents.slam.isam2 import batch_with_ids
+from swarm.agents.slam.metrics import association_diagnostics, ate
+from swarm.agents.slam.models import SlamConfig, observe
+from swarm.agents.slam.runner import config_for, make_estimator, run_slam
+from swarm.cli import main
+
+STEPS = 400
+REGIMES = ("dense", "noisy", "cluttered")
+
+
+@pytest.fixture(scope="module", params=REGIMES)
+def regime(request):
+    return request.param, regime_dataset(request.param, 0).prefix(STEPS)
+
+
+def seen(ds) -> int:
+    return len(np.unique(ds.obs_landmark[ds.obs_landmark >= 0]))
+
+
+def test_regimes_are_what_they_claim():
+    dense = regime_dataset("dense", 0)
+    assert len(dense.true_landmarks) == 80
+    assert 4.5 <= len(dense.obs_step) / dense.n_steps <= 6.5  # about 5 detections a step
+    clutter = regime_dataset("cluttered", 0)
+    assert 0.2 < np.mean(clutter.obs_landmark < 0) < 0.3  # a quarter of the detections are false
+    again = regime_dataset("noisy", 0)
+    np.testing.assert_array_equal(again.obs_range, regime_dataset("noisy", 0).obs_range)  # seeded
+
+
+def test_ekf_jcbb_within_1_25x_of_the_ekf_with_true_ids(regime):
+    name, ds = regime
+    known = run_slam(ds, EkfSlam(config_for(ds, "known"), ds.initial_pose), use_ids=True)
+    res = run_slam(ds, EkfSlam(config_for(ds, "jcbb"), ds.initial_pose))
+    ratio = ate(res.poses, ds.true_poses) / ate(known.poses, ds.true_poses)
+    assert ratio <= 1.25, f"{name}: EKF JCBB ATE {ratio:.2f}x the EKF with ids"
+    assert abs(len(res.landmarks) - seen(ds)) <= 0.1 * seen(ds)
+    d = res.diagnostics
+    assert d["associated"] + d["unassociated"] + d["new_landmarks"] == d["observations"] == len(ds.obs_step)
+    assert d["duplicates"] == 0 and d["mismatched"] <= 0.01 * d["observations"]
+    if name == "cluttered":
+        assert d["matched_clutter"] <= 0.05 * d["clutter"]  # clutter is left out
+
+
+def test_isam2_jcbb_within_1_2x_of_batch_lm_with_true_ids(regime):
+    name, ds = regime
+    cfg = config_for(ds, "jcbb")
+    lm = batch_with_ids(ds, cfg)
+    res = run_slam(ds, make_estimator("isam2", cfg, ds.initial_pose, track_pose_cov=False))
+    ratio = ate(res.poses, ds.true_poses) / ate(lm, ds.true_poses)
+    assert ratio <= 1.2, f"{name}: iSAM2 JCBB ATE {ratio:.2f}x batch LM with ids"
+    assert abs(len(res.landmarks) - seen(ds)) <= 0.1 * seen(ds)
+    assert res.diagnostics["duplicates"] == 0
+
+
+def test_tentative_landmark_from_clutter_is_deleted_and_a_real_one_confirmed():
+    cfg = SlamConfig(association="jcbb", min_hits=3, tentative_window_steps=5)
+    ekf = EkfSlam(cfg, np.zeros(3))
+    real = np.array([[8.0, 1.0]])
+    for step in range(8):
+        ekf.predict(np.zeros(3), 0.1)
+        z, _, _ = observe(ekf.pose, real)
+        if step == 0:  # one false detection, never seen again
+            z = np.vstack([z, [[5.0, -1.0]]])
+        ekf.update(z[:, 0], z[:, 1])
+    assert ekf.n_landmarks == 1 and ekf.n_deleted == 1
+    np.testing.assert_allclose(ekf.landmarks[0], real[0], atol=1e-6)
+    assert ekf.confirmed.all()
+
+
+def test_duplicate_landmarks_never_seen_together_are_merged_and_the_log_follows():
+    cfg = SlamConfig(association="jcbb", min_hits=1)
+    ekf = EkfSlam(cfg, np.zeros(3), np.diag([0.5, 0.5, 1e-4]) ** 2)
+    ekf.predict(np.zeros(3), 0.1)
+    ekf.update(np.array([6.0]), np.array([0.0]))  # landmark A
+    # A second estimate of the same point, as a drifted pass leaves it: planted directly in the state.
+    ekf._add_landmark(np.array([6.0, 0.0]), -1)
+    ekf.mu[-2:] += [0.4, 0.3]
+    ekf.P[-2:, :] = 0.0
+    ekf.P[:, -2:] = 0.0
+    ekf.P[-2:, -2:] = 0.3**2 * np.eye(2)  # uncorrelated, 0.3 m: the 0.5 m offset is within its gate
+    ekf._hits[-1], ekf._confirmed[-1] = 1, True
+    ekf._scans[-1] = {99}
+    ekf.predict(np.zeros(3), 0.1)
+    out = ekf.update(np.array([6.0]), np.array([0.0]))
+    assert ekf.n_landmarks == 1 and ekf.n_merged == 1 and out[0] == 0
+    # mutual exclusion: two landmarks seen in the same scan are never merged, however close
+    ekf2 = EkfSlam(cfg, np.zeros(3))
+    ekf2.predict(np.zeros(3), 0.1)
+    ekf2.update(np.array([6.0, 6.0]), np.array([0.0, 0.03]))
+    ekf2.predict(np.zeros(3), 0.1)
+    ekf2.update(np.array([6.0, 6.0]), np.array([0.0, 0.03]))
+    assert ekf2.n_landmarks == 2 and ekf2.n_merged == 0
+
+
+def test_association_log_resolves_deletions_merges_and_late_attachments():
+    log = AssociationLog()
+    log.record(np.array([0, 1, -1]), np.array([True, True, False]))
+    log.record(np.array([0, 2]), np.array([False, True]))
+    log.attach(0, 2, 3, spawned=True)  # a smoother confirmed a tentative seen in scan 0
+    log.merge(2, 1)
+    rows, spawned = log.resolve([0, 3, 1])  # key 1 -> row 2, key 3 -> row 1; key 2 merged into 1
+    np.testing.assert_array_equal(rows[0], [0, 2, 1])
+    np.testing.assert_array_equal(rows[1], [0, 2])
+    rows, _ = log.resolve([0])  # keys 1, 2, 3 deleted
+    np.testing.assert_array_equal(rows[0], [0, -1, -1])
+    np.testing.assert_array_equal(spawned[0], [True, True, True])
+
+
+def test_diagnostics_count_clutter_mismatches_and_duplicates():
+    truth = np.array([0, 0, 1, 1, -1, -1])
+    assoc = np.array([0, 0, 1, 0, 1, -1])  # one sighting of landmark 1 paired with landmark 0, one clutter
+    spawned = np.array([True, False, True, False, False, False])
+    est = np.array([[0.0, 0.0], [5.0, 0.0], [0.05, 0.0]])  # map row 2: a second estimate of true 0
+    covs = np.repeat(0.01 * np.eye(2)[None], 3, axis=0)
+    d = association_diagnostics(
+        assoc, spawned, est, obs_truth=truth, landmark_covs=covs, true_landmarks=np.array([[0.0, 0], [5, 0]])
+    )
+    assert (d["associated"], d["unassociated"], d["new_landmarks"]) == (3, 1, 2)
+    assert (d["clutter"], d["matched_clutter"], d["mismatched"], d["split_landmarks"]) == (2, 1, 1, 1)
+    assert d["duplicates"] == 1 and d["landmarks_seen"] == 2
+
+
+def test_cli_prints_and_writes_the_diagnostics(tmp_path, capsys):
+    ds = regime_dataset("cluttered", 1).prefix(60)
+    data = save_dataset(tmp_path / "c.npz", ds)
+    out = tmp_path / "est.npz"
+    assert main(["slam", str(data), "--association", "jcbb", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "association: observations" in text and "matched clutter" in text and "duplicates" in text
+    with np.load(out) as f:
+        diag = json.loads(str(f["diagnostics_json"]))
+        assert diag["observations"] == len(ds.obs_step) == len(f["spawned"])
+        assert diag["new_landmarks"] == int(f["spawned"].sum()) == len(f["landmarks"])
