@@ -120,9 +120,11 @@ def test_association_log_resolves_deletions_merges_and_late_attachments():
     rows, spawned = log.resolve([0, 3, 1])  # key 1 -> row 2, key 3 -> row 1; key 2 merged into 1
     np.testing.assert_array_equal(rows[0], [0, 2, 1])
     np.testing.assert_array_equal(rows[1], [0, 2])
-    rows, _ = log.resolve([0])  # keys 1, 2, 3 deleted
-    np.testing.assert_array_equal(rows[0], [0, -1, -1])
     np.testing.assert_array_equal(spawned[0], [True, True, True])
+    np.testing.assert_array_equal(spawned[1], [False, False])  # key 2 was merged away: it started nothing
+    rows, spawned = log.resolve([0])  # keys 1, 2, 3 deleted
+    np.testing.assert_array_equal(rows[0], [0, -1, -1])
+    np.testing.assert_array_equal(spawned[0], [True, False, False])
 
 
 def test_diagnostics_count_clutter_mismatches_and_duplicates():

@@ -358,5 +358,9 @@ class AssociationLog:
         row = {k: i for i, k in enumerate(live_keys)}
         finals = {k: row.get(self._final(k), -1) for k in {int(k) for s in self.keys for k in s if k >= 0}}
         rows = [np.array([finals.get(int(k), -1) if k >= 0 else -1 for k in s], dtype=int) for s in self.keys]
-        spawned = [sp & (r >= 0) for sp, r in zip(self.spawned, rows)]
+        # A landmark merged into another no longer counts as started by its first sighting.
+        spawned = [
+            sp & (r >= 0) & np.array([int(k) not in self.alias for k in s], dtype=bool)
+            for sp, r, s in zip(self.spawned, rows, self.keys)
+        ]
         return rows, spawned
