@@ -115,8 +115,10 @@ class Isam2Slam:
         self.refresh_every = refresh_every
         self._pose_cov = P0w
         self._pending: tuple | None = None
-        self.ids: list[int] = []
+        self._key_ids: list[int] = []  # external id of every landmark key ever made (-1 unknown)
         self._id_index: dict[int, int] = {}
+        self._merged: set[int] = set()  # keys fused into another landmark (JCBB re-association)
+        self._scans_by_key: list[set[int]] = []
         self._lm_cache = np.zeros((0, 2))
         self.step = 0
         self.tentative = TentativeLandmarks(
@@ -130,6 +132,7 @@ class Isam2Slam:
         self._confirming: list[tuple[int, dict]] = []
         self.log = AssociationLog()
         self.n_deleted = 0
+        self.n_merged = 0
 
     # ------------------------------------------------------------------ protocol
     @property
@@ -148,12 +151,17 @@ class Isam2Slam:
 
     @property
     def n_landmarks(self) -> int:
-        return len(self.ids)
+        return len(self._key_ids) - len(self._merged)
 
     @property
     def keys(self) -> list[int]:
-        """Stable key of each map landmark (landmarks are never removed from the graph: the row)."""
-        return list(range(self.n_landmarks))
+        """Stable key ``j`` (GTSAM ``l_j``) of each map landmark; keys merged into another are left out."""
+        return [k for k in range(len(self._key_ids)) if k not in self._merged]
+
+    @property
+    def ids(self) -> list[int]:
+        """External id of each map landmark (-1 when unknown)."""
+        return [self._key_ids[k] for k in self.keys]
 
     def finalize(self) -> None:
         """End of a run: commit a queued step and forget the tentative landmarks (never in the graph)."""
@@ -164,12 +172,12 @@ class Isam2Slam:
     @property
     def landmarks(self) -> np.ndarray:
         self.flush()
-        return self._landmark_estimates()
+        return self._landmark_estimates()[self.keys]
 
     def landmark_cov(self, i: int) -> np.ndarray:
         """Marginal covariance (2x2) of landmark ``i``."""
         self.flush()
-        return np.asarray(self.isam.marginalCovariance(L(i)))
+        return np.asarray(self.isam.marginalCovariance(L(self.keys[i])))
 
     def trajectory(self) -> np.ndarray:
         self.flush()
@@ -251,7 +259,8 @@ class Isam2Slam:
         elif m:
             pts, _, _ = inverse_observe(pred, z)
             lms = self._landmark_estimates()
-            cand = candidates_near(pts, lms, cfg.candidate_radius_m)
+            live = np.array(self.keys, dtype=int)
+            cand = live[candidates_near(pts, lms[live], cfg.candidate_radius_m)] if len(live) else live
             unexplained = np.ones(m, dtype=bool)
             if len(cand):
                 P = self._predicted_joint_cov(cand)
@@ -281,17 +290,72 @@ class Isam2Slam:
         elif self.managed:
             self._tentative_step(z, np.zeros(0, dtype=int), pred)
         paired = list(np.flatnonzero(out >= 0))
-        first_new = self.n_landmarks
+        first_new = len(self._key_ids)
         for n, (i, lid) in enumerate(zip(new_rows, new_ids)):
             out[i] = first_new + n
-            self.ids.append(lid)
+            self._key_ids.append(lid)
+            self._scans_by_key.append(set())
             if lid >= 0:
                 self._id_index[lid] = first_new + n
         spawned = np.zeros(m, dtype=bool)
         scan = self.log.record(out, spawned)
         extra = self._confirm_tentatives(new_rows, out, scan) if self.managed else []
         self._commit(paired + new_rows, list(out[paired + new_rows]), z, new_rows, extra)
+        seen = {int(j) for j in out if j >= 0}
+        for j in seen:
+            self._scans_by_key[j].add(self.step)
+        for k, j, _, _ in extra:  # earlier sightings (pose index k is the step it was seen at)
+            self._scans_by_key[j].add(k)
+        if self.managed and cfg.merge_duplicates:
+            self._merge_step(seen)
+        if self._merged:
+            row = {k: i for i, k in enumerate(self.keys)}
+            out = np.array([row.get(int(j), -1) if j >= 0 else -1 for j in out], dtype=int)
         return out
+
+    def _merge_step(self, seen: set[int]) -> None:
+        """Re-association: fuse each landmark seen now with one within the gate of it never seen with it.
+
+        The test is the chi-square ``gate_prob`` on ``l_a - l_b`` with iSAM2's joint marginal of the two; the
+        fusion is a ``BetweenFactorPoint2(l_a, l_b, 0)`` of 1 mm (the smoother then moves both, and everything
+        correlated with them); the younger key leaves the map."""
+        cfg = self.config
+        lms = self._landmark_estimates()
+        live = np.array(self.keys, dtype=int)
+        gate = chi2_quantile(cfg.gate_prob, 2)
+        graph = gtsam.NonlinearFactorGraph()
+        for a in sorted(seen):
+            if a in self._merged:
+                continue
+            d = np.linalg.norm(lms[live] - lms[a], axis=1)
+            best, best_d2 = -1, gate
+            for b in live[(d <= cfg.candidate_radius_m)]:
+                b = int(b)
+                if b == a or b in self._merged or self._scans_by_key[a] & self._scans_by_key[b]:
+                    continue
+                jm = self.isam.jointMarginalCovariance([L(a), L(b)])
+                Paa, Pbb, Pab = (np.asarray(jm.at(L(u), L(v))) for u, v in ((a, a), (b, b), (a, b)))
+                S = Paa + Pbb - Pab - Pab.T
+                diff = lms[a] - lms[b]
+                d2 = float(diff @ np.linalg.solve(S, diff))
+                if d2 <= best_d2:
+                    best, best_d2 = b, d2
+            if best >= 0:
+                keep, gone = min(a, best), max(a, best)
+                graph.add(
+                    gtsam.BetweenFactorPoint2(
+                        L(keep), L(gone), gtsam.Point2(0.0, 0.0), gtsam.noiseModel.Isotropic.Sigma(2, 1e-3)
+                    )
+                )
+                self._merged.add(gone)
+                self._scans_by_key[keep] |= self._scans_by_key[gone]
+                self.log.merge(gone, keep)
+                self.n_merged += 1
+        if graph.size():
+            self.isam.update(graph, gtsam.Values())
+            self.n_updates += 1
+            self._lm_cache = None  # type: ignore[assignment]
+            self._pose_exact = False
 
     def _tentative_step(self, z: np.ndarray, rows: np.ndarray, pred: np.ndarray) -> list[int]:
         """Match unexplained detections to tentative landmarks; return the rows whose tentative is confirmed.
@@ -407,9 +471,9 @@ class Isam2Slam:
         self._lm_cache = None  # type: ignore[assignment]
 
     def _landmark_estimates(self) -> np.ndarray:
-        if self._lm_cache is None or len(self._lm_cache) != self.n_landmarks:
+        if self._lm_cache is None or len(self._lm_cache) != len(self._key_ids):
             self._lm_cache = np.array(
-                [np.asarray(self.isam.calculateEstimatePoint2(L(j))) for j in range(self.n_landmarks)]
+                [np.asarray(self.isam.calculateEstimatePoint2(L(j))) for j in range(len(self._key_ids))]
             ).reshape(-1, 2)
         return self._lm_cache
 
