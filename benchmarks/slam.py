@@ -25,7 +25,10 @@ import numpy as np  # noqa: E402
 from swarm.agents.slam.datasets import victoria_park  # noqa: E402
 from swarm.agents.slam.models import SlamConfig  # noqa: E402
 from swarm.agents.slam.runner import config_for, make_estimator, run_slam  # noqa: E402
-from swarm.commands.slam import VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE  # noqa: E402
+from swarm.commands.slam import (  # noqa: E402
+    VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE,
+    VICTORIA_PARK_UNKNOWN_SETTINGS,
+)
 from swarm.io import write_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "slam.json"
@@ -94,8 +97,10 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
     truth = len(set(ds.obs_landmark))
     base = SlamConfig()
     if association != "known":
-        ds = replace(ds.strip_ids(), odometry_sigma=ds.odometry_sigma * VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE)
-        base = replace(base, min_hits=1, candidate_radius_m=10.0)
+        # The estimator never sees the ids (run_slam passes them only with "known"); they stay in the dataset
+        # as the truth of the association diagnostics (mismatched, split landmarks).
+        ds = replace(ds, odometry_sigma=ds.odometry_sigma * VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE)
+        base = replace(base, **VICTORIA_PARK_UNKNOWN_SETTINGS)
     kwargs = {"track_pose_cov": False} if method == "isam2" else {}
     t0, c0 = time.perf_counter(), time.process_time()
     est = make_estimator(method, config_for(ds, association, base), ds.initial_pose, **kwargs)
@@ -178,24 +183,41 @@ def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small maps and a Victoria Park prefix")
+    parser.add_argument(
+        "--only",
+        choices=("updates", "regimes", "victoria-park"),
+        action="append",
+        help="run only these parts (repeatable; default all)",
+    )
+    parser.add_argument(
+        "--vp-methods",
+        default="isam2,ekf",
+        help="Victoria Park estimators, comma-separated (default isam2,ekf)",
+    )
     args = parser.parse_args()
+    parts = set(args.only or ("updates", "regimes", "victoria-park"))
     sizes = [10, 40, 100] if args.quick else [10, 25, 50, 100, 200, 400]
     vp_steps = 2000 if args.quick else None
 
     rows = []
-    for method in ("ekf", "isam2"):
-        for association in ("known", "jcbb"):
-            for n in sizes:
-                rows.append(time_per_update(method, association, n))
-    print(f"{'method':<7}{'assoc':<7}{'landmarks':>10}{'ms/update':>11}")
-    for r in rows:
-        print(f"{r['method']:<7}{r['association']:<7}{r['landmarks']:>10}{r['ms_per_update']:>11.2f}")
+    if "updates" in parts:
+        for method in ("ekf", "isam2"):
+            for association in ("known", "jcbb"):
+                for n in sizes:
+                    rows.append(time_per_update(method, association, n))
+        print(f"{'method':<7}{'assoc':<7}{'landmarks':>10}{'ms/update':>11}")
+        for r in rows:
+            print(f"{r['method']:<7}{r['association']:<7}{r['landmarks']:>10}{r['ms_per_update']:>11.2f}")
 
-    print(f"\n{'regime':<10}{'seed':>5}{'seen':>6}{'EKF x':>9}{'M':>6}{'iSAM2 x':>11}{'M':>6}   (ATE ratios)")
-    regimes = regime_rows([0] if args.quick else [0, 1, 2], 400 if args.quick else None)
+    regimes = []
+    if "regimes" in parts:
+        print(
+            f"\n{'regime':<10}{'seed':>5}{'seen':>6}{'EKF x':>9}{'M':>6}{'iSAM2 x':>11}{'M':>6}   (ATE ratios)"
+        )
+        regimes = regime_rows([0] if args.quick else [0, 1, 2], 400 if args.quick else None)
 
     runs = []
-    for method in ("isam2", "ekf"):
+    for method in args.vp_methods.split(",") if "victoria-park" in parts else ():
         known = victoria_park_run(method, "known", vp_steps)
         runs.append(known)
         runs.append(victoria_park_run(method, "jcbb", vp_steps, known_poses=known["poses"]))
@@ -209,7 +231,11 @@ def main() -> int:
                 f"{r['graph_error_batch_lm']:.0f})"
             )
         if "rms_vs_ids_m" in r:
-            note = f"RMS vs the run with ids {r['rms_vs_ids_m']:.2f} m (max {r['max_vs_ids_m']:.2f} m)"
+            d = r["diagnostics"]
+            note = (
+                f"RMS vs the run with ids {r['rms_vs_ids_m']:.2f} m (max {r['max_vs_ids_m']:.2f} m); "
+                f"mismatched {d.get('mismatched')}, split {d.get('split_landmarks')}"
+            )
         name = f"{r['method']}/{r['association']}"
         print(
             f"{name:<16}{r['steps']:>6}{r['seconds']:>8.1f}{r['cpu_seconds']:>8.1f}{r['landmarks']:>10}"
@@ -217,20 +243,22 @@ def main() -> int:
         )
     for r in runs:
         r.pop("poses")
+    results = RESULTS if args.only is None else RESULTS.with_name(f"slam_{'_'.join(sorted(parts))}.json")
     write_json(
-        RESULTS,
+        results,
         {
             "machine": {
                 "python": platform.python_version(),
                 "processor": platform.processor(),
                 "quick": args.quick,
+                "parts": sorted(parts),
             },
             "per_update": rows,
             "regimes": regimes,
             "victoria_park": runs,
         },
     )
-    print(f"\nwrote {RESULTS}")
+    print(f"\nwrote {results}")
     return 0
 
 

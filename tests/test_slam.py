@@ -212,9 +212,10 @@ def test_victoria_park_jcbb_without_ids_finds_the_landmark_count(vp_prefix):
     ds = vp_prefix.strip_ids()
     truth = len(set(vp_prefix.obs_landmark))
     from swarm.commands.slam import VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE as scale
+    from swarm.commands.slam import VICTORIA_PARK_UNKNOWN_SETTINGS as settings
 
     ds = replace(ds, odometry_sigma=ds.odometry_sigma * scale)
-    cfg = config_for(ds, "jcbb", SlamConfig(min_hits=1, candidate_radius_m=10.0))
+    cfg = config_for(ds, "jcbb", SlamConfig(**settings))
     res = run_slam(ds, EkfSlam(cfg, ds.initial_pose))
     assert abs(len(res.landmarks) - truth) <= 0.1 * truth
 

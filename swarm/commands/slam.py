@@ -25,6 +25,17 @@ from pathlib import Path
 #: to predict loop closures; with ids it is not needed). See the README section on SLAM.
 VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE = 3.0
 
+#: SlamConfig settings used on Victoria Park without ids: no tentative rule (the file holds no clutter), a 10 m
+#: candidate radius, neither recovery of pairings beyond the 99 % gate nor merging (the inflated odometry already
+#: widens the gates, and among trees a few metres apart both pair distinct trees: measured with the EKF on the
+#: first 3500 steps, 73 landmarks for 82 with either, 74 without).
+VICTORIA_PARK_UNKNOWN_SETTINGS: dict = {
+    "min_hits": 1,
+    "candidate_radius_m": 10.0,
+    "recover_unambiguous": False,
+    "merge_duplicates": False,
+}
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", nargs="?", type=Path, help="dataset .npz (see swarm.agents.slam.datasets)")
@@ -91,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     if args.min_hits is not None:
         base = replace(base, min_hits=args.min_hits)
     elif args.victoria_park:
-        base = replace(base, min_hits=1, candidate_radius_m=10.0)
+        base = replace(base, **VICTORIA_PARK_UNKNOWN_SETTINGS)
     cfg = config_for(ds, args.association, base)
     kwargs = {"mode": args.mode} if args.method == "isam2" else {}
     t0 = time.perf_counter()
