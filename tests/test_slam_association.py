@@ -152,3 +152,25 @@ def test_cli_prints_and_writes_the_diagnostics(tmp_path, capsys):
         diag = json.loads(str(f["diagnostics_json"]))
         assert diag["observations"] == len(ds.obs_step) == len(f["spawned"])
         assert diag["new_landmarks"] == int(f["spawned"].sum()) == len(f["landmarks"])
+
+
+def test_isam2_ekf_mode_on_noisy_data_differs_from_the_ekf_only_by_linearisation_points():
+    """The README's statement: on noisy data iSAM2's EKF-equivalent mode is not equal to the EKF (one
+    linearisation point per variable, manifold retraction), but stays within millimetres with the default
+    prior; on noise-free data the existing test holds them to 1e-6."""
+    from swarm.agents.slam.datasets import SimConfig, simulate_dataset
+    from swarm.agents.slam.isam2 import Isam2Slam
+    from swarm.world.sensors import LandmarkDetectorConfig
+
+    det = LandmarkDetectorConfig(max_range_m=10.0, fov_rad=np.pi, range_sigma_m=0.05, bearing_sigma_rad=0.01)
+    sim = SimConfig(n_steps=80, n_landmarks=20, min_separation_m=3.0, detector=det)
+    ds = simulate_dataset(sim, np.random.default_rng(1))
+    cfg = config_for(ds, "known")
+    ekf, isam = EkfSlam(cfg, ds.initial_pose), Isam2Slam(cfg, ds.initial_pose, mode="ekf")
+    scans, diffs = ds.scans(), []
+    for t in range(1, ds.n_steps + 1):
+        for est in (ekf, isam):
+            est.predict(ds.odometry[t - 1], ds.dt)
+            est.update(ds.obs_range[scans[t]], ds.obs_bearing[scans[t]], ds.obs_landmark[scans[t]])
+        diffs.append(np.hypot(*(ekf.pose - isam.pose)[:2]))
+    assert 1e-5 < max(diffs) < 0.01  # not equal, and millimetres (7.1 mm measured)
