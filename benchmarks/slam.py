@@ -221,8 +221,11 @@ def main() -> int:
         known = victoria_park_run(method, "known", vp_steps)
         runs.append(known)
         runs.append(victoria_park_run(method, "jcbb", vp_steps, known_poses=known["poses"]))
-    print()
-    print(f"{'Victoria Park':<16}{'steps':>6}{'wall s':>8}{'CPU s':>8}{'landmarks':>10}{'truth':>6}  notes")
+    if runs:
+        print()
+        print(
+            f"{'Victoria Park':<16}{'steps':>6}{'wall s':>8}{'CPU s':>8}{'landmarks':>10}{'truth':>6}  notes"
+        )
     for r in runs:
         note = ""
         if "rms_vs_batch_lm_m" in r:
