@@ -8,7 +8,11 @@ Examples::
 
 The output ``.npz`` holds ``poses`` (T+1, 3), ``landmarks`` (M, 2), ``pose_cov`` (T+1, 3, 3) (each pose's
 marginal when it was the newest), ``associations`` (K,) (map index per observation, -1 none) and
-``landmark_ids`` (M,) (the dataset id of each landmark with ``--association known``, else -1). It is written
+``landmark_ids`` (M,) (the dataset id of each landmark with ``--association known``, else -1), ``spawned`` (K,)
+(which observations started a landmark) and ``diagnostics_json`` (the association diagnostics of
+:func:`swarm.agents.slam.metrics.association_diagnostics` as a JSON string: observations associated, left
+unassociated, starting new landmarks; with the true ids in the file also matched clutter, mismatched and split
+landmarks; with the true landmarks also duplicates). The diagnostics are printed too. The file is written
 atomically, after the run, so a failed run leaves nothing behind.
 """
 
@@ -22,6 +26,17 @@ from swarm.commands import _checks
 #: Odometry noise inflation used on Victoria Park without ids (the file's odometry covariance is too optimistic
 #: to predict loop closures; with ids it is not needed). See the README section on SLAM.
 VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE = 3.0
+
+#: SlamConfig settings used on Victoria Park without ids: no tentative rule (the file holds no clutter), a 10 m
+#: candidate radius, neither recovery of pairings beyond the 99 % gate nor merging (the inflated odometry already
+#: widens the gates, and among trees a few metres apart both pair distinct trees: measured with the EKF on the
+#: first 3500 steps, 73 landmarks for 82 with either, 74 without).
+VICTORIA_PARK_UNKNOWN_SETTINGS: dict = {
+    "min_hits": 1,
+    "candidate_radius_m": 10.0,
+    "recover_unambiguous": False,
+    "merge_duplicates": False,
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,13 +77,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import json
     import time
     from dataclasses import replace
 
     import numpy as np
 
     from swarm.agents.slam.datasets import load_dataset, victoria_park
-    from swarm.agents.slam.metrics import ate, map_rmse
+    from swarm.agents.slam.metrics import ate, format_diagnostics, map_rmse
     from swarm.agents.slam.models import SlamConfig
     from swarm.agents.slam.runner import config_for, make_estimator, run_slam
     from swarm.errors import SwarmInputError
@@ -111,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     if args.min_hits is not None:
         base = replace(base, min_hits=args.min_hits)
     elif args.victoria_park:
-        base = replace(base, min_hits=1, candidate_radius_m=10.0)
+        base = replace(base, **VICTORIA_PARK_UNKNOWN_SETTINGS)
     cfg = config_for(ds, args.association, base)
     kwargs = {"mode": args.mode} if args.method == "isam2" else {}
     t0 = time.perf_counter()
@@ -137,8 +153,11 @@ def run(args: argparse.Namespace) -> int:
         pose_cov=res.pose_cov,
         associations=res.associations,
         landmark_ids=res.landmark_ids,
+        spawned=res.spawned,
+        diagnostics_json=np.array(json.dumps(res.diagnostics)),
     )
     print(line)
+    print(f"association: {format_diagnostics(res.diagnostics)}")
     print(f"wrote {args.out}")
     return 0
 
