@@ -40,6 +40,7 @@ from swarm.agents.slam.batched import BatchedEkfSlam
 from swarm.agents.slam.models import SlamConfig
 from swarm.env.builder import ground_markers
 from swarm.env.observations import NavView
+from swarm.geometry import wrap_angle
 from swarm.world.barometer import Barometer, BarometerConfig
 from swarm.world.camera import CameraConfig
 from swarm.world.camera_landmarks import (
@@ -249,9 +250,14 @@ class FleetPerception:
         if self._slam_t <= 0.0:
             return ins
         dt = self._slam_t
-        u = self._slam_odo / dt
-        # odometry noise: the velocity estimate's uncertainty plus a floor (the filter's errors are correlated
-        # over the period, so the mean's variance is not divided down)
+        # the SLAM's odometry: the navigation solution's planar motion since the last SLAM update, in the frame
+        # of the heading it started from (visual-inertial odometry, as the field feeds a SLAM back end), with
+        # the velocity estimate's uncertainty plus the scenario's odometry floor as its noise
+        pose = self.nav_pose
+        d = pose[:, :2] - self._slam_anchor[:, :2]
+        c, sn = np.cos(self._slam_anchor[:, 2]), np.sin(self._slam_anchor[:, 2])
+        u = np.column_stack([c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1],
+                             wrap_angle(pose[:, 2] - self._slam_anchor[:, 2])]) / dt  # fmt: skip
         floor = np.diag(np.asarray(self.slam_config.odometry_sigma, dtype=float) ** 2)
         u_cov = self._slam_odo_cov / dt + floor
         self._slam_odo[:], self._slam_odo_cov[:], self._slam_t = 0.0, 0.0, 0.0
@@ -290,6 +296,7 @@ class FleetPerception:
                     sl.predict(u[i], dt)
                     v = valid[i]
                     sl.update(r[i, v], b[i, v], ids[i, v] if self.association == "known" else None)
+        self._slam_anchor = np.column_stack([ins.position_m[:, :2], nav.euler_rpy(ins)[:, 2]])
         return ins
 
     def observe(self, states: np.ndarray, ins) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
