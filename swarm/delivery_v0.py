@@ -1,10 +1,12 @@
 """Delivery swarm environment, version 0: quadrotors picking up and delivering items for requests.
 
 Several delivery quadrotors, each flying the Drake physics (one ``MultibodyPlant`` for the whole fleet, rotor
-thrust and drag torque, first-order motors, drag, gusty wind, ground and building contact) under its own
-cascaded PID controller, with an IMU, a landmark detector, odometry and its own SLAM (EKF-SLAM by default, or
-GTSAM iSAM2), serve the requests of a city block: the paper's PEAS and ODESA specification (section 3.1,
-Tables 1-2).
+thrust, drag and gyroscopic torques, first-order motors, drag, gusty wind, ground and building contact; or the
+compiled fast path held equal to it, ``physics="fast"``) under its own cascaded PID controller, fly on what
+their own sensors tell them: an IMU-driven navigation filter (error-state Kalman filter INS corrected by
+barometer, magnetometer, leg contact switches and camera landmarks) and the paper's SLAM (EKF-SLAM batched over
+the fleet by default, or GTSAM iSAM2) on the same camera detections. They serve the requests of a city block:
+the paper's PEAS and ODESA specification (section 3.1, Tables 1-2).
 
 .. code-block:: python
 
@@ -59,19 +61,27 @@ Actions (``action_mode``)
 ``waypoint``  x, y (m, inside the world), z 0..ceiling (m), yaw -pi..pi (rad): a position setpoint
 ============  ============================================================================================
 
-Out-of-range actions are clipped (``info["clipped_actions"]`` counts the clipped entries); an action with NaN
-raises ``ValueError``. Agents missing from the action dict hold their position.
+Finite out-of-range actions are clipped (``info["clipped_actions"]`` counts the clipped entries); an action of
+the wrong shape, with NaN or infinity, or for an agent that is not live raises ``ValueError`` naming the agent.
+Agents missing from the action dict take the mode's default action (hold position; hover in the attitude and
+rotor modes). Actions become controller setpoints once per env step (the attitude mode's yaw rate is
+integrated into its yaw setpoint once per step).
 
 Observation (flat float32 vector; ``env.unwrapped.layout.names()`` lists every entry)
 --------------------------------------------------------------------------------------
-* own (24): SLAM pose estimate x, y (m), yaw (rad) and its standard deviations; barometric altitude (m); body
-  velocity (m/s); roll, pitch (rad); gyroscope (rad/s) and accelerometer (m/s^2) readings; state of charge;
-  load fraction of capacity; episode time fraction; nearest station dx, dy (m); landed flag;
+* own (24), every field from the drone's own sensors and filter (never the truth, unless ``observe_truth``):
+  x, y (m), yaw (rad) of the navigation solution (INS) and their standard deviations (its covariance); altitude
+  (m, INS: barometer-aided); body velocity (m/s, INS velocity in the heading frame); roll, pitch (rad, INS);
+  gyroscope (rad/s) and accelerometer (m/s^2) samples (the IMU); state of charge (battery monitor); load
+  fraction of capacity (the drone's own cargo); episode time fraction; nearest station dx, dy (m, from the
+  navigation solution to the map's stations); landed (leg contact switches closed and the velocity estimate
+  below 0.3 m/s);
 * cargo: count of each item kind aboard (items sorted by name);
 * requests: the ``max_visible_requests`` nearest open requests: dx, dy (m), weight to deliver, weight to pick
   up (kg), servable now, valid;
-* neighbours: the ``max_neighbors`` nearest drones within the communication radius: dx, dy, dz (m), vx, vy
-  (m/s), valid.
+* neighbours: the ``max_neighbors`` nearest drones within the communication radius, as they broadcast their
+  own navigation solutions (relative to this drone's own), and moving obstacles within the detector range: dx,
+  dy, dz (m), vx, vy (m/s), valid.
 
 Rewards (per agent and step; :class:`swarm.env.rewards.RewardWeights`)
 ----------------------------------------------------------------------
@@ -106,14 +116,17 @@ Arguments
 ``observe_truth``          observe the true pose instead of the SLAM estimate (debugging)
 ``slam``                   ``ekf`` (default), ``isam2`` or ``none`` (odometry dead reckoning)
 ``association``            ``nn`` (default), ``jcbb`` or ``known``
-``controller_feedback``    ``estimate`` (default: the controller flies on the navigation solution) or
-                           ``truth``
+``controller_feedback``    ``estimate`` (default: the controller flies on the INS: position, velocity,
+                           attitude, bias-corrected gyro) or ``truth`` (control studies)
 ``camera``                 render each drone's forward camera into the observation (default: the scenario's)
 ``random_requests_per_min`` Poisson arrivals of extra requests (default 0)
 ``reward_weights``         :class:`swarm.env.rewards.RewardWeights`
 ``max_visible_requests``   request slots in the observation (default 5)
 ``max_neighbors``          neighbour slots in the observation (default 4)
 ``record``                 record a meshcat animation even without ``render_mode="human"``
+``physics``                ``drake`` (default: the ``MultibodyPlant`` reference world; cameras render) or
+                           ``fast`` (the compiled batched path, :mod:`swarm.world.fleet_physics`: same model,
+                           held equal to Drake by tests; crashes by analytic rules; no camera frames)
 ========================== ==============================================================================
 
 Version history
