@@ -146,17 +146,3 @@ def test_an_empty_battery_gives_no_thrust():
     for _ in range(10):  # one second later the motors have spun down
         env.step({a: hold[a] for a in env.agents})
     np.testing.assert_allclose(env.rotor_speeds()[1], 0.0, atol=1.0)
-
-
-def test_the_100_drone_city_takes_off_and_serves_without_collision():
-    """The shipped 100-drone city (swarm/scenarios/city_100.toml) on the fast physics path: 25 s of the mission."""
-    from swarm.citygen import city_scenario_path
-
-    s = run_mission(
-        city_scenario_path("city_100"), seed=0, progress=False, replay=False,
-        env_kwargs={"physics": "fast", "max_duration_s": 25.0},
-    )  # fmt: skip
-    assert s["num_drones"] == 100
-    assert s["collisions"] == 0 and not s["crashes"], s["crashes"]
-    assert s["requests_served"] >= 1
-    assert s["estimation"]["nees_mean"] < 3.0

@@ -1,18 +1,6 @@
-"""Action and observation spaces of the delivery env, built once per env with explicit dtypes.
+"""Observation and action spaces of the delivery env, built once per env with explicit dtypes (float32).
 
-Action modes (one per env, chosen at construction; :mod:`swarm.env.actions`), all ``Box(float32)``:
-
-============  =====  ==========================================================================================
-mode          shape  meaning and bounds
-============  =====  ==========================================================================================
-``rotor``     (4,)   normalised rotor commands, 0..1 throttle of each rotor (front, left, back, right) through
-                     the airframe's throttle map
-``attitude``  (4,)   collective thrust 0..1 of the maximum, roll and pitch -0.5..0.5 rad, yaw rate
-                     -2..2 rad/s
-``velocity``  (4,)   vx, vy -5..5 m/s, vz -2..2 m/s, yaw rate -1.5..1.5 rad/s (world frame, or the body
-                     heading frame with ``velocity_frame="body"``)
-``waypoint``  (4,)   x, y within the world, z 0..ceiling m, yaw -pi..pi rad (a position setpoint)
-============  =====  ==========================================================================================
+The action modes and their bounds are :mod:`swarm.env.actions` (one ``ActionMode`` object per mode).
 """
 
 from __future__ import annotations
