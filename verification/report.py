@@ -173,6 +173,8 @@ def analyse(
     result["requirements"] = rows
     if strict_requirements:
         for row in rows:
+            if row["pass"] is None:  # no limit in the paper, or not modelled: nothing to pass or fail
+                continue
             checks.append(
                 Check(
                     f"requirement: {row['name']}",
@@ -403,7 +405,7 @@ def markdown(result: dict, figure_names: list[str]) -> str:
         "|---|---|---|---|",
     ]
     lines += [
-        f"| {r['name']} | {r['value']:.4g} {r['unit']} | {r['limit']} | {'yes' if r['pass'] else 'no'} |"
+        f"| {r['name']} | {r['value']:.4g} {r['unit']} | {r['limit']} | {'-' if r['pass'] is None else 'yes' if r['pass'] else 'no'} |"
         for r in result["requirements"]
     ]
     lines += ["", "## Figures", ""] + [f"![{n}]({n}.png)" for n in figure_names]
