@@ -10,15 +10,16 @@ For the whole fleet at once (no per-drone Python loop except iSAM2 and JCBB, whi
    covariance and the corrections run once per env step (the step's mean specific force and rate set the
    covariance's transition).
 3. **Aids**, once per env step: barometer altitude (MS5611), magnetometer heading (RM3100), zero velocity while
-   the legs' contact switches report ground contact and the accelerometer is quiet, and the SLAM pose fix.
+   the legs' contact switches report ground contact and the accelerometer is quiet, and the camera: the
+   nearest detections' bearing, elevation and depth against the surveyed city landmarks.
 4. **Camera landmarks** at ``rates.slam_hz``: building corners (ground and roof) and lamp posts projected into
    each drone's forward camera (``[camera]`` resolution and field of view, the mount of the rendered camera),
    occluded by the buildings, missed with ``miss_probability``, with Poisson clutter; their horizontal range and
    bearing (levelled with the drone's own attitude estimate) carry the scenario's noise.
-5. **SLAM** (EKF-SLAM batched over the fleet, or iSAM2 per drone): predicted with the INS's body velocity and
-   yaw rate over the SLAM period (their covariance as the odometry noise), updated with the camera's landmarks;
-   its pose corrects the INS's horizontal position and heading (loosely coupled, the fix's covariance inflated
-   by :data:`SLAM_FIX_INFLATION` for the correlation between the two filters).
+5. **SLAM** (EKF-SLAM batched over the fleet, or iSAM2 per drone): predicted with the navigation solution's
+   planar motion since its last update (the velocity estimate's covariance plus the scenario's odometry floor as
+   the odometry noise), updated with the same camera detections. It builds the map and its own track beside the
+   INS; its pose is not fed back (the SLAM's odometry is the INS's own motion: fusing it back double counts).
 
 ``sensors.landmarks = false`` switches the camera landmarks off: the drones fly on IMU, barometer and
 magnetometer only, and their horizontal position drifts. All noise is drawn from the Generator passed in.
@@ -55,10 +56,6 @@ from swarm.world.magnetometer import Magnetometer, MagnetometerConfig
 from swarm.world.plant import rpy_to_rotation
 from swarm.world.sensors import ImuArray, ImuConfig
 
-#: The SLAM pose fix's covariance is inflated by this factor before it corrects the INS (the SLAM's
-#: prediction used the INS's velocity: the two errors are correlated, and fusing them as independent would
-#: make the INS overconfident).
-SLAM_FIX_INFLATION = 2.0
 #: The INS fuses the nearest this many camera detections per frame (bearing, elevation, depth).
 INS_LANDMARKS = 8
 #: A frame whose normalised innovation exceeds this per row is rejected as a whole (mis-detection).
@@ -135,7 +132,6 @@ class FleetPerception:
         self.slam_period_s = 1.0 / sc.rates.slam_hz
         self._slam_next_t = self.slam_period_s
         self._slam_anchor = st[:, [0, 1, 5]].copy()  # INS pose at the previous SLAM update
-        self._slam_odo = np.zeros((n, 3))
         self._slam_odo_cov = np.zeros((n, 3, 3))
         self._slam_t = 0.0
         self.slams = None
@@ -228,14 +224,9 @@ class FleetPerception:
         return np.where(hit.any(axis=1), np.argmax(hit, axis=1), -1)
 
     def _accumulate_odometry(self, ins, dt: float) -> None:
-        """The INS's planar motion over the step in the SLAM's body frame, and its covariance."""
-        rpy = nav.euler_rpy(ins)
-        yaw = rpy[:, 2]
+        """The covariance of the INS's planar motion over the step, in the SLAM's body frame."""
+        yaw = nav.euler_rpy(ins)[:, 2]
         c, s = np.cos(yaw), np.sin(yaw)
-        v = ins.velocity_m_s
-        rate = (self.gyro - ins.gyro_bias_rad_s)[:, 2]
-        u = np.column_stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], rate])
-        self._slam_odo += u * dt
         rot = np.zeros((self.n, 3, 3))
         rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, s, -s, c
         cov_v = np.zeros((self.n, 3, 3))
@@ -260,7 +251,7 @@ class FleetPerception:
                              wrap_angle(pose[:, 2] - self._slam_anchor[:, 2])]) / dt  # fmt: skip
         floor = np.diag(np.asarray(self.slam_config.odometry_sigma, dtype=float) ** 2)
         u_cov = self._slam_odo_cov / dt + floor
-        self._slam_odo[:], self._slam_odo_cov[:], self._slam_t = 0.0, 0.0, 0.0
+        self._slam_odo_cov[:], self._slam_t = 0.0, 0.0
         if self.slam_kind == "none":
             return ins
         frame, (r, b, valid, ids) = self.observe(states, ins)
