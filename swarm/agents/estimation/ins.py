@@ -51,6 +51,7 @@ from swarm.agents.estimation.rotations import (
     skew,
 )
 from swarm.errors import SwarmInputError
+from swarm.geometry import wrap_angle
 from swarm.world.barometer import BarometerConfig
 from swarm.world.magnetometer import MagnetometerConfig
 from swarm.world.sensors import ImuConfig
@@ -465,10 +466,6 @@ def _variance(value, n: int) -> np.ndarray:
     return v
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def _yaw_and_jacobian(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """ZYX yaw of ``R`` and its (n, 3) derivative w.r.t. the global rotation error."""
     r0 = R[:, :, 0]
@@ -505,6 +502,20 @@ def update_baro_altitude(
     return kalman_update(state, np.nan_to_num(y), H, R[:, None, None], ok[:, None], gate_nis)
 
 
+def _heading_update(state, yaw_rad, var_rad2, offset: bool, valid, gate_nis) -> tuple[InsState, Innovation]:
+    """Fuse ``z = yaw (+ b_mag when offset) + noise`` of variance ``var_rad2`` (the two heading aids)."""
+    n = state.n
+    z = np.asarray(yaw_rad, dtype=float).reshape(n)
+    yaw, J = _yaw_and_jacobian(state.rotation())
+    H = np.zeros((n, 1, DIM))
+    H[:, 0, ATT] = J
+    if offset:
+        H[:, 0, MAG_OFFSET] = 1.0
+    y = wrap_angle(z - yaw - (state.mag_offset_rad if offset else 0.0))[:, None]
+    ok = _mask(valid, n) & np.isfinite(z)
+    return kalman_update(state, np.nan_to_num(y), H, var_rad2[:, None, None], ok[:, None], gate_nis)
+
+
 def update_mag_heading(
     state: InsState,
     yaw_rad: np.ndarray,
@@ -514,16 +525,7 @@ def update_mag_heading(
     gate_nis: float | None = None,
 ) -> tuple[InsState, Innovation]:
     """Fuse magnetometer headings ``z = yaw + b_mag + noise`` (rad; the offset state absorbs calibration)."""
-    n = state.n
-    z = np.asarray(yaw_rad, dtype=float).reshape(n)
-    yaw, J = _yaw_and_jacobian(state.rotation())
-    H = np.zeros((n, 1, DIM))
-    H[:, 0, ATT] = J
-    H[:, 0, MAG_OFFSET] = 1.0
-    y = _wrap(z - yaw - state.mag_offset_rad)[:, None]
-    R = _variance(sigma_rad, n) ** 2
-    ok = _mask(valid, n) & np.isfinite(z)
-    return kalman_update(state, np.nan_to_num(y), H, R[:, None, None], ok[:, None], gate_nis)
+    return _heading_update(state, yaw_rad, _variance(sigma_rad, state.n) ** 2, True, valid, gate_nis)
 
 
 def update_yaw(
@@ -535,15 +537,7 @@ def update_yaw(
     gate_nis: float | None = None,
 ) -> tuple[InsState, Innovation]:
     """Fuse an absolute heading without offset (e.g. the SLAM pose's yaw), variance ``var_rad2``."""
-    n = state.n
-    z = np.asarray(yaw_rad, dtype=float).reshape(n)
-    yaw, J = _yaw_and_jacobian(state.rotation())
-    H = np.zeros((n, 1, DIM))
-    H[:, 0, ATT] = J
-    y = _wrap(z - yaw)[:, None]
-    R = _variance(var_rad2, n)
-    ok = _mask(valid, n) & np.isfinite(z)
-    return kalman_update(state, np.nan_to_num(y), H, R[:, None, None], ok[:, None], gate_nis)
+    return _heading_update(state, yaw_rad, _variance(var_rad2, state.n), False, valid, gate_nis)
 
 
 def update_position(
@@ -676,8 +670,8 @@ def update_landmark_bearings(
     ok = np.asarray(valid, dtype=bool).reshape(n, K) & np.all(np.isfinite(L), axis=2)
     pred, H = landmark_model(state, np.nan_to_num(L), mount_xyz_m)
     y = [
-        _wrap(np.asarray(azimuth_rad, float).reshape(n, K) - pred[..., 0]),
-        _wrap(np.asarray(elevation_rad, float).reshape(n, K) - pred[..., 1]),
+        wrap_angle(np.asarray(azimuth_rad, float).reshape(n, K) - pred[..., 0]),
+        wrap_angle(np.asarray(elevation_rad, float).reshape(n, K) - pred[..., 1]),
     ]
     var = [np.broadcast_to(float(sigma_rad) ** 2, (n, K))] * 2
     rows = 2
