@@ -141,15 +141,14 @@ class DeliveryEnv(ParallelEnv):
         self.board.advance(0.0)
         self.status = FleetStatus.start(sc, w.capacity_kg, self.item_weights)
         self._mass_kg = np.array([af.mass_kg for af in w.airframes])
-        for i in range(self.n):
-            self._set_payload(i)
-        self._cstate = {name: c.initial_state(len(w.groups[name])) for name, c in self._controllers.items()}
         self._ctx = ActionContext(
             hold=np.column_stack([states.position, states.yaw]), yaw_setpoint=states.yaw.copy(),
             hover_throttle=np.zeros(self.n), hover_thrust_fraction=np.zeros(self.n), max_thrust_n=np.zeros(self.n),
             speed_for_throttle=self._speed_for_throttle, dt_s=self.dt_s,
         )  # fmt: skip
-        self._update_trim()
+        for i in range(self.n):
+            self._set_payload(i)
+        self._cstate = {name: c.initial_state(len(w.groups[name])) for name, c in self._controllers.items()}
         self._last_velocity = states.velocity.copy()
         self._progress = sites.GoalProgress(self.n)
         sites.station_events(self, states, first=True)
@@ -293,7 +292,7 @@ class DeliveryEnv(ParallelEnv):
         return FleetBroadcast(
             time_s=self.time_s, agents=tuple(self.possible_agents), active=np.isin(self.possible_agents, self.agents),
             position_m=per.position_estimate(), yaw_rad=per.nav_pose[:, 2].copy(),
-            velocity_m_s=per.velocity_estimate(self._physics.states()), soc=st.soc.copy(),
+            velocity_m_s=per.velocity_estimate(), soc=st.soc.copy(),
             cargo=tuple(dict(c) for c in st.cargo), capacity_kg=st.capacity_kg.copy(), alive=st.alive.copy(),
             at_station=tuple(self.scenario.stations[k].name if k >= 0 else "" for k in st.at_station),
             max_range_m=self.world.max_range_m.copy(),
@@ -398,19 +397,13 @@ class DeliveryEnv(ParallelEnv):
         """The physics and the controller's feed-forward both carry the current cargo."""
         self._physics.set_payload_mass(i, float(self.status.cargo_kg[i]))
         self._mass_kg[i] = self.world.airframes[i].mass_kg + float(self.status.cargo_kg[i])
-        if hasattr(self, "_ctx"):
-            self._update_trim()
-
-    def _update_trim(self) -> None:
-        """Hover throttle and thrust fraction with the current cargo (the default actions of two modes)."""
-        for idx in self.world.groups.values():
-            af = self.world.airframes[idx[0]]
-            payload = self.status.cargo_kg[idx]
-            self._ctx.max_thrust_n[idx] = 4 * af.propulsion.max_thrust_per_rotor_n
-            self._ctx.hover_thrust_fraction[idx] = [1.0 / af.thrust_to_weight(p) for p in payload]
-            self._ctx.hover_throttle[idx] = [
-                float(af.propulsion.throttle_for_speed(af.hover_rotor_speed_rad_s(p))) for p in payload
-            ]
+        # hover throttle and thrust fraction with this cargo (the default actions of two modes)
+        af, payload = self.world.airframes[i], float(self.status.cargo_kg[i])
+        self._ctx.max_thrust_n[i] = 4 * af.propulsion.max_thrust_per_rotor_n
+        self._ctx.hover_thrust_fraction[i] = 1.0 / af.thrust_to_weight(payload)
+        self._ctx.hover_throttle[i] = float(
+            af.propulsion.throttle_for_speed(af.hover_rotor_speed_rad_s(payload))
+        )
 
     def _speed_for_throttle(self, throttle: np.ndarray) -> np.ndarray:
         out = np.zeros_like(throttle, dtype=float)

@@ -53,7 +53,7 @@ from swarm.world.camera_landmarks import (
 )
 from swarm.world.imu_kinematics import imu_kinematics
 from swarm.world.magnetometer import Magnetometer, MagnetometerConfig
-from swarm.world.plant import rpy_to_rotation
+from swarm.world.plant import lowest_point_m, rpy_to_rotation
 from swarm.world.sensors import ImuArray, ImuConfig
 
 #: The INS fuses the nearest this many camera detections per frame (bearing, elevation, depth).
@@ -144,7 +144,7 @@ class FleetPerception:
             from swarm.agents.slam.isam2 import Isam2Slam
 
             self.isams = [Isam2Slam(self.slam_config, p) for p in st[:, [0, 1, 5]]]
-        self.legs_z_m = np.array([_lowest(af) for af in world.airframes])
+        self.legs_z_m = np.array([lowest_point_m(af) for af in world.airframes])
         self.errors = EstimationLog(n)
 
     # ----- every control period ----------------------------------------------------------------------
@@ -336,7 +336,7 @@ class FleetPerception:
     def position_estimate(self) -> np.ndarray:
         return self.ins.position_m.copy()
 
-    def velocity_estimate(self, states: np.ndarray | None = None) -> np.ndarray:
+    def velocity_estimate(self) -> np.ndarray:
         return self.ins.velocity_m_s.copy()
 
     @property
@@ -410,12 +410,6 @@ class EstimationLog:
             "nees_mean": self.nees_sum / c,
         }
         return per
-
-
-def _lowest(airframe) -> float:
-    from swarm.world.plant import lowest_point_m
-
-    return lowest_point_m(airframe)
 
 
 __all__ = ["EstimationLog", "FleetPerception", "rpy_to_quat"]
