@@ -57,6 +57,22 @@ class ActionContext:
     speed_for_throttle: object
     dt_s: float
 
+    @classmethod
+    def start(cls, position: np.ndarray, yaw: np.ndarray, speed_for_throttle, dt_s: float) -> ActionContext:
+        """Holding the start poses; the cargo-dependent figures are set by :meth:`set_cargo` per drone."""
+        n = len(yaw)
+        return cls(hold=np.column_stack([position, yaw]), yaw_setpoint=np.array(yaw, dtype=float),
+                   hover_throttle=np.zeros(n), hover_thrust_fraction=np.zeros(n), max_thrust_n=np.zeros(n),
+                   speed_for_throttle=speed_for_throttle, dt_s=float(dt_s))  # fmt: skip
+
+    def set_cargo(self, i: int, airframe, payload_kg: float) -> None:
+        """Drone ``i``'s hover throttle and thrust fraction with ``payload_kg`` aboard (two modes' defaults)."""
+        self.max_thrust_n[i] = 4 * airframe.propulsion.max_thrust_per_rotor_n
+        self.hover_thrust_fraction[i] = 1.0 / airframe.thrust_to_weight(payload_kg)
+        self.hover_throttle[i] = float(
+            airframe.propulsion.throttle_for_speed(airframe.hover_rotor_speed_rad_s(payload_kg))
+        )
+
 
 class ActionMode(Protocol):
     name: str

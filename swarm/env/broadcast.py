@@ -63,6 +63,25 @@ class FleetBroadcast:
     obstacles: tuple[tuple[np.ndarray, float], ...] = ()
     obstacles_soon: tuple[tuple[np.ndarray, float], ...] = ()
 
+    @classmethod
+    def publish(cls, time_s: float, agents, active, position_m, yaw_rad, velocity_m_s, status, station_names,
+                max_range_m, requests, obstacles, obstacles_soon) -> FleetBroadcast:  # fmt: skip
+        """A broadcast holding copies (the env's arrays move on): ``status`` is the env's ``FleetStatus``,
+        ``requests`` the board's visible requests, ``obstacles``/``obstacles_soon`` (position, radius) pairs."""
+        copy = lambda obs: tuple((np.array(p, dtype=float), float(r)) for p, r in obs)  # noqa: E731
+        return cls(
+            time_s=float(time_s), agents=tuple(agents), active=np.asarray(active, dtype=bool).copy(),
+            position_m=np.array(position_m, dtype=float), yaw_rad=np.array(yaw_rad, dtype=float),
+            velocity_m_s=np.array(velocity_m_s, dtype=float), soc=status.soc.copy(),
+            cargo=tuple(dict(c) for c in status.cargo), capacity_kg=status.capacity_kg.copy(),
+            alive=status.alive.copy(),
+            at_station=tuple(station_names[k] if k >= 0 else "" for k in status.at_station),
+            max_range_m=np.array(max_range_m, dtype=float),
+            requests=tuple(RequestReport(r.name, np.asarray(r.position_m, float).copy(), dict(r.items), r.arrival_s,
+                                         r.open) for r in requests),
+            obstacles=copy(obstacles), obstacles_soon=copy(obstacles_soon),
+        )  # fmt: skip
+
     def request(self, name: str) -> RequestReport:
         for r in self.requests:
             if r.name == name:

@@ -8,11 +8,14 @@ reference world; ``"fast"``: the compiled batched path of :mod:`swarm.world.flee
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from swarm.agents.control import CascadedPID, ControlGains
+from swarm.agents.control_kernel import FastCascadedPID
 from swarm.agents.navigation import Footprint
 from swarm.errors import SwarmInputError
 from swarm.scenario import Scenario
@@ -65,6 +68,17 @@ class WorldModel:
 
     def item_weight(self, name: str) -> float:
         return float(self.item_weights_kg[self.items.index(name)])
+
+    @property
+    def station_names(self) -> list[str]:
+        return [s.name for s in self.scenario.stations]
+
+    def speed_for_throttle(self, throttle: np.ndarray) -> np.ndarray:
+        """(N, 4) rotor speeds for (N, 4) throttle fractions, through each drone's own throttle map."""
+        out = np.zeros_like(throttle, dtype=float)
+        for idx in self.groups.values():
+            out[idx] = self.airframes[idx[0]].propulsion.speed_for_throttle(throttle[idx])
+        return out
 
 
 def max_range_m(airframe: Airframe, cruise_speed_m_s: float = 4.0, reserve: float = 0.7) -> float:
@@ -153,6 +167,33 @@ def build_world(scenario: Scenario) -> WorldModel:
             [d.capacity_kg or airframes[i].max_payload_kg for i, d in enumerate(sc.drones)], dtype=float
         ),
     )
+
+
+def make_controllers(world: WorldModel, rate_hz: float) -> dict:
+    """One controller per airframe group: the compiled cascaded PID (held equal to the numpy law by
+    tests/test_control_kernel.py), the numpy law where the kernel does not support the gains; the airframe's own
+    gains preset where it has one (``seed``, ``quad_sim``), else the seed gains."""
+    out = {}
+    for name, idx in world.groups.items():
+        af = world.airframes[idx[0]]
+        gains = ControlGains.preset(af.name if af.name in ("seed", "quad_sim") else "seed").replace(
+            rate_hz=rate_hz
+        )
+        try:
+            out[name] = FastCascadedPID.for_airframe(af, gains)
+        except SwarmInputError:
+            out[name] = CascadedPID.for_airframe(af, gains)
+    return out
+
+
+def reset_rows(cstate, rows: np.ndarray):
+    """A fleet controller state with the rows of ``rows`` (disarmed drones) re-initialised."""
+    fresh = type(cstate).zeros(len(rows))
+    fields = {}
+    for f in dataclasses.fields(cstate):
+        old, new = np.asarray(getattr(cstate, f.name)), np.asarray(getattr(fresh, f.name))
+        fields[f.name] = np.where(rows.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)
+    return type(cstate)(**fields)
 
 
 def make_physics(world: WorldModel, kind: str = "drake"):

@@ -77,6 +77,37 @@ class FleetStatus:
             self.reason[i] = reason
         self.alive &= ~mask
 
+    def info(self, i: int, time_s: float, station_names: list[str], clipped: int = 0) -> dict:
+        """Drone ``i``'s PettingZoo ``info`` dict."""
+        k = self.at_station[i]
+        return {"time_s": time_s, "soc": float(self.soc[i]), "cargo": dict(self.cargo[i]),
+                "deliveries": int(self.deliveries[i]), "pickups": int(self.pickups[i]),
+                "energy_j": float(self.energy_j[i]), "alive": bool(self.alive[i]), "reason": self.reason[i],
+                "clipped_actions": clipped, "at_station": station_names[k] if k >= 0 else ""}  # fmt: skip
+
     def counters(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Copies of (energy, deliveries, pickups, battery_empty), to difference over a step."""
         return self.energy_j.copy(), self.deliveries.copy(), self.pickups.copy(), self.battery_empty.copy()
+
+
+def request_slots(num_requests: int, random_requests_per_min: float, max_duration_s: float) -> int:
+    """Request slots of the global state: the scenario's requests and room for ~3x the expected random ones."""
+    expected = random_requests_per_min * max_duration_s / 60.0
+    return num_requests + (int(3 * expected + 10) if random_requests_per_min > 0 else 0)
+
+
+def global_state_size(n: int, num_items: int, slots: int) -> int:
+    """Length of :func:`global_state`: per drone 12 states, soc, alive, cargo kg, item counts; 4 per slot; time."""
+    return n * (12 + 3 + num_items) + 4 * slots + 1
+
+
+def global_state(states: np.ndarray, status: FleetStatus, requests, time_s: float, max_duration_s: float,
+                 slots: int) -> np.ndarray:  # fmt: skip
+    """The env's ``state()`` for centralised critics: true states, battery, cargo; each request's x, y, has it
+    arrived, is it served; the elapsed share of the episode (float32)."""
+    per_drone = np.column_stack([states, status.soc, status.alive.astype(float), status.cargo_kg,
+                                 status.cargo_counts])  # fmt: skip
+    rows = np.zeros((slots, 4))
+    for k, r in enumerate(requests[:slots]):
+        rows[k] = [r.position_m[0], r.position_m[1], float(r.arrival_s <= time_s), float(not r.open)]
+    return np.concatenate([per_drone.ravel(), rows.ravel(), [time_s / max_duration_s]]).astype(np.float32)

@@ -22,44 +22,54 @@ def at_sites(states: FleetState, sites_xy: np.ndarray, rules: cg.SiteRules = RUL
     return near & ok[:, None]
 
 
-def station_events(env, states: FleetState, *, first: bool = False) -> None:
-    """Drones arriving at a station unload and load their order (the greedy default without one)."""
-    st, sc = env.status, env.scenario
-    at = at_sites(states, env.world.station_xy)
-    here = np.where(at.any(axis=1), np.argmax(at, axis=1), -1) if at.shape[1] else np.full(env.n, -1)
-    consider = np.ones(env.n, dtype=bool) if first else st.alive
+def station_events(
+    status, states: FleetState, world, board, item_weights, *, first: bool = False
+) -> list[int]:
+    """Drones arriving at a station unload and load their order (the greedy default without one); returns the
+    drones whose cargo changed (the env gives their physics and controller the new payload)."""
+    st, stations = status, world.scenario.stations
+    n = len(st.alive)
+    at = at_sites(states, world.station_xy)
+    here = np.where(at.any(axis=1), np.argmax(at, axis=1), -1) if at.shape[1] else np.full(n, -1)
+    consider = np.ones(n, dtype=bool) if first else st.alive
+    changed = []
     for i in np.flatnonzero(consider & (here >= 0) & (here != st.at_station)):
-        s = sc.stations[here[i]]
+        s = stations[here[i]]
         order = st.loading_order[i]
         if order is None:
-            deliveries = [(r.position_m, r.items) for r in env.board.open_requests() if not r.is_pickup]
-            order = cg.greedy_loading_order(np.asarray(s.position_m[:2]), deliveries, env.item_weights,
+            deliveries = [(r.position_m, r.items) for r in board.open_requests() if not r.is_pickup]
+            order = cg.greedy_loading_order(np.asarray(s.position_m[:2]), deliveries, item_weights,
                                             float(st.capacity_kg[i]), s.supplies)  # fmt: skip
-        cargo = cg.load_at_station(order, env.item_weights, float(st.capacity_kg[i]), s.supplies)
-        st.set_cargo(i, cargo, env.item_weights)
-        env._set_payload(i)
+        st.set_cargo(
+            i, cg.load_at_station(order, item_weights, float(st.capacity_kg[i]), s.supplies), item_weights
+        )
+        changed.append(int(i))
     st.at_station = np.where(consider, here, st.at_station)
+    return changed
 
 
-def request_events(env, states: FleetState) -> None:
-    """Live drones at an open request's site with what it needs serve it (in drone order)."""
-    st = env.status
-    open_r = env.board.open_requests()
+def request_events(status, states: FleetState, board, item_weights, agents, time_s: float) -> list[int]:
+    """Live drones at an open request's site with what it needs serve it (in drone order); returns the drones
+    whose cargo changed."""
+    st = status
+    open_r = board.open_requests()
     if not open_r:
-        return
+        return []
     at = at_sites(states, np.array([r.position_m for r in open_r], dtype=float).reshape(-1, 2))
     at &= st.alive[:, None]
+    changed = []
     for i, k in zip(*np.nonzero(at)):
         r = open_r[k]
-        if not r.open or not cg.can_serve(st.cargo[i], r.items, env.item_weights, float(st.capacity_kg[i])):
+        if not r.open or not cg.can_serve(st.cargo[i], r.items, item_weights, float(st.capacity_kg[i])):
             continue
-        st.set_cargo(i, cg.apply_request(st.cargo[i], r.items), env.item_weights)
-        env.board.serve(r.name, env.possible_agents[i], env.time_s)
+        st.set_cargo(i, cg.apply_request(st.cargo[i], r.items), item_weights)
+        board.serve(r.name, agents[i], time_s)
         if r.is_pickup:
             st.pickups[i] += 1
         else:
             st.deliveries[i] += 1
-        env._set_payload(i)
+        changed.append(int(i))
+    return changed
 
 
 class GoalProgress:
@@ -72,39 +82,29 @@ class GoalProgress:
     def __init__(self, n: int) -> None:
         self.goal = np.full(n, -1)
         self.dist = np.full(n, np.nan)
+        self._ids: dict[tuple[str, str], int] = {}  # one integer per goal ever seen
 
-    def update(self, env, states: FleetState) -> np.ndarray:
+    def update(self, status, states: FleetState, board, world) -> np.ndarray:
         from swarm.env.observations import OpenRequests, servable
 
-        st = env.status
-        open_r = env.board.open_requests()
-        req = OpenRequests.from_board(open_r, env.items, env.world.item_weights_kg)
-        can = servable(st.cargo_counts, st.capacity_kg, req, env.world.item_weights_kg)
+        open_r = board.open_requests()
+        req = OpenRequests.from_board(open_r, world.items, world.item_weights_kg)
+        can = servable(status.cargo_counts, status.capacity_kg, req, world.item_weights_kg)
+        keys = [("r", r.name) for r in open_r] + [("s", s.name) for s in world.scenario.stations]
+        ids = np.array([self._ids.setdefault(k, len(self._ids)) for k in keys], dtype=int)
         xy = states.xy
-        d_req = (
-            np.hypot(*(req.position_m[None] - xy[:, None]).transpose(2, 0, 1))
-            if len(open_r)
-            else np.zeros((env.n, 0))
-        )
+        d_req = np.hypot(*(req.position_m.reshape(-1, 2)[None] - xy[:, None]).transpose(2, 0, 1))
         d_req = np.where(can, d_req, np.inf)
-        d_st = np.hypot(*(env.world.station_xy[None] - xy[:, None]).transpose(2, 0, 1))
-        ids = np.array(
-            [hash(("r", r.name)) for r in open_r] + [hash(("s", s.name)) for s in env.scenario.stations]
-        )
-        has_req = np.isfinite(d_req).any(axis=1) if d_req.shape[1] else np.zeros(env.n, dtype=bool)
-        k_req = np.argmin(d_req, axis=1) if d_req.shape[1] else np.zeros(env.n, dtype=int)
-        k_st = np.argmin(d_st, axis=1) if d_st.shape[1] else np.zeros(env.n, dtype=int)
-        rows = np.arange(env.n)
-        if d_st.shape[1]:
-            goal = np.where(has_req, ids[k_req] if len(open_r) else 0, ids[len(open_r) + k_st])
-            dist = np.where(has_req, d_req[rows, k_req] if len(open_r) else 0.0, d_st[rows, k_st])
-        else:
-            goal = np.where(has_req, ids[k_req] if len(open_r) else 0, -1)
-            dist = np.where(has_req, d_req[rows, k_req] if len(open_r) else np.nan, np.nan)
-        valid = st.alive & (has_req | (d_st.shape[1] > 0))
+        d_st = np.hypot(*(world.station_xy.reshape(-1, 2)[None] - xy[:, None]).transpose(2, 0, 1))
+        has_req = np.isfinite(d_req).any(axis=1)
+        d = np.concatenate([d_req, np.where(has_req[:, None], np.inf, d_st)], axis=1)  # stations only without
+        n = len(xy)
+        k = np.argmin(d, axis=1) if d.shape[1] else np.zeros(n, dtype=int)
+        dist = d[np.arange(n), k] if d.shape[1] else np.full(n, np.inf)
+        valid = status.alive & np.isfinite(dist)
+        goal = np.where(valid, ids[k] if len(ids) else -1, -1)
         out = np.where(valid & (goal == self.goal), self.dist - dist, 0.0)
-        self.goal = np.where(valid, goal, -1)
-        self.dist = np.where(valid, dist, np.nan)
+        self.goal, self.dist = goal, np.where(valid, dist, np.nan)
         return np.nan_to_num(out)
 
 
@@ -123,4 +123,21 @@ def moving_obstacles(scenario, time_s: float) -> list[tuple[np.ndarray, float]]:
     return out
 
 
-__all__ = ["GoalProgress", "at_sites", "moving_obstacles", "request_events", "station_events"]
+def obstacle_arrays(scenario, time_s: float, lookahead_s: float = 0.1):
+    """The moving obstacles at ``time_s`` as arrays: (M, 3) positions, (M,) radii, (M, 3) velocities (the
+    scheduled motion differenced over ``lookahead_s``)."""
+    now, soon = moving_obstacles(scenario, time_s), moving_obstacles(scenario, time_s + lookahead_s)
+    pos = np.array([p for p, _ in now], dtype=float).reshape(-1, 3)
+    rad = np.array([r for _, r in now], dtype=float)
+    vel = (np.array([p for p, _ in soon], dtype=float).reshape(-1, 3) - pos) / lookahead_s
+    return pos, rad, vel
+
+
+__all__ = [
+    "GoalProgress",
+    "at_sites",
+    "moving_obstacles",
+    "obstacle_arrays",
+    "request_events",
+    "station_events",
+]
