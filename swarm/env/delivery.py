@@ -14,6 +14,7 @@ import dataclasses
 import functools
 from typing import Any
 
+import gymnasium
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -25,7 +26,7 @@ from swarm.env.broadcast import FleetBroadcast
 from swarm.env.builder import build_world, make_controllers, make_physics, reset_rows
 from swarm.env.clock import StageClock
 from swarm.env.fleet import FleetStatus, global_state, global_state_size, request_slots
-from swarm.env.observations import OpenRequests, build_observations, servable
+from swarm.env.observations import fleet_observations
 from swarm.env.perception import FleetPerception
 from swarm.env.rewards import RewardWeights
 from swarm.env.rules import DeliveryRules
@@ -84,7 +85,6 @@ class DeliveryEnv(ParallelEnv):
         self._substeps = int(round(self.dt_s / self.control_dt_s))
         self._controllers = make_controllers(self.world, sc.rates.control_hz)
         self.items = self.world.items
-        self.item_weights = {k: self.world.item_weight(k) for k in self.items}
         self.layout = ObservationLayout(self.items, max_visible_requests, max_neighbors)
         cam = (sc.camera.height_px, sc.camera.width_px) if sc.camera.enabled else None
         self._obs_space = observation_space(self.layout, cam)
@@ -129,7 +129,7 @@ class DeliveryEnv(ParallelEnv):
             sc, rng_board, random_rate_per_min=self.random_requests_per_min
         )
         self.board.advance(0.0)
-        self.status = FleetStatus.start(sc, w.capacity_kg, self.item_weights)
+        self.status = FleetStatus.start(sc, w.capacity_kg, self.rules.item_weights)
         self._mass_kg = np.array([af.mass_kg for af in w.airframes])
         self._ctx = ActionContext.start(states.position, states.yaw, w.speed_for_throttle, self.dt_s)
         for i in range(self.n):
@@ -174,23 +174,14 @@ class DeliveryEnv(ParallelEnv):
         self.board.advance(self.time_s)
         self.perception.step_update(states.array, st.alive, self.time_s)
         clock.lap("estimators")
-        rew, crashed, collided = self.rules.step(st, self.board, states, speeds, self.time_s, self.possible_agents,
-                                                 self._set_payload, clock.lap)  # fmt: skip
-        all_served = self.board.all_served()
-        if all_served:
-            for i in np.flatnonzero(st.alive):
-                st.reason[i] = "all_requests_served"
-        timeout = self.time_s >= self.scenario.max_duration_s - 1e-9
+        rew = self.rules.step(st, self.board, states, speeds, self.time_s, self.possible_agents,
+                              self._set_payload, clock.lap)  # fmt: skip
         obs = self._observations(states)
         clock.lap("observations")
-        rewards, terms, truncs, infos = {}, {}, {}, {}
-        for i, agent in enumerate(self.possible_agents):
-            if not live[i]:
-                continue
-            terminated = (not st.alive[i]) or all_served
-            rewards[agent], terms[agent] = float(rew[i]), bool(terminated)
-            truncs[agent] = bool(timeout and not terminated)
-            infos[agent] = st.info(i, self.time_s, self.world.station_names, int(clipped[i]))
+        rewards, terms, truncs, infos = st.outcomes(
+            self.possible_agents, live, rew, self.board.all_served(),
+            self.time_s >= self.scenario.max_duration_s - 1e-9, clipped, self.time_s, self.world.station_names,
+        )  # fmt: skip
         self.agents = [a for a in self.agents if not (terms[a] or truncs[a])]
         clock.lap("plumbing")
         if self.render_mode == "human":
@@ -202,8 +193,6 @@ class DeliveryEnv(ParallelEnv):
 
     def render(self):
         if self.render_mode is None:
-            import gymnasium
-
             gymnasium.logger.warn(
                 "render() called without a render_mode; pass render_mode='human' or 'rgb_array'"
             )
@@ -252,10 +241,6 @@ class DeliveryEnv(ParallelEnv):
         """What ``agent`` loads at its next station stop (``None``: the greedy default)."""
         self.status.loading_order[self.possible_agents.index(agent)] = None if items is None else dict(items)
 
-    def max_range_m(self, i: int) -> float:
-        """Range on a full battery (:func:`swarm.env.builder.max_range_m`), unless the scenario states it."""
-        return float(self.world.max_range_m[i])
-
     @property
     def renderer(self):
         """The live view / recorder (``None`` until rendering starts)."""
@@ -300,22 +285,14 @@ class DeliveryEnv(ParallelEnv):
         return speeds
 
     def _observations(self, states: FleetState):
-        st, per, sc = self.status, self.perception, self.scenario
-        nav = per.nav_view(states.array) if not self.observe_truth else per.truth_view(states.array)
-        open_r = self.board.open_requests()
-        req = OpenRequests.from_board(open_r, self.items, self.world.item_weights_kg)
-        can = servable(st.cargo_counts, st.capacity_kg, req, self.world.item_weights_kg)
-        where = states.position if self.observe_truth else per.position_estimate()
-        vel = states.velocity if self.observe_truth else nav.velocity_m_s
-        p_now, _, v_now = sites.obstacle_arrays(sc, self.time_s)
-        mat = build_observations(
-            self.layout, nav, st.soc, st.cargo_kg / np.maximum(st.capacity_kg, 1e-9), st.cargo_counts, can, req,
-            self.world.station_xy, where, vel, st.alive, p_now, v_now,
-            self.time_s / sc.max_duration_s, sc.sensors.communication_radius_m, sc.sensors.detector_range_m,
-        )  # fmt: skip
+        per, truth = self.perception, self.observe_truth
+        nav = per.truth_view(states.array) if truth else per.nav_view(states.array)
+        where = states.position if truth else per.position_estimate()
+        mat = fleet_observations(self.layout, self.status, nav, self.board, self.world, where,
+                                 states.velocity if truth else nav.velocity_m_s, self.time_s)  # fmt: skip
         agents = self.agents
         idx = [self.possible_agents.index(a) for a in agents]
-        if sc.camera.enabled:
+        if self.scenario.camera.enabled:
             return {
                 a: {"vector": mat[i], "image": self._physics.camera_image(i)} for a, i in zip(agents, idx)
             }

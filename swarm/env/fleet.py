@@ -85,6 +85,24 @@ class FleetStatus:
                 "energy_j": float(self.energy_j[i]), "alive": bool(self.alive[i]), "reason": self.reason[i],
                 "clipped_actions": clipped, "at_station": station_names[k] if k >= 0 else ""}  # fmt: skip
 
+    def outcomes(self, agents, live, rewards, all_served: bool, timeout: bool, clipped, time_s: float,
+                 station_names) -> tuple[dict, dict, dict, dict]:  # fmt: skip
+        """PettingZoo's (rewards, terminations, truncations, infos) for the agents ``live`` at the step's start.
+
+        Every drone ends when all requests are served (its reason says so if it was still flying); a drone whose
+        mission ended (crash, collision, empty battery) terminates; the rest are truncated at ``timeout``.
+        """
+        if all_served:
+            for i in np.flatnonzero(self.alive):
+                self.reason[i] = "all_requests_served"
+        rew, term, trunc, info = {}, {}, {}, {}
+        for i in np.flatnonzero(live):
+            a = agents[i]
+            done = (not self.alive[i]) or all_served
+            rew[a], term[a], trunc[a] = float(rewards[i]), bool(done), bool(timeout and not done)
+            info[a] = self.info(i, time_s, station_names, int(clipped[i]))
+        return rew, term, trunc, info
+
     def counters(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Copies of (energy, deliveries, pickups, battery_empty), to difference over a step."""
         return self.energy_j.copy(), self.deliveries.copy(), self.pickups.copy(), self.battery_empty.copy()

@@ -122,6 +122,23 @@ def build_observations(
     )
 
 
+def fleet_observations(layout, status, nav: NavView, board, world, broadcast_position, broadcast_velocity,
+                       time_s: float) -> np.ndarray:  # fmt: skip
+    """(N, layout.size) observations of the fleet from its book-keeping (``FleetStatus``), each drone's own
+    navigation view, the request board, the world and what the drones broadcast (see :func:`build_observations`)."""
+    from swarm.env.sites import obstacle_arrays
+
+    sc, st, weights = world.scenario, status, world.item_weights_kg
+    req = OpenRequests.from_board(board.open_requests(), world.items, weights)
+    can = servable(st.cargo_counts, st.capacity_kg, req, weights)
+    p_now, _, v_now = obstacle_arrays(sc, time_s)
+    return build_observations(
+        layout, nav, st.soc, st.cargo_kg / np.maximum(st.capacity_kg, 1e-9), st.cargo_counts, can, req,
+        world.station_xy, broadcast_position, broadcast_velocity, st.alive, p_now, v_now,
+        time_s / sc.max_duration_s, sc.sensors.communication_radius_m, sc.sensors.detector_range_m,
+    )  # fmt: skip
+
+
 def neighbours(
     k: int,
     me: np.ndarray,

@@ -50,8 +50,8 @@ class DeliveryRules:
         agents: list[str],
         set_payload: Callable[[int], None],
         lap: Callable[[str], None] = lambda stage: None,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One env step's consequences; returns (rewards, crashed, collided), each (N,).
+    ) -> np.ndarray:
+        """One env step's consequences; returns the (N,) rewards.
 
         ``rotor_speeds`` is (control periods, N, 4), ``set_payload(i)`` re-applies drone ``i``'s cargo,
         ``lap(stage)`` books the time since the last lap to a stage of the env's clock.
@@ -86,4 +86,4 @@ class DeliveryRules:
         rew = step_rewards(self.weights, self.dt_s, deliveries, pickups, energy_used, crashed, collided,
                            st.battery_empty & ~before[3], progress)  # fmt: skip
         lap("rewards")
-        return rew, crashed, collided
+        return rew
