@@ -17,8 +17,16 @@ at its next station stop (:attr:`ScriptedSwarm.loading_orders`, applied by the m
    charge when the next leg needs more charge than the battery holds.
 4. **Separation**: altitude layers, plus a priority rule: when the predicted closest approach of two airborne
    drones (from their broadcast positions and velocities, over ``horizon_s``) is closer than ``separation_m``
-   horizontally while they are within 0.6 m in height, the higher-index drone climbs 0.7 m above the other (and
-   steps sideways when already close).
+   horizontally while they are within 0.6 m in height, the drone of lower priority stops its horizontal motion
+   and climbs 0.7 m above the other until the conflict is gone (priority: a drone cleared for a lift-off or a
+   descent, rule 5, before the others; then the lower index).
+5. **Lift-off and landing clearance** (a vertiport's rule, for packed station parks): drones climb out and
+   descend vertically over their own spot, and the ground station clears one vertical movement at a time
+   within ``clearance_m`` horizontally: a drone lifts off or descends only when no other drone within that
+   radius is in the air below its cruise layer (plus 0.5 m), lower-index drones first; the others wait on the
+   ground or hover over their spot. A stop at a station on the way (loading, charging) claims one of its
+   :data:`PADS` pads (1.2 m out, inside the site and charging radius, 2.1 m apart) and frees it on leaving;
+   with every pad taken the drone waits on the ground, or hovers over its own outer spot at its layer.
 """
 
 from __future__ import annotations
@@ -40,6 +48,8 @@ CLIMB_RATE_M_S = 1.0
 SERVICE_S = 2.0
 STATION_STOP_S = 3.0
 PATH_FACTOR = 1.15
+#: Pads per station (loading and charging), on a 1.2 m circle around it.
+PADS = 3
 
 
 @dataclass
@@ -74,6 +84,7 @@ class ScriptedSwarm:
         separation_m: Horizontal separation the deconfliction rule keeps.
         horizon_s: How far ahead it predicts the closest approach.
         low_charge_margin: Replan when the charge exceeds the remaining route's need by less than this.
+        clearance_m: Radius within which lift-offs and descents are cleared one at a time.
     """
 
     def __init__(
@@ -86,6 +97,7 @@ class ScriptedSwarm:
         separation_m: float = 2.0,
         horizon_s: float = 3.0,
         low_charge_margin: float = 0.05,
+        clearance_m: float = 2.5,
     ) -> None:
         self.scenario = sc = scenario
         self.dt_s = float(dt_s)
@@ -96,6 +108,13 @@ class ScriptedSwarm:
         self.separation_m = separation_m
         self.horizon_s = horizon_s
         self.low_charge_margin = low_charge_margin
+        self.clearance_m = float(clearance_m)
+        self._vertical = np.zeros(
+            self.n, dtype=int
+        )  # cleared vertical movement: 1 climbing out, 2 descending
+        self._climb_xy = np.zeros((self.n, 2))  # the spot a drone climbs out over
+        self._climb_z = np.zeros(self.n)  # and the height it climbs to
+        self._pads: dict[str, dict[int, int]] = {s.name: {} for s in sc.stations}  # pad -> charging drone
         self.roadmap = Roadmap.build(_footprints(sc), margin_m=2.0)
         self.layers = np.array(
             [sc.world.cruise_altitude_m + sc.world.layer_spacing_m * ((i % 3) - 1) for i in range(self.n)]
@@ -176,6 +195,11 @@ class ScriptedSwarm:
             self.planned_service_makespan_s = bc.time_s + max(route_seconds(inst, served_by).values())
         positions = {n: np.asarray(p, dtype=float) for n, p in self._site_positions().items()}
         stations = {s.name: s for s in self.scenario.stations}
+        for name, pads in self._pads.items():  # a pad stays taken while its drone is down at that station
+            for k in [
+                k for k, i in pads.items() if not (bc.at_station[i] == name and bc.position_m[i, 2] < 0.3)
+            ]:
+                del pads[k]
         for i, agent in enumerate(bc.agents):
             if agent not in plan.routes:
                 continue
@@ -246,18 +270,32 @@ class ScriptedSwarm:
         stations = {s.name: s for s in self.scenario.stations}
         positions = self._site_positions()
         acts: dict[str, np.ndarray] = {}
+        cleared: list[np.ndarray] = []  # spots cleared for a vertical movement this step
         for i, agent in enumerate(bc.agents):
             if not bc.active[i]:
                 continue
             pilot = self.pilots[i]
             pos = bc.position_m[i]
             if pilot.done or not pilot.waypoints:
-                target = self._park(i, pos, stations)
+                target = self._vertical_rules(i, pos, self._park(i, pos, stations), cleared)
                 acts[agent] = np.array([*target, bc.yaw_rad[i]], dtype=np.float32)
                 continue
             wp, tag = pilot.waypoints[pilot.index]
-            target = wp.copy()
             site = pilot.route[tag - 1] if tag > 0 else None
+            if site in stations and pilot.index < len(pilot.waypoints) - 1:  # a stop on the way: a pad for it
+                wp = self._stop_spot(i, pilot, site, stations, wp)
+                if wp is None:  # every pad taken: wait down, or hold over its own outer spot
+                    hold = self._pad_spot(i, stations[site], charging=False)
+                    hold[2] = 0.0 if pos[2] < 0.3 else self.layers[i]
+                    target = self._separate(
+                        i,
+                        self._vertical_rules(
+                            i, pos, np.array([pos[0], pos[1], 0.0]) if pos[2] < 0.3 else hold, cleared
+                        ),
+                    )
+                    acts[agent] = np.array([*target[:3], self._heading(i, pos, target)], dtype=np.float32)
+                    continue
+            target = wp.copy()
             reached = np.hypot(*(pos[:2] - wp[:2])) < 0.7 and abs(pos[2] - wp[2]) < 0.4
             if site is not None and site in stations and np.hypot(*(pos[:2] - wp[:2])) < 0.7:
                 pilot.at_stop = True  # stays set while it lands on its pad spot beside the station
@@ -271,11 +309,13 @@ class ScriptedSwarm:
             if reached:
                 pilot.index += 1
                 pilot.wait_s = 0.0
+                if site in stations:
+                    self._release_pad(i)
                 pilot.charging = False
                 pilot.at_stop = False
                 if pilot.index >= len(pilot.waypoints):
                     pilot.done = True
-            target = self._separate(i, target)
+            target = self._separate(i, self._vertical_rules(i, pos, target, cleared))
             acts[agent] = np.array(
                 [target[0], target[1], target[2], self._heading(i, pos, target)], dtype=np.float32
             )
@@ -300,20 +340,51 @@ class ScriptedSwarm:
         if pilot.charging or bc.soc[i] < need + self.low_charge_margin:
             pilot.charging = True
             pilot.charge_target = min(0.98, need + 2 * self.low_charge_margin)
-            target[:] = self._pad_spot(i, stations[site], charging=True)
-            return bc.soc[i] >= pilot.charge_target and bc.at_station[i] == site
+            pad = self._claim_pad(i, site)
+            target[:] = self._pad_spot(i, stations[site], charging=pad is not None, pad=pad)
+            return pad is not None and bc.soc[i] >= pilot.charge_target and bc.at_station[i] == site
         return bc.at_station[i] == site
 
-    def _pad_spot(self, i: int, station, *, charging: bool) -> np.ndarray:
+    def _stop_spot(self, i: int, pilot: _Pilot, site: str, stations, wp: np.ndarray) -> np.ndarray | None:
+        """Where drone ``i`` makes its stop at station ``site``: where it is when it is there already, else over
+        its claimed pad at its layer; ``None`` while every pad is taken."""
+        bc = self.bc
+        if bc.at_station[i] == site and not pilot.charging:
+            return np.array([bc.position_m[i, 0], bc.position_m[i, 1], wp[2]])
+        pad = self._claim_pad(i, site)
+        if pad is None:
+            return None
+        spot = self._pad_spot(i, stations[site], charging=True, pad=pad)
+        return np.array([spot[0], spot[1], wp[2]])
+
+    def _claim_pad(self, i: int, station: str) -> int | None:
+        """The charging pad drone ``i`` holds at ``station`` (a free one is claimed), ``None`` if all are taken."""
+        pads = self._pads[station]
+        for k, owner in pads.items():
+            if owner == i:
+                return k
+        free = [k for k in range(PADS) if k not in pads]
+        if not free:
+            return None
+        pads[free[0]] = i
+        return free[0]
+
+    def _release_pad(self, i: int) -> None:
+        for pads in self._pads.values():
+            for k in [k for k, owner in pads.items() if owner == i]:
+                del pads[k]
+
+    def _pad_spot(self, i: int, station, *, charging: bool, pad: int | None = None) -> np.ndarray:
         """Where drone ``i`` lands at ``station``.
 
-        Charging needs the pad: the centre and six spots 1 m around it (within the 1.5 m charging radius), by
-        drone index. Otherwise every drone has its own spot on rings 2.5 m, 4 m, ... out (six, then more, per
-        ring), so drones ending their routes at the same station never land on each other.
+        Loading and charging need a pad: pad ``pad`` of :data:`PADS` on a 1.2 m circle (inside the 1.5 m site
+        and charging radius, 2.1 m apart; by drone index when not given). Otherwise every drone has its own
+        spot on rings 2.5 m, 4 m, ... out (six, then more, per ring), so drones ending their routes at the same
+        station never land on each other.
         """
         if charging:
-            k = i % 7
-            r, ang = (0.0, 0.0) if k == 0 else (1.0, 2 * math.pi * (k - 1) / 6)
+            k = i % PADS if pad is None else pad
+            r, ang = 1.2, 2 * math.pi * k / PADS + math.pi / 2
         else:
             ring, k = 0, i
             while k >= 6 * (ring + 1):
@@ -365,18 +436,71 @@ class ScriptedSwarm:
                 break
         return length / float(self.bc.max_range_m[i])
 
+    def _vertical_rules(self, i: int, pos: np.ndarray, target: np.ndarray, cleared: list) -> np.ndarray:
+        """Lift-off and landing clearance (module docstring, rule 5): vertical over the drone's own spot, one
+        movement at a time within ``clearance_m``; ``cleared`` collects this step's cleared spots."""
+        out = np.array(target, dtype=float)
+        low_now, low_target = pos[2] < 0.3, out[2] < 0.3
+        far = float(np.hypot(*(out[:2] - pos[:2])))
+        phase = self._vertical[i]
+        if low_now and low_target and far < 0.5:  # down and staying down
+            self._vertical[i] = 0
+            return out
+        if phase == 1 and not low_now:  # climbing out over the spot it lifted from
+            if pos[2] < self._climb_z[i] - 0.3:
+                return np.array([self._climb_xy[i, 0], self._climb_xy[i, 1], self._climb_z[i]])
+            self._vertical[i] = phase = 0
+        if not low_now and not low_target:
+            return out
+        if (
+            not low_now and low_target and far >= 0.5
+        ):  # landing elsewhere: fly over the spot at the layer first
+            self._vertical[i] = 0
+            return np.array([out[0], out[1], max(pos[2], self.layers[i])])
+        if phase == 0:  # a lift-off (low_now) or a descent (low_target) over this spot asks for clearance
+            if not self._clear(i, pos, self.layers[i] + 0.5 if low_now else pos[2] - 0.2, cleared):
+                return np.array([pos[0], pos[1], 0.0 if low_now else pos[2]])  # wait down, or hover over it
+            cleared.append(pos[:2].copy())
+            self._vertical[i] = phase = 1 if low_now else 2
+            self._climb_xy[i] = pos[:2]
+            self._climb_z[i] = self.layers[i] if low_target else max(out[2], 0.5)
+        if phase == 1:
+            return np.array([self._climb_xy[i, 0], self._climb_xy[i, 1], self._climb_z[i]])
+        if low_now:  # landed: the descent is over
+            self._vertical[i] = 0
+        return out
+
+    def _clear(self, i: int, pos: np.ndarray, top_m: float, cleared: list) -> bool:
+        """No other drone within ``clearance_m`` is in the air below ``top_m`` or moving vertically, and no spot
+        cleared this step (for a lower-index drone) is that close."""
+        bc = self.bc
+        if any(np.hypot(*(c - pos[:2])) < self.clearance_m for c in cleared):
+            return False
+        others = bc.active & bc.alive
+        others[i] = False
+        rel, v = bc.position_m[:, :2] - pos[:2], bc.velocity_m_s[:, :2]
+        # closest approach to this spot over the horizon, from the broadcast positions and velocities
+        t = np.clip(
+            -np.einsum("ij,ij->i", rel, v) / np.maximum(np.einsum("ij,ij->i", v, v), 1e-9), 0, self.horizon_s
+        )
+        near = others & (np.hypot(*(rel + t[:, None] * v).T) < self.clearance_m)
+        in_air = (bc.position_m[:, 2] > 0.3) & (bc.position_m[:, 2] < top_m)
+        return not (near & (in_air | (self._vertical > 0))).any()
+
     def _separate(self, i: int, target: np.ndarray) -> np.ndarray:
-        """Deconflict with higher-priority (lower-index) drones and moving obstacles: predict the closest approach over the next
-        ``horizon_s`` from the broadcast positions and velocities; if it comes within ``separation_m``
-        horizontally while the two are within 0.6 m in height, climb 0.7 m above the other drone and, when
-        already close, also step sideways away from it."""
+        """Give way to higher-priority drones (in a cleared vertical movement, then lower index) and moving
+        obstacles: predict the closest approach over the next ``horizon_s`` from the broadcast positions and
+        velocities; if it comes within ``separation_m`` horizontally while the two are within 0.6 m in height,
+        stop the horizontal motion and climb 0.7 m above the other."""
         bc = self.bc
         p, v = bc.position_m[i], bc.velocity_m_s[i]
         if p[2] < 0.5:
             return target
         out = target.copy()
-        # higher-priority drones (vectorised), then the moving obstacles
-        up = np.flatnonzero(bc.alive[:i] & (bc.position_m[:i, 2] >= 0.5))
+        # higher-priority drones (vectorised), then the moving obstacles: a drone cleared for a vertical movement
+        # goes before every other, then lower index first
+        rank = np.where(self._vertical > 0, 0, self.n) + np.arange(self.n)
+        up = np.flatnonzero(bc.alive & (bc.position_m[:, 2] >= 0.5) & (rank < rank[i]))
         pos_o = [bc.position_m[up]]
         vel_o = [bc.velocity_m_s[up]]
         rad_o = [np.zeros(len(up))]
@@ -400,10 +524,17 @@ class ScriptedSwarm:
         conflict = (np.hypot(cpa[:, 0], cpa[:, 1]) < self.separation_m + rad_o) & (
             np.abs(rel[:, 2]) < 0.6 + rad_o
         )
+        if conflict.any():  # give way: stop the horizontal motion while climbing clear
+            out[:2] = p[:2]
         for j in np.flatnonzero(conflict):  # in priority order, as before
             out[2] = max(out[2], pos_o[j, 2] + 0.7 + rad_o[j])
             d = np.hypot(*rel[j, :2])
-            if d < self.separation_m + rad_o[j]:
-                away = -rel[j, :2] / max(d, 1e-3)
-                out[:2] = p[:2] + 1.5 * away
+            if (
+                j >= len(up) and d < self.separation_m + rad_o[j]
+            ):  # a moving obstacle gives no way: step aside,
+                u = vrel[j, :2] / max(np.hypot(*vrel[j, :2]), 1e-9)  # across its motion relative to the drone
+                away = -rel[j, :2] - (-rel[j, :2] @ u) * u
+                if np.hypot(*away) < 1e-3:  # head-on: either side
+                    away = np.array([-u[1], u[0]])
+                out[:2] = p[:2] + 1.5 * away / np.hypot(*away)
         return out
