@@ -14,8 +14,11 @@
   (:func:`swarm.world.plant.gust_noise`), sampled and held every ``wind.sample_period_s``;
 - contact: the four leg tips against the ground and the buildings' boxes, Hunt-Crossley normal force with
   the Drake world's stiffness (``m g / (4 static_sink)`` per leg) and dissipation, regularised Coulomb
-  friction with its stiction speed. Crashes into buildings, obstacles and other drones are detected
-  analytically by the env's safety rules, not by a contact solver.
+  friction with its stiction speed. A broad phase (:func:`box_candidates`, once per call) keeps, per drone,
+  the boxes its contact points can reach in the call's horizon, so the substeps check O(1) boxes; a drone
+  that moves farther than that bound falls back to every box (the result is the same as checking all).
+  Crashes into buildings, obstacles and other drones are detected analytically by the env's safety rules,
+  not by a contact solver.
 
 Parity with Drake is held by ``tests/test_fleet_physics.py`` (hover, manoeuvres, gusts, ground contact and
 a crash, with the tolerances stated there).
@@ -37,6 +40,8 @@ from swarm.world.plant import GUST_BLOCK, BoxObstacle, ContactParams, WindParams
 DEFAULT_SUBSTEP_S = 0.002
 #: Leg-tip sphere radius of the Drake proxy geometry (the contact point is the sphere's lowest point).
 LEG_RADIUS_M = 0.006
+#: The broad phase's allowance (m) on top of the travel a drone's speed and thrust allow in its horizon.
+BROAD_PHASE_MARGIN_M = 0.25
 
 
 @dataclass(frozen=True)
@@ -150,17 +155,22 @@ def quat_to_rot(q, out):
 
 
 @numba.njit(cache=True)
-def _contact_force(p_w, v_w, k, dissipation, mu, v_stiction, boxes_c, boxes_h, boxes_cos, boxes_sin, f_out):
-    """World force on a leg tip at ``p_w`` moving at ``v_w`` from the ground (z = 0) and the boxes."""
+def _contact_force(
+    p_w, v_w, k, dissipation, mu, v_stiction, boxes_c, boxes_h, boxes_cos, boxes_sin, cand, nc, f_out
+):  # fmt: skip
+    """World force on a leg tip at ``p_w`` moving at ``v_w`` from the ground (z = 0) and the boxes
+    ``cand[:nc]`` (ascending indices; ``nc < 0``: every box)."""
     f_out[0] = 0.0
     f_out[1] = 0.0
     f_out[2] = 0.0
+    count = boxes_c.shape[0] if nc < 0 else nc
     # candidate contacts: ground, then every box the point is inside (normal = the nearest face)
-    for b in range(-1, boxes_c.shape[0]):
-        if b < 0:
+    for j in range(-1, count):
+        if j < 0:
             depth = -p_w[2]
             nx, ny, nz = 0.0, 0.0, 1.0
         else:
+            b = j if nc < 0 else cand[j]
             dx = p_w[0] - boxes_c[b, 0]
             dy = p_w[1] - boxes_c[b, 1]
             dz = p_w[2] - boxes_c[b, 2]
@@ -200,9 +210,14 @@ def _contact_force(p_w, v_w, k, dissipation, mu, v_stiction, boxes_c, boxes_h, b
 def drone_substeps(
     i, n_sub, dt, pos, quat, vel, omega, speed, command, mass, P_com, P_uinertia, P_uinv, P_rotors, P_kf,
     P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, dissipation, mu, v_stiction, drag_force_w, boxes_c,
-    boxes_h, boxes_cos, boxes_sin, g, R, J, Jinv, f_leg, p_leg, v_leg, cmd,
+    boxes_h, boxes_cos, boxes_sin, cand, nc, anchor, travel, g, R, J, Jinv, f_leg, p_leg, v_leg, cmd,
 ):  # fmt: skip
-    """Advance drone ``i`` by ``n_sub`` substeps of ``dt`` with its rotor command held (scratch arrays last)."""
+    """Advance drone ``i`` by ``n_sub`` substeps of ``dt`` with its rotor command held (scratch arrays last).
+
+    The legs are checked against the boxes ``cand[:nc]`` (the broad phase, :func:`box_candidates`) while the
+    drone stays within ``travel`` (m, horizontally) of ``anchor`` (2,); beyond it (a drone thrown off course),
+    against every box. Returns the ``nc`` in force at the end (-1 once the drone left its broad phase).
+    """
     m = mass[i]
     for r in range(3):
         for c in range(3):
@@ -216,6 +231,10 @@ def drone_substeps(
         cmd[k] = min(max(command[i, k], P_wmin[i]), P_wmax[i])
     cx, cy, cz = P_com[i, 0], P_com[i, 1], P_com[i, 2]
     for _ in range(n_sub):
+        if nc >= 0:
+            ex, ey = pos[i, 0] - anchor[0], pos[i, 1] - anchor[1]
+            if ex * ex + ey * ey > travel * travel:
+                nc = -1
         quat_to_rot(quat[i], R)
         # motors: exact first-order response; thrust from the mean of w^2 over the substep
         thrust = 0.0
@@ -253,7 +272,7 @@ def drone_substeps(
             lz = P_legs[i, leg, 2]
             for r in range(3):
                 p_leg[r] = pos[i, r] + R[r, 0] * lx + R[r, 1] * ly + R[r, 2] * lz
-            if p_leg[2] > 0.0 and boxes_c.shape[0] == 0:
+            if p_leg[2] > 0.0 and (nc == 0 or boxes_c.shape[0] == 0):
                 continue
             # velocity of the tip: v + R (omega x l)
             ox = wy * lz - wz * ly
@@ -262,7 +281,7 @@ def drone_substeps(
             for r in range(3):
                 v_leg[r] = vel[i, r] + R[r, 0] * ox + R[r, 1] * oy + R[r, 2] * oz
             _contact_force(
-                p_leg, v_leg, P_k[i], dissipation, mu, v_stiction, boxes_c, boxes_h, boxes_cos, boxes_sin,
+                p_leg, v_leg, P_k[i], dissipation, mu, v_stiction, boxes_c, boxes_h, boxes_cos, boxes_sin, cand, nc,
                 f_leg,
             )  # fmt: skip
             if f_leg[0] == 0.0 and f_leg[1] == 0.0 and f_leg[2] == 0.0:
@@ -326,6 +345,7 @@ def drone_substeps(
         quat[i, 1] = nx / norm
         quat[i, 2] = ny / norm
         quat[i, 3] = nz / norm
+    return nc
 
 
 @numba.njit(cache=True)
@@ -343,31 +363,107 @@ def drag_update(i, quat, vel, wind_w, P_drag, out, R):
 
 
 @numba.njit(cache=True)
+def state_row(i, pos, quat, vel, omega, out, R):
+    """Drone ``i``'s row of :func:`states_kernel` into ``out[i]`` (``R`` (3, 3) scratch)."""
+    quat_to_rot(quat[i], R)
+    out[i, 0] = pos[i, 0]
+    out[i, 1] = pos[i, 1]
+    out[i, 2] = pos[i, 2]
+    sp = -R[2, 0]
+    sp = min(1.0, max(-1.0, sp))
+    out[i, 3] = math.atan2(R[2, 1], R[2, 2])
+    out[i, 4] = math.asin(sp)
+    out[i, 5] = math.atan2(R[1, 0], R[0, 0])
+    out[i, 6] = vel[i, 0]
+    out[i, 7] = vel[i, 1]
+    out[i, 8] = vel[i, 2]
+    out[i, 9] = omega[i, 0]
+    out[i, 10] = omega[i, 1]
+    out[i, 11] = omega[i, 2]
+
+
+@numba.njit(cache=True)
 def states_kernel(pos, quat, vel, omega, out):
     """(N, 12): position, ZYX roll-pitch-yaw, world velocity, body rates."""
     R = np.empty((3, 3))
     for i in range(pos.shape[0]):
-        quat_to_rot(quat[i], R)
-        out[i, 0:3] = pos[i]
-        sp = -R[2, 0]
-        sp = min(1.0, max(-1.0, sp))
-        out[i, 3] = math.atan2(R[2, 1], R[2, 2])
-        out[i, 4] = math.asin(sp)
-        out[i, 5] = math.atan2(R[1, 0], R[0, 0])
-        out[i, 6:9] = vel[i]
-        out[i, 9:12] = omega[i]
+        state_row(i, pos, quat, vel, omega, out, R)
+
+
+@numba.njit(cache=True)
+def box_candidates(pos, vel, reach_m, accel_max, horizon_s, margin_m, boxes_c, boxes_h, boxes_cos, boxes_sin):
+    """The broad phase: per drone, the boxes its contact points can reach within ``horizon_s``.
+
+    A drone at ``pos`` moving at ``vel`` travels at most ``|v_xy| T + a_max T^2 / 2 + margin`` horizontally
+    in ``T = horizon_s`` (``accel_max`` (N,): thrust over mass, m/s^2); its contact points lie within
+    ``reach_m`` (N,) of its origin. A box is a candidate when its footprint, inflated by reach plus travel,
+    contains the drone. Returns ``(start (N + 1,), index (C,), travel (N,))``: drone ``i``'s candidates are
+    ``index[start[i]:start[i + 1]]`` (ascending); :func:`drone_substeps` falls back to every box for a drone
+    that moves farther than its ``travel``.
+    """
+    n = pos.shape[0]
+    nb = boxes_c.shape[0]
+    travel = np.empty(n)
+    start = np.zeros(n + 1, dtype=np.int64)
+    hit = np.zeros((n, max(nb, 1)), dtype=np.bool_)
+    for i in range(n):
+        speed = math.sqrt(vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1])
+        travel[i] = speed * horizon_s + 0.5 * accel_max[i] * horizon_s * horizon_s + margin_m
+        r = reach_m[i] + travel[i]
+        count = 0
+        for b in range(nb):
+            dx = pos[i, 0] - boxes_c[b, 0]
+            dy = pos[i, 1] - boxes_c[b, 1]
+            c, s = boxes_cos[b], boxes_sin[b]
+            if abs(c * dx + s * dy) <= boxes_h[b, 0] + r and abs(-s * dx + c * dy) <= boxes_h[b, 1] + r:
+                hit[i, b] = True
+                count += 1
+        start[i + 1] = start[i] + count
+    index = np.empty(start[n], dtype=np.int64)
+    for i in range(n):
+        k = start[i]
+        for b in range(nb):
+            if hit[i, b]:
+                index[k] = b
+                k += 1
+    return start, index, travel
+
+
+@numba.njit(cache=True)
+def drone_periods(
+    i, n_periods, p0, n_sub, dt, pos, quat, vel, omega, speed, commands, mass, P_com, P_uinertia, P_uinv,
+    P_rotors, P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag, dissipation, mu, v_stiction,
+    steady, gust, phi, gust_gain, noise, wind_w, drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, cand, nc,
+    anchor, travel, g, R, J, Jinv, f_leg, p_leg, v_leg, cmd,
+):  # fmt: skip
+    """Drone ``i`` through ``n_periods`` wind sample periods (gusts ``noise[p0 + p, i]``) of ``n_sub``
+    substeps each, its command ``commands[i]`` held; returns the broad phase's ``nc`` in force after."""
+    for p in range(n_periods):
+        for r in range(3):
+            gust[i, r] = phi * gust[i, r] + gust_gain[r] * noise[p0 + p, i, r]
+            wind_w[i, r] = steady[r] + gust[i, r]
+        drag_update(i, quat, vel, wind_w, P_drag, drag_force_w, R)
+        nc = drone_substeps(
+            i, n_sub, dt, pos, quat, vel, omega, speed, commands, mass, P_com, P_uinertia, P_uinv, P_rotors,
+            P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, dissipation, mu, v_stiction,
+            drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, cand, nc, anchor, travel, g, R, J, Jinv, f_leg,
+            p_leg, v_leg, cmd,
+        )  # fmt: skip
+    return nc
 
 
 @numba.njit(cache=True)
 def advance_fleet(
     n_periods, n_sub, dt, pos, quat, vel, omega, speed, commands, mass, P_com, P_uinertia, P_uinv, P_rotors,
     P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag, dissipation, mu, v_stiction, steady,
-    gust, phi, gust_gain, noise, wind_w, drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, g,
+    gust, phi, gust_gain, noise, wind_w, drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, g, reach_m,
+    accel_max,
 ):  # fmt: skip
     """``n_periods`` wind sample periods of ``n_sub`` substeps each, commands (N, 4) held throughout.
 
     At the start of each period the gusts advance (``noise[p]`` (N, 3) standard normal) and the drag force
-    is evaluated and then held, as the Drake world's aero system does.
+    is evaluated and then held, as the Drake world's aero system does. The drones do not touch each other:
+    each runs through all periods in turn, its legs checked against its broad phase's boxes.
     """
     n = pos.shape[0]
     R = np.empty((3, 3))
@@ -377,17 +473,20 @@ def advance_fleet(
     p_leg = np.empty(3)
     v_leg = np.empty(3)
     cmd = np.empty(4)
-    for p in range(n_periods):
-        for i in range(n):
-            for r in range(3):
-                gust[i, r] = phi * gust[i, r] + gust_gain[r] * noise[p, i, r]
-                wind_w[i, r] = steady[r] + gust[i, r]
-            drag_update(i, quat, vel, wind_w, P_drag, drag_force_w, R)
-            drone_substeps(
-                i, n_sub, dt, pos, quat, vel, omega, speed, commands, mass, P_com, P_uinertia, P_uinv, P_rotors,
-                P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, dissipation, mu, v_stiction,
-                drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, g, R, J, Jinv, f_leg, p_leg, v_leg, cmd,
-            )  # fmt: skip
+    anchor = np.empty(2)
+    start, index, travel = box_candidates(
+        pos, vel, reach_m, accel_max, n_periods * n_sub * dt, BROAD_PHASE_MARGIN_M, boxes_c, boxes_h, boxes_cos,
+        boxes_sin,
+    )  # fmt: skip
+    for i in range(n):
+        anchor[0], anchor[1] = pos[i, 0], pos[i, 1]
+        drone_periods(
+            i, n_periods, 0, n_sub, dt, pos, quat, vel, omega, speed, commands, mass, P_com, P_uinertia, P_uinv,
+            P_rotors, P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag, dissipation, mu,
+            v_stiction, steady, gust, phi, gust_gain, noise, wind_w, drag_force_w, boxes_c, boxes_h, boxes_cos,
+            boxes_sin, index[start[i] :], start[i + 1] - start[i], anchor, travel[i], g, R, J, Jinv, f_leg, p_leg,
+            v_leg, cmd,
+        )  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -432,6 +531,10 @@ class FleetPhysics:
         self._steady = np.asarray(self.wind.steady_m_s, dtype=float)
         self._sigma = np.asarray(self.wind.gust_std_m_s, dtype=float)
         self._mass = self.params.base_mass_kg.copy()
+        P = self.params
+        # the broad phase: how far a contact point lies from the body origin, and the thrust's acceleration
+        self.reach_m = np.linalg.norm(P.legs_m, axis=2).max(axis=1) + LEG_RADIUS_M
+        self.accel_max_m_s2 = 4.0 * P.thrust_coefficient * P.max_rotor_speed_rad_s**2 / P.base_mass_kg
         self._noise_cache: dict = {}
         self.reset(0)
 
@@ -464,12 +567,45 @@ class FleetPhysics:
                 "advance by multiples of wind.sample_period_s"
             )
         cmd = np.ascontiguousarray(np.asarray(rotor_speed_command_rad_s, dtype=float).reshape(self.n, 4))
-        noise = np.stack(
-            [gust_noise(self.seed, self._k + 1 + p, self.n, self._noise_cache) for p in range(n_periods)]
-        )
-        self._advance(n_periods, cmd, noise)
-        self._k += n_periods
+        self._advance(n_periods, cmd, self.gust_samples(n_periods))
         self.time_s = float(t_end_s)
+
+    def wind_periods(self, t_ends_s: Sequence[float]) -> int:
+        """Wind periods per interval of the ascending ``t_ends_s`` (each a whole and the same number).
+
+        Raises:
+            ValueError: an interval is not a whole number of wind periods, or they differ.
+        """
+        period = self.wind.sample_period_s
+        t, counts = self.time_s, set()
+        for t_end in t_ends_s:
+            k = int(round((t_end - t) / period))
+            if k <= 0 or abs(t + k * period - t_end) > 1e-9:
+                raise ValueError(
+                    f"t_end_s: {t_end} s is not a whole number of wind periods ({period} s) after {t} s; "
+                    "advance by multiples of wind.sample_period_s"
+                )
+            counts.add(k)
+            t = t_end
+        if len(counts) > 1:
+            raise ValueError(f"t_ends_s: intervals of {sorted(counts)} wind periods; give equal intervals")
+        return counts.pop() if counts else 0
+
+    def gust_samples(self, count: int) -> np.ndarray:
+        """(count, N, 3) standard normal gust draws of the next ``count`` wind periods, in one call per
+        :data:`~swarm.world.plant.GUST_BLOCK` (the values of :func:`~swarm.world.plant.gust_noise`); the
+        samples are taken (the next call continues after them)."""
+        out = np.empty((count, self.n, 3))
+        k, done = self._k + 1, 0
+        while done < count:
+            gust_noise(self.seed, k, self.n, self._noise_cache)  # loads the block holding sample k
+            block = self._noise_cache["values"]
+            a = k % GUST_BLOCK
+            take = min(count - done, GUST_BLOCK - a)
+            out[done : done + take] = block[a : a + take]
+            k, done = k + take, done + take
+        self._k += count
+        return out
 
     def _advance(self, n_periods: int, cmd: np.ndarray, noise: np.ndarray) -> None:
         P, B, c = self.params, self.boxes, self.contact
@@ -480,7 +616,7 @@ class FleetPhysics:
             P.max_rotor_speed_rad_s, P.motor_time_constant_s, P.legs_m, P.contact_stiffness_n_per_m,
             P.drag_n_s_per_m, c.dissipation_s_per_m, c.friction.dynamic_friction(), c.stiction_tolerance_m_s,
             self._steady, self.gust, self._phi, self._gust_gain, noise, self.wind_w, self.drag_force_w,
-            B.center_m, B.half_m, B.cos_yaw, B.sin_yaw, GRAVITY_M_S2,
+            B.center_m, B.half_m, B.cos_yaw, B.sin_yaw, GRAVITY_M_S2, self.reach_m, self.accel_max_m_s2,
         )  # fmt: skip
 
     def states(self) -> np.ndarray:
@@ -516,4 +652,4 @@ class FleetPhysics:
         self.speed[:] = np.asarray(rotor_speed_rad_s, dtype=float).reshape(self.n, 4)
 
 
-__all__ = ["Boxes", "FleetParams", "FleetPhysics", "GUST_BLOCK", "DEFAULT_SUBSTEP_S"]
+__all__ = ["BROAD_PHASE_MARGIN_M", "Boxes", "FleetParams", "FleetPhysics", "GUST_BLOCK", "DEFAULT_SUBSTEP_S"]
