@@ -27,6 +27,7 @@ from swarm.env.builder import build_world, make_physics
 from swarm.env.clock import StageClock
 from swarm.env.energy import step_energy
 from swarm.env.fleet import FleetStatus
+from swarm.env.fleet_loop import FusedControlLoop
 from swarm.env.observations import OpenRequests, build_observations, servable
 from swarm.env.perception import FleetPerception
 from swarm.env.rewards import RewardWeights, step_rewards
@@ -111,6 +112,9 @@ class DeliveryEnv(ParallelEnv):
         self._physics = self._renderer = None
         self.time_s = 0.0
         self.stage_clock = StageClock()
+        #: Run the fast path's control periods in one compiled call (False: the per-period Python loop).
+        self.fused_loop = True
+        self._fused = None
 
     # ----- PettingZoo API ----------------------------------------------------------------------------
     @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo expects
@@ -179,9 +183,7 @@ class DeliveryEnv(ParallelEnv):
         off = disarm | ~st.alive | (st.soc <= 0.0)
         st.rotor_failed |= (self._rotor_failure_s >= 0) & (self.time_s >= self._rotor_failure_s)
         clock.lap("actions")
-        speeds = np.zeros((self._substeps, self.n, 4))
-        for k in range(self._substeps):
-            speeds[k] = self._control_period(sp_groups, off, st.rotor_failed)
+        speeds = self._control_loop(sp, sp_groups, off, st.rotor_failed)
         states = FleetState(self._physics.states())
         charge = np.where(
             (st.at_station >= 0) & safety.landed(states), self.world.station_charge_w[st.at_station], 0.0
@@ -328,6 +330,34 @@ class DeliveryEnv(ParallelEnv):
         return FleetState(self._physics.states())
 
     # ----- internals ---------------------------------------------------------------------------------
+    def _control_loop(self, sp, sp_groups, off: np.ndarray, rotor_failed: np.ndarray) -> np.ndarray:
+        """The step's controller periods; returns the (K, N, 4) rotor speeds at their ends.
+
+        On the fast path with the compiled controller: one compiled call for all of them
+        (:mod:`swarm.env.fleet_loop`, clock stage ``control_loop``); else (Drake, the numpy controller, or
+        ``fused_loop = False``) the per-period loop of :meth:`_control_period`, the reference.
+        """
+        if self.fused_loop and self._fused is None:
+            self._fused = (
+                FusedControlLoop.build(self._physics, self._controllers, self.world.groups, self.n) or False
+            )
+        if not (self.fused_loop and self._fused):
+            return np.stack(
+                [self._control_period(sp_groups, off, rotor_failed) for _ in range(self._substeps)]
+            )
+        times, t = [], self.time_s
+        for _ in range(self._substeps):
+            t = t + self.control_dt_s
+            times.append(t)
+        self._last_velocity = np.ascontiguousarray(self._last_velocity, dtype=float)
+        speeds = self._fused.run(
+            self._physics, self.perception, self._cstate, sp, self._mass_kg, off, rotor_failed, self.status.alive,
+            self._last_velocity, times, self.control_dt_s, self.controller_feedback == "truth",
+        )  # fmt: skip
+        self.time_s = times[-1]
+        self.stage_clock.lap("control_loop")
+        return speeds
+
     def _control_period(self, sp_groups, off: np.ndarray, rotor_failed: np.ndarray) -> np.ndarray:
         """One controller period for the whole fleet; returns the actual rotor speeds at its end."""
         clock = self.stage_clock

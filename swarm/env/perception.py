@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -168,6 +169,25 @@ class FleetPerception:
         self._sum_f += self.accel * dt_s
         self._sum_w += self.gyro * dt_s
         self._sum_t += dt_s
+
+    def begin_periods(self, times_s, dt_s: float) -> ImuPeriods:
+        """What a compiled loop needs to run :meth:`integrate` for the periods ending at ``times_s``
+        (:func:`swarm.env.fleet_loop.control_periods`): which period takes which IMU sample, those samples'
+        normals drawn now from this perception's Generator (the order :meth:`integrate` draws them in), and
+        the arrays the loop updates in place. The sample clock and the step's duration advance here."""
+        slot = np.full(len(times_s), -1, dtype=np.int64)
+        m = 0
+        for k, t_s in enumerate(times_s):
+            if t_s + 1e-12 >= self._imu_next_t:
+                slot[k], m = m, m + 1
+                self._imu_next_t = t_s + self.imu_part.period_s
+            self._sum_t += dt_s
+        imu = self.imu
+        own = lambda a: np.array(a, dtype=float, order="C")  # noqa: E731 - a writable C array of its own
+        imu.accel_bias, imu.gyro_bias = own(imu.accel_bias), own(imu.gyro_bias)
+        self.accel, self.gyro, self._q_prev = own(self.accel), own(self.gyro), own(self._q_prev)
+        return ImuPeriods(self._q_prev, slot, imu.draws(m, self.rng), imu.noise_scales(), imu.accel_bias,
+                          imu.gyro_bias, self.accel, self.gyro, self._sum_f, self._sum_w)  # fmt: skip
 
     # ----- once per env step -------------------------------------------------------------------------
     def step_update(self, states: np.ndarray, alive: np.ndarray, t_s: float) -> None:
@@ -379,6 +399,21 @@ class FleetPerception:
         return np.zeros((0, 2))
 
 
+class ImuPeriods(NamedTuple):
+    """The IMU and INS-sum arrays of :meth:`FleetPerception.begin_periods` (updated in place by the loop)."""
+
+    q_prev: np.ndarray  # (N, 4) true attitude at the end of the previous period
+    slot: np.ndarray  # (K,) the sample each period takes (-1: none, the last sample is held)
+    draws: np.ndarray  # (M, 4, N, 3) standard normals of the M samples
+    scales: np.ndarray  # (4,) ImuArray.noise_scales
+    accel_bias: np.ndarray  # (N, 3)
+    gyro_bias: np.ndarray  # (N, 3)
+    accel: np.ndarray  # (N, 3) the latest accelerometer sample
+    gyro: np.ndarray  # (N, 3) the latest gyroscope sample
+    sum_f: np.ndarray  # (N, 3) the step's integral of the accelerometer samples
+    sum_w: np.ndarray  # (N, 3) and of the gyroscope samples
+
+
 class EstimationLog:
     """Estimate-against-truth errors over a flight (per env step, live drones): RMSEs and NEES."""
 
@@ -412,4 +447,4 @@ class EstimationLog:
         return per
 
 
-__all__ = ["EstimationLog", "FleetPerception", "rpy_to_quat"]
+__all__ = ["EstimationLog", "FleetPerception", "ImuPeriods", "rpy_to_quat"]

@@ -204,17 +204,29 @@ class ImuArray:
         self, specific_force_body: np.ndarray, omega_body: np.ndarray, rng: np.random.Generator
     ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`measure` from the true specific force already in the body frame."""
-        c = self.config
         n = len(self.accel_bias)
-        sq = np.sqrt(c.rate_hz)
+        white_a, white_g, walk_a, walk_g = self.noise_scales()
         accel = np.asarray(specific_force_body, dtype=float) + self.accel_bias
-        accel = accel + c.accel_noise_density * sq * rng.standard_normal((n, 3))
+        accel = accel + white_a * rng.standard_normal((n, 3))
         gyro = np.asarray(omega_body, dtype=float) + self.gyro_bias
-        gyro = gyro + c.gyro_noise_density * sq * rng.standard_normal((n, 3))
-        sdt = np.sqrt(c.period_s)
-        self.accel_bias = self.accel_bias + c.accel_bias_random_walk * sdt * rng.standard_normal((n, 3))
-        self.gyro_bias = self.gyro_bias + c.gyro_bias_random_walk * sdt * rng.standard_normal((n, 3))
+        gyro = gyro + white_g * rng.standard_normal((n, 3))
+        self.accel_bias = self.accel_bias + walk_a * rng.standard_normal((n, 3))
+        self.gyro_bias = self.gyro_bias + walk_g * rng.standard_normal((n, 3))
         return accel, gyro
+
+    def noise_scales(self) -> np.ndarray:
+        """(4,) per-sample standard deviations: accelerometer and gyroscope white noise, then their bias steps."""
+        c = self.config
+        sq, sdt = np.sqrt(c.rate_hz), np.sqrt(c.period_s)
+        return np.array([c.accel_noise_density * sq, c.gyro_noise_density * sq,
+                         c.accel_bias_random_walk * sdt, c.gyro_bias_random_walk * sdt])  # fmt: skip
+
+    def draws(self, samples: int, rng: np.random.Generator) -> np.ndarray:
+        """(samples, 4, n, 3) the standard normals of the next ``samples`` :meth:`measure_body` calls, in the
+        order those calls draw them (white accelerometer, white gyroscope, accelerometer bias step,
+        gyroscope bias step): scaled by :meth:`noise_scales`, they give the same samples from the same
+        Generator (a compiled loop applies them, :func:`swarm.world.imu_kinematics.imu_sample_drone`)."""
+        return rng.standard_normal((int(samples), 4, len(self.accel_bias), 3))
 
 
 @dataclass(frozen=True)

@@ -38,41 +38,46 @@ def _qexp(x, y, z):
 def strapdown_fleet(pos, vel, quat, accel_bias, gyro_bias, accel, gyro, dt, gravity, alive):
     """Advance every live drone's nominal state by one IMU period (arrays updated in place)."""
     for i in range(pos.shape[0]):
-        if not alive[i]:
-            continue
-        fx = accel[i, 0] - accel_bias[i, 0]
-        fy = accel[i, 1] - accel_bias[i, 1]
-        fz = accel[i, 2] - accel_bias[i, 2]
-        wx = gyro[i, 0] - gyro_bias[i, 0]
-        wy = gyro[i, 1] - gyro_bias[i, 1]
-        wz = gyro[i, 2] - gyro_bias[i, 2]
-        h0, h1, h2, h3 = _qexp(0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt)
-        m0, m1, m2, m3 = _qmul(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], h0, h1, h2, h3)
-        # R(q_mid) f
-        r00 = 1 - 2 * (m2 * m2 + m3 * m3)
-        r01 = 2 * (m1 * m2 - m0 * m3)
-        r02 = 2 * (m1 * m3 + m0 * m2)
-        r10 = 2 * (m1 * m2 + m0 * m3)
-        r11 = 1 - 2 * (m1 * m1 + m3 * m3)
-        r12 = 2 * (m2 * m3 - m0 * m1)
-        r20 = 2 * (m1 * m3 - m0 * m2)
-        r21 = 2 * (m2 * m3 + m0 * m1)
-        r22 = 1 - 2 * (m1 * m1 + m2 * m2)
-        ax = r00 * fx + r01 * fy + r02 * fz
-        ay = r10 * fx + r11 * fy + r12 * fz
-        az = r20 * fx + r21 * fy + r22 * fz - gravity
-        pos[i, 0] += vel[i, 0] * dt + 0.5 * ax * dt * dt
-        pos[i, 1] += vel[i, 1] * dt + 0.5 * ay * dt * dt
-        pos[i, 2] += vel[i, 2] * dt + 0.5 * az * dt * dt
-        vel[i, 0] += ax * dt
-        vel[i, 1] += ay * dt
-        vel[i, 2] += az * dt
-        q0, q1, q2, q3 = _qmul(m0, m1, m2, m3, h0, h1, h2, h3)
-        norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-        quat[i, 0] = q0 / norm
-        quat[i, 1] = q1 / norm
-        quat[i, 2] = q2 / norm
-        quat[i, 3] = q3 / norm
+        if alive[i]:
+            strapdown_drone(i, pos, vel, quat, accel_bias, gyro_bias, accel, gyro, dt, gravity)
+
+
+@numba.njit(cache=True)
+def strapdown_drone(i, pos, vel, quat, accel_bias, gyro_bias, accel, gyro, dt, gravity):
+    """Drone ``i``'s row of :func:`strapdown_fleet` (a fused per-drone loop calls it)."""
+    fx = accel[i, 0] - accel_bias[i, 0]
+    fy = accel[i, 1] - accel_bias[i, 1]
+    fz = accel[i, 2] - accel_bias[i, 2]
+    wx = gyro[i, 0] - gyro_bias[i, 0]
+    wy = gyro[i, 1] - gyro_bias[i, 1]
+    wz = gyro[i, 2] - gyro_bias[i, 2]
+    h0, h1, h2, h3 = _qexp(0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt)
+    m0, m1, m2, m3 = _qmul(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], h0, h1, h2, h3)
+    # R(q_mid) f
+    r00 = 1 - 2 * (m2 * m2 + m3 * m3)
+    r01 = 2 * (m1 * m2 - m0 * m3)
+    r02 = 2 * (m1 * m3 + m0 * m2)
+    r10 = 2 * (m1 * m2 + m0 * m3)
+    r11 = 1 - 2 * (m1 * m1 + m3 * m3)
+    r12 = 2 * (m2 * m3 - m0 * m1)
+    r20 = 2 * (m1 * m3 - m0 * m2)
+    r21 = 2 * (m2 * m3 + m0 * m1)
+    r22 = 1 - 2 * (m1 * m1 + m2 * m2)
+    ax = r00 * fx + r01 * fy + r02 * fz
+    ay = r10 * fx + r11 * fy + r12 * fz
+    az = r20 * fx + r21 * fy + r22 * fz - gravity
+    pos[i, 0] += vel[i, 0] * dt + 0.5 * ax * dt * dt
+    pos[i, 1] += vel[i, 1] * dt + 0.5 * ay * dt * dt
+    pos[i, 2] += vel[i, 2] * dt + 0.5 * az * dt * dt
+    vel[i, 0] += ax * dt
+    vel[i, 1] += ay * dt
+    vel[i, 2] += az * dt
+    q0, q1, q2, q3 = _qmul(m0, m1, m2, m3, h0, h1, h2, h3)
+    norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    quat[i, 0] = q0 / norm
+    quat[i, 1] = q1 / norm
+    quat[i, 2] = q2 / norm
+    quat[i, 3] = q3 / norm
 
 
 def strapdown_reference(pos, vel, quat, accel_bias, gyro_bias, accel, gyro, dt, gravity, alive):
@@ -94,21 +99,27 @@ def strapdown_reference(pos, vel, quat, accel_bias, gyro_bias, accel, gyro, dt, 
 def nav_feedback(pos, vel, quat, gyro, gyro_bias, out):
     """(N, 12) rows the controller reads: position, ZYX roll-pitch-yaw, world velocity, corrected body rates."""
     for i in range(pos.shape[0]):
-        q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
-        r00 = 1 - 2 * (q2 * q2 + q3 * q3)
-        r10 = 2 * (q1 * q2 + q0 * q3)
-        r20 = 2 * (q1 * q3 - q0 * q2)
-        r21 = 2 * (q2 * q3 + q0 * q1)
-        r22 = 1 - 2 * (q1 * q1 + q2 * q2)
-        out[i, 0] = pos[i, 0]
-        out[i, 1] = pos[i, 1]
-        out[i, 2] = pos[i, 2]
-        out[i, 3] = math.atan2(r21, r22)
-        out[i, 4] = math.asin(min(1.0, max(-1.0, -r20)))
-        out[i, 5] = math.atan2(r10, r00)
-        out[i, 6] = vel[i, 0]
-        out[i, 7] = vel[i, 1]
-        out[i, 8] = vel[i, 2]
-        out[i, 9] = gyro[i, 0] - gyro_bias[i, 0]
-        out[i, 10] = gyro[i, 1] - gyro_bias[i, 1]
-        out[i, 11] = gyro[i, 2] - gyro_bias[i, 2]
+        nav_feedback_drone(i, pos, vel, quat, gyro, gyro_bias, out)
+
+
+@numba.njit(cache=True)
+def nav_feedback_drone(i, pos, vel, quat, gyro, gyro_bias, out):
+    """Drone ``i``'s row of :func:`nav_feedback` into ``out[i]``."""
+    q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+    r00 = 1 - 2 * (q2 * q2 + q3 * q3)
+    r10 = 2 * (q1 * q2 + q0 * q3)
+    r20 = 2 * (q1 * q3 - q0 * q2)
+    r21 = 2 * (q2 * q3 + q0 * q1)
+    r22 = 1 - 2 * (q1 * q1 + q2 * q2)
+    out[i, 0] = pos[i, 0]
+    out[i, 1] = pos[i, 1]
+    out[i, 2] = pos[i, 2]
+    out[i, 3] = math.atan2(r21, r22)
+    out[i, 4] = math.asin(min(1.0, max(-1.0, -r20)))
+    out[i, 5] = math.atan2(r10, r00)
+    out[i, 6] = vel[i, 0]
+    out[i, 7] = vel[i, 1]
+    out[i, 8] = vel[i, 2]
+    out[i, 9] = gyro[i, 0] - gyro_bias[i, 0]
+    out[i, 10] = gyro[i, 1] - gyro_bias[i, 1]
+    out[i, 11] = gyro[i, 2] - gyro_bias[i, 2]

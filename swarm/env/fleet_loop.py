@@ -1,0 +1,203 @@
+"""The env step's control periods on the fast path in one compiled call: controller, physics, IMU, strapdown.
+
+:meth:`swarm.env.delivery.DeliveryEnv.step` runs ``K = env_step_s * control_hz`` controller periods per step.
+On the Drake path (and with the numpy controller) it loops over them in Python, one batched call per stage
+and period (the reference). On the fast path (:class:`swarm.world.fleet_physics.FleetPhysics` with the
+compiled controller of every group) :func:`control_periods` runs them all in one call, drone after drone
+(the drones do not interact within a step), each period:
+
+1. the controller (:func:`swarm.agents.control_kernel.control_step_drone`, each drone with its own packed
+   gains) on the INS nominal state and the bias-corrected gyro (:func:`~swarm.agents.estimation.strapdown.
+   nav_feedback_drone`), or on the true state with ``controller_feedback="truth"``; the off and
+   rotor-failure masks on its command;
+2. the physics' wind periods and substeps (:func:`swarm.world.fleet_physics.drone_periods`, with the broad
+   phase of :func:`~swarm.world.fleet_physics.box_candidates` taken once for the step);
+3. the IMU: the period's true mean specific force and rate (:func:`~swarm.world.imu_kinematics.
+   imu_kinematics_drone`), its noise and bias walk when a sample is due (:func:`~swarm.world.imu_kinematics.
+   imu_sample_drone`, from normals pre-drawn in numpy from the perception's Generator in the reference's
+   order, so the flight stays seeded and equal);
+4. the INS strapdown (:func:`~swarm.agents.estimation.strapdown.strapdown_drone`) and the sums of specific
+   force and rate the once-per-step covariance update reads.
+
+``tests/test_fleet_loop.py`` holds the fused call equal to the Python loop (to 1e-9) over seeded flights.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numba
+import numpy as np
+
+from swarm.agents.control import CONTROLLER_STATE_SIZE
+from swarm.agents.control_kernel import (
+    GAINS_SIZE,
+    PARAMS_SIZE,
+    FastCascadedPID,
+    control_step_drone,
+    controller_state,
+    setpoint_rows,
+    state_rows,
+)
+from swarm.agents.estimation.strapdown import nav_feedback_drone, strapdown_drone
+from swarm.world.airframe import GRAVITY_M_S2
+from swarm.world.fleet_physics import (
+    BROAD_PHASE_MARGIN_M,
+    FleetPhysics,
+    box_candidates,
+    drone_periods,
+    state_row,
+)
+from swarm.world.imu_kinematics import imu_kinematics_drone, imu_sample_drone
+
+
+@numba.njit(cache=True)
+def control_periods(
+    n_periods, n_wind, truth_feedback, dt_s, gravity, G, P, cs, sp, mass_kg, off, rotor_failed, fb, cmd, n_sub,
+    dt_sub, pos, quat, vel, omega, speed, body_mass, P_com, P_uinertia, P_uinv, P_rotors, P_kf, P_kyaw, P_spin,
+    P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag, dissipation, mu, v_stiction, steady, gust, phi, gust_gain,
+    gust_draws, wind_w, drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, reach_m, accel_max, last_vel,
+    q_prev, imu_slot, imu_draws, imu_scales, accel_bias, gyro_bias, accel, gyro, ins_pos, ins_vel, ins_quat,
+    ins_accel_bias, ins_gyro_bias, alive, sum_f, sum_w, speeds_out,
+):  # fmt: skip
+    """``n_periods`` controller periods of ``dt_s`` for every drone (see the module docstring).
+
+    Controller: ``G`` (N, GAINS_SIZE) and ``P`` (N, PARAMS_SIZE) per-drone packed gains, ``cs`` (N, 21)
+    states, ``sp`` (N, 18) setpoints, ``mass_kg`` (N,), ``off`` / ``rotor_failed`` (N,) masks, ``fb``
+    (N, 12) and ``cmd`` (N, 4) scratch. Physics: :class:`~swarm.world.fleet_physics.FleetPhysics`'s
+    arrays, ``n_wind`` wind periods per controller period (``gust_draws`` (n_periods n_wind, N, 3)).
+    Sensors: ``last_vel`` (N, 3) the velocity at the previous period's end, ``q_prev`` (N, 4) the attitude
+    there, ``imu_slot`` (n_periods,) the sample of ``imu_draws`` each period takes (-1: none, the sample is
+    held), the IMU's biases and its latest ``accel``/``gyro``. INS: the nominal state (updated for
+    ``alive`` drones), its biases, the sums ``sum_f``/``sum_w`` (N, 3). Every state array is updated in
+    place; ``speeds_out`` (n_periods, N, 4) receives the rotor speeds at each period's end.
+    """
+    n = pos.shape[0]
+    R = np.empty((3, 3))
+    J = np.empty((3, 3))
+    Jinv = np.empty((3, 3))
+    f_leg = np.empty(3)
+    p_leg = np.empty(3)
+    v_leg = np.empty(3)
+    cmd4 = np.empty(4)
+    anchor = np.empty(2)
+    now = np.empty((n, 12))
+    f_true = np.empty((n, 3))
+    w_true = np.empty((n, 3))
+    start, index, travel = box_candidates(
+        pos, vel, reach_m, accel_max, n_periods * n_wind * n_sub * dt_sub, BROAD_PHASE_MARGIN_M, boxes_c,
+        boxes_h, boxes_cos, boxes_sin,
+    )  # fmt: skip
+    for i in range(n):
+        anchor[0], anchor[1] = pos[i, 0], pos[i, 1]
+        nc = start[i + 1] - start[i]
+        cand = index[start[i] :]
+        Gi, Pi = G[i], P[i]
+        for k in range(n_periods):
+            # controller on what the drone believes (or the truth)
+            if truth_feedback:
+                state_row(i, pos, quat, vel, omega, fb, R)
+            else:
+                nav_feedback_drone(i, ins_pos, ins_vel, ins_quat, gyro, ins_gyro_bias, fb)
+            control_step_drone(Gi, Pi, i, cs, fb, sp, mass_kg, True, cmd)
+            if off[i]:
+                for r in range(4):
+                    cmd[i, r] = 0.0
+            if rotor_failed[i]:
+                cmd[i, 0] = 0.0
+            # physics
+            nc = drone_periods(
+                i, n_wind, k * n_wind, n_sub, dt_sub, pos, quat, vel, omega, speed, cmd, body_mass, P_com,
+                P_uinertia, P_uinv, P_rotors, P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag,
+                dissipation, mu, v_stiction, steady, gust, phi, gust_gain, gust_draws, wind_w, drag_force_w, boxes_c,
+                boxes_h, boxes_cos, boxes_sin, cand, nc, anchor, travel[i], gravity, R, J, Jinv, f_leg, p_leg, v_leg,
+                cmd4,
+            )  # fmt: skip
+            for r in range(4):
+                speeds_out[k, i, r] = speed[i, r]
+            # IMU: the period's true kinematics (acceleration by differencing, as the reference), its sample
+            state_row(i, pos, quat, vel, omega, now, R)
+            ax = (now[i, 6] - last_vel[i, 0]) / dt_s
+            ay = (now[i, 7] - last_vel[i, 1]) / dt_s
+            az = (now[i, 8] - last_vel[i, 2]) / dt_s
+            last_vel[i, 0], last_vel[i, 1], last_vel[i, 2] = now[i, 6], now[i, 7], now[i, 8]
+            imu_kinematics_drone(
+                i, q_prev, now[i, 3], now[i, 4], now[i, 5], ax, ay, az, dt_s, gravity, f_true, w_true, q_prev
+            )
+            m = imu_slot[k]
+            if m >= 0:
+                imu_sample_drone(
+                    i, f_true, w_true, accel_bias, gyro_bias, imu_draws, m, imu_scales, accel, gyro
+                )
+            # INS strapdown and the step's sums
+            if alive[i]:
+                strapdown_drone(
+                    i, ins_pos, ins_vel, ins_quat, ins_accel_bias, ins_gyro_bias, accel, gyro, dt_s, gravity
+                )
+            for r in range(3):
+                sum_f[i, r] += accel[i, r] * dt_s
+                sum_w[i, r] += gyro[i, r] * dt_s
+
+
+class FusedControlLoop:
+    """The fast path's control periods of one env step in one :func:`control_periods` call.
+
+    Built by :meth:`build` once per env (the per-drone packed gains); :meth:`run` reads the physics' and
+    perception's arrays afresh on every call (a reset replaces them).
+    """
+
+    def __init__(self, G: np.ndarray, P: np.ndarray, groups: Mapping[str, np.ndarray]) -> None:
+        self.G, self.P = G, P
+        self.groups = {name: np.asarray(idx) for name, idx in groups.items()}
+
+    @classmethod
+    def build(cls, physics, controllers: Mapping, groups: Mapping[str, np.ndarray], n: int):
+        """The fused loop, or ``None`` where it does not apply (Drake physics, a numpy controller)."""
+        if not isinstance(physics, FleetPhysics):
+            return None
+        if not all(isinstance(c, FastCascadedPID) for c in controllers.values()):
+            return None
+        G, P = np.zeros((n, GAINS_SIZE)), np.zeros((n, PARAMS_SIZE))
+        for name, idx in groups.items():
+            G[idx], P[idx] = controllers[name].packed
+        return cls(G, P, groups)
+
+    def run(self, physics: FleetPhysics, perception, cstate: dict, sp, mass_kg: np.ndarray, off: np.ndarray,
+            rotor_failed: np.ndarray, alive: np.ndarray, last_velocity: np.ndarray, times_s: list[float], dt_s: float,
+            truth_feedback: bool) -> np.ndarray:  # fmt: skip
+        """The periods ending at ``times_s``; returns the (K, N, 4) rotor speeds at their ends.
+
+        ``cstate`` (group name -> :class:`~swarm.agents.control.ControllerState`) is replaced with the
+        states after the step; ``last_velocity`` (N, 3, C-contiguous) is updated in place; the physics'
+        clock moves to ``times_s[-1]``.
+        """
+        n, k = physics.n, len(times_s)
+        n_wind = physics.wind_periods(times_s)
+        gust_draws = physics.gust_samples(k * n_wind)
+        physics.time_s = float(times_s[-1])
+        cs = np.empty((n, CONTROLLER_STATE_SIZE))
+        for name, idx in self.groups.items():
+            cs[idx] = state_rows(cstate[name])
+        imu = perception.begin_periods(times_s, dt_s)
+        ins = perception.ins
+        speeds = np.empty((k, n, 4))
+        Pp, B, c = physics.params, physics.boxes, physics.contact
+        control_periods(
+            k, n_wind, bool(truth_feedback), float(dt_s), GRAVITY_M_S2, self.G, self.P, cs, setpoint_rows(sp),
+            np.ascontiguousarray(mass_kg, dtype=float), np.ascontiguousarray(off, dtype=bool),
+            np.ascontiguousarray(rotor_failed, dtype=bool), np.empty((n, 12)), np.empty((n, 4)), physics.n_sub,
+            physics.substep_s, physics.pos, physics.quat, physics.vel, physics.omega, physics.speed, physics._mass,
+            Pp.com_m, Pp.unit_inertia_m2, Pp.unit_inertia_inv, Pp.rotor_positions_m, Pp.thrust_coefficient,
+            Pp.yaw_moment_per_w2, Pp.spin, Pp.rotor_inertia_kg_m2, Pp.min_rotor_speed_rad_s, Pp.max_rotor_speed_rad_s,
+            Pp.motor_time_constant_s, Pp.legs_m, Pp.contact_stiffness_n_per_m, Pp.drag_n_s_per_m,
+            c.dissipation_s_per_m, c.friction.dynamic_friction(), c.stiction_tolerance_m_s, physics._steady,
+            physics.gust, physics._phi, physics._gust_gain, gust_draws, physics.wind_w, physics.drag_force_w,
+            B.center_m, B.half_m, B.cos_yaw, B.sin_yaw, physics.reach_m, physics.accel_max_m_s2, last_velocity,
+            imu.q_prev, imu.slot, imu.draws, imu.scales, imu.accel_bias, imu.gyro_bias, imu.accel, imu.gyro,
+            ins.position_m, ins.velocity_m_s, ins.quat_wxyz, np.ascontiguousarray(ins.accel_bias_m_s2, dtype=float),
+            np.ascontiguousarray(ins.gyro_bias_rad_s, dtype=float), np.ascontiguousarray(alive, dtype=bool),
+            imu.sum_f, imu.sum_w, speeds,
+        )  # fmt: skip
+        for name, idx in self.groups.items():
+            cstate[name] = controller_state(cs[idx])
+        return speeds
