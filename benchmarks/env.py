@@ -14,7 +14,8 @@ batched path, :mod:`swarm.world.fleet_physics`). Reported per case:
 * ``RTF``: simulated seconds per wall second of ``env.step`` (construction and ``reset`` apart, as ``build_s``);
 * ``us/drone-step``: wall time per drone per env step (0.1 s simulated);
 * the share of each pipeline stage (``env.stage_clock``: actions, controller, physics, sensors, energy,
-  estimators, sites, safety, rewards, observations, plumbing).
+  estimators, sites, safety, rewards, observations, plumbing; on the fast path the controller, physics and
+  sensors of a step run in one compiled call, :mod:`swarm.env.fleet_loop`, reported as ``control_loop``).
 """
 
 from __future__ import annotations
@@ -31,8 +32,8 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SIM_SECONDS = {1: 10.0, 10: 5.0, 30: 3.0, 100: 2.0, 1000: 1.0}
-STAGES = ("actions", "controller", "physics", "sensors", "energy", "estimators", "sites", "safety", "rewards",
-          "observations", "plumbing")  # fmt: skip
+STAGES = ("actions", "controller", "physics", "sensors", "control_loop", "energy", "estimators", "sites", "safety",
+          "rewards", "observations", "plumbing")  # fmt: skip
 
 
 def run_swarm(
