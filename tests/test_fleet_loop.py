@@ -4,7 +4,8 @@ fast physics' broad phase equals checking every box.
 The parity flights: four drones of both airframe presets (so both gain presets, packed per drone), seeded
 gusts, one drone starting on a roof (box contact), one left on the ground (disarmed, then re-armed), one
 losing a rotor mid-flight, the rest climbing, cruising and landing (ground contact, disarm); with the
-controller on the INS estimate and on the truth. Tolerance 1e-9 (absolute, on states of order 1-1000): the
+controller on the INS estimate at 100 Hz, and on the truth at 50 Hz (two wind periods per controller period)
+with a 40 Hz IMU (periods that hold the last sample). Tolerance 1e-9 (absolute, on states of order 1-1000): the
 two paths do the same floating-point operations, so they agree to rounding.
 """
 
@@ -26,8 +27,9 @@ SMALL = Path(__file__).parent / "scenarios" / "small.toml"
 TOL = 1e-9
 
 
-def _scenario() -> Scenario:
+def _scenario(control_hz: float, imu_hz: float) -> Scenario:
     sc = Scenario.load(SMALL)
+    sc = dataclasses.replace(sc, rates=dataclasses.replace(sc.rates, control_hz=control_hz, imu_hz=imu_hz))
     drones = (
         Drone(name="a", airframe="seed", start_m=(5.0, 3.0, 0.0)),
         Drone(name="b", airframe="quad_sim", start_m=(3.0, 5.0, 0.0)),
@@ -58,8 +60,8 @@ def _snapshot(env: DeliveryEnv) -> np.ndarray:
     return np.concatenate([np.asarray(r, float).ravel() for r in rows] + [[env.time_s]])
 
 
-def _flight(fused: bool, feedback: str, steps: int = 34):
-    env = DeliveryEnv(_scenario(), action_mode="velocity", physics="fast", controller_feedback=feedback)
+def _flight(fused: bool, feedback: str, rates: tuple[float, float], steps: int = 34):
+    env = DeliveryEnv(_scenario(*rates), action_mode="velocity", physics="fast", controller_feedback=feedback)
     env.fused_loop = fused
     env.reset(seed=5)
     snaps, disarmed, rewards = [], [], []
@@ -72,10 +74,12 @@ def _flight(fused: bool, feedback: str, steps: int = 34):
     return np.array(snaps), np.array(disarmed), np.array(rewards), env, used
 
 
-@pytest.mark.parametrize("feedback", ["estimate", "truth"])
-def test_fused_loop_equals_the_python_loop(feedback):
-    fused, landed_f, rew_f, env_f, used_f = _flight(True, feedback)
-    loop, landed_l, rew_l, env_l, used_l = _flight(False, feedback)
+# (controller feedback, (control_hz, imu_hz)): 100 Hz control on one wind period each with an IMU sample
+# every period; 50 Hz control on two wind periods each with a 40 Hz IMU (some periods hold the last sample)
+@pytest.mark.parametrize("feedback, rates", [("estimate", (100.0, 100.0)), ("truth", (50.0, 40.0))])
+def test_fused_loop_equals_the_python_loop(feedback, rates):
+    fused, landed_f, rew_f, env_f, used_f = _flight(True, feedback, rates)
+    loop, landed_l, rew_l, env_l, used_l = _flight(False, feedback, rates)
     assert used_f and not used_l  # the two paths really are the two paths
     np.testing.assert_allclose(fused, loop, rtol=0.0, atol=TOL)
     np.testing.assert_array_equal(landed_f, landed_l)
@@ -87,6 +91,9 @@ def test_fused_loop_equals_the_python_loop(feedback):
     assert env_f.status.rotor_failed[2] and not env_f.status.rotor_failed[:2].any()
     assert landed_f[:8, 1].all() and not landed_f[12:18, 1].any()  # b rests (disarmed), then flies
     assert landed_f[-1, 0]  # a is back on the ground
+    if rates[1] < rates[0]:  # the slower IMU: some periods hold the last sample
+        slots = env_f.perception.begin_periods([env_f.time_s + 0.02 * k for k in (1, 2, 3, 4, 5)], 0.0).slot
+        assert (slots < 0).any() and (slots >= 0).any()
 
 
 def test_gust_samples_are_the_per_period_gust_noise_across_a_block():
