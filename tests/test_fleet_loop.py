@@ -53,16 +53,16 @@ def _actions(k: int) -> dict[str, np.ndarray]:
 def _snapshot(env: DeliveryEnv) -> np.ndarray:
     per, ins = env.perception, env.perception.ins
     rows = [env.true_states().array, env.rotor_speeds(), ins.position_m, ins.velocity_m_s, ins.quat_wxyz,
-            per.imu.accel_bias, per.imu.gyro_bias, per.accel, per.gyro, per._q_prev, env._last_velocity,
+            per.imu.accel_bias, per.imu.gyro_bias, per.accel, per.gyro, per._q_prev, env.control.last_velocity,
             env.status.soc[:, None]]  # fmt: skip
     rows += [np.asarray(getattr(cs, f.name), float).reshape(len(idx), -1)
-             for name, idx in env.world.groups.items() for cs in [env._cstate[name]] for f in dataclasses.fields(cs)]  # fmt: skip
+             for name, idx in env.world.groups.items() for cs in [env.control.cstate[name]] for f in dataclasses.fields(cs)]  # fmt: skip
     return np.concatenate([np.asarray(r, float).ravel() for r in rows] + [[env.time_s]])
 
 
 def _flight(fused: bool, feedback: str, rates: tuple[float, float], steps: int = 34):
     env = DeliveryEnv(_scenario(*rates), action_mode="velocity", physics="fast", controller_feedback=feedback)
-    env.fused_loop = fused
+    env.control.fused = fused
     env.reset(seed=5)
     snaps, disarmed, rewards = [], [], []
     for k in range(steps):
@@ -70,7 +70,7 @@ def _flight(fused: bool, feedback: str, rates: tuple[float, float], steps: int =
         snaps.append(_snapshot(env))
         disarmed.append(env.perception.landed_estimate(env.true_states().array).copy())
         rewards.append([rew.get(a, np.nan) for a in env.possible_agents])
-    used = env._fused is not None and env._fused is not False
+    used = bool(env.control._kernel)
     return np.array(snaps), np.array(disarmed), np.array(rewards), env, used
 
 

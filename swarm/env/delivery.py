@@ -20,13 +20,13 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from swarm.env import sites
-from swarm.env.actions import ActionContext, make_action_mode, take
+from swarm.env.actions import ActionContext, make_action_mode
 from swarm.env.board import RequestBoard
 from swarm.env.broadcast import FleetBroadcast
-from swarm.env.builder import build_world, make_controllers, make_physics, reset_rows
+from swarm.env.builder import build_world, make_physics
 from swarm.env.clock import StageClock
+from swarm.env.control_loop import FleetControl
 from swarm.env.fleet import FleetStatus, global_state, global_state_size, request_slots
-from swarm.env.fleet_loop import FusedControlLoop
 from swarm.env.observations import fleet_observations
 from swarm.env.perception import FleetPerception
 from swarm.env.rewards import RewardWeights
@@ -84,7 +84,9 @@ class DeliveryEnv(ParallelEnv):
         self.dt_s = float(sc.rates.env_step_s)
         self.control_dt_s = 1.0 / sc.rates.control_hz
         self._substeps = int(round(self.dt_s / self.control_dt_s))
-        self._controllers = make_controllers(self.world, sc.rates.control_hz)
+        self.control = FleetControl(
+            self.world, sc.rates.control_hz, self._substeps, controller_feedback == "truth"
+        )
         self.items = self.world.items
         self.layout = ObservationLayout(self.items, max_visible_requests, max_neighbors)
         cam = (sc.camera.height_px, sc.camera.width_px) if sc.camera.enabled else None
@@ -103,8 +105,6 @@ class DeliveryEnv(ParallelEnv):
         self.time_s = 0.0
         self.stage_clock = StageClock()
         #: Run the fast path's control periods in one compiled call (False: the per-period Python loop).
-        self.fused_loop = True
-        self._fused = None
 
     # ----- PettingZoo API ----------------------------------------------------------------------------
     @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo expects
@@ -138,8 +138,7 @@ class DeliveryEnv(ParallelEnv):
         self._ctx = ActionContext.start(states.position, states.yaw, w.speed_for_throttle, self.dt_s)
         for i in range(self.n):
             self._set_payload(i)
-        self._cstate = {name: c.initial_state(len(w.groups[name])) for name, c in self._controllers.items()}
-        self._last_velocity = states.velocity.copy()
+        self.control.reset(states.velocity)
         for i in self.rules.reset(self.status, self.board, states):
             self._set_payload(i)
         if self._renderer is not None:
@@ -162,16 +161,14 @@ class DeliveryEnv(ParallelEnv):
         acts[~given] = self.mode.default_actions(self._ctx)[~given]
         states = FleetState(self._physics.states())
         sp = self.mode.setpoints(acts, self._ctx)  # once per env step
-        sp_groups = {name: take(sp, idx) for name, idx in self.world.groups.items()}
         # landed (as the drone itself knows: contact switches, velocity estimate) and asked to stay down: disarm
         disarm = self.mode.disarm(acts, self.perception.landed_estimate(states.array))
-        for name, idx in self.world.groups.items():
-            if disarm[idx].any():
-                self._cstate[name] = reset_rows(self._cstate[name], disarm[idx])
+        self.control.disarm(disarm)
         off = disarm | ~st.alive | (st.soc <= 0.0)
         self.rules.rotor_failures(st, self.time_s)
         clock.lap("actions")
-        speeds = self._control_loop(sp, sp_groups, off, st.rotor_failed)
+        speeds, self.time_s = self.control.run(self._physics, self.perception, sp, self._mass_kg, off,
+                                               st.rotor_failed, st.alive, self.time_s, clock)  # fmt: skip
         states = FleetState(self._physics.states())
         self.board.advance(self.time_s)
         self.perception.step_update(states.array, st.alive, self.time_s)
@@ -261,59 +258,6 @@ class DeliveryEnv(ParallelEnv):
         return FleetState(self._physics.states())
 
     # ----- internals ---------------------------------------------------------------------------------
-    def _control_loop(self, sp, sp_groups, off: np.ndarray, rotor_failed: np.ndarray) -> np.ndarray:
-        """The step's controller periods; returns the (K, N, 4) rotor speeds at their ends.
-
-        On the fast path with the compiled controller: one compiled call for all of them
-        (:mod:`swarm.env.fleet_loop`, clock stage ``control_loop``); else (Drake, the numpy controller, or
-        ``fused_loop = False``) the per-period loop of :meth:`_control_period`, the reference.
-        """
-        if self.fused_loop and self._fused is None:
-            self._fused = (
-                FusedControlLoop.build(self._physics, self._controllers, self.world.groups, self.n) or False
-            )
-        if not (self.fused_loop and self._fused):
-            return np.stack(
-                [self._control_period(sp_groups, off, rotor_failed) for _ in range(self._substeps)]
-            )
-        times, t = [], self.time_s
-        for _ in range(self._substeps):
-            t = t + self.control_dt_s
-            times.append(t)
-        self._last_velocity = np.ascontiguousarray(self._last_velocity, dtype=float)
-        speeds = self._fused.run(
-            self._physics, self.perception, self._cstate, sp, self._mass_kg, off, rotor_failed, self.status.alive,
-            self._last_velocity, times, self.control_dt_s, self.controller_feedback == "truth",
-        )  # fmt: skip
-        self.time_s = times[-1]
-        self.stage_clock.lap("control_loop")
-        return speeds
-
-    def _control_period(self, sp_groups, off: np.ndarray, rotor_failed: np.ndarray) -> np.ndarray:
-        """One controller period for the whole fleet; returns the actual rotor speeds at its end."""
-        clock = self.stage_clock
-        states = self._physics.states()
-        clock.lap("physics")
-        fb = states if self.controller_feedback == "truth" else self.perception.feedback(states)
-        cmd = np.zeros((self.n, 4))
-        for name, idx in self.world.groups.items():
-            self._cstate[name], cmd[idx] = self._controllers[name].step(
-                self._cstate[name], fb[idx], sp_groups[name], mass_kg=self._mass_kg[idx]
-            )
-        cmd[off] = 0.0
-        cmd[rotor_failed, 0] = 0.0
-        clock.lap("controller")
-        self.time_s = t_next = self.time_s + self.control_dt_s
-        self._physics.advance(t_next, cmd)
-        new = self._physics.states()
-        speeds = self._physics.rotor_speeds()
-        clock.lap("physics")
-        accel = (new[:, 6:9] - self._last_velocity) / self.control_dt_s
-        self._last_velocity = new[:, 6:9].copy()
-        self.perception.integrate(new, accel, self.control_dt_s, self.time_s, self.status.alive)
-        clock.lap("sensors")
-        return speeds
-
     def _observations(self, states: FleetState):
         per, truth = self.perception, self.observe_truth
         nav = per.truth_view(states.array) if truth else per.nav_view(states.array)
