@@ -48,6 +48,10 @@ CLIMB_RATE_M_S = 1.0
 SERVICE_S = 2.0
 STATION_STOP_S = 3.0
 PATH_FACTOR = 1.15
+#: A drone that gives way holds (stopped, climbed clear) this long after the conflict is gone, and a conflict
+#: only ends once the closest approach clears the separation by this margin (no chattering between the two).
+GIVE_WAY_HOLD_S = 1.0
+GIVE_WAY_MARGIN_M = 0.5
 #: Pads per station (loading and charging), on a 1.2 m circle around it.
 PADS = 3
 
@@ -109,6 +113,8 @@ class ScriptedSwarm:
         self.horizon_s = horizon_s
         self.low_charge_margin = low_charge_margin
         self.clearance_m = float(clearance_m)
+        self._give_way_until_s = np.full(self.n, -np.inf)  # giving way to another drone until then
+        self._give_way_z = np.zeros(self.n)  # at this height at least
         self._vertical = np.zeros(
             self.n, dtype=int
         )  # cleared vertical movement: 1 climbing out, 2 descending
@@ -521,18 +527,25 @@ class ScriptedSwarm:
         )
         t_cpa = np.clip(t_cpa, 0.0, self.horizon_s)
         cpa = rel[:, :2] + t_cpa[:, None] * vrel[:, :2]
-        conflict = (np.hypot(cpa[:, 0], cpa[:, 1]) < self.separation_m + rad_o) & (
-            np.abs(rel[:, 2]) < 0.6 + rad_o
+        giving_way = self._give_way_until_s[i] > bc.time_s
+        margin = GIVE_WAY_MARGIN_M if giving_way else 0.0  # hysteresis: a conflict ends with a margin
+        conflict = (np.hypot(cpa[:, 0], cpa[:, 1]) < self.separation_m + rad_o + margin) & (
+            np.abs(rel[:, 2]) < 0.6 + rad_o + margin
         )
-        if conflict.any():  # give way: stop the horizontal motion while climbing clear
-            out[:2] = p[:2]
-        for j in np.flatnonzero(conflict):  # in priority order, as before
-            out[2] = max(out[2], pos_o[j, 2] + 0.7 + rad_o[j])
+        if not conflict.any() and not giving_way:
+            return out
+        # give way: stop the horizontal motion and climb clear; hold that for GIVE_WAY_HOLD_S after the conflict
+        if conflict.any():
+            need = float(np.max(pos_o[conflict, 2] + 0.7 + rad_o[conflict]))
+            self._give_way_z[i] = max(need, self._give_way_z[i]) if giving_way else need
+            self._give_way_until_s[i] = bc.time_s + GIVE_WAY_HOLD_S
+        out[:2] = p[:2]
+        out[2] = max(out[2], self._give_way_z[i])
+        for j in np.flatnonzero(conflict):
             d = np.hypot(*rel[j, :2])
-            if (
-                j >= len(up) and d < self.separation_m + rad_o[j]
-            ):  # a moving obstacle gives no way: step aside,
-                u = vrel[j, :2] / max(np.hypot(*vrel[j, :2]), 1e-9)  # across its motion relative to the drone
+            # a moving obstacle gives no way: step aside, across its motion relative to the drone
+            if j >= len(up) and d < self.separation_m + rad_o[j]:
+                u = vrel[j, :2] / max(np.hypot(*vrel[j, :2]), 1e-9)
                 away = -rel[j, :2] - (-rel[j, :2] @ u) * u
                 if np.hypot(*away) < 1e-3:  # head-on: either side
                     away = np.array([-u[1], u[0]])
