@@ -22,9 +22,10 @@ at its next station stop (:attr:`ScriptedSwarm.loading_orders`, applied by the m
    descent, rule 5, before the others; then the lower index).
 5. **Lift-off and landing clearance** (a vertiport's rule, for packed station parks): drones climb out and
    descend vertically over their own spot, and the ground station clears one vertical movement at a time
-   within ``clearance_m`` horizontally: a drone lifts off or descends only when no other drone within that
-   radius is in the air below its cruise layer (plus 0.5 m), lower-index drones first; the others wait on the
-   ground or hover over their spot. A stop at a station on the way (loading, charging) claims one of its
+   within ``clearance_m`` horizontally: a drone lifts off only when no other drone within that radius (now or
+   at its predicted closest approach) is in the air up to 1.5 m above its cruise layer or moving vertically,
+   and descends only when none is below it; lower-index drones first; the others wait on the ground or hover
+   over their spot. A stop at a station on the way (loading, charging) claims one of its
    :data:`PADS` pads (1.2 m out, inside the site and charging radius, 2.1 m apart) and frees it on leaving;
    with every pad taken the drone waits on the ground, or hovers over its own outer spot at its layer.
 """
@@ -115,6 +116,7 @@ class ScriptedSwarm:
         self.clearance_m = float(clearance_m)
         self._give_way_until_s = np.full(self.n, -np.inf)  # giving way to another drone until then
         self._give_way_z = np.zeros(self.n)  # at this height at least
+        self._give_way_xy = np.zeros((self.n, 2))  # stopped over this point
         self._vertical = np.zeros(
             self.n, dtype=int
         )  # cleared vertical movement: 1 climbing out, 2 descending
@@ -464,7 +466,7 @@ class ScriptedSwarm:
             self._vertical[i] = 0
             return np.array([out[0], out[1], max(pos[2], self.layers[i])])
         if phase == 0:  # a lift-off (low_now) or a descent (low_target) over this spot asks for clearance
-            if not self._clear(i, pos, self.layers[i] + 0.5 if low_now else pos[2] - 0.2, cleared):
+            if not self._clear(i, pos, self.layers[i] + 1.5 if low_now else pos[2] - 0.2, cleared):
                 return np.array([pos[0], pos[1], 0.0 if low_now else pos[2]])  # wait down, or hover over it
             cleared.append(pos[:2].copy())
             self._vertical[i] = phase = 1 if low_now else 2
@@ -496,8 +498,9 @@ class ScriptedSwarm:
     def _separate(self, i: int, target: np.ndarray) -> np.ndarray:
         """Give way to higher-priority drones (in a cleared vertical movement, then lower index) and moving
         obstacles: predict the closest approach over the next ``horizon_s`` from the broadcast positions and
-        velocities; if it comes within ``separation_m`` horizontally while the two are within 0.6 m in height,
-        stop the horizontal motion and climb 0.7 m above the other."""
+        velocities; if it comes within ``separation_m`` horizontally while the heights the two pass through
+        (the other's over the horizon or up to its climb-out height, this drone's up to its target) come within
+        0.6 m, stop over the point where the conflict was seen and climb 0.7 m above the other's highest."""
         bc = self.bc
         p, v = bc.position_m[i], bc.velocity_m_s[i]
         if p[2] < 0.5:
@@ -510,13 +513,21 @@ class ScriptedSwarm:
         pos_o = [bc.position_m[up]]
         vel_o = [bc.velocity_m_s[up]]
         rad_o = [np.zeros(len(up))]
+        # the heights each other drone passes through over the horizon: to its climb-out height in a cleared
+        # climb, else along its vertical speed
+        z_o, vz_o = bc.position_m[up, 2], bc.velocity_m_s[up, 2]
+        z_end = np.where(self._vertical[up] == 1, self._climb_z[up], z_o + vz_o * self.horizon_s)
+        lo_o, hi_o = [np.minimum(z_o, z_end)], [np.maximum(z_o, z_end)]
         if bc.obstacles:
             a = np.array([q for q, _ in bc.obstacles]).reshape(-1, 3)
             b = np.array([q for q, _ in bc.obstacles_soon]).reshape(-1, 3)
             pos_o.append(a)
             vel_o.append((b - a) / 0.1)
             rad_o.append(np.array([r for _, r in bc.obstacles]))
+            lo_o.append(a[:, 2])
+            hi_o.append(a[:, 2])
         pos_o, vel_o, rad_o = np.concatenate(pos_o), np.concatenate(vel_o), np.concatenate(rad_o)
+        lo_o, hi_o = np.concatenate(lo_o), np.concatenate(hi_o)
         if len(pos_o) == 0:
             return out
         rel = pos_o - p
@@ -529,17 +540,23 @@ class ScriptedSwarm:
         cpa = rel[:, :2] + t_cpa[:, None] * vrel[:, :2]
         giving_way = self._give_way_until_s[i] > bc.time_s
         margin = GIVE_WAY_MARGIN_M if giving_way else 0.0  # hysteresis: a conflict ends with a margin
+        # vertically: the heights the two pass through (this drone: between where it is and its target) come
+        # within 0.6 m of each other
+        lo, hi = min(p[2], out[2]), max(p[2], out[2])
+        gap = np.maximum(lo_o - hi, lo - hi_o)  # > 0: the two height ranges are that far apart
         conflict = (np.hypot(cpa[:, 0], cpa[:, 1]) < self.separation_m + rad_o + margin) & (
-            np.abs(rel[:, 2]) < 0.6 + rad_o + margin
+            gap < 0.6 + rad_o + margin
         )
         if not conflict.any() and not giving_way:
             return out
         # give way: stop the horizontal motion and climb clear; hold that for GIVE_WAY_HOLD_S after the conflict
         if conflict.any():
-            need = float(np.max(pos_o[conflict, 2] + 0.7 + rad_o[conflict]))
+            need = float(np.max(hi_o[conflict] + 0.7 + rad_o[conflict]))
             self._give_way_z[i] = max(need, self._give_way_z[i]) if giving_way else need
+            if not giving_way:  # stop where the conflict was seen (braking to it, not drifting on)
+                self._give_way_xy[i] = p[:2]
             self._give_way_until_s[i] = bc.time_s + GIVE_WAY_HOLD_S
-        out[:2] = p[:2]
+        out[:2] = self._give_way_xy[i]
         out[2] = max(out[2], self._give_way_z[i])
         for j in np.flatnonzero(conflict):
             d = np.hypot(*rel[j, :2])
