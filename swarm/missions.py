@@ -6,6 +6,11 @@
   collisions, crashes, replans, simulated and wall time;
 * ``trajectories.png`` (paths over the city map), ``battery.png`` (state of charge over time),
   ``slam_error.png`` (each drone's position error);
+* ``wall_distance.png`` (scenarios with wall-mounted requests): each facade approach's standoff as the camera
+  measured it (Canny wall distance) and as it truly was, over time, with the target standoff, its release band
+  and the release; ``summary.json`` gains ``facade_approaches`` (per approach: outcome, measured and true
+  standoff at the release, measured-minus-true error over its frames) and ``camera`` (frames rendered, wall
+  time per rendered frame and per Canny wall-distance estimate);
 * ``replay.html``: the meshcat recording as a self-contained page (opens without a server);
 * ``log.npz``: the time series behind the plots.
 
@@ -35,6 +40,7 @@ MISSION_OUTPUTS = (
     "battery.png",
     "slam_error.png",
     "estimation.png",
+    "wall_distance.png",
     "replay.html",
     "summary.json",
 )
@@ -132,6 +138,8 @@ def run_mission(
                 actions = pilot.actions(None, env.broadcast())
                 for agent, order in pilot.loading_orders.items():
                     env.set_loading_order(agent, order)
+                for agent, request in pilot.facade_commands.items() if policy == "scripted" else ():
+                    env.approach_facade(agent, request)
                 if policy == "scripted" and env.renderer is not None:
                     env.renderer.set_routes(_route_lines(pilot))
                 _, _, _, _, infos = env.step(actions)
@@ -266,7 +274,57 @@ def summarize(env, pilot, log: MissionLog, wall_s: float) -> dict[str, Any]:
         "estimation": {k: float(np.mean(v)) for k, v in est_summary.items()},
         "min_separation_m": min_sep,
         "min_horizontal_separation_m": min_horiz,
+        "facade_approaches": env.facade.summary(),
+        "camera": _camera_summary(env),
     }
+
+
+def _camera_summary(env) -> dict[str, Any] | None:
+    """Frames rendered and their cost (None with the camera off)."""
+    if not env.scenario.camera.enabled:
+        return None
+    phys, fac = env._physics, env.facade
+    n = phys.frames_rendered
+    estimates = len(fac.frames)
+    return {"rate_hz": env.scenario.rates.camera_hz, "in_observations": env.scenario.camera.in_observations,
+            "frames_rendered": n, "render_wall_s_per_frame": phys.render_wall_s / n if n else None,
+            "wall_estimates": estimates, "canny_wall_s_per_estimate": fac.canny_wall_s / estimates if estimates else None}  # fmt: skip
+
+
+def _wall_distance_figure(path: Path, env) -> Path:
+    """Each facade approach: measured (camera) and true standoff over time, the target band and the release."""
+    import matplotlib.pyplot as plt
+
+    rows = env.facade.summary()
+    fig, axes = plt.subplots(len(rows), 1, figsize=(7, 3.2 * len(rows)), squeeze=False)
+    tol = env.facade.params.tolerance_m
+    for ax, rec in zip(axes[:, 0], rows):
+        end = rec.get("finished_s", np.inf)
+        fr = [f for f in env.facade.frames if f[2] == rec["request"] and rec["started_s"] <= f[0] <= end]
+        t = np.array([f[0] for f in fr])
+        meas, true = np.array([f[3] for f in fr]), np.array([f[4] for f in fr])
+        ax.plot(t, true, "-", color="k", lw=1.2, label="true")
+        ax.plot(t, meas, "o", ms=3, color="tab:blue", label="camera (Canny wall distance)")
+        lost = ~np.isfinite(meas)
+        if lost.any():
+            ax.plot(t[lost], true[lost], "x", color="tab:red", label="no valid estimate (hold)")
+        ax.axhspan(rec["standoff_m"] - tol, rec["standoff_m"] + tol, color="tab:green", alpha=0.15,
+                   label=f"standoff {rec['standoff_m']:g} m +- {tol:g} m")  # fmt: skip
+        if "release_true_m" in rec:
+            ax.axvline(rec["finished_s"], color="tab:green", ls="--", lw=1)
+            ax.annotate(f"release ({rec['outcome']}): true {rec['release_true_m']:.3f} m", (rec["finished_s"],
+                        rec["release_true_m"]), textcoords="offset points", xytext=(-150, 25), fontsize=8)  # fmt: skip
+        err = rec["max_abs_error_m"]
+        ax.set_title(f"{rec['drone']} -> {rec['request']} ({rec['outcome']}); "
+                     f"max |measured - true| = {err:.3f} m" if err is not None else rec["request"], fontsize=9)  # fmt: skip
+        ax.set_ylabel("body-to-wall distance (m)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    saved = io.save_figure(fig, path, dpi=110)
+    plt.close(fig)
+    return saved
 
 
 def _series_figure(path: Path, t: np.ndarray, series: np.ndarray, ylabel: str) -> Path:
@@ -368,6 +426,8 @@ def write_outputs(
     written.append(_series_figure(out / "battery.png", t, 100 * soc, "state of charge (%)"))
     written.append(_series_figure(out / "slam_error.png", t, err, "navigation position error (m)"))
     written.append(_estimation_figure(out / "estimation.png", env))
+    if env.facade.approaches:
+        written.append(_wall_distance_figure(out / "wall_distance.png", env))
     if replay and env.renderer is not None and env.renderer.meshcat is not None:
         written.append(io.write_text(out / "replay.html", env.renderer.replay_html()))
     written.append(io.write_json(out / "summary.json", summary))

@@ -103,12 +103,16 @@ class Camera:
         width_px: Image width, [8, 4096] px.
         height_px: Image height, [8, 4096] px.
         fov_y_deg: Vertical field of view, [1, 170] deg.
+        in_observations: Put every drone's frame (at ``rates.camera_hz``) in its observation; false renders a
+            drone's frames only while an onboard behaviour needs them (the facade approach of wall-mounted
+            requests), which is far cheaper.
     """
 
     enabled: bool = False
     width_px: int = 160
     height_px: int = 120
     fov_y_deg: float = 60.0
+    in_observations: bool = True
 
 
 @dataclass(frozen=True)
@@ -182,6 +186,25 @@ class Building:
             )
         return out
 
+    def nearest_face(self, x: float, y: float) -> tuple[float, float, tuple[float, float]]:
+        """``(distance_m, end_clearance_m, outward_normal)`` of the vertical face nearest to ``(x, y)``.
+
+        ``distance_m`` is signed (positive outside the footprint); ``end_clearance_m`` is how far the point's
+        projection on that face lies from the nearer end of the face (negative: beyond it).
+        """
+        c, s = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
+        dx, dy = x - self.center_m[0], y - self.center_m[1]
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        hx, hy = self.size_m[0] / 2, self.size_m[1] / 2
+        faces = [  # (signed distance, end clearance, local normal)
+            (lx - hx, hy - abs(ly), (1.0, 0.0)),
+            (-lx - hx, hy - abs(ly), (-1.0, 0.0)),
+            (ly - hy, hx - abs(lx), (0.0, 1.0)),
+            (-ly - hy, hx - abs(lx), (0.0, -1.0)),
+        ]
+        d, end, (nx, ny) = min(faces, key=lambda f: abs(f[0]) if f[1] >= 0 else abs(f[0]) + 1e6)
+        return d, end, (c * nx - s * ny, s * nx + c * ny)
+
 
 @dataclass(frozen=True)
 class Station:
@@ -250,12 +273,25 @@ class Request:
         position_m: Site (x, y), inside the world and outside buildings.
         items: Item counts: positive delivered there, negative picked up there; nonzero, |count| <= 1 000 000.
         arrival_s: When the request appears on the board (0: at the start), [0, 86 400] s.
+        wall_standoff_m: 0: a site in the street (served by hovering low over it). Above 0: a wall-mounted
+            delivery point (a parcel box on a facade): ``position_m`` lies on a building face (within 0.3 m
+            outside it, at least 1 m from its ends); the drone closes on the wall with its camera's Canny wall
+            distance (:mod:`swarm.agents.facade_approach`) and releases when it holds this distance between
+            its body centre and the wall, [0.5, 3] m, at least the rotors' half span + 0.2 m and far enough for
+            the camera to see the wall's foot. Needs ``[camera] enabled = true``.
+        wall_height_m: Height of a wall-mounted point (the drone hovers there), [0.3, 2.5] m.
     """
 
     name: str
     position_m: tuple[float, float]
     items: dict[str, int] = field(default_factory=dict)
     arrival_s: float = 0.0
+    wall_standoff_m: float = 0.0
+    wall_height_m: float = 0.8
+
+    @property
+    def wall_mounted(self) -> bool:
+        return self.wall_standoff_m > 0.0
 
 
 @dataclass(frozen=True)
@@ -644,6 +680,48 @@ def _check_start_separation(sc: Scenario, widths: list[float]) -> None:
                                       f"apart, closer than their rotors allow ({gap:.2f} m)", "move one of them")  # fmt: skip
 
 
+#: How far outside a face a wall-mounted point may lie, and how far from the face's ends it must be.
+WALL_POINT_MAX_OFFSET_M, WALL_POINT_END_CLEARANCE_M = 0.3, 1.0
+
+
+def facade_of(sc: Scenario, xy: tuple[float, float]) -> tuple[Building, tuple[float, float]] | None:
+    """The building whose face a wall-mounted point lies on, and that face's outward normal (None: none)."""
+    best = None
+    for b in sc.buildings:
+        d, end, normal = b.nearest_face(*xy)
+        if -1e-9 <= d <= WALL_POINT_MAX_OFFSET_M and end >= WALL_POINT_END_CLEARANCE_M:
+            if best is None or d < best[0]:
+                best = (d, b, normal)
+    return None if best is None else (best[1], best[2])
+
+
+def _check_wall_request(sc: Scenario, r: Request, wr: str, frames: list) -> None:
+    """A wall-mounted point: on a facade, a camera to close on it, a standoff the rotors and camera allow."""
+    from swarm.world.camera import drone_camera
+
+    _range(r.wall_standoff_m, f"{wr}.wall_standoff_m", 0.5, 3.0, "m")
+    _range(r.wall_height_m, f"{wr}.wall_height_m", 0.3, 2.5, "m")
+    if not sc.camera.enabled:
+        raise SwarmInputError(f"{wr}.wall_standoff_m", "a wall-mounted point is approached with the camera, "
+                              "which is off", "set [camera] enabled = true (in_observations = false keeps it cheap)")  # fmt: skip
+    if facade_of(sc, r.position_m) is None:
+        raise SwarmInputError(f"{wr}.position_m", f"({r.position_m[0]:g}, {r.position_m[1]:g}) is on no building "
+                              f"face (a wall-mounted point lies within {WALL_POINT_MAX_OFFSET_M:g} m outside a "
+                              f"face and {WALL_POINT_END_CLEARANCE_M:g} m from its ends)",
+                              "move it onto a facade, or set wall_standoff_m = 0 for a street site")  # fmt: skip
+    span = max(f.width_m for f in frames)
+    if r.wall_standoff_m < 0.5 * span + 0.2:
+        raise SwarmInputError(f"{wr}.wall_standoff_m", f"{r.wall_standoff_m:g} m puts the rotors (half span "
+                              f"{0.5 * span:.2f} m) within 0.2 m of the wall", f"give at least {0.5 * span + 0.2:.2f} m")  # fmt: skip
+    cam = drone_camera(sc.camera.width_px, sc.camera.height_px, math.radians(sc.camera.fov_y_deg))
+    nearest = cam.nearest_ground_in_view_m(r.wall_height_m)
+    if r.wall_standoff_m < nearest + 0.05:
+        raise SwarmInputError(f"{wr}.wall_standoff_m", f"at {r.wall_standoff_m:g} m and {r.wall_height_m:g} m high "
+                              f"the camera cannot see the wall's foot (its view reaches the ground from "
+                              f"{nearest:.2f} m on)", f"give at least {nearest + 0.05:.2f} m, a lower "
+                              "wall_height_m or a larger [camera] fov_y_deg")  # fmt: skip
+
+
 def validate(sc: Scenario) -> None:
     """Check meaning and physical plausibility beyond types; raise :class:`SwarmInputError` on the first problem.
 
@@ -802,7 +880,11 @@ def validate(sc: Scenario) -> None:
     for k, r in enumerate(sc.requests):
         wr = f"requests[{k}]"
         _in_world(sc, *r.position_m, f"{wr}.position_m")
-        b = _inside_building(sc, *r.position_m, 0.0, 0.5)
+        if r.wall_standoff_m != 0.0:
+            _check_wall_request(sc, r, wr, frames)
+            b = None
+        else:
+            b = _inside_building(sc, *r.position_m, 0.0, 0.5)
         if b:
             raise SwarmInputError(f"{wr}.position_m", f"the site is inside building {b.name!r}",
                                   "move it to a street or a roof-free spot")  # fmt: skip

@@ -26,6 +26,7 @@ from swarm.env.broadcast import FleetBroadcast, RequestReport
 from swarm.env.builder import build_world, make_physics
 from swarm.env.clock import StageClock
 from swarm.env.energy import step_energy
+from swarm.env.facade import FacadeApproaches
 from swarm.env.fleet import FleetStatus
 from swarm.env.observations import OpenRequests, build_observations, servable
 from swarm.env.perception import FleetPerception
@@ -91,7 +92,11 @@ class DeliveryEnv(ParallelEnv):
         self.items = self.world.items
         self.item_weights = {k: self.world.item_weight(k) for k in self.items}
         self.layout = ObservationLayout(self.items, max_visible_requests, max_neighbors)
-        cam = (sc.camera.height_px, sc.camera.width_px) if sc.camera.enabled else None
+        cam = (
+            (sc.camera.height_px, sc.camera.width_px)
+            if sc.camera.enabled and sc.camera.in_observations
+            else None
+        )
         self._obs_space = observation_space(self.layout, cam)
         self._act_space = action_space(self.mode, sc)
         self._act_low, self._act_high = (
@@ -151,6 +156,7 @@ class DeliveryEnv(ParallelEnv):
         self._cstate = {name: c.initial_state(len(w.groups[name])) for name, c in self._controllers.items()}
         self._last_velocity = states.velocity.copy()
         self._progress = sites.GoalProgress(self.n)
+        self.facade = FacadeApproaches(sc, self._physics.camera if sc.camera.enabled else None)
         sites.station_events(self, states, first=True)
         if self._renderer is not None:
             self._renderer.reset(self)
@@ -169,6 +175,7 @@ class DeliveryEnv(ParallelEnv):
         acts[~given] = self.mode.default_actions(self._ctx)[~given]
         before = st.counters()
         states = FleetState(self._physics.states())
+        acts = self.facade.steer(self, acts, states)  # drones closing on a facade fly on their camera
         sp = self.mode.setpoints(acts, self._ctx)  # once per env step
         sp_groups = {name: take(sp, idx) for name, idx in self.world.groups.items()}
         # landed (as the drone itself knows: contact switches, velocity estimate) and asked to stay down: disarm
@@ -198,6 +205,7 @@ class DeliveryEnv(ParallelEnv):
         clock.lap("estimators")
         sites.station_events(self, states)
         sites.request_events(self, states)
+        self.facade.serve(self, states)
         clock.lap("sites")
         crashed, reasons = safety.first_reason(self._crash_rules(states), st.alive)
         for i in np.flatnonzero(crashed):
@@ -302,6 +310,18 @@ class DeliveryEnv(ParallelEnv):
             obstacles_soon=tuple((p.copy(), float(r)) for p, r in self.moving_obstacles(self.time_s + 0.1)),
         )  # fmt: skip
 
+    def approach_facade(self, agent: str, request: str) -> None:
+        """Hand ``agent`` over to its onboard final approach to the wall-mounted ``request`` (see
+        :mod:`swarm.env.facade`); it must be at the approach point, facing the wall, in waypoint mode."""
+        from swarm.errors import SwarmInputError
+
+        if self.action_mode != "waypoint":
+            raise SwarmInputError(
+                "action_mode", "the facade approach flies waypoints", "use action_mode='waypoint'"
+            )
+        i = self.possible_agents.index(agent)
+        self.facade.command(i, agent, request, self.time_s, self.perception.position_estimate()[i, :2])
+
     def set_loading_order(self, agent: str, items: dict[str, int] | None) -> None:
         """What ``agent`` loads at its next station stop (``None``: the greedy default)."""
         self.status.loading_order[self.possible_agents.index(agent)] = None if items is None else dict(items)
@@ -379,7 +399,7 @@ class DeliveryEnv(ParallelEnv):
         )  # fmt: skip
         agents = self.agents
         idx = [self.possible_agents.index(a) for a in agents]
-        if sc.camera.enabled:
+        if sc.camera.enabled and sc.camera.in_observations:
             return {
                 a: {"vector": mat[i], "image": self._physics.camera_image(i)} for a, i in zip(agents, idx)
             }

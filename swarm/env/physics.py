@@ -9,6 +9,7 @@ on) each drone's forward camera frame. :class:`swarm.world.fleet_physics.FleetPh
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -27,19 +28,19 @@ class SwarmPhysics:
         self.camera = None
         extra = {}
         if cam.enabled:
-            from swarm.world.camera import CameraConfig
+            from swarm.world.camera import drone_camera
 
-            self.camera = CameraConfig(
-                width=cam.width_px, height=cam.height_px, fov_y_rad=math.radians(cam.fov_y_deg),
-                rate_hz=scenario.rates.camera_hz, mount_xyz_m=(0.1, 0.0, -0.03), mount_pitch_rad=math.radians(10.0),
-                near_m=0.3,  # the front arm, rotor and leg are within 0.3 m of the lens: clip them
-            )  # fmt: skip
+            self.camera = drone_camera(
+                cam.width_px, cam.height_px, math.radians(cam.fov_y_deg), scenario.rates.camera_hz
+            )
             extra = {"visual": True, "camera": self.camera}
         self.swarm = make_swarm_diagram(
             self.airframes, [tuple(p) for p in world.start_poses], buildings=world.buildings, wind=world.wind,
             command_ports="stacked", **extra,
         )  # fmt: skip
         self._frames: dict[int, tuple[float, np.ndarray]] = {}
+        self.frames_rendered = 0  # since reset, and the wall time spent rendering them
+        self.render_wall_s = 0.0
         self.simulator = make_simulator(self.swarm, initial_rotor_speeds="zero")
         self.context = self.simulator.get_mutable_context()
         self._cmd_port = self.swarm.diagram.GetInputPort("rotor_speed_command")
@@ -71,6 +72,7 @@ class SwarmPhysics:
         self.simulator.Initialize()
         self._cache_t = -1.0
         self._frames = {}
+        self.frames_rendered, self.render_wall_s = 0, 0.0
 
     def advance(self, t_end_s: float, rotor_speed_command_rad_s: np.ndarray) -> None:
         """Hold the (N, 4) rotor speed commands and integrate to ``t_end_s``."""
@@ -110,7 +112,10 @@ class SwarmPhysics:
         t = self.time_s
         last = self._frames.get(i)
         if last is None or t - last[0] >= 1.0 / self.camera.rate_hz - 1e-9 or t < last[0]:
+            t0 = time.perf_counter()
             port = self.swarm.diagram.GetOutputPort(f"drone_{i}.camera_rgb")
             rgba = port.Eval(self.context).data
             self._frames[i] = (t, np.ascontiguousarray(rgba[:, :, :3]))
+            self.render_wall_s += time.perf_counter() - t0
+            self.frames_rendered += 1
         return self._frames[i][1].copy()

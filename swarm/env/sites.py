@@ -51,6 +51,8 @@ def request_events(env, states: FleetState) -> None:
     at &= st.alive[:, None]
     for i, k in zip(*np.nonzero(at)):
         r = open_r[k]
+        if r.name in env.facade.wall_requests:  # served on the drone's release (swarm.env.facade)
+            continue
         if not r.open or not cg.can_serve(st.cargo[i], r.items, env.item_weights, float(st.capacity_kg[i])):
             continue
         st.set_cargo(i, cg.apply_request(st.cargo[i], r.items), env.item_weights)

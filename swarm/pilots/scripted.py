@@ -13,7 +13,10 @@ at its next station stop (:attr:`ScriptedSwarm.loading_orders`, applied by the m
    (``cruise_altitude_m + layer_spacing_m * (i mod 3 - 1)``: 1.5, 1.8, 2.1 m by default) through the
    visibility graph around the buildings (:mod:`swarm.agents.navigation`).
 3. **Fly** them in ``waypoint`` action mode with the cascaded controller; at a request site hover until the
-   board shows it served; at a station hover until loaded with the items the route needs next, and land to
+   board shows it served; at a wall-mounted site (``wall_standoff_m > 0``) fly to its approach point (the
+   standoff + 2 m out from the facade, at the point's height, facing the wall), hand the drone over to its
+   onboard camera approach (:attr:`ScriptedSwarm.facade_commands`, applied with ``env.approach_facade``),
+   and once served back off to the approach point; at a station hover until loaded with the items the route needs next, and land to
    charge when the next leg needs more charge than the battery holds.
 4. **Separation**: altitude layers, plus a priority rule: when the predicted closest approach of two airborne
    drones (from their broadcast positions and velocities, over ``horizon_s``) is closer than ``separation_m``
@@ -29,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm.agents.facade_approach import wall_points
 from swarm.agents.navigation import Footprint, Roadmap, waypoints_for_route
 from swarm.env.broadcast import FleetBroadcast
 from swarm.scenario import Scenario
@@ -38,6 +42,9 @@ from swarm.scenario import Scenario
 CRUISE_SPEED_M_S = 3.5
 CLIMB_RATE_M_S = 1.0
 SERVICE_S = 2.0
+#: A wall-mounted point: hand-over tolerances at the approach point, and when the ground station gives up.
+HANDOVER_XY_M, HANDOVER_Z_M, HANDOVER_SPEED_M_S, HANDOVER_YAW_RAD = 0.3, 0.15, 0.3, math.radians(10.0)
+WALL_STOP_TIMEOUT_S = 60.0
 STATION_STOP_S = 3.0
 PATH_FACTOR = 1.15
 
@@ -91,6 +98,8 @@ class ScriptedSwarm:
         self.dt_s = float(dt_s)
         self.n = len(sc.drones)
         self.loading_orders: dict[str, dict[str, int]] = {}
+        self.facade_commands: dict[str, str] = {}  # agent -> wall-mounted request to close on now
+        self.wall_points = wall_points(sc)
         self.solver = solver
         self.time_limit_s = time_limit_s
         self.separation_m = separation_m
@@ -207,7 +216,8 @@ class ScriptedSwarm:
     def _site_positions(self) -> dict[str, np.ndarray]:
         out = {s.name: np.asarray(s.position_m[:2], dtype=float) for s in self.scenario.stations}
         for r in self.bc.requests:
-            out[r.name] = np.asarray(r.position_m, dtype=float)
+            w = self.wall_points.get(r.name)
+            out[r.name] = np.asarray(r.position_m, dtype=float) if w is None else w.approach_point()[:2]
         return out
 
     def _needs_replan(self) -> bool:
@@ -241,6 +251,7 @@ class ScriptedSwarm:
         """Waypoint actions for every live agent, from the broadcast (the observations are not needed)."""
         self.bc = bc = broadcast
         self.loading_orders = {}
+        self.facade_commands = {}
         if not self.plans or self._needs_replan():
             self.plan()
         stations = {s.name: s for s in self.scenario.stations}
@@ -264,6 +275,9 @@ class ScriptedSwarm:
             if site is not None and (pilot.at_stop or np.hypot(*(pos[:2] - wp[:2])) < 0.7):
                 if site in stations:
                     reached = self._station_stop(i, pilot, site, stations, positions, target)
+                elif site in self.wall_points:
+                    pilot.at_stop = True
+                    reached = self._wall_stop(i, pilot, site, target)
                 else:
                     req = bc.request(site)
                     pilot.wait_s += self.dt_s
@@ -287,6 +301,25 @@ class ScriptedSwarm:
         if np.hypot(*d) > 1.5:
             self._yaw[i] = math.atan2(d[1], d[0])
         return float(self._yaw[i])
+
+    def _wall_stop(self, i: int, pilot: _Pilot, site: str, target: np.ndarray) -> bool:
+        """At a wall-mounted site: down to the approach point facing the wall, hand over, back off once served."""
+        bc, w = self.bc, self.wall_points[site]
+        pilot.wait_s += self.dt_s
+        approach = w.approach_point()
+        target[:] = approach
+        self._yaw[i] = w.yaw_rad
+        pos = bc.position_m[i]
+        off = np.hypot(*(pos[:2] - approach[:2]))
+        if not bc.request(site).open:
+            return off < 0.5  # served: back at the approach point, go on
+        if pilot.wait_s > WALL_STOP_TIMEOUT_S:
+            return True
+        yaw_err = abs((bc.yaw_rad[i] - w.yaw_rad + math.pi) % (2 * math.pi) - math.pi)
+        if (off < HANDOVER_XY_M and abs(pos[2] - approach[2]) < HANDOVER_Z_M and yaw_err < HANDOVER_YAW_RAD
+                and np.linalg.norm(bc.velocity_m_s[i]) < HANDOVER_SPEED_M_S):  # fmt: skip
+            self.facade_commands[bc.agents[i]] = site  # (again after an aborted or missed approach: a retry)
+        return False
 
     def _station_stop(self, i, pilot: _Pilot, site, stations, positions, target: np.ndarray) -> bool:
         """At a station on the route: load what the next legs need; land and charge if the battery is short."""

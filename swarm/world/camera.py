@@ -22,6 +22,12 @@ from swarm.errors import SwarmInputError
 
 RENDERER_NAME = "swarm_vtk"
 
+#: The mount of every drone's forward camera (FLU body frame): 10 cm ahead of and 3 cm below the centre of
+#: mass, tilted 10 deg down; the front arm, rotor and leg lie within 0.3 m of the lens and are clipped.
+DRONE_CAMERA_MOUNT_XYZ_M = (0.1, 0.0, -0.03)
+DRONE_CAMERA_PITCH_RAD = float(np.deg2rad(10.0))
+DRONE_CAMERA_NEAR_M = 0.3
+
 
 @dataclass(frozen=True)
 class CameraConfig:
@@ -71,6 +77,12 @@ class CameraConfig:
         """Principal point ``(c_x, c_y)`` in pixels (Drake's convention: ``size / 2 - 0.5``)."""
         return 0.5 * self.width - 0.5, 0.5 * self.height - 0.5
 
+    def nearest_ground_in_view_m(self, body_height_m: float) -> float:
+        """Horizontal distance from the body origin to the nearest ground seen (bottom image row), body level."""
+        h = body_height_m + self.mount_xyz_m[2]
+        depression = self.mount_pitch_rad + np.arctan2(self.height - 1 - self.center_px[1], self.focal_px)
+        return float(h / np.tan(depression) + self.mount_xyz_m[0])
+
     def R_BC(self) -> np.ndarray:
         """Rotation of the optical frame in the body frame (forward-looking, tilted down by the pitch)."""
         t = self.mount_pitch_rad
@@ -112,6 +124,13 @@ class CameraConfig:
             RigidTransform(),
         )
         return DepthRenderCamera(core, DepthRange(self.near_m * 1.01, min(self.far_m * 0.99, 65.0)))
+
+
+def drone_camera(width: int, height: int, fov_y_rad: float, rate_hz: float = 10.0) -> CameraConfig:
+    """The forward camera every drone carries (the mount of :data:`DRONE_CAMERA_MOUNT_XYZ_M`)."""
+    return CameraConfig(width=width, height=height, fov_y_rad=fov_y_rad, rate_hz=rate_hz,
+                        mount_xyz_m=DRONE_CAMERA_MOUNT_XYZ_M, mount_pitch_rad=DRONE_CAMERA_PITCH_RAD,
+                        near_m=DRONE_CAMERA_NEAR_M)  # fmt: skip
 
 
 @dataclass(frozen=True)
