@@ -1,4 +1,4 @@
-"""Vision: Canny stages against cv2.Canny, the wall distance on Drake-rendered frames, wall keeping."""
+"""Vision: Canny stages against cv2.Canny, the wall distance on Drake-rendered frames."""
 
 from __future__ import annotations
 
@@ -7,14 +7,14 @@ import pytest
 import skimage.data
 
 from swarm.agents.vision import (
-    WallKeeping,
     canny_cv2,
     canny_stages,
     distance_from_row,
     edge_f1,
     gaussian_kernel,
+    smooth,
+    smooth_separable,
     wall_distance,
-    wall_keeping_velocity,
 )
 from swarm.errors import SwarmInputError
 from swarm.world.camera import CameraConfig, WallScene, render_frame
@@ -133,13 +133,15 @@ def test_distance_from_row_level_and_pitched():
     assert d == pytest.approx(h / np.tan(p))
 
 
-def test_wall_keeping_velocity():
-    k = WallKeeping(standoff_m=2.0, gain_per_s=0.5, max_speed_mps=0.4)
-    assert wall_keeping_velocity(2.0, k) == 0.0
-    assert wall_keeping_velocity(2.4, k) == pytest.approx(0.2)  # too far: move towards the wall
-    assert wall_keeping_velocity(1.6, k) == pytest.approx(-0.2)  # too close: back off
-    assert wall_keeping_velocity(10.0, k) == pytest.approx(0.4)  # saturated
-    assert wall_keeping_velocity(None, k) == 0.0
+@pytest.mark.parametrize("name", ["camera", "astronaut"])
+@pytest.mark.parametrize("sigma", [1.4, 2.0])
+def test_separable_smoothing_equals_the_eq3_convolution(name, sigma):
+    """The fast path's two 1-D passes give the 2-D convolution of eq. 2-3 (borders included) to rounding."""
+    img = getattr(skimage.data, name)()
+    ref = smooth(img, sigma)
+    fast = smooth_separable(img, sigma)
+    assert np.max(np.abs(fast - ref)) < 1e-9
+    assert np.array_equal(np.rint(fast), np.rint(ref))  # the same 8-bit image goes into the gradient
 
 
 def test_bad_inputs_raise_swarm_input_error():

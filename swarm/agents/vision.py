@@ -1,4 +1,4 @@
-"""Vision (paper section 2.2): Canny edges stage by stage, the wall distance from edges, and wall keeping.
+"""Vision (paper section 2.2): Canny edges stage by stage, and the wall distance from edges.
 
 :func:`canny_stages` spells out every step the paper lists, on a grey image ``f(u, v)``:
 
@@ -18,7 +18,8 @@ use), which applies steps 2-6 to an already smoothed 8-bit image.
 :func:`wall_distance` finds the floor-wall boundary in an edge map (scanning each column up from the bottom
 to its first edge) and turns its row into a distance with the camera height and intrinsics; for a camera
 pitched down by ``pitch``, ``d = h / tan(pitch + atan((v_b - c_y) / f))`` (level: ``d = h f / (v_b - c_y)``).
-:func:`wall_keeping_velocity` is the behaviour that uses it.
+The behaviour that flies on it is the final approach to a wall-mounted delivery point
+(:mod:`swarm.agents.facade_approach`).
 """
 
 from __future__ import annotations
@@ -139,11 +140,26 @@ def canny_stages(image: np.ndarray, sigma: float, low: float, high: float) -> Ca
     return CannyStages(gr, gr8, gu, gv, mag, theta, thresholded, nms, strong, weak, hysteresis(strong, weak))
 
 
-def canny_cv2(image: np.ndarray, sigma: float, low: float, high: float) -> np.ndarray:
-    """The fast path: the same smoothing, then ``cv2.Canny(..., L2gradient=True)``; a bool edge map."""
+def smooth_separable(image: np.ndarray, sigma: float) -> np.ndarray:
+    """:func:`smooth` as two 1-D passes (``cv2.sepFilter2D``): the sampled, renormalised 2-D Gaussian of eq. 3
+    is the outer product of the renormalised 1-D one, so the result is the same to rounding (~1e-12), at a
+    fraction of the cost."""
     import cv2
 
-    gr8 = np.clip(np.rint(smooth(image, sigma)), 0, 255).astype(np.uint8)
+    if not sigma > 0:
+        raise SwarmInputError("sigma", f"must be positive, got {sigma}")
+    r = int(np.ceil(3.0 * sigma))
+    g = np.exp(-(np.arange(-r, r + 1, dtype=float) ** 2) / (2.0 * sigma**2))
+    g /= g.sum()
+    return cv2.sepFilter2D(to_gray(image), cv2.CV_64F, g, g, borderType=cv2.BORDER_REFLECT_101)
+
+
+def canny_cv2(image: np.ndarray, sigma: float, low: float, high: float) -> np.ndarray:
+    """The fast path: the same smoothing (:func:`smooth_separable`), then ``cv2.Canny(..., L2gradient=True)``;
+    a bool edge map."""
+    import cv2
+
+    gr8 = np.clip(np.rint(smooth_separable(image, sigma)), 0, 255).astype(np.uint8)
     return cv2.Canny(gr8, low, high, apertureSize=3, L2gradient=True) > 0
 
 
@@ -194,30 +210,3 @@ def wall_distance(
     return distance_from_row(
         v, camera_height_m=camera_height_m, focal_px=focal_px, c_y=c_y, pitch_rad=pitch_rad
     )
-
-
-@dataclass(frozen=True)
-class WallKeeping:
-    """Keep a standoff from the wall ahead.
-
-    Attributes:
-        standoff_m: Desired distance to the wall.
-        gain_per_s: Proportional gain (velocity per metre of error).
-        max_speed_mps: Saturation of the correction.
-    """
-
-    standoff_m: float = 2.0
-    gain_per_s: float = 0.8
-    max_speed_mps: float = 1.0
-
-
-def wall_keeping_velocity(distance_m: float | None, params: WallKeeping | None = None) -> float:
-    """Forward velocity correction (m/s, + towards the wall) that holds ``params.standoff_m``.
-
-    No wall seen (``None``) gives no correction.
-    """
-    params = params or WallKeeping()
-    if distance_m is None or not np.isfinite(distance_m):
-        return 0.0
-    v = params.gain_per_s * (distance_m - params.standoff_m)
-    return float(np.clip(v, -params.max_speed_mps, params.max_speed_mps))
