@@ -3,7 +3,8 @@
 :class:`SwarmPhysics` owns the simulator of :func:`swarm.world.plant.make_swarm_diagram` for a
 :class:`~swarm.env.builder.WorldModel` and gives the env vectorised access: ``advance(t, commands)``,
 ``states()`` (N, 12, :data:`swarm.world.state.STATE`), ``rotor_speeds()``, payload masses and (with the camera
-on) each drone's forward camera frame. :class:`swarm.world.fleet_physics.FleetPhysics` has the same interface.
+on) each drone's forward camera frame, rendered by a separate render-only scene
+(:class:`swarm.world.camera.FleetCameraScene`) posed from the physics' states when a frame is due. :class:`swarm.world.fleet_physics.FleetPhysics` has the same interface.
 """
 
 from __future__ import annotations
@@ -25,18 +26,17 @@ class SwarmPhysics:
         self.airframes = world.airframes
         self.n = len(self.airframes)
         cam = scenario.camera
-        self.camera = None
-        extra = {}
-        if cam.enabled:
-            from swarm.world.camera import drone_camera
+        self.camera = self._scene = None
+        if cam.enabled:  # a render-only scene of its own (see FleetCameraScene: the physics stays free of it)
+            from swarm.world.camera import FleetCameraScene, drone_camera
 
             self.camera = drone_camera(
                 cam.width_px, cam.height_px, math.radians(cam.fov_y_deg), scenario.rates.camera_hz
             )
-            extra = {"visual": True, "camera": self.camera}
+            self._scene = FleetCameraScene(self.airframes, world.buildings, self.camera)
         self.swarm = make_swarm_diagram(
             self.airframes, [tuple(p) for p in world.start_poses], buildings=world.buildings, wind=world.wind,
-            command_ports="stacked", **extra,
+            command_ports="stacked",
         )  # fmt: skip
         self._frames: dict[int, tuple[float, np.ndarray]] = {}
         self.frames_rendered = 0  # since reset, and the wall time spent rendering them
@@ -113,9 +113,7 @@ class SwarmPhysics:
         last = self._frames.get(i)
         if last is None or t - last[0] >= 1.0 / self.camera.rate_hz - 1e-9 or t < last[0]:
             t0 = time.perf_counter()
-            port = self.swarm.diagram.GetOutputPort(f"drone_{i}.camera_rgb")
-            rgba = port.Eval(self.context).data
-            self._frames[i] = (t, np.ascontiguousarray(rgba[:, :, :3]))
+            self._frames[i] = (t, self._scene.render(i, self.states()))
             self.render_wall_s += time.perf_counter() - t0
             self.frames_rendered += 1
         return self._frames[i][1].copy()

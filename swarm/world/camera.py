@@ -276,3 +276,70 @@ def render_frame(scene: WallScene, camera: CameraConfig) -> tuple[np.ndarray, np
     depth = diagram.GetOutputPort("depth_image").Eval(context)
     rgb = np.array(color.data, copy=True)[:, :, :3]
     return rgb, np.array(depth.data, copy=True)[:, :, 0]
+
+
+class FleetCameraScene:
+    """A render-only Drake scene of a world: the ground, the buildings and every drone, one camera per drone.
+
+    The physics diagram stays free of visual geometry and render engines (a ``SceneGraph`` with a render engine
+    re-poses every perception geometry in it on each pose update, i.e. every physics step, whether or not a
+    frame is rendered: it made each controller period 3.5 times dearer). Here the drones are bodies with no
+    dynamics; :meth:`render` poses them from the physics' states and renders one drone's camera, so the cost is
+    paid per rendered frame only.
+
+    Args:
+        airframes: One per drone (drawn from their SDF visual geometry).
+        buildings: Boxes with ``center_m`` (x, y, z), ``size_m``, ``yaw_rad``, ``name`` and ``color`` (the world
+            builder's :class:`swarm.world.plant.BoxObstacle`).
+        camera: The camera every drone carries.
+        ground_rgba: Colour of the ground plane (as the physics world's).
+    """
+
+    def __init__(self, airframes, buildings, camera: CameraConfig, ground_rgba=(0.55, 0.6, 0.5, 1.0)) -> None:
+        from pydrake.geometry import Box as DrakeBox
+        from pydrake.math import RigidTransform, RollPitchYaw
+        from pydrake.multibody.parsing import Parser
+        from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+        from pydrake.systems.framework import DiagramBuilder
+
+        from swarm.world.sdf import airframe_to_sdf
+
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+        ensure_renderer(scene_graph)
+        world = plant.world_body()
+        plant.RegisterVisualGeometry(
+            world, RigidTransform([0, 0, -0.05]), DrakeBox(200, 200, 0.1), "ground", np.array(ground_rgba)
+        )
+        for k, b in enumerate(buildings):
+            x_wb = RigidTransform(RollPitchYaw(0, 0, b.yaw_rad), np.asarray(b.center_m, float))
+            plant.RegisterVisualGeometry(world, x_wb, DrakeBox(*b.size_m), b.name or f"building_{k}",
+                                         np.array([*b.color, 1.0]))  # fmt: skip
+        parser = Parser(plant)
+        sdf: dict[int, str] = {}
+        self.bodies = []
+        for i, af in enumerate(airframes):
+            if id(af) not in sdf:
+                sdf[id(af)] = airframe_to_sdf(af, model_name="__drone__", collision=False, visual=True)
+            (instance,) = parser.AddModelsFromString(sdf[id(af)].replace("__drone__", f"drone_{i}", 1), "sdf")
+            self.bodies.append(plant.GetBodyByName("body", instance))
+        plant.Finalize()
+        self.ports = []
+        for i, body in enumerate(self.bodies):
+            sensor = add_camera(builder, scene_graph, plant.GetBodyFrameIdOrThrow(body.index()), camera,
+                                name=f"camera_{i}")  # fmt: skip
+            self.ports.append(builder.ExportOutput(sensor.color_image_output_port(), f"drone_{i}.camera_rgb"))
+        self.plant, self.camera = plant, camera
+        self.diagram = builder.Build()
+        self.context = self.diagram.CreateDefaultContext()
+        self._plant_ctx = plant.GetMyMutableContextFromRoot(self.context)
+
+    def render(self, i: int, states: np.ndarray) -> np.ndarray:
+        """Drone ``i``'s frame (H, W, 3) uint8 with every drone posed from ``states`` (N, 12: position, ZYX
+        roll-pitch-yaw, ...)."""
+        from pydrake.math import RigidTransform, RollPitchYaw
+
+        for body, s in zip(self.bodies, np.asarray(states, dtype=float)):
+            self.plant.SetFreeBodyPose(self._plant_ctx, body, RigidTransform(RollPitchYaw(s[3:6]), s[0:3]))
+        rgba = self.diagram.GetOutputPort(f"drone_{i}.camera_rgb").Eval(self.context).data
+        return np.ascontiguousarray(rgba[:, :, :3])
