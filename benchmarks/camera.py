@@ -7,7 +7,7 @@ Run: ``.venv/bin/python benchmarks/camera.py [--quick]``. Prints two tables and 
   step of a hovering drone (so every frame is a fresh render), at 160x120 (the shipped scenario's) and
   320x240; and the behaviour's Canny wall-distance estimate of that frame
   (:func:`swarm.agents.facade_approach.measure_standoff`: grey, separable Gaussian, ``cv2.Canny``, floor-wall
-  boundary). Medians over the frames.
+  boundary) and its error against the true standoff (about 3 m). Medians over the frames.
 * **Env slow-down**: ``swarm/scenarios/facade_delivery.toml`` (2 drones) with drone_0 moved next to its
   approach point; both drones take off (30 steps), then the next ``--steps`` env steps are timed while drone_0
   closes on the wall, in four set-ups: camera off (the wall request made a street site), camera on with no
@@ -78,7 +78,8 @@ def per_frame(width: int, height: int, frames: int) -> dict:
     for _ in range(30):
         env.step(a)
     params = fa.FacadeApproach()
-    rw, rc, cw, cc, est = [], [], [], [], []
+    box = env.facade.points["parcel_box"]
+    rw, rc, cw, cc, err = [], [], [], [], []
     for _ in range(frames):
         env.step(a)
         phys._frames.pop(0, None)  # a fresh render of this instant
@@ -91,12 +92,13 @@ def per_frame(width: int, height: int, frames: int) -> dict:
         d = fa.measure_standoff(img, cam, float(s[2]), float(s[4]), params)
         cc.append(time.process_time() - c0)
         cw.append(time.perf_counter() - t0)
-        est.append(np.nan if d is None else d)
+        err.append(np.nan if d is None else d - box.true_standoff_m(s[0:2]))
     return {"resolution": f"{width}x{height}", "frames": frames,
             "render_ms_wall": 1e3 * float(np.median(rw)), "render_ms_cpu": 1e3 * float(np.median(rc)),
             "canny_wall_distance_ms_wall": 1e3 * float(np.median(cw)),
             "canny_wall_distance_ms_cpu": 1e3 * float(np.median(cc)),
-            "estimate_m_median": float(np.nanmedian(est)), "true_standoff_m": 3.0}  # fmt: skip
+            "valid_estimates": int(np.isfinite(err).sum()),
+            "estimate_error_m_median_abs": float(np.nanmedian(np.abs(err)))}  # fmt: skip
 
 
 def slowdown(steps: int) -> list[dict]:
@@ -133,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in frame_rows:
         print(f"{r['resolution']:>10} {r['render_ms_wall']:>10.1f} / {r['render_ms_cpu']:<9.1f} "
               f"{r['canny_wall_distance_ms_wall']:>14.2f} / {r['canny_wall_distance_ms_cpu']:<13.2f} "
-              f"{r['estimate_m_median']:>11.3f}")  # fmt: skip
+              f"{r['estimate_error_m_median_abs']:>10.3f}")  # fmt: skip
     slow = slowdown(steps)
     print(
         f"\n{'env set-up (2 drones, 0.1 s steps)':<32} {'ms/step wall':>12} {'ms/step cpu':>12} {'x cpu':>6} {'frames':>7}"

@@ -111,9 +111,11 @@ def test_shipped_scenario_has_a_wall_request_with_the_camera_on():
 @pytest.fixture(scope="module")
 def flight():
     from swarm.env.delivery import DeliveryEnv
+    from swarm.missions import MissionLog, _record
 
     env = DeliveryEnv(SHORT)
     obs, _ = env.reset(seed=3)
+    log = MissionLog([], [], [], [], [])
     p = env.facade.points["box"]
     hover = np.array([*p.approach_point(2.0), p.yaw_rad], dtype=np.float32)  # 1 m beyond the standoff
     for _ in range(30):  # take off to the box's height, 2 m out
@@ -123,7 +125,9 @@ def flight():
     steps = 0
     while env.facade.active and steps < 120:
         obs, *_ = env.step({"drone_0": hover})  # the pilot's waypoint: the env flies the behaviour instead
+        _record(env, log)
         steps += 1
+    env.mission_log = log
     return env, obs, rendered_before
 
 
@@ -157,3 +161,31 @@ def test_camera_renders_only_while_approaching(flight):
     t = np.array([f[0] for f in env.facade.frames])
     assert np.diff(t) == pytest.approx(0.2)
     assert isinstance(obs["drone_0"], np.ndarray)  # in_observations = false: the vector only, no frame
+
+
+@pytest.mark.slow
+def test_flight_is_in_the_mission_summary_and_plots(flight, tmp_path):
+    from swarm.missions import summarize, write_outputs
+
+    env, _, _ = flight
+    summary = summarize(env, None, env.mission_log, 1.0)
+    (rec,) = summary["facade_approaches"]
+    assert rec["outcome"] == "served" and rec["valid_frames"] >= 8 and rec["rms_error_m"] < 0.06
+    cam = summary["camera"]
+    assert cam["frames_rendered"] == rec["frames"] and cam["render_wall_s_per_frame"] > 0
+    written = {p.name for p in write_outputs(tmp_path, env, env.mission_log, summary, replay=False)}
+    assert "wall_distance.png" in written and (tmp_path / "wall_distance.png").stat().st_size > 10_000
+
+
+def test_frames_in_the_observations_come_from_the_render_scene():
+    """in_observations = true: each observation carries the drone's frame; it shows the ground and the sky."""
+    from swarm.env.delivery import DeliveryEnv
+
+    sc = Scenario.from_file(SHORT).with_overrides({"camera.in_observations": True})
+    env = DeliveryEnv(sc)
+    obs, _ = env.reset(seed=3)
+    img = obs["drone_0"]["image"]
+    assert img.shape == (120, 160, 3) and img.dtype == np.uint8
+    assert env.observation_space("drone_0")["image"].contains(img)
+    grey = img.astype(float).mean(axis=2)
+    assert grey[:10].mean() != pytest.approx(grey[-10:].mean(), abs=5.0)  # the wall above, the ground below
