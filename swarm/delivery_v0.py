@@ -26,7 +26,8 @@ Parallel API         yes (``parallel_env``); AEC through PettingZoo's conversion
 Manual control       no
 Agents               ``drone_0`` ... ``drone_{N-1}`` (N from the scenario or ``num_drones``)
 Observation shape    (24 + n_items + 6 * max_visible_requests + 6 * max_neighbors,) float32; a ``Dict``
-                     with an ``image`` (H, W, 3) uint8 when the camera is enabled
+                     with an ``image`` (H, W, 3) uint8 when the camera is enabled (and the scenario's
+                     ``[camera] in_observations`` is true, the default)
 State shape          ``env.state()``: every drone's true state, battery, cargo; the requests (float32)
 Step                 ``env.dt_s`` simulated seconds (the scenario's ``rates.env_step_s``, default 0.1 s);
                      the controller runs at ``rates.control_hz`` (default 100 Hz) inside a step
@@ -118,7 +119,9 @@ Arguments
 ``association``            ``nn`` (default), ``jcbb`` or ``known``
 ``controller_feedback``    ``estimate`` (default: the controller flies on the INS: position, velocity,
                            attitude, bias-corrected gyro) or ``truth`` (control studies)
-``camera``                 render each drone's forward camera into the observation (default: the scenario's)
+``camera``                 render each drone's forward camera into the observation (default: the scenario's;
+                           wall-mounted requests need it: ``env.approach_facade(agent, request)`` hands a
+                           drone over to its camera approach, :mod:`swarm.env.facade`)
 ``random_requests_per_min`` Poisson arrivals of extra requests (default 0)
 ``reward_weights``         :class:`swarm.env.rewards.RewardWeights`
 ``max_visible_requests``   request slots in the observation (default 5)

@@ -189,3 +189,11 @@ def test_frames_in_the_observations_come_from_the_render_scene():
     assert env.observation_space("drone_0")["image"].contains(img)
     grey = img.astype(float).mean(axis=2)
     assert grey[:10].mean() != pytest.approx(grey[-10:].mean(), abs=5.0)  # the wall above, the ground below
+
+
+def test_env_refuses_wall_requests_with_the_camera_switched_off():
+    from swarm.env.delivery import DeliveryEnv
+
+    env = DeliveryEnv(SHORT, camera=False)
+    with pytest.raises(SwarmInputError, match=r"^camera: the scenario's wall-mounted requests \['box'\]"):
+        env.reset(seed=0)

@@ -53,12 +53,14 @@ class FacadeApproaches:
 
     def __init__(self, scenario, camera, params: fa.FacadeApproach | None = None) -> None:
         self.points = fa.wall_points(scenario)
+        if self.points and camera is None:
+            raise SwarmInputError("camera", f"the scenario's wall-mounted requests {sorted(self.points)} are approached "
+                                  "with the camera, which is off", "leave camera=None (the scenario's setting) or True")  # fmt: skip
         self.camera = camera
         self.params = params or fa.FacadeApproach()
         self.active: dict[int, _Active] = {}
-        self.frames: list[
-            tuple[float, int, str, float, float, str]
-        ] = []  # t, drone, request, measured, true, phase
+        # one row per behaviour frame: time, drone, request, measured standoff (NaN: none), true standoff, phase
+        self.frames: list[tuple[float, int, str, float, float, str]] = []
         self.approaches: list[dict] = []  # one per finished (or still running) approach
         self.canny_wall_s = 0.0
         self._last_frame_s: dict[int, float] = {}
