@@ -26,6 +26,7 @@ from swarm.env.broadcast import FleetBroadcast
 from swarm.env.builder import build_world, make_physics
 from swarm.env.clock import StageClock
 from swarm.env.control_loop import FleetControl
+from swarm.env.facade import FacadeApproaches
 from swarm.env.fleet import FleetStatus, global_state, global_state_size, request_slots
 from swarm.env.observations import fleet_observations
 from swarm.env.perception import FleetPerception
@@ -89,7 +90,11 @@ class DeliveryEnv(ParallelEnv):
         )
         self.items = self.world.items
         self.layout = ObservationLayout(self.items, max_visible_requests, max_neighbors)
-        cam = (sc.camera.height_px, sc.camera.width_px) if sc.camera.enabled else None
+        cam = (
+            (sc.camera.height_px, sc.camera.width_px)
+            if sc.camera.enabled and sc.camera.in_observations
+            else None
+        )
         self._obs_space = observation_space(self.layout, cam)
         self._act_space = action_space(self.mode, sc)
         self._act_low, self._act_high = self._act_space.low.astype(float), self._act_space.high.astype(float)
@@ -139,6 +144,7 @@ class DeliveryEnv(ParallelEnv):
         for i in range(self.n):
             self._set_payload(i)
         self.control.reset(states.velocity)
+        self.facade = FacadeApproaches(sc, self._physics.camera if sc.camera.enabled else None)
         for i in self.rules.reset(self.status, self.board, states):
             self._set_payload(i)
         if self._renderer is not None:
@@ -160,6 +166,9 @@ class DeliveryEnv(ParallelEnv):
         )
         acts[~given] = self.mode.default_actions(self._ctx)[~given]
         states = FleetState(self._physics.states())
+        if self.facade.active:
+            acts = self.facade.steer(acts, states, self.perception.feedback(states.array), st.alive, self.time_s,
+                                     self._physics.camera_image)  # fmt: skip  # drones closing on a facade fly on their camera
         sp = self.mode.setpoints(acts, self._ctx)  # once per env step
         # landed (as the drone itself knows: contact switches, velocity estimate) and asked to stay down: disarm
         disarm = self.mode.disarm(acts, self.perception.landed_estimate(states.array))
@@ -174,7 +183,7 @@ class DeliveryEnv(ParallelEnv):
         self.perception.step_update(states.array, st.alive, self.time_s)
         clock.lap("estimators")
         rew = self.rules.step(st, self.board, states, speeds, self.time_s, self.possible_agents,
-                              self._set_payload, clock.lap)  # fmt: skip
+                              self._set_payload, clock.lap, self.facade)  # fmt: skip
         obs = self._observations(states)
         clock.lap("observations")
         rewards, terms, truncs, infos = st.outcomes(
@@ -236,6 +245,14 @@ class DeliveryEnv(ParallelEnv):
             self.moving_obstacles(self.time_s + 0.1),
         )  # fmt: skip
 
+    def approach_facade(self, agent: str, request: str) -> None:
+        """Hand ``agent`` over to its onboard final approach to the wall-mounted ``request`` (see
+        :mod:`swarm.env.facade`); it must be at the approach point, facing the wall, in waypoint mode."""
+        i = self.possible_agents.index(agent)
+        self.facade.command(
+            i, agent, request, self.time_s, self.perception.position_estimate()[i, :2], self.action_mode
+        )
+
     def set_loading_order(self, agent: str, items: dict[str, int] | None) -> None:
         """What ``agent`` loads at its next station stop (``None``: the greedy default)."""
         self.status.loading_order[self.possible_agents.index(agent)] = None if items is None else dict(items)
@@ -244,10 +261,6 @@ class DeliveryEnv(ParallelEnv):
     def renderer(self):
         """The live view / recorder (``None`` until rendering starts)."""
         return self._renderer
-
-    def broadcast_pose(self) -> np.ndarray:
-        """(N, 3) every drone's estimated x, y, yaw (what it broadcasts)."""
-        return self.perception.nav_pose.copy()
 
     def rotor_speeds(self) -> np.ndarray:
         """(N, 4) actual rotor speeds (rad/s) of the physics."""
@@ -266,7 +279,7 @@ class DeliveryEnv(ParallelEnv):
                                  states.velocity if truth else nav.velocity_m_s, self.time_s)  # fmt: skip
         agents = self.agents
         idx = [self.possible_agents.index(a) for a in agents]
-        if self.scenario.camera.enabled:
+        if self.scenario.camera.enabled and self.scenario.camera.in_observations:
             return {
                 a: {"vector": mat[i], "image": self._physics.camera_image(i)} for a, i in zip(agents, idx)
             }

@@ -3,12 +3,14 @@
 :class:`SwarmPhysics` owns the simulator of :func:`swarm.world.plant.make_swarm_diagram` for a
 :class:`~swarm.env.builder.WorldModel` and gives the env vectorised access: ``advance(t, commands)``,
 ``states()`` (N, 12, :data:`swarm.world.state.STATE`), ``rotor_speeds()``, payload masses and (with the camera
-on) each drone's forward camera frame. :class:`swarm.world.fleet_physics.FleetPhysics` has the same interface.
+on) each drone's forward camera frame, rendered by a separate render-only scene
+(:class:`swarm.world.camera.FleetCameraScene`) posed from the physics' states when a frame is due. :class:`swarm.world.fleet_physics.FleetPhysics` has the same interface.
 """
 
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -24,22 +26,21 @@ class SwarmPhysics:
         self.airframes = world.airframes
         self.n = len(self.airframes)
         cam = scenario.camera
-        self.camera = None
-        extra = {}
-        if cam.enabled:
-            from swarm.world.camera import CameraConfig
+        self.camera = self._scene = None
+        if cam.enabled:  # a render-only scene of its own (see FleetCameraScene: the physics stays free of it)
+            from swarm.world.camera import FleetCameraScene, drone_camera
 
-            self.camera = CameraConfig(
-                width=cam.width_px, height=cam.height_px, fov_y_rad=math.radians(cam.fov_y_deg),
-                rate_hz=scenario.rates.camera_hz, mount_xyz_m=(0.1, 0.0, -0.03), mount_pitch_rad=math.radians(10.0),
-                near_m=0.3,  # the front arm, rotor and leg are within 0.3 m of the lens: clip them
-            )  # fmt: skip
-            extra = {"visual": True, "camera": self.camera}
+            self.camera = drone_camera(
+                cam.width_px, cam.height_px, math.radians(cam.fov_y_deg), scenario.rates.camera_hz
+            )
+            self._scene = FleetCameraScene(self.airframes, world.buildings, self.camera)
         self.swarm = make_swarm_diagram(
             self.airframes, [tuple(p) for p in world.start_poses], buildings=world.buildings, wind=world.wind,
-            command_ports="stacked", **extra,
+            command_ports="stacked",
         )  # fmt: skip
         self._frames: dict[int, tuple[float, np.ndarray]] = {}
+        self.frames_rendered = 0  # since reset, and the wall time spent rendering them
+        self.render_wall_s = 0.0
         self.simulator = make_simulator(self.swarm, initial_rotor_speeds="zero")
         self.context = self.simulator.get_mutable_context()
         self._cmd_port = self.swarm.diagram.GetInputPort("rotor_speed_command")
@@ -71,6 +72,7 @@ class SwarmPhysics:
         self.simulator.Initialize()
         self._cache_t = -1.0
         self._frames = {}
+        self.frames_rendered, self.render_wall_s = 0, 0.0
 
     def advance(self, t_end_s: float, rotor_speed_command_rad_s: np.ndarray) -> None:
         """Hold the (N, 4) rotor speed commands and integrate to ``t_end_s``."""
@@ -110,7 +112,8 @@ class SwarmPhysics:
         t = self.time_s
         last = self._frames.get(i)
         if last is None or t - last[0] >= 1.0 / self.camera.rate_hz - 1e-9 or t < last[0]:
-            port = self.swarm.diagram.GetOutputPort(f"drone_{i}.camera_rgb")
-            rgba = port.Eval(self.context).data
-            self._frames[i] = (t, np.ascontiguousarray(rgba[:, :, :3]))
+            t0 = time.perf_counter()
+            self._frames[i] = (t, self._scene.render(i, self.states()))
+            self.render_wall_s += time.perf_counter() - t0
+            self.frames_rendered += 1
         return self._frames[i][1].copy()

@@ -50,11 +50,13 @@ class DeliveryRules:
         agents: list[str],
         set_payload: Callable[[int], None],
         lap: Callable[[str], None] = lambda stage: None,
+        facade=None,
     ) -> np.ndarray:
         """One env step's consequences; returns the (N,) rewards.
 
         ``rotor_speeds`` is (control periods, N, 4), ``set_payload(i)`` re-applies drone ``i``'s cargo,
-        ``lap(stage)`` books the time since the last lap to a stage of the env's clock.
+        ``lap(stage)`` books the time since the last lap to a stage of the env's clock, ``facade`` the env's
+        :class:`~swarm.env.facade.FacadeApproaches` (wall-mounted requests are served on a drone's release).
         """
         st, w, sc = status, self.world, self.world.scenario
         before = st.counters()
@@ -66,7 +68,10 @@ class DeliveryRules:
         st.soc = soc
         lap("energy")
         changed = sites.station_events(st, states, w, board, self.item_weights)
-        changed += sites.request_events(st, states, board, self.item_weights, agents, time_s)
+        walls = facade.wall_requests if facade is not None else frozenset()
+        changed += sites.request_events(st, states, board, self.item_weights, agents, time_s, walls)
+        if facade is not None:
+            changed += facade.serve(st, board, states, self.item_weights, agents, time_s)
         for i in changed:
             set_payload(i)
         lap("sites")

@@ -48,9 +48,10 @@ def station_events(
     return changed
 
 
-def request_events(status, states: FleetState, board, item_weights, agents, time_s: float) -> list[int]:
+def request_events(status, states: FleetState, board, item_weights, agents, time_s: float,
+                   wall_requests: frozenset[str] = frozenset()) -> list[int]:  # fmt: skip
     """Live drones at an open request's site with what it needs serve it (in drone order); returns the drones
-    whose cargo changed."""
+    whose cargo changed. ``wall_requests`` (wall-mounted boxes) are served by the facade approach instead."""
     st = status
     open_r = board.open_requests()
     if not open_r:
@@ -60,6 +61,8 @@ def request_events(status, states: FleetState, board, item_weights, agents, time
     changed = []
     for i, k in zip(*np.nonzero(at)):
         r = open_r[k]
+        if r.name in wall_requests:  # served on the drone's release (swarm.env.facade)
+            continue
         if not r.open or not cg.can_serve(st.cargo[i], r.items, item_weights, float(st.capacity_kg[i])):
             continue
         st.set_cargo(i, cg.apply_request(st.cargo[i], r.items), item_weights)
