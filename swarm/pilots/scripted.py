@@ -44,6 +44,7 @@ import numpy as np
 from swarm.agents.facade_approach import wall_points
 from swarm.agents.navigation import Footprint, Roadmap, waypoints_for_route
 from swarm.env.broadcast import FleetBroadcast
+from swarm.geometry import wrap_angle
 from swarm.scenario import Scenario
 
 #: Time model the planner is given (seconds): mean ground speed along the roadmap, climb rate, hover at a
@@ -60,6 +61,8 @@ PATH_FACTOR = 1.15
 #: only ends once the closest approach clears the separation by this margin (no chattering between the two).
 GIVE_WAY_HOLD_S = 1.0
 GIVE_WAY_MARGIN_M = 0.5
+#: The heading setpoint turns at most this fast (a sudden half turn at speed and full load saturates the motors).
+YAW_RATE_RAD_S = 1.5
 #: Pads per station (loading and charging), on a 1.2 m circle around it.
 PADS = 3
 
@@ -344,10 +347,13 @@ class ScriptedSwarm:
         return acts
 
     def _heading(self, i: int, pos: np.ndarray, target: np.ndarray) -> float:
-        """Face the direction of travel (the forward camera sees what the drone flies into); hold it near the target."""
+        """Face the direction of travel (the forward camera sees what the drone flies into), turning at most
+        :data:`YAW_RATE_RAD_S`; hold the heading near the target and while giving way (stopping)."""
         d = target[:2] - pos[:2]
-        if np.hypot(*d) > 1.5:
-            self._yaw[i] = math.atan2(d[1], d[0])
+        if np.hypot(*d) > 1.5 and self._give_way_until_s[i] <= self.bc.time_s:
+            turn = wrap_angle(math.atan2(d[1], d[0]) - self._yaw[i])
+            step = YAW_RATE_RAD_S * self.dt_s
+            self._yaw[i] = wrap_angle(self._yaw[i] + min(max(turn, -step), step))
         return float(self._yaw[i])
 
     def _wall_stop(self, i: int, pilot: _Pilot, site: str, target: np.ndarray) -> bool:
