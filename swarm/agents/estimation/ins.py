@@ -39,6 +39,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from swarm.agents.estimation import ins_kernels as _k
 from swarm.agents.estimation.rotations import (
     quat_conjugate,
     quat_exp,
@@ -308,6 +309,44 @@ def _noise_rates(config: InsConfig) -> np.ndarray:
     return q
 
 
+_BACKENDS = ("numba", "numpy")
+
+
+def _backend(name: str) -> str:
+    if name not in _BACKENDS:
+        raise SwarmInputError("ins backend", f"must be one of {_BACKENDS}, got {name!r}")
+    return name
+
+
+def _f(x) -> np.ndarray:
+    """``x`` as a C-contiguous, writable float64 array (one compiled signature per kernel)."""
+    a = np.ascontiguousarray(x, dtype=np.float64)
+    return a if a.flags.writeable else a.copy()
+
+
+def _active(mask, n: int) -> np.ndarray:
+    if mask is None:
+        return np.ones(n, dtype=np.bool_)
+    m = np.ascontiguousarray(np.broadcast_to(np.asarray(mask, dtype=np.bool_), (n,)))
+    return m if m.flags.writeable else m.copy()
+
+
+def _state_arrays(state: InsState) -> tuple[np.ndarray, ...]:
+    return (_f(state.position_m), _f(state.velocity_m_s), _f(state.quat_wxyz), _f(state.accel_bias_m_s2),
+            _f(state.gyro_bias_rad_s), _f(state.baro_bias_m), _f(state.mag_offset_rad), _f(state.cov))  # fmt: skip
+
+
+def _gate(gate_nis: float | None) -> float:
+    return math.inf if gate_nis is None else float(gate_nis)
+
+
+def _compiled_result(result) -> tuple[InsState, Innovation]:
+    (pos, vel, quat, ba, bg, bb, bm, P), y, nis, dof, accepted = result
+    new = InsState(position_m=pos, velocity_m_s=vel, quat_wxyz=quat, accel_bias_m_s2=ba, gyro_bias_rad_s=bg,
+                   baro_bias_m=bb, mag_offset_rad=bm, cov=P)  # fmt: skip
+    return new, Innovation(residual=y, nis=nis, dof=dof, accepted=accepted)
+
+
 def ins_predict(
     state: InsState,
     accel_m_s2: np.ndarray,
@@ -315,6 +354,8 @@ def ins_predict(
     dt_s: float | np.ndarray,
     config: InsConfig,
     active: np.ndarray | None = None,
+    *,
+    backend: str = "numba",
 ) -> InsState:
     """Strapdown propagation over one IMU period and the covariance ``Phi P Phi^T + Q``.
 
@@ -327,11 +368,25 @@ def ins_predict(
             integrates it exactly, the velocity increment is rotated with the mid-period attitude.
         config: Noise model.
         active: (n,) bool; drones where False are returned unchanged (default all).
+        backend: ``"numba"`` (compiled, :mod:`~swarm.agents.estimation.ins_kernels`) or ``"numpy"`` (the
+            reference it is held to).
     """
     n = state.n
-    dt = np.broadcast_to(np.asarray(dt_s, dtype=float), (n,))
-    if np.any(~np.isfinite(dt)) or np.any(dt < 0):
-        raise SwarmInputError("ins_predict.dt_s", "must be finite and non-negative")
+    if isinstance(dt_s, float | int) and math.isfinite(dt_s) and dt_s >= 0:
+        dt = np.full(n, float(dt_s))
+    else:
+        dt = np.broadcast_to(np.asarray(dt_s, dtype=float), (n,))
+        if np.any(~np.isfinite(dt)) or np.any(dt < 0):
+            raise SwarmInputError("ins_predict.dt_s", "must be finite and non-negative")
+    if _backend(backend) == "numba":
+        pos, vel, quat, baro, P = _k.predict_fleet(
+            _f(state.position_m), _f(state.velocity_m_s), _f(state.quat_wxyz), _f(state.accel_bias_m_s2),
+            _f(state.gyro_bias_rad_s), _f(state.baro_bias_m), _f(state.cov), _f(accel_m_s2).reshape(n, 3),
+            _f(gyro_rad_s).reshape(n, 3), _f(dt), float(config.gravity_m_s2),
+            1.0 / config.baro_bias_time_constant_s, _noise_rates(config), float(config.baro_bias_sigma_m**2),
+            _active(active, n),
+        )  # fmt: skip
+        return replace(state, position_m=pos, velocity_m_s=vel, quat_wxyz=quat, baro_bias_m=baro, cov=P)
     f = np.asarray(accel_m_s2, dtype=float).reshape(n, 3) - state.accel_bias_m_s2
     w = np.asarray(gyro_rad_s, dtype=float).reshape(n, 3) - state.gyro_bias_rad_s
     d1 = dt[:, None]
@@ -414,6 +469,8 @@ def kalman_update(
     R: np.ndarray,
     valid: np.ndarray,
     gate_nis: float | None = None,
+    *,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """The generic batched update: ``m`` scalar rows per drone, rows masked by ``valid``.
 
@@ -424,9 +481,16 @@ def kalman_update(
         R: (n, m, m) measurement noise covariance.
         valid: (n, m) bool, rows to fuse.
         gate_nis: If given, a drone whose NIS exceeds it fuses nothing this time (outlier rejection).
+        backend: ``"numba"`` (compiled) or ``"numpy"`` (the reference).
     """
     valid = np.asarray(valid, dtype=bool)
     n, m = valid.shape
+    if _backend(backend) == "numba":
+        return _compiled_result(
+            _k.kalman_fleet(*_state_arrays(state), _f(np.broadcast_to(residual, (n, m))),
+                            _f(np.broadcast_to(H, (n, m, DIM))), _f(np.broadcast_to(R, (n, m, m))),
+                            np.ascontiguousarray(valid), _gate(gate_nis))  # fmt: skip
+        )
     vm = valid.astype(float)
     y = np.where(valid, residual, 0.0)
     Hm = H * vm[:, :, None]
@@ -481,6 +545,7 @@ def update_baro_altitude(
     valid: np.ndarray | None = None,
     *,
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse barometric altitudes ``z = p_z + b_baro + noise`` (m, world z up).
 
@@ -523,6 +588,7 @@ def update_mag_heading(
     valid: np.ndarray | None = None,
     *,
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse magnetometer headings ``z = yaw + b_mag + noise`` (rad; the offset state absorbs calibration)."""
     return _heading_update(state, yaw_rad, _variance(sigma_rad, state.n) ** 2, True, valid, gate_nis)
@@ -535,6 +601,7 @@ def update_yaw(
     valid: np.ndarray | None = None,
     *,
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse an absolute heading without offset (e.g. the SLAM pose's yaw), variance ``var_rad2``."""
     return _heading_update(state, yaw_rad, _variance(var_rad2, state.n), False, valid, gate_nis)
@@ -547,6 +614,7 @@ def update_position(
     valid: np.ndarray | None = None,
     *,
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse a position fix of the first ``k`` world axes (k = 2: the planar SLAM's x, y; k = 3: x, y, z).
 
@@ -577,6 +645,7 @@ def update_velocity(
     valid: np.ndarray | None = None,
     *,
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse a world-frame velocity (e.g. zero velocity while landed, contact sensing).
 
@@ -599,7 +668,11 @@ def update_velocity(
 
 
 def landmark_model(
-    state: InsState, landmarks_m: np.ndarray, mount_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    state: InsState,
+    landmarks_m: np.ndarray,
+    mount_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    *,
+    backend: str = "numba",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Predicted ``[azimuth, elevation, range]`` (n, K, 3) of known points and its Jacobian (n, K, 3, 17).
 
@@ -608,6 +681,8 @@ def landmark_model(
     """
     n = state.n
     L = np.asarray(landmarks_m, dtype=float).reshape(n, -1, 3)
+    if _backend(backend) == "numba":
+        return _k.landmark_model_fleet(_f(state.quat_wxyz), _f(state.position_m), _f(L), _f(mount_xyz_m))
     K = L.shape[1]
     R = state.rotation()
     w = L - state.position_m[:, None, :]  # (n, K, 3) world
@@ -646,6 +721,7 @@ def update_landmark_bearings(
     range_sigma_m: np.ndarray | float | None = None,
     mount_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse camera bearings (and optionally ranges) to known 3-D points, ``K`` per drone at most.
 
@@ -663,12 +739,26 @@ def update_landmark_bearings(
         range_sigma_m: Range noise, scalar or (n, K) (required with ``range_m``).
         mount_xyz_m: Camera centre in the body frame.
         gate_nis: Optional chi-square gate on the drone's whole scan.
+        backend: ``"numba"`` (compiled) or ``"numpy"`` (the reference).
     """
     n = state.n
     L = np.asarray(landmarks_m, dtype=float).reshape(n, -1, 3)
     K = L.shape[1]
+    if range_m is not None and range_sigma_m is None:
+        raise SwarmInputError("update_landmark_bearings.range_sigma_m", "is required with range_m")
+    if _backend(backend) == "numba":
+        with_range = range_m is not None
+        rng = _f(np.broadcast_to(range_m if with_range else 0.0, (n, K)))
+        var_r = _f(np.broadcast_to(np.asarray(range_sigma_m if with_range else 1.0, dtype=float), (n, K)) ** 2)
+        return _compiled_result(
+            _k.landmark_fleet(
+                *_state_arrays(state), _f(L), _f(np.reshape(azimuth_rad, (n, K))),
+                _f(np.reshape(elevation_rad, (n, K))), rng, float(sigma_rad) ** 2, var_r, with_range,
+                _f(mount_xyz_m), np.ascontiguousarray(np.reshape(valid, (n, K)), dtype=np.bool_), _gate(gate_nis),
+            )  # fmt: skip
+        )
     ok = np.asarray(valid, dtype=bool).reshape(n, K) & np.all(np.isfinite(L), axis=2)
-    pred, H = landmark_model(state, np.nan_to_num(L), mount_xyz_m)
+    pred, H = landmark_model(state, np.nan_to_num(L), mount_xyz_m, backend="numpy")
     y = [
         wrap_angle(np.asarray(azimuth_rad, float).reshape(n, K) - pred[..., 0]),
         wrap_angle(np.asarray(elevation_rad, float).reshape(n, K) - pred[..., 1]),
@@ -693,6 +783,7 @@ def update_landmark_bearings(
         Rm,
         ok_rows.reshape(n, m),
         gate_nis,
+        backend="numpy",
     )
 
 

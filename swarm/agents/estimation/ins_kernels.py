@@ -1,0 +1,549 @@
+"""The INS's once-per-env-step work compiled (numba): covariance propagation, the Kalman update, the aids.
+
+Each kernel is a scalar loop over the drones doing exactly the maths of the numpy reference in
+:mod:`swarm.agents.estimation.ins` (which stays callable with ``backend="numpy"``; ``tests/test_ins_kernels.py``
+holds the two equal): the error-state transition ``Phi P Phi^T + Q`` with ``Phi = I + F dt``; the Kalman
+update in Joseph form on the drone's fused rows only (rows not fused carry no information: the reference gives
+them unit noise and no coupling, which is the same update), then the error injection and the reset
+``G = I + [dtheta / 2]x``; the measurement models of the barometer, the heading, velocity and position fixes and
+the camera bearings (azimuth, elevation, optional range) to known points.
+
+Arrays: the state as :class:`~swarm.agents.estimation.ins.InsState` holds it (position (n, 3), velocity (n, 3),
+quaternion ``[w, x, y, z]`` body -> world (n, 4), biases (n, 3), (n, 3), (n,), (n,), covariance (n, 17, 17)).
+Every update kernel returns new arrays (the inputs are not written) and, per drone, the residual rows, the
+normalised innovation squared (NaN: nothing fused), the number of fused rows and whether it was applied.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+DIM = 17
+_TWO_PI = 2.0 * math.pi
+
+
+@numba.njit(cache=True)
+def _wrap(a):
+    """``(a + pi) mod 2 pi - pi`` as :func:`swarm.geometry.wrap_angle` (floor modulo)."""
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
+@numba.njit(cache=True)
+def _rot(q0, q1, q2, q3, R):
+    """``R`` (3, 3) of the unit quaternion ``[w, x, y, z]`` (formula of ``rotations.quat_to_rotation``)."""
+    xx, yy, zz = q1 * q1, q2 * q2, q3 * q3
+    xy, xz, yz = q1 * q2, q1 * q3, q2 * q3
+    wx, wy, wz = q0 * q1, q0 * q2, q0 * q3
+    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
+    R[1, 0], R[1, 1], R[1, 2] = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
+    R[2, 0], R[2, 1], R[2, 2] = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
+
+
+@numba.njit(cache=True)
+def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
+    return (
+        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
+    )
+
+
+@numba.njit(cache=True)
+def _qexp(x, y, z):
+    """``rotations.quat_exp`` of one rotation vector (its Taylor branch below 1e-8 rad included)."""
+    ang = math.sqrt(x * x + y * y + z * z)
+    half = 0.5 * ang
+    k = 0.5 - ang * ang / 48.0 if ang < 1e-8 else math.sin(half) / ang
+    return math.cos(half), k * x, k * y, k * z
+
+
+@numba.njit(cache=True)
+def _qnormalize(q0, q1, q2, q3):
+    """Unit quaternion with a non-negative scalar part (``rotations.quat_normalize``)."""
+    nrm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    q0, q1, q2, q3 = q0 / nrm, q1 / nrm, q2 / nrm, q3 / nrm
+    if q0 < 0.0:
+        return -q0, -q1, -q2, -q3
+    return q0, q1, q2, q3
+
+
+# ----- propagation -----------------------------------------------------------------------------------------
+@numba.njit(cache=True)
+def predict_fleet(pos, vel, quat, ba, bg, bb, cov, accel, gyro, dt, gravity, inv_tau, q_rates, baro_var, active):
+    """``ins.ins_predict``: strapdown over ``dt`` (n,) and ``Phi P Phi^T + Q``; inactive drones copied.
+
+    Returns new ``(pos, vel, quat, baro_bias, cov)``.
+    """
+    n = pos.shape[0]
+    pos_o, vel_o, quat_o, bb_o, cov_o = pos.copy(), vel.copy(), quat.copy(), bb.copy(), cov.copy()
+    R = np.empty((3, 3))
+    A = np.zeros((DIM, DIM))  # F dt
+    M = np.zeros((DIM, DIM))  # F dt P
+    for i in range(n):
+        if not active[i]:
+            continue
+        h = dt[i]
+        fx, fy, fz = accel[i, 0] - ba[i, 0], accel[i, 1] - ba[i, 1], accel[i, 2] - ba[i, 2]
+        wx, wy, wz = gyro[i, 0] - bg[i, 0], gyro[i, 1] - bg[i, 1], gyro[i, 2] - bg[i, 2]
+        h0, h1, h2, h3 = _qexp(0.5 * wx * h, 0.5 * wy * h, 0.5 * wz * h)
+        m0, m1, m2, m3 = _qmul(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], h0, h1, h2, h3)
+        _rot(m0, m1, m2, m3, R)
+        a0 = R[0, 0] * fx + R[0, 1] * fy + R[0, 2] * fz
+        a1 = R[1, 0] * fx + R[1, 1] * fy + R[1, 2] * fz
+        a2 = R[2, 0] * fx + R[2, 1] * fy + R[2, 2] * fz
+        acc = (a0, a1, a2 - gravity)
+        for k in range(3):
+            pos_o[i, k] = pos[i, k] + vel[i, k] * h + 0.5 * acc[k] * h * h
+            vel_o[i, k] = vel[i, k] + acc[k] * h
+        q0, q1, q2, q3 = _qmul(m0, m1, m2, m3, h0, h1, h2, h3)
+        quat_o[i, 0], quat_o[i, 1], quat_o[i, 2], quat_o[i, 3] = _qnormalize(q0, q1, q2, q3)
+        phi_b = math.exp(-h * inv_tau)
+        bb_o[i] = phi_b * bb[i]
+        # A = F dt: dp' = dv; dv' = -[a]x dtheta - R db_a; dtheta' = -R db_g; db_baro' = -db_baro / tau
+        A[:] = 0.0
+        for k in range(3):
+            A[k, 3 + k] = h
+            for c in range(3):
+                A[3 + k, 9 + c] = -R[k, c] * h
+                A[6 + k, 12 + c] = -R[k, c] * h
+        A[3, 7], A[3, 8] = a2 * h, -a1 * h  # -[a]x
+        A[4, 6], A[4, 8] = -a2 * h, a0 * h
+        A[5, 6], A[5, 7] = a1 * h, -a0 * h
+        A[15, 15] = -h * inv_tau
+        P = cov[i]
+        M[:] = 0.0
+        for r in range(DIM):
+            for c in range(DIM):
+                a = A[r, c]
+                if a != 0.0:
+                    for j in range(DIM):
+                        M[r, j] += a * P[c, j]
+        Po = cov_o[i]
+        for r in range(DIM):
+            for j in range(DIM):
+                Po[r, j] = P[r, j] + M[r, j] + M[j, r]
+        # + dt^2 F P F^T = A M^T, symmetrised
+        for r in range(DIM):
+            for j in range(r, DIM):
+                t_rj = 0.0
+                t_jr = 0.0
+                for c in range(DIM):
+                    t_rj += A[r, c] * M[j, c]
+                    t_jr += A[j, c] * M[r, c]
+                t = 0.5 * (t_rj + t_jr)
+                Po[r, j] += t
+                if j != r:
+                    Po[j, r] += t
+        for r in range(DIM):
+            if r != 15:
+                Po[r, r] += q_rates[r] * h
+        Po[15, 15] += baro_var * (1.0 - phi_b * phi_b)  # exact Gauss-Markov
+    return pos_o, vel_o, quat_o, bb_o, cov_o
+
+
+# ----- the update ------------------------------------------------------------------------------------------
+@numba.njit(cache=True)
+def _invert(S, Si, m):
+    """``Si`` = inverse of the leading ``m x m`` block of ``S`` (Gauss-Jordan, partial pivoting; ``S`` is
+    overwritten). Returns False when singular."""
+    for r in range(m):
+        for c in range(m):
+            Si[r, c] = 1.0 if r == c else 0.0
+    for c in range(m):
+        p = c
+        best = abs(S[c, c])
+        for r in range(c + 1, m):
+            if abs(S[r, c]) > best:
+                best, p = abs(S[r, c]), r
+        if best == 0.0:
+            return False
+        if p != c:
+            for k in range(m):
+                S[c, k], S[p, k] = S[p, k], S[c, k]
+                Si[c, k], Si[p, k] = Si[p, k], Si[c, k]
+        inv = 1.0 / S[c, c]
+        for k in range(m):
+            S[c, k] *= inv
+            Si[c, k] *= inv
+        for r in range(m):
+            if r != c:
+                f = S[r, c]
+                if f != 0.0:
+                    for k in range(m):
+                        S[r, k] -= f * S[c, k]
+                        Si[r, k] -= f * Si[c, k]
+    return True
+
+
+@numba.njit(cache=True)
+def _work(m):
+    """Scratch of one update with at most ``m`` rows: (Hv, yv, Rv, PHt, S, Si, K, KH, A, cols)."""
+    return (
+        np.zeros((m, DIM)),
+        np.zeros(m),
+        np.zeros((m, m)),
+        np.zeros((DIM, m)),
+        np.zeros((m, m)),
+        np.zeros((m, m)),
+        np.zeros((DIM, m)),
+        np.zeros((DIM, DIM)),
+        np.zeros((DIM, DIM)),
+        np.zeros(DIM, dtype=np.int64),
+    )
+
+
+@numba.njit(cache=True)
+def _update_drone(i, pos, vel, quat, ba, bg, bb, bm, cov, m, gate, w):
+    """Fuse the ``m`` rows ``w.Hv, w.yv, w.Rv`` into drone ``i`` (arrays written in place).
+
+    Returns ``(nis, accepted)``. The reference's rows that are not fused have ``H = 0``, unit noise and no
+    coupling: they leave ``K``, ``dx`` and ``P`` unchanged, so only the fused rows are carried here.
+    """
+    Hv, yv, Rv, PHt, S, Si, K, KH, A, cols = w
+    if m == 0:
+        return math.nan, False
+    # the columns of H that are not zero (the aids touch a few states: their products are skipped)
+    nc = 0
+    for c in range(DIM):
+        nz = False
+        for r in range(m):
+            if Hv[r, c] != 0.0:
+                nz = True
+                break
+        if nz:
+            cols[nc] = c
+            nc += 1
+    P = cov[i]
+    for a in range(DIM):
+        for r in range(m):
+            s = 0.0
+            for jc in range(nc):
+                c = cols[jc]
+                s += P[a, c] * Hv[r, c]
+            PHt[a, r] = s
+    for r in range(m):
+        for q in range(m):
+            s = 0.0
+            for jc in range(nc):
+                c = cols[jc]
+                s += Hv[r, c] * PHt[c, q]
+            S[r, q] = s + Rv[r, q]
+    for r in range(m):
+        for q in range(r + 1, m):
+            s = 0.5 * (S[r, q] + S[q, r])
+            S[r, q] = s
+            S[q, r] = s
+    if m == 1:
+        Si[0, 0] = 1.0 / S[0, 0]
+    else:
+        _invert(S, Si, m)
+    nis = 0.0
+    for r in range(m):
+        s = 0.0
+        for q in range(m):
+            s += Si[r, q] * yv[q]
+        nis += yv[r] * s
+    if nis > gate:
+        return nis, False
+    for a in range(DIM):
+        for q in range(m):
+            s = 0.0
+            for r in range(m):
+                s += PHt[a, r] * Si[r, q]
+            K[a, q] = s
+    dx = np.zeros(DIM)
+    for a in range(DIM):
+        s = 0.0
+        for r in range(m):
+            s += K[a, r] * yv[r]
+        dx[a] = s
+    # Joseph form: (I - K H) P (I - K H)^T + K R K^T, with K H nonzero in the columns of H only
+    for a in range(DIM):
+        for jc in range(nc):
+            c = cols[jc]
+            s = 0.0
+            for r in range(m):
+                s += K[a, r] * Hv[r, c]
+            KH[a, jc] = s
+    for a in range(DIM):  # A = (I - K H) P
+        for b in range(DIM):
+            s = P[a, b]
+            for jc in range(nc):
+                s -= KH[a, jc] * P[cols[jc], b]
+            A[a, b] = s
+    Pn = np.empty((DIM, DIM))
+    for a in range(DIM):  # Pn = A (I - K H)^T
+        for b in range(DIM):
+            s = A[a, b]
+            for jc in range(nc):
+                s -= A[a, cols[jc]] * KH[b, jc]
+            Pn[a, b] = s
+    for a in range(DIM):  # + K R K^T
+        for r in range(m):
+            s = 0.0
+            for q in range(m):
+                s += K[a, q] * Rv[q, r]
+            PHt[a, r] = s  # PHt is free now: K R
+    for a in range(DIM):
+        for b in range(DIM):
+            s = 0.0
+            for r in range(m):
+                s += PHt[a, r] * K[b, r]
+            Pn[a, b] += s
+    # injection and the reset G = I + [dtheta / 2]x on the attitude rows and columns
+    for k in range(3):
+        pos[i, k] += dx[k]
+        vel[i, k] += dx[3 + k]
+        ba[i, k] += dx[9 + k]
+        bg[i, k] += dx[12 + k]
+    bb[i] += dx[15]
+    bm[i] += dx[16]
+    tx, ty, tz = dx[6], dx[7], dx[8]
+    e0, e1, e2, e3 = _qexp(tx, ty, tz)
+    q0, q1, q2, q3 = _qmul(e0, e1, e2, e3, quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3])
+    quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3] = _qnormalize(q0, q1, q2, q3)
+    G = np.eye(3)
+    G[0, 1], G[0, 2] = -0.5 * tz, 0.5 * ty
+    G[1, 0], G[1, 2] = 0.5 * tz, -0.5 * tx
+    G[2, 0], G[2, 1] = -0.5 * ty, 0.5 * tx
+    rows = np.empty((3, DIM))
+    for k in range(3):
+        for b in range(DIM):
+            rows[k, b] = G[k, 0] * Pn[6, b] + G[k, 1] * Pn[7, b] + G[k, 2] * Pn[8, b]
+    for k in range(3):
+        for b in range(DIM):
+            Pn[6 + k, b] = rows[k, b]
+    colv = np.empty((DIM, 3))
+    for a in range(DIM):
+        for k in range(3):
+            colv[a, k] = Pn[a, 6] * G[k, 0] + Pn[a, 7] * G[k, 1] + Pn[a, 8] * G[k, 2]
+    for a in range(DIM):
+        for k in range(3):
+            Pn[a, 6 + k] = colv[a, k]
+    for a in range(DIM):
+        for b in range(DIM):
+            P[a, b] = 0.5 * (Pn[a, b] + Pn[b, a])
+    return nis, True
+
+
+@numba.njit(cache=True)
+def _copy_state(pos, vel, quat, ba, bg, bb, bm, cov):
+    return pos.copy(), vel.copy(), quat.copy(), ba.copy(), bg.copy(), bb.copy(), bm.copy(), cov.copy()
+
+
+@numba.njit(cache=True)
+def kalman_fleet(pos, vel, quat, ba, bg, bb, bm, cov, residual, H, R, valid, gate):
+    """``ins.kalman_update``: ``residual`` (n, m), ``H`` (n, m, 17), ``R`` (n, m, m), ``valid`` (n, m).
+
+    Returns the new state arrays and ``(y, nis, dof, accepted)``.
+    """
+    n, m = valid.shape
+    out = _copy_state(pos, vel, quat, ba, bg, bb, bm, cov)
+    y = np.zeros((n, m))
+    nis = np.full(n, np.nan)
+    dof = np.zeros(n, dtype=np.int64)
+    acc = np.zeros(n, dtype=np.bool_)
+    w = _work(m)
+    Hv, yv, Rv = w[0], w[1], w[2]
+    rows = np.empty(m, dtype=np.int64)
+    for i in range(n):
+        k = 0
+        for r in range(m):
+            if valid[i, r]:
+                rows[k] = r
+                k += 1
+                y[i, r] = residual[i, r]
+        for a in range(k):
+            ra = rows[a]
+            yv[a] = residual[i, ra]
+            for c in range(DIM):
+                Hv[a, c] = H[i, ra, c]
+            for b in range(k):
+                Rv[a, b] = R[i, ra, rows[b]]
+        dof[i] = k
+        nis[i], acc[i] = _update_drone(i, *out, k, gate, w)
+    return out, y, nis, dof, acc
+
+
+@numba.njit(cache=True)
+def baro_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, var, valid, gate):
+    """``ins.update_baro_altitude``: ``z = p_z + b_baro + noise`` of variance ``var`` (n,)."""
+    n = pos.shape[0]
+    out = _copy_state(pos, vel, quat, ba, bg, bb, bm, cov)
+    y = np.zeros((n, 1))
+    nis = np.full(n, np.nan)
+    dof = np.zeros(n, dtype=np.int64)
+    acc = np.zeros(n, dtype=np.bool_)
+    w = _work(1)
+    Hv, yv, Rv = w[0], w[1], w[2]
+    Hv[0, 2] = 1.0
+    Hv[0, 15] = 1.0
+    for i in range(n):
+        if not (valid[i] and math.isfinite(z[i])):
+            continue
+        r = z[i] - pos[i, 2] - bb[i]
+        yv[0] = r if math.isfinite(r) else 0.0
+        y[i, 0] = yv[0]
+        Rv[0, 0] = var[i]
+        dof[i] = 1
+        nis[i], acc[i] = _update_drone(i, *out, 1, gate, w)
+    return out, y, nis, dof, acc
+
+
+@numba.njit(cache=True)
+def heading_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, var, offset, valid, gate):
+    """``ins._heading_update``: ``z = yaw (+ b_mag when offset) + noise`` of variance ``var`` (n,)."""
+    n = pos.shape[0]
+    out = _copy_state(pos, vel, quat, ba, bg, bb, bm, cov)
+    y = np.zeros((n, 1))
+    nis = np.full(n, np.nan)
+    dof = np.zeros(n, dtype=np.int64)
+    acc = np.zeros(n, dtype=np.bool_)
+    w = _work(1)
+    Hv, yv, Rv = w[0], w[1], w[2]
+    if offset:
+        Hv[0, 16] = 1.0
+    for i in range(n):
+        if not (valid[i] and math.isfinite(z[i])):
+            continue
+        q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        r00 = 1 - 2 * (q2 * q2 + q3 * q3)
+        r10 = 2 * (q1 * q2 + q0 * q3)
+        r20 = 2 * (q1 * q3 - q0 * q2)
+        h2 = max(r00 * r00 + r10 * r10, 1e-12)
+        Hv[0, 6] = -r00 * r20 / h2
+        Hv[0, 7] = -r10 * r20 / h2
+        Hv[0, 8] = 1.0
+        r = _wrap(z[i] - math.atan2(r10, r00) - (bm[i] if offset else 0.0))
+        yv[0] = r if math.isfinite(r) else 0.0
+        y[i, 0] = yv[0]
+        Rv[0, 0] = var[i]
+        dof[i] = 1
+        nis[i], acc[i] = _update_drone(i, *out, 1, gate, w)
+    return out, y, nis, dof, acc
+
+
+@numba.njit(cache=True)
+def fix_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, C, first, valid, gate):
+    """``ins.update_position`` (``first = 0``, ``z`` (n, 2 or 3)) and ``ins.update_velocity`` (``first = 3``):
+    the states ``first .. first + k`` measured directly with covariance ``C`` (n, k, k)."""
+    n, k = z.shape
+    out = _copy_state(pos, vel, quat, ba, bg, bb, bm, cov)
+    y = np.zeros((n, k))
+    nis = np.full(n, np.nan)
+    dof = np.zeros(n, dtype=np.int64)
+    acc = np.zeros(n, dtype=np.bool_)
+    w = _work(k)
+    Hv, yv, Rv = w[0], w[1], w[2]
+    for r in range(k):
+        Hv[r, first + r] = 1.0
+    est = pos if first == 0 else vel
+    for i in range(n):
+        ok = valid[i]
+        for r in range(k):
+            ok = ok and math.isfinite(z[i, r])
+        if not ok:
+            continue
+        for r in range(k):
+            e = z[i, r] - est[i, r]
+            yv[r] = e if math.isfinite(e) else 0.0
+            y[i, r] = yv[r]
+            for q in range(k):
+                Rv[r, q] = C[i, r, q]
+        dof[i] = k
+        nis[i], acc[i] = _update_drone(i, *out, k, gate, w)
+    return out, y, nis, dof, acc
+
+
+@numba.njit(cache=True)
+def _landmark_rows(R, px, py, pz, L, mount, J, Hrow):
+    """Predicted ``(az, el, range)`` of the world point ``L`` (3,) and the rows ``Hrow`` (3, 17).
+
+    ``J`` (3, 3) is scratch (``d(az, el, r) / d d_B``).
+    """
+    wx, wy, wz = L[0] - px, L[1] - py, L[2] - pz
+    dx = R[0, 0] * wx + R[1, 0] * wy + R[2, 0] * wz - mount[0]
+    dy = R[0, 1] * wx + R[1, 1] * wy + R[2, 1] * wz - mount[1]
+    dz = R[0, 2] * wx + R[1, 2] * wy + R[2, 2] * wz - mount[2]
+    rho2 = max(dx * dx + dy * dy, 1e-12)
+    rho = math.sqrt(rho2)
+    r2 = rho2 + dz * dz
+    r = math.sqrt(r2)
+    J[0, 0], J[0, 1], J[0, 2] = -dy / rho2, dx / rho2, 0.0
+    J[1, 0], J[1, 1], J[1, 2] = -dx * dz / (r2 * rho), -dy * dz / (r2 * rho), rho / r2
+    J[2, 0], J[2, 1], J[2, 2] = dx / r, dy / r, dz / r
+    for a in range(3):
+        # J R^T: the position rows are its negative
+        g0 = J[a, 0] * R[0, 0] + J[a, 1] * R[0, 1] + J[a, 2] * R[0, 2]
+        g1 = J[a, 0] * R[1, 0] + J[a, 1] * R[1, 1] + J[a, 2] * R[1, 2]
+        g2 = J[a, 0] * R[2, 0] + J[a, 1] * R[2, 1] + J[a, 2] * R[2, 2]
+        Hrow[a, 0], Hrow[a, 1], Hrow[a, 2] = -g0, -g1, -g2
+        # J R^T [w]x
+        Hrow[a, 6] = g1 * wz - g2 * wy
+        Hrow[a, 7] = -g0 * wz + g2 * wx
+        Hrow[a, 8] = g0 * wy - g1 * wx
+    return math.atan2(dy, dx), math.atan2(dz, rho), r
+
+
+@numba.njit(cache=True)
+def landmark_model_fleet(quat, pos, L, mount):
+    """``ins.landmark_model``: predictions (n, K, 3) and Jacobians (n, K, 3, 17)."""
+    n, K = L.shape[0], L.shape[1]
+    pred = np.empty((n, K, 3))
+    H = np.zeros((n, K, 3, DIM))
+    R = np.empty((3, 3))
+    J = np.empty((3, 3))
+    for i in range(n):
+        _rot(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], R)
+        for j in range(K):
+            a, e, r = _landmark_rows(R, pos[i, 0], pos[i, 1], pos[i, 2], L[i, j], mount, J, H[i, j])
+            pred[i, j, 0], pred[i, j, 1], pred[i, j, 2] = a, e, r
+    return pred, H
+
+
+@numba.njit(cache=True)
+def landmark_fleet(
+    pos, vel, quat, ba, bg, bb, bm, cov, L, az, el, rng, var_angle, var_range, with_range, mount, valid, gate
+):
+    """``ins.update_landmark_bearings``: rows ``[az_j, el_j, (r_j)]`` per landmark ``j``, diagonal noise."""
+    n, K = valid.shape
+    rows = 3 if with_range else 2
+    out = _copy_state(pos, vel, quat, ba, bg, bb, bm, cov)
+    y = np.zeros((n, K * rows))
+    nis = np.full(n, np.nan)
+    dof = np.zeros(n, dtype=np.int64)
+    acc = np.zeros(n, dtype=np.bool_)
+    w = _work(K * rows)
+    Hv, yv, Rv = w[0], w[1], w[2]
+    R = np.empty((3, 3))
+    J = np.empty((3, 3))
+    Hrow = np.zeros((3, DIM))
+    for i in range(n):
+        _rot(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], R)
+        Rv[:] = 0.0
+        k = 0
+        for j in range(K):
+            if not (
+                valid[i, j] and math.isfinite(L[i, j, 0]) and math.isfinite(L[i, j, 1]) and math.isfinite(L[i, j, 2])
+            ):
+                continue
+            pa, pe, pr = _landmark_rows(R, pos[i, 0], pos[i, 1], pos[i, 2], L[i, j], mount, J, Hrow)
+            if not pr > 1e-6:
+                continue
+            res = (_wrap(az[i, j] - pa), _wrap(el[i, j] - pe), rng[i, j] - pr if with_range else 0.0)
+            for a in range(rows):
+                if not math.isfinite(res[a]):
+                    continue
+                y[i, j * rows + a] = res[a]
+                yv[k] = res[a]
+                Rv[k, k] = var_angle if a < 2 else var_range[i, j]
+                for c in range(DIM):
+                    Hv[k, c] = Hrow[a, c]
+                k += 1
+        dof[i] = k
+        nis[i], acc[i] = _update_drone(i, *out, k, gate, w)
+    return out, y, nis, dof, acc
