@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numba
 import numpy as np
 
 from swarm.agents.estimation import ins as nav
@@ -144,7 +145,9 @@ class FleetPerception:
             from swarm.agents.slam.isam2 import Isam2Slam
 
             self.isams = [Isam2Slam(self.slam_config, p) for p in st[:, [0, 1, 5]]]
-        self.legs_z_m = np.array([lowest_point_m(af) for af in world.airframes])
+        self.legs_z_m = np.array([lowest_point_m(af) for af in world.airframes], dtype=float)
+        self._boxes_arrays = None  # the building footprints as the contact kernel reads them (built on first use)
+        self._landmarks_3d_c = np.ascontiguousarray(self.landmarks_3d, dtype=float).reshape(-1, 3)
         self.errors = EstimationLog(n)
 
     # ----- every control period ----------------------------------------------------------------------
@@ -207,34 +210,19 @@ class FleetPerception:
 
     def contact(self, states: np.ndarray) -> np.ndarray:
         """(N,) the legs' contact switches: some leg tip within :data:`CONTACT_HEIGHT_M` of the ground or a roof."""
-        legs = states[:, 2] + self.legs_z_m * np.cos(states[:, 3]) * np.cos(states[:, 4])
-        ground = np.zeros(self.n)
-        if len(self.boxes):
-            inside = self._inside_footprints(states[:, :2])
-            ground = np.where(inside >= 0, self.boxes.height_m[np.maximum(inside, 0)], 0.0)
-        return legs - ground < CONTACT_HEIGHT_M
-
-    def _inside_footprints(self, xy: np.ndarray) -> np.ndarray:
         b = self.boxes
-        d = xy[:, None, :] - b.center_m[None]
-        c, s = np.cos(b.yaw_rad), np.sin(b.yaw_rad)
-        lx = c * d[..., 0] + s * d[..., 1]
-        ly = -s * d[..., 0] + c * d[..., 1]
-        hit = (np.abs(lx) <= b.half_size_m[:, 0]) & (np.abs(ly) <= b.half_size_m[:, 1])
-        return np.where(hit.any(axis=1), np.argmax(hit, axis=1), -1)
+        if self._boxes_arrays is None:
+            self._boxes_arrays = tuple(np.ascontiguousarray(a, dtype=float) for a in (
+                b.center_m.reshape(-1, 2), np.cos(b.yaw_rad).reshape(-1), np.sin(b.yaw_rad).reshape(-1),
+                b.half_size_m.reshape(-1, 2), b.height_m.reshape(-1)))  # fmt: skip
+        out = np.empty(self.n, dtype=bool)
+        _contact_switches(np.ascontiguousarray(states, dtype=float), self.legs_z_m, *self._boxes_arrays, out)
+        return out
 
     def _accumulate_odometry(self, ins, dt: float) -> None:
         """The covariance of the INS's planar motion over the step, in the SLAM's body frame."""
-        yaw = nav.euler_rpy(ins)[:, 2]
-        c, s = np.cos(yaw), np.sin(yaw)
-        rot = np.zeros((self.n, 3, 3))
-        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, s, -s, c
-        cov_v = np.zeros((self.n, 3, 3))
-        cov_v[:, :2, :2] = ins.cov[:, 3:5, 3:5]
-        cov = rot @ cov_v @ np.swapaxes(rot, 1, 2)
         k = self.imu_noise_scale * self.config.gyro_noise_density
-        cov[:, 2, 2] += (k**2) * self.imu_part.rate_hz + ins.cov[:, 14, 14]
-        self._slam_odo_cov += cov * dt  # mean over the period: weighted by time
+        _planar_odometry_cov(ins.quat_wxyz, ins.cov, (k**2) * self.imu_part.rate_hz, float(dt), self._slam_odo_cov)
         self._slam_t += dt
 
     def _slam_step(self, states: np.ndarray, ins, alive: np.ndarray):
@@ -260,12 +248,11 @@ class FleetPerception:
             sel = np.argsort(np.where(frame.valid, np.nan_to_num(frame.range_m, nan=1e3), np.inf), axis=1)[
                 :, :k
             ]
-            take = lambda a: np.take_along_axis(a, sel, axis=1)  # noqa: E731
-            ok = take(frame.valid) & alive[:, None]
-            pts = self.landmarks_3d[np.maximum(take(frame.ids), 0)]
-            rng_m = take(frame.range_m)
+            ok, pts, rng_m, az, el = _nearest_detections(
+                np.ascontiguousarray(sel), frame.valid, frame.ids, frame.range_m, frame.azimuth_rad,
+                frame.elevation_rad, np.asarray(alive, dtype=bool), self._landmarks_3d_c,
+            )  # fmt: skip
             sig_r = np.nan_to_num(self.camera.range_sigma_m(rng_m), nan=1.0)
-            az, el = take(frame.azimuth_rad), take(frame.elevation_rad)
             # nearest first, then the rest: the second pass relinearises about the first's correction (an
             # iterated update; a drone back in view after an outage can be metres off)
             for cols in (slice(0, 1), slice(1, k)):
@@ -389,17 +376,15 @@ class EstimationLog:
         self.series: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (errors (N, 9), 3-sigma (N, 9))
 
     def record(self, states: np.ndarray, ins, alive: np.ndarray) -> None:
-        e_pos = ins.position_m - states[:, 0:3]
-        e_vel = ins.velocity_m_s - states[:, 6:9]
-        e_att = nav.attitude_error(ins, states[:, 3:6])
+        err, nees, sd = nav.navigation_errors(ins, states[:, 0:3], states[:, 6:9], states[:, 3:6])
         m = alive.astype(float)
-        self.sq_pos += m * np.einsum("ij,ij->i", e_pos, e_pos)
-        self.sq_vel += m * np.einsum("ij,ij->i", e_vel, e_vel)
-        self.sq_att += m * np.einsum("ij,ij->i", e_att, e_att)
-        self.nees_sum += m * nav.nees(ins, states[:, 0:3], states[:, 6:9], states[:, 3:6])
+        sq = np.einsum("nkj,nkj->nk", err.reshape(-1, 3, 3), err.reshape(-1, 3, 3))  # (N, 3): pos, vel, att
+        self.sq_pos += m * sq[:, 0]
+        self.sq_vel += m * sq[:, 1]
+        self.sq_att += m * sq[:, 2]
+        self.nees_sum += m * nees
         self.count += m
-        sd = nav.std(ins)[:, :9]
-        self.series.append((np.concatenate([e_pos, e_vel, e_att], axis=1), 3.0 * sd, alive.copy()))
+        self.series.append((err, 3.0 * sd, alive.copy()))
 
     def summary(self) -> dict:
         c = np.maximum(self.count, 1)
@@ -410,6 +395,58 @@ class EstimationLog:
             "nees_mean": self.nees_sum / c,
         }
         return per
+
+
+@numba.njit(cache=True)
+def _contact_switches(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, out):
+    """(N,) some leg tip within :data:`CONTACT_HEIGHT_M` of the ground, or of the roof of the first building
+    whose footprint holds the drone."""
+    for i in range(states.shape[0]):
+        legs = states[i, 2] + legs_z[i] * math.cos(states[i, 3]) * math.cos(states[i, 4])
+        ground = 0.0
+        for b in range(center.shape[0]):
+            dx, dy = states[i, 0] - center[b, 0], states[i, 1] - center[b, 1]
+            lx = cos_yaw[b] * dx + sin_yaw[b] * dy
+            ly = -sin_yaw[b] * dx + cos_yaw[b] * dy
+            if abs(lx) <= half_xy[b, 0] and abs(ly) <= half_xy[b, 1]:
+                ground = height[b]
+                break
+        out[i] = legs - ground < CONTACT_HEIGHT_M
+
+
+@numba.njit(cache=True)
+def _planar_odometry_cov(quat, cov, yaw_rate_var, dt, acc):
+    """``acc += dt * C``: ``C`` the covariance of the planar velocity (x, y) rotated into the heading frame and
+    the yaw rate's (gyro white noise plus the gyro-bias uncertainty about z)."""
+    for i in range(quat.shape[0]):
+        q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        yaw = math.atan2(2 * (q1 * q2 + q0 * q3), 1 - 2 * (q2 * q2 + q3 * q3))
+        c, s = math.cos(yaw), math.sin(yaw)
+        v00, v01, v10, v11 = cov[i, 3, 3], cov[i, 3, 4], cov[i, 4, 3], cov[i, 4, 4]
+        a00, a01 = c * v00 + s * v10, c * v01 + s * v11  # rot V, rot = [[c, s], [-s, c]]
+        a10, a11 = -s * v00 + c * v10, -s * v01 + c * v11
+        acc[i, 0, 0] += (a00 * c + a01 * s) * dt  # (rot V) rot^T
+        acc[i, 0, 1] += (a00 * -s + a01 * c) * dt
+        acc[i, 1, 0] += (a10 * c + a11 * s) * dt
+        acc[i, 1, 1] += (a10 * -s + a11 * c) * dt
+        acc[i, 2, 2] += (yaw_rate_var + cov[i, 14, 14]) * dt
+
+
+@numba.njit(cache=True)
+def _nearest_detections(sel, valid, ids, range_m, az, el, alive, landmarks_3d):
+    """The columns ``sel`` (N, k) of a camera frame: fused mask, landmark points (N, k, 3), range, az, el."""
+    n, k = sel.shape
+    ok = np.empty((n, k), dtype=np.bool_)
+    pts = np.empty((n, k, 3))
+    rng, a, e = np.empty((n, k)), np.empty((n, k)), np.empty((n, k))
+    for i in range(n):
+        for j in range(k):
+            c = sel[i, j]
+            ok[i, j] = valid[i, c] and alive[i]
+            lm = max(ids[i, c], 0)
+            pts[i, j, 0], pts[i, j, 1], pts[i, j, 2] = landmarks_3d[lm, 0], landmarks_3d[lm, 1], landmarks_3d[lm, 2]
+            rng[i, j], a[i, j], e[i, j] = range_m[i, c], az[i, c], el[i, c]
+    return ok, pts, rng, a, e
 
 
 __all__ = ["EstimationLog", "FleetPerception", "rpy_to_quat"]

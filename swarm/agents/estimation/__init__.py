@@ -1,7 +1,9 @@
 """State estimation on each drone: the batched error-state Kalman filter INS and its rotation helpers.
 
-Modules: :mod:`~swarm.agents.estimation.ins` (configuration, state, predict, updates, NEES) and
-:mod:`~swarm.agents.estimation.rotations` (batched quaternions and SO(3)). Only numpy is imported.
+Modules: :mod:`~swarm.agents.estimation.ins` (configuration, state, predict, updates, NEES),
+:mod:`~swarm.agents.estimation.ins_kernels` (the same maths compiled with numba: what ``ins`` runs by default,
+``backend="numpy"`` gives the reference), :mod:`~swarm.agents.estimation.strapdown` (the IMU-rate step) and
+:mod:`~swarm.agents.estimation.rotations` (batched quaternions and SO(3)).
 
 Wiring, per env (SI units; world z up, body FLU, quaternion body -> world ``[w, x, y, z]``)::
 
@@ -33,6 +35,7 @@ from swarm.agents.estimation.ins import (
     ins_predict,
     kalman_update,
     landmark_model,
+    navigation_errors,
     nees,
     std,
     update_baro_altitude,
@@ -55,6 +58,7 @@ __all__ = [
     "ins_predict",
     "kalman_update",
     "landmark_model",
+    "navigation_errors",
     "nees",
     "std",
     "update_baro_altitude",

@@ -558,19 +558,30 @@ def update_baro_altitude(
     """
     n = state.n
     z = np.asarray(z_m, dtype=float).reshape(n)
+    R = _variance(sigma_m, n) ** 2
+    if _backend(backend) == "numba":
+        return _compiled_result(
+            _k.baro_fleet(*_state_arrays(state), _f(z), _f(R), _active(valid, n), _gate(gate_nis))
+        )
     H = np.zeros((n, 1, DIM))
     H[:, 0, 2] = 1.0
     H[:, 0, BARO_BIAS] = 1.0
     y = (z - state.position_m[:, 2] - state.baro_bias_m)[:, None]
-    R = _variance(sigma_m, n) ** 2
     ok = _mask(valid, n) & np.isfinite(z)
-    return kalman_update(state, np.nan_to_num(y), H, R[:, None, None], ok[:, None], gate_nis)
+    return kalman_update(state, np.nan_to_num(y), H, R[:, None, None], ok[:, None], gate_nis, backend="numpy")
 
 
-def _heading_update(state, yaw_rad, var_rad2, offset: bool, valid, gate_nis) -> tuple[InsState, Innovation]:
+def _heading_update(
+    state, yaw_rad, var_rad2, offset: bool, valid, gate_nis, backend
+) -> tuple[InsState, Innovation]:
     """Fuse ``z = yaw (+ b_mag when offset) + noise`` of variance ``var_rad2`` (the two heading aids)."""
     n = state.n
     z = np.asarray(yaw_rad, dtype=float).reshape(n)
+    if _backend(backend) == "numba":
+        return _compiled_result(
+            _k.heading_fleet(*_state_arrays(state), _f(z), _f(var_rad2), bool(offset), _active(valid, n),
+                             _gate(gate_nis))  # fmt: skip
+        )
     yaw, J = _yaw_and_jacobian(state.rotation())
     H = np.zeros((n, 1, DIM))
     H[:, 0, ATT] = J
@@ -578,7 +589,9 @@ def _heading_update(state, yaw_rad, var_rad2, offset: bool, valid, gate_nis) -> 
         H[:, 0, MAG_OFFSET] = 1.0
     y = wrap_angle(z - yaw - (state.mag_offset_rad if offset else 0.0))[:, None]
     ok = _mask(valid, n) & np.isfinite(z)
-    return kalman_update(state, np.nan_to_num(y), H, var_rad2[:, None, None], ok[:, None], gate_nis)
+    return kalman_update(
+        state, np.nan_to_num(y), H, var_rad2[:, None, None], ok[:, None], gate_nis, backend="numpy"
+    )
 
 
 def update_mag_heading(
@@ -591,7 +604,7 @@ def update_mag_heading(
     backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse magnetometer headings ``z = yaw + b_mag + noise`` (rad; the offset state absorbs calibration)."""
-    return _heading_update(state, yaw_rad, _variance(sigma_rad, state.n) ** 2, True, valid, gate_nis)
+    return _heading_update(state, yaw_rad, _variance(sigma_rad, state.n) ** 2, True, valid, gate_nis, backend)
 
 
 def update_yaw(
@@ -604,7 +617,7 @@ def update_yaw(
     backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse an absolute heading without offset (e.g. the SLAM pose's yaw), variance ``var_rad2``."""
-    return _heading_update(state, yaw_rad, _variance(var_rad2, state.n), False, valid, gate_nis)
+    return _heading_update(state, yaw_rad, _variance(var_rad2, state.n), False, valid, gate_nis, backend)
 
 
 def update_position(
@@ -631,11 +644,15 @@ def update_position(
     if k not in (2, 3):
         raise SwarmInputError("update_position.pos_m", f"must be (n, 2) or (n, 3), got {z.shape}")
     C = np.broadcast_to(np.asarray(cov_m2, dtype=float), (n, k, k))
+    if _backend(backend) == "numba":
+        return _compiled_result(
+            _k.fix_fleet(*_state_arrays(state), _f(z), _f(C), 0, _active(valid, n), _gate(gate_nis))
+        )
     H = np.zeros((n, k, DIM))
     H[:, np.arange(k), np.arange(k)] = 1.0
     y = z - state.position_m[:, :k]
     ok = _mask(valid, n) & np.all(np.isfinite(z), axis=1)
-    return kalman_update(state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], k, 1), gate_nis)
+    return kalman_update(state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], k, 1), gate_nis, backend="numpy")
 
 
 def update_velocity(
@@ -660,11 +677,15 @@ def update_velocity(
     z = np.asarray(vel_m_s, dtype=float).reshape(n, 3)
     C = np.asarray(cov_m2_s2, dtype=float)
     C = np.broadcast_to(C * np.eye(3) if C.ndim == 0 else C, (n, 3, 3))
+    if _backend(backend) == "numba":
+        return _compiled_result(
+            _k.fix_fleet(*_state_arrays(state), _f(z), _f(C), 3, _active(valid, n), _gate(gate_nis))
+        )
     H = np.zeros((n, 3, DIM))
     H[:, np.arange(3), 3 + np.arange(3)] = 1.0
     y = z - state.velocity_m_s
     ok = _mask(valid, n) & np.all(np.isfinite(z), axis=1)
-    return kalman_update(state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], 3, 1), gate_nis)
+    return kalman_update(state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], 3, 1), gate_nis, backend="numpy")
 
 
 def landmark_model(
@@ -788,8 +809,10 @@ def update_landmark_bearings(
 
 
 # ----- read-outs --------------------------------------------------------------------------------------------
-def euler_rpy(state: InsState) -> np.ndarray:
+def euler_rpy(state: InsState, *, backend: str = "numba") -> np.ndarray:
     """(n, 3) estimated ZYX roll, pitch, yaw (rad)."""
+    if _backend(backend) == "numba":
+        return _k.rpy_fleet(_f(state.quat_wxyz))
     return rotation_to_rpy(state.rotation())
 
 
@@ -803,24 +826,42 @@ def std(state: InsState) -> np.ndarray:
     return np.sqrt(np.maximum(np.diagonal(state.cov, axis1=1, axis2=2), 0.0))
 
 
-def attitude_error(state: InsState, true_rpy: np.ndarray) -> np.ndarray:
+def attitude_error(state: InsState, true_rpy: np.ndarray, *, backend: str = "numba") -> np.ndarray:
     """(n, 3) world-frame rotation error ``Log(R_true R_est^T)`` (rad), the filter's ``dtheta``."""
+    if _backend(backend) == "numba":
+        return _k.attitude_error_fleet(_f(state.quat_wxyz), _f(true_rpy).reshape(-1, 3))
     q_true = rpy_to_quat(np.asarray(true_rpy, dtype=float).reshape(-1, 3))
     return quat_log(quat_multiply(q_true, quat_conjugate(state.quat_wxyz)))
 
 
-def nees(state: InsState, true_pos: np.ndarray, true_vel: np.ndarray, true_rpy: np.ndarray) -> np.ndarray:
+def nees(
+    state: InsState, true_pos: np.ndarray, true_vel: np.ndarray, true_rpy: np.ndarray, *, backend: str = "numba"
+) -> np.ndarray:
     """(n,) normalised estimation error squared over position, velocity and attitude, divided by its 9 dof.
 
     1.0 on average when the filter is consistent (its covariance matches its errors).
     """
+    if _backend(backend) == "numba":
+        return navigation_errors(state, true_pos, true_vel, true_rpy)[1]
     e = np.concatenate(
         [
             np.asarray(true_pos, dtype=float).reshape(-1, 3) - state.position_m,
             np.asarray(true_vel, dtype=float).reshape(-1, 3) - state.velocity_m_s,
-            attitude_error(state, true_rpy),
+            attitude_error(state, true_rpy, backend="numpy"),
         ],
         axis=1,
     )
     P9 = state.cov[:, :9, :9]
     return np.einsum("ni,ni->n", e, np.linalg.solve(P9, e[:, :, None])[:, :, 0]) / 9.0
+
+
+def navigation_errors(
+    state: InsState, true_pos: np.ndarray, true_vel: np.ndarray, true_rpy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One compiled pass: errors ``[p - p_true, v - v_true, attitude_error]`` (n, 9), :func:`nees` (n,) and
+    the one sigma of position, velocity and attitude (n, 9) (what a flight log records per step)."""
+    n = state.n
+    return _k.nav_errors_fleet(
+        _f(state.position_m), _f(state.velocity_m_s), _f(state.quat_wxyz), _f(state.cov),
+        _f(true_pos).reshape(n, 3), _f(true_vel).reshape(n, 3), _f(true_rpy).reshape(n, 3),
+    )  # fmt: skip

@@ -547,3 +547,93 @@ def landmark_fleet(
         dof[i] = k
         nis[i], acc[i] = _update_drone(i, *out, k, gate, w)
     return out, y, nis, dof, acc
+
+
+# ----- read-outs -------------------------------------------------------------------------------------------
+@numba.njit(cache=True)
+def rpy_fleet(quat):
+    """``ins.euler_rpy``: (n, 3) ZYX roll, pitch, yaw of the quaternions (n, 4)."""
+    n = quat.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        out[i, 0] = math.atan2(2 * (q2 * q3 + q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2))
+        out[i, 1] = math.asin(min(1.0, max(-1.0, -2 * (q1 * q3 - q0 * q2))))
+        out[i, 2] = math.atan2(2 * (q1 * q2 + q0 * q3), 1 - 2 * (q2 * q2 + q3 * q3))
+    return out
+
+
+@numba.njit(cache=True)
+def _rpy_quat(r, p, y):
+    """``rotations.rpy_to_quat`` of one ZYX roll-pitch-yaw."""
+    cr, sr = math.cos(0.5 * r), math.sin(0.5 * r)
+    cp, sp = math.cos(0.5 * p), math.sin(0.5 * p)
+    cy, sy = math.cos(0.5 * y), math.sin(0.5 * y)
+    return (
+        cy * cp * cr + sy * sp * sr,
+        cy * cp * sr - sy * sp * cr,
+        cy * sp * cr + sy * cp * sr,
+        sy * cp * cr - cy * sp * sr,
+    )
+
+
+@numba.njit(cache=True)
+def _attitude_error(quat, i, true_rpy, out, o):
+    """``ins.attitude_error`` of drone ``i`` into ``out[o:o + 3]``: ``Log(q_true q_est^-1)``."""
+    t0, t1, t2, t3 = _rpy_quat(true_rpy[i, 0], true_rpy[i, 1], true_rpy[i, 2])
+    w, x, y, z = _qmul(t0, t1, t2, t3, quat[i, 0], -quat[i, 1], -quat[i, 2], -quat[i, 3])
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    w = min(1.0, max(-1.0, w))
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-10:
+        k = 2.0 / (1.0 if w == 0 else w)
+    else:
+        k = 2.0 * math.atan2(s, w) / s
+    out[o], out[o + 1], out[o + 2] = k * x, k * y, k * z
+
+
+@numba.njit(cache=True)
+def attitude_error_fleet(quat, true_rpy):
+    """(n, 3) ``ins.attitude_error``."""
+    n = quat.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        _attitude_error(quat, i, true_rpy, out[i], 0)
+    return out
+
+
+@numba.njit(cache=True)
+def nav_errors_fleet(pos, vel, quat, cov, true_pos, true_vel, true_rpy):
+    """Per drone: errors ``[p - p_true, v - v_true, attitude_error]`` (n, 9), ``ins.nees`` (n,), and the one
+    sigma of the first nine error states (n, 9)."""
+    n = pos.shape[0]
+    err = np.empty((n, 9))
+    nees = np.empty(n)
+    sd = np.empty((n, 9))
+    S = np.empty((9, 9))
+    Si = np.empty((9, 9))
+    t_err = np.empty(9)
+    for i in range(n):
+        e = err[i]
+        for k in range(3):
+            e[k] = pos[i, k] - true_pos[i, k]
+            e[3 + k] = vel[i, k] - true_vel[i, k]
+        _attitude_error(quat, i, true_rpy, e, 6)
+        for a in range(9):
+            sd[i, a] = math.sqrt(max(cov[i, a, a], 0.0))
+            for b in range(9):
+                S[a, b] = cov[i, a, b]
+        _invert(S, Si, 9)
+        for a in range(6):  # the filter's error is truth minus estimate (as the attitude error is)
+            t_err[a] = -e[a]
+        for a in range(6, 9):
+            t_err[a] = e[a]
+        s = 0.0
+        for a in range(9):
+            t = 0.0
+            for b in range(9):
+                t += Si[a, b] * t_err[b]
+            s += t_err[a] * t
+        nees[i] = s / 9.0
+    return err, nees, sd
