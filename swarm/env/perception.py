@@ -146,7 +146,9 @@ class FleetPerception:
 
             self.isams = [Isam2Slam(self.slam_config, p) for p in st[:, [0, 1, 5]]]
         self.legs_z_m = np.array([lowest_point_m(af) for af in world.airframes], dtype=float)
-        self._boxes_arrays = None  # the building footprints as the contact kernel reads them (built on first use)
+        self._boxes_arrays = (
+            None  # the building footprints as the contact kernel reads them (built on first use)
+        )
         self._landmarks_3d_c = np.ascontiguousarray(self.landmarks_3d, dtype=float).reshape(-1, 3)
         self.errors = EstimationLog(n)
 
@@ -222,7 +224,9 @@ class FleetPerception:
     def _accumulate_odometry(self, ins, dt: float) -> None:
         """The covariance of the INS's planar motion over the step, in the SLAM's body frame."""
         k = self.imu_noise_scale * self.config.gyro_noise_density
-        _planar_odometry_cov(ins.quat_wxyz, ins.cov, (k**2) * self.imu_part.rate_hz, float(dt), self._slam_odo_cov)
+        _planar_odometry_cov(
+            ins.quat_wxyz, ins.cov, (k**2) * self.imu_part.rate_hz, float(dt), self._slam_odo_cov
+        )
         self._slam_t += dt
 
     def _slam_step(self, states: np.ndarray, ins, alive: np.ndarray):
@@ -444,7 +448,11 @@ def _nearest_detections(sel, valid, ids, range_m, az, el, alive, landmarks_3d):
             c = sel[i, j]
             ok[i, j] = valid[i, c] and alive[i]
             lm = max(ids[i, c], 0)
-            pts[i, j, 0], pts[i, j, 1], pts[i, j, 2] = landmarks_3d[lm, 0], landmarks_3d[lm, 1], landmarks_3d[lm, 2]
+            pts[i, j, 0], pts[i, j, 1], pts[i, j, 2] = (
+                landmarks_3d[lm, 0],
+                landmarks_3d[lm, 1],
+                landmarks_3d[lm, 2],
+            )
             rng[i, j], a[i, j], e[i, j] = range_m[i, c], az[i, c], el[i, c]
     return ok, pts, rng, a, e
 

@@ -487,9 +487,14 @@ def kalman_update(
     n, m = valid.shape
     if _backend(backend) == "numba":
         return _compiled_result(
-            _k.kalman_fleet(*_state_arrays(state), _f(np.broadcast_to(residual, (n, m))),
-                            _f(np.broadcast_to(H, (n, m, DIM))), _f(np.broadcast_to(R, (n, m, m))),
-                            np.ascontiguousarray(valid), _gate(gate_nis))  # fmt: skip
+            _k.kalman_fleet(
+                *_state_arrays(state),
+                _f(np.broadcast_to(residual, (n, m))),
+                _f(np.broadcast_to(H, (n, m, DIM))),
+                _f(np.broadcast_to(R, (n, m, m))),
+                np.ascontiguousarray(valid),
+                _gate(gate_nis),
+            )  # fmt: skip
         )
     vm = valid.astype(float)
     y = np.where(valid, residual, 0.0)
@@ -579,8 +584,9 @@ def _heading_update(
     z = np.asarray(yaw_rad, dtype=float).reshape(n)
     if _backend(backend) == "numba":
         return _compiled_result(
-            _k.heading_fleet(*_state_arrays(state), _f(z), _f(var_rad2), bool(offset), _active(valid, n),
-                             _gate(gate_nis))  # fmt: skip
+            _k.heading_fleet(
+                *_state_arrays(state), _f(z), _f(var_rad2), bool(offset), _active(valid, n), _gate(gate_nis)
+            )  # fmt: skip
         )
     yaw, J = _yaw_and_jacobian(state.rotation())
     H = np.zeros((n, 1, DIM))
@@ -652,7 +658,9 @@ def update_position(
     H[:, np.arange(k), np.arange(k)] = 1.0
     y = z - state.position_m[:, :k]
     ok = _mask(valid, n) & np.all(np.isfinite(z), axis=1)
-    return kalman_update(state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], k, 1), gate_nis, backend="numpy")
+    return kalman_update(
+        state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], k, 1), gate_nis, backend="numpy"
+    )
 
 
 def update_velocity(
@@ -685,7 +693,9 @@ def update_velocity(
     H[:, np.arange(3), 3 + np.arange(3)] = 1.0
     y = z - state.velocity_m_s
     ok = _mask(valid, n) & np.all(np.isfinite(z), axis=1)
-    return kalman_update(state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], 3, 1), gate_nis, backend="numpy")
+    return kalman_update(
+        state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], 3, 1), gate_nis, backend="numpy"
+    )
 
 
 def landmark_model(
@@ -770,12 +780,22 @@ def update_landmark_bearings(
     if _backend(backend) == "numba":
         with_range = range_m is not None
         rng = _f(np.broadcast_to(range_m if with_range else 0.0, (n, K)))
-        var_r = _f(np.broadcast_to(np.asarray(range_sigma_m if with_range else 1.0, dtype=float), (n, K)) ** 2)
+        var_r = _f(
+            np.broadcast_to(np.asarray(range_sigma_m if with_range else 1.0, dtype=float), (n, K)) ** 2
+        )
         return _compiled_result(
             _k.landmark_fleet(
-                *_state_arrays(state), _f(L), _f(np.reshape(azimuth_rad, (n, K))),
-                _f(np.reshape(elevation_rad, (n, K))), rng, float(sigma_rad) ** 2, var_r, with_range,
-                _f(mount_xyz_m), np.ascontiguousarray(np.reshape(valid, (n, K)), dtype=np.bool_), _gate(gate_nis),
+                *_state_arrays(state),
+                _f(L),
+                _f(np.reshape(azimuth_rad, (n, K))),
+                _f(np.reshape(elevation_rad, (n, K))),
+                rng,
+                float(sigma_rad) ** 2,
+                var_r,
+                with_range,
+                _f(mount_xyz_m),
+                np.ascontiguousarray(np.reshape(valid, (n, K)), dtype=np.bool_),
+                _gate(gate_nis),
             )  # fmt: skip
         )
     ok = np.asarray(valid, dtype=bool).reshape(n, K) & np.all(np.isfinite(L), axis=2)
@@ -835,7 +855,12 @@ def attitude_error(state: InsState, true_rpy: np.ndarray, *, backend: str = "num
 
 
 def nees(
-    state: InsState, true_pos: np.ndarray, true_vel: np.ndarray, true_rpy: np.ndarray, *, backend: str = "numba"
+    state: InsState,
+    true_pos: np.ndarray,
+    true_vel: np.ndarray,
+    true_rpy: np.ndarray,
+    *,
+    backend: str = "numba",
 ) -> np.ndarray:
     """(n,) normalised estimation error squared over position, velocity and attitude, divided by its 9 dof.
 

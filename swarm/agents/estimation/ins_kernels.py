@@ -73,7 +73,9 @@ def _qnormalize(q0, q1, q2, q3):
 
 # ----- propagation -----------------------------------------------------------------------------------------
 @numba.njit(cache=True)
-def predict_fleet(pos, vel, quat, ba, bg, bb, cov, accel, gyro, dt, gravity, inv_tau, q_rates, baro_var, active):
+def predict_fleet(
+    pos, vel, quat, ba, bg, bb, cov, accel, gyro, dt, gravity, inv_tau, q_rates, baro_var, active
+):
     """``ins.ins_predict``: strapdown over ``dt`` (n,) and ``Phi P Phi^T + Q``; inactive drones copied.
 
     Returns new ``(pos, vel, quat, baro_bias, cov)``.
@@ -528,7 +530,10 @@ def landmark_fleet(
         k = 0
         for j in range(K):
             if not (
-                valid[i, j] and math.isfinite(L[i, j, 0]) and math.isfinite(L[i, j, 1]) and math.isfinite(L[i, j, 2])
+                valid[i, j]
+                and math.isfinite(L[i, j, 0])
+                and math.isfinite(L[i, j, 1])
+                and math.isfinite(L[i, j, 2])
             ):
                 continue
             pa, pe, pr = _landmark_rows(R, pos[i, 0], pos[i, 1], pos[i, 2], L[i, j], mount, J, Hrow)
