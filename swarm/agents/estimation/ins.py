@@ -327,6 +327,13 @@ def _f(x) -> np.ndarray:
 def _active(mask, n: int) -> np.ndarray:
     if mask is None:
         return np.ones(n, dtype=np.bool_)
+    if (
+        isinstance(mask, np.ndarray)
+        and mask.dtype == np.bool_
+        and mask.shape == (n,)
+        and mask.flags.c_contiguous
+    ):
+        return mask if mask.flags.writeable else mask.copy()  # the kernels only read it
     m = np.ascontiguousarray(np.broadcast_to(np.asarray(mask, dtype=np.bool_), (n,)))
     return m if m.flags.writeable else m.copy()
 
@@ -529,6 +536,8 @@ def _mask(valid: np.ndarray | None, n: int, m: int | None = None) -> np.ndarray:
 
 
 def _variance(value, n: int) -> np.ndarray:
+    if isinstance(value, float | int) and math.isfinite(value) and value > 0:
+        return np.full(n, float(value))
     v = np.broadcast_to(np.asarray(value, dtype=float), (n,))
     if np.any(~np.isfinite(v)) or np.any(v <= 0):
         raise SwarmInputError("ins update noise", "sigma/variance must be positive and finite")

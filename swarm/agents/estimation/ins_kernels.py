@@ -239,30 +239,68 @@ def _update_drone(i, pos, vel, quat, ba, bg, bb, bm, cov, m, gate, w):
             s = 0.5 * (S[r, q] + S[q, r])
             S[r, q] = s
             S[q, r] = s
-    if m == 1:
-        Si[0, 0] = 1.0 / S[0, 0]
-    else:
-        _invert(S, Si, m)
-    nis = 0.0
-    for r in range(m):
-        s = 0.0
-        for q in range(m):
-            s += Si[r, q] * yv[q]
-        nis += yv[r] * s
-    if nis > gate:
-        return nis, False
-    for a in range(DIM):
-        for q in range(m):
-            s = 0.0
-            for r in range(m):
-                s += PHt[a, r] * Si[r, q]
-            K[a, q] = s
     dx = np.zeros(DIM)
-    for a in range(DIM):
-        s = 0.0
+    # S = L L^T (Cholesky, L in Si): K = PHt S^-1 by two triangular solves, nis = |L^-1 y|^2
+    chol = True
+    for j in range(m):
+        d = S[j, j]
+        for k in range(j):
+            d -= Si[j, k] * Si[j, k]
+        if not d > 0.0:
+            chol = False
+            break
+        Si[j, j] = math.sqrt(d)
+        for r in range(j + 1, m):
+            t = S[r, j]
+            for k in range(j):
+                t -= Si[r, k] * Si[j, k]
+            Si[r, j] = t / Si[j, j]
+    if chol:
+        z = np.empty(m)
+        nis = 0.0
         for r in range(m):
-            s += K[a, r] * yv[r]
-        dx[a] = s
+            t = yv[r]
+            for k in range(r):
+                t -= Si[r, k] * z[k]
+            z[r] = t / Si[r, r]
+            nis += z[r] * z[r]
+        if nis > gate:
+            return nis, False
+        for a in range(DIM):  # U = PHt L^-T (in K), dx = U z, then K = U L^-1 (in place, last column first)
+            for r in range(m):
+                t = PHt[a, r]
+                for k in range(r):
+                    t -= Si[r, k] * K[a, k]
+                K[a, r] = t / Si[r, r]
+            t = 0.0
+            for r in range(m):
+                t += K[a, r] * z[r]
+            dx[a] = t
+            for r in range(m - 1, -1, -1):
+                t = K[a, r]
+                for k in range(r + 1, m):
+                    t -= Si[k, r] * K[a, k]
+                K[a, r] = t / Si[r, r]
+    else:  # not positive definite to working precision: the explicit inverse, as the reference does
+        _invert(S, Si, m)
+        nis = 0.0
+        for r in range(m):
+            t = 0.0
+            for q in range(m):
+                t += Si[r, q] * yv[q]
+            nis += yv[r] * t
+        if nis > gate:
+            return nis, False
+        for a in range(DIM):
+            for q in range(m):
+                t = 0.0
+                for r in range(m):
+                    t += PHt[a, r] * Si[r, q]
+                K[a, q] = t
+            t = 0.0
+            for r in range(m):
+                t += K[a, r] * yv[r]
+            dx[a] = t
     # Joseph form: (I - K H) P (I - K H)^T + K R K^T, with K H nonzero in the columns of H only
     for a in range(DIM):
         for jc in range(nc):
@@ -284,18 +322,33 @@ def _update_drone(i, pos, vel, quat, ba, bg, bb, bm, cov, m, gate, w):
             for jc in range(nc):
                 s -= A[a, cols[jc]] * KH[b, jc]
             Pn[a, b] = s
-    for a in range(DIM):  # + K R K^T
-        for r in range(m):
-            s = 0.0
-            for q in range(m):
-                s += K[a, q] * Rv[q, r]
-            PHt[a, r] = s  # PHt is free now: K R
-    for a in range(DIM):
-        for b in range(DIM):
-            s = 0.0
+    diag = True
+    for r in range(m):
+        for q in range(m):
+            if r != q and Rv[r, q] != 0.0:
+                diag = False
+    if diag:  # + K R K^T, R diagonal (every aid but a correlated fix)
+        for a in range(DIM):
+            for b in range(a, DIM):
+                s = 0.0
+                for r in range(m):
+                    s += K[a, r] * Rv[r, r] * K[b, r]
+                Pn[a, b] += s
+                if b != a:
+                    Pn[b, a] += s
+    else:
+        for a in range(DIM):  # + K R K^T
             for r in range(m):
-                s += PHt[a, r] * K[b, r]
-            Pn[a, b] += s
+                s = 0.0
+                for q in range(m):
+                    s += K[a, q] * Rv[q, r]
+                PHt[a, r] = s  # PHt is free now: K R
+        for a in range(DIM):
+            for b in range(DIM):
+                s = 0.0
+                for r in range(m):
+                    s += PHt[a, r] * K[b, r]
+                Pn[a, b] += s
     # injection and the reset G = I + [dtheta / 2]x on the attitude rows and columns
     for k in range(3):
         pos[i, k] += dx[k]
