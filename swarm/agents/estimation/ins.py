@@ -29,6 +29,11 @@ Every update is the Kalman update in Joseph form ``P = (I - K H) P (I - K H)^T +
 error injection and the reset ``G = blockdiag(I, I, I + [dtheta / 2]x, I, ...)`` (Sola 7.2). Every function
 is pure: it returns a new :class:`InsState`; inactive drones (``active``/``valid`` False) are returned
 unchanged. Each update also returns an :class:`Innovation` (normalised innovation squared for NIS tests).
+
+Backends: every public function runs the compiled fleet kernels of
+:mod:`~swarm.agents.estimation.ins_kernels` by default (``backend="numba"``: scalar loops over the drones, the
+update on each drone's fused rows only, Cholesky solves); ``backend="numpy"`` runs the batched numpy bodies
+below, the reference ``tests/test_ins_kernels.py`` holds the kernels to (1e-10).
 """
 
 from __future__ import annotations
