@@ -7,7 +7,7 @@ the innovation must agree to 1e-10 (absolute, on values of order one).
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -185,6 +185,26 @@ def test_read_outs_equal_numpy(n):
     np.testing.assert_allclose(err[:, 6:], ins.attitude_error(st, tr, backend="numpy"), rtol=0, atol=1e-12)
     np.testing.assert_allclose(nees, ins.nees(st, tp, tv, tr, backend="numpy"), rtol=1e-10)
     np.testing.assert_allclose(sd, ins.std(st)[:, :9], rtol=1e-14)
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_env_step_equals_the_calls_it_fuses(n):
+    """``env_step`` (covariance from the last covariance step on the strapdown nominal, baro, mag, zero velocity)
+    compiled equals the numpy sequence of ``ins_predict`` and the three updates."""
+    rng = np.random.default_rng(90 + n)
+    cov_state = _fleet(n, 91 + n)
+    nominal = replace(cov_state, position_m=cov_state.position_m + rng.normal(0, 0.2, (n, 3)),
+                      quat_wxyz=rpy_to_quat(rng.uniform(-0.3, 0.3, (n, 3))))  # fmt: skip
+    cfg = ins.InsConfig()
+    alive = _mask(rng, n, 0.8)
+    for rest in (np.zeros(n, bool), alive & (rng.random(n) < 0.5)):
+        kw = dict(baro_m=nominal.position_m[:, 2] + rng.normal(0, 0.3, n), baro_sigma_m=0.3,
+                  mag_yaw_rad=rng.uniform(-np.pi, np.pi, n), mag_sigma_rad=0.05, zero_velocity=rest,
+                  zero_velocity_var=0.02**2)  # fmt: skip
+        acc, gyr = rng.normal(0, 1, (n, 3)) + [0, 0, 9.8], rng.normal(0, 0.2, (n, 3))
+        a, b = _both(ins.env_step, nominal, cov_state, acc, gyr, 0.1, cfg, alive, **kw)
+        _assert_states_equal(a, b)
+        np.testing.assert_array_equal(a.cov[~alive], cov_state.cov[~alive])  # dead drones: nothing changes
 
 
 def test_a_filtered_flight_is_the_same_on_both_backends():

@@ -182,24 +182,22 @@ class FleetPerception:
         dt = self._sum_t
         f_mean, w_mean = self._sum_f / dt, self._sum_w / dt
         self._sum_f[:], self._sum_w[:], self._sum_t = 0.0, 0.0, 0.0
-        prior = nav.ins_predict(self._cov_state, f_mean, w_mean, dt, self.config, active=alive)
-        nominal = self.ins
-        ins = dataclasses.replace(nominal, cov=prior.cov, baro_bias_m=prior.baro_bias_m)
         rng = self.rng_aid
-        ins, _ = nav.update_baro_altitude(
-            ins, self.baro.measure(states[:, 2], rng, dt_s=dt), self.baro_cfg.noise_sigma_m, valid=alive
-        )
-        ins, _ = nav.update_mag_heading(
-            ins, self.mag.measure(states[:, 5], rng), self.mag_cfg.heading_sigma_rad, valid=alive
-        )
+        z_baro = self.baro.measure(states[:, 2], rng, dt_s=dt)
+        yaw_mag = self.mag.measure(states[:, 5], rng)
         contact = self.contact(states)
         # at rest: the specific force is gravity alone and the gyro is still (not at take-off or touch-down)
         quiet = (np.abs(np.linalg.norm(f_mean, axis=1) - self.config.gravity_m_s2) < 0.3) & (
             np.linalg.norm(w_mean, axis=1) < 0.05
         )
         rest = alive & contact & quiet
-        if rest.any():
-            ins, _ = nav.update_velocity(ins, np.zeros((self.n, 3)), ZERO_VELOCITY_SIGMA_M_S**2, valid=rest)
+        # covariance over the step (from the last covariance step's state) on the strapdown's nominal, then
+        # barometer, magnetometer and zero velocity while at rest: one compiled call
+        ins = nav.env_step(
+            self.ins, self._cov_state, f_mean, w_mean, dt, self.config, alive, baro_m=z_baro,
+            baro_sigma_m=self.baro_cfg.noise_sigma_m, mag_yaw_rad=yaw_mag, mag_sigma_rad=self.mag_cfg.heading_sigma_rad,
+            zero_velocity=rest, zero_velocity_var=ZERO_VELOCITY_SIGMA_M_S**2,
+        )  # fmt: skip
         self._accumulate_odometry(ins, dt)
         if t_s + 1e-9 >= self._slam_next_t:
             self._slam_next_t += self.slam_period_s

@@ -712,6 +712,59 @@ def update_velocity(
     )
 
 
+def env_step(
+    nominal: InsState,
+    cov_state: InsState,
+    accel_m_s2: np.ndarray,
+    gyro_rad_s: np.ndarray,
+    dt_s: float,
+    config: InsConfig,
+    alive: np.ndarray,
+    *,
+    baro_m: np.ndarray,
+    baro_sigma_m: float,
+    mag_yaw_rad: np.ndarray,
+    mag_sigma_rad: float,
+    zero_velocity: np.ndarray,
+    zero_velocity_var: float,
+    backend: str = "numba",
+) -> InsState:
+    """The filter's once-per-env-step work before the camera, as the fleet runs it (PX4's EKF2 split).
+
+    The nominal state comes from the strapdown at the IMU rate (``nominal``); the covariance (and the
+    barometer bias) is propagated over the env step from ``cov_state``, the state of the last covariance step
+    (its attitude and biases set the transition) with the step's mean IMU sample; then the barometer and
+    magnetometer updates where ``alive`` and the zero-velocity update where ``zero_velocity``. The same as
+    :func:`ins_predict`, :func:`update_baro_altitude`, :func:`update_mag_heading` and :func:`update_velocity`
+    in turn (the ``"numpy"`` backend calls exactly those), in one compiled call.
+    """
+    if _backend(backend) == "numpy":
+        prior = ins_predict(cov_state, accel_m_s2, gyro_rad_s, dt_s, config, active=alive, backend="numpy")
+        st = replace(nominal, cov=prior.cov, baro_bias_m=prior.baro_bias_m)
+        st, _ = update_baro_altitude(st, baro_m, baro_sigma_m, valid=alive, backend="numpy")
+        st, _ = update_mag_heading(st, mag_yaw_rad, mag_sigma_rad, valid=alive, backend="numpy")
+        if np.any(zero_velocity):
+            st, _ = update_velocity(
+                st, np.zeros((st.n, 3)), zero_velocity_var, valid=zero_velocity, backend="numpy"
+            )
+        return st
+    n = nominal.n
+    if not (math.isfinite(dt_s) and dt_s >= 0):
+        raise SwarmInputError("env_step.dt_s", "must be finite and non-negative")
+    pos, vel, quat, ba, bg, bb, bm, P = _k.env_step_fleet(
+        _f(nominal.position_m), _f(nominal.velocity_m_s), _f(nominal.quat_wxyz), _f(nominal.accel_bias_m_s2),
+        _f(nominal.gyro_bias_rad_s), _f(nominal.mag_offset_rad), _f(cov_state.quat_wxyz),
+        _f(cov_state.accel_bias_m_s2), _f(cov_state.gyro_bias_rad_s), _f(cov_state.baro_bias_m), _f(cov_state.cov),
+        _f(accel_m_s2).reshape(n, 3), _f(gyro_rad_s).reshape(n, 3), np.full(n, float(dt_s)),
+        float(config.gravity_m_s2), 1.0 / config.baro_bias_time_constant_s, _noise_rates(config),
+        float(config.baro_bias_sigma_m**2), _active(alive, n), _f(baro_m).reshape(n),
+        _variance(baro_sigma_m, n) ** 2, _f(mag_yaw_rad).reshape(n), _variance(mag_sigma_rad, n) ** 2,
+        _active(zero_velocity, n), float(_variance(zero_velocity_var, 1)[0]),
+    )  # fmt: skip
+    return InsState(position_m=pos, velocity_m_s=vel, quat_wxyz=quat, accel_bias_m_s2=ba, gyro_bias_rad_s=bg,
+                    baro_bias_m=bb, mag_offset_rad=bm, cov=P)  # fmt: skip
+
+
 def landmark_model(
     state: InsState,
     landmarks_m: np.ndarray,

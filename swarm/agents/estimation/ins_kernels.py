@@ -425,19 +425,20 @@ def kalman_fleet(pos, vel, quat, ba, bg, bb, bm, cov, residual, H, R, valid, gat
 
 
 @numba.njit(cache=True)
-def baro_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, var, valid, gate):
-    """``ins.update_baro_altitude``: ``z = p_z + b_baro + noise`` of variance ``var`` (n,)."""
-    n = pos.shape[0]
-    out = _copy_state(pos, vel, quat, ba, bg, bb, bm, cov)
-    y = np.zeros((n, 1))
-    nis = np.full(n, np.nan)
-    dof = np.zeros(n, dtype=np.int64)
-    acc = np.zeros(n, dtype=np.bool_)
+def _innovations(n, m):
+    """Per drone: residual rows (n, m), NIS (NaN: nothing fused), fused rows, applied."""
+    return np.zeros((n, m)), np.full(n, np.nan), np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.bool_)
+
+
+@numba.njit(cache=True)
+def _baro_into(out, z, var, valid, gate, y, nis, dof, acc):
+    """The barometer update applied to the state arrays ``out`` in place."""
+    pos, bb = out[0], out[5]
     w = _work(1)
     Hv, yv, Rv = w[0], w[1], w[2]
     Hv[0, 2] = 1.0
     Hv[0, 15] = 1.0
-    for i in range(n):
+    for i in range(pos.shape[0]):
         if not (valid[i] and math.isfinite(z[i])):
             continue
         r = z[i] - pos[i, 2] - bb[i]
@@ -446,23 +447,26 @@ def baro_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, var, valid, gate):
         Rv[0, 0] = var[i]
         dof[i] = 1
         nis[i], acc[i] = _update_drone(i, *out, 1, gate, w)
+
+
+@numba.njit(cache=True)
+def baro_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, var, valid, gate):
+    """``ins.update_baro_altitude``: ``z = p_z + b_baro + noise`` of variance ``var`` (n,)."""
+    out = _copy_state(pos, vel, quat, ba, bg, bb, bm, cov)
+    y, nis, dof, acc = _innovations(pos.shape[0], 1)
+    _baro_into(out, z, var, valid, gate, y, nis, dof, acc)
     return out, y, nis, dof, acc
 
 
 @numba.njit(cache=True)
-def heading_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, var, offset, valid, gate):
-    """``ins._heading_update``: ``z = yaw (+ b_mag when offset) + noise`` of variance ``var`` (n,)."""
-    n = pos.shape[0]
-    out = _copy_state(pos, vel, quat, ba, bg, bb, bm, cov)
-    y = np.zeros((n, 1))
-    nis = np.full(n, np.nan)
-    dof = np.zeros(n, dtype=np.int64)
-    acc = np.zeros(n, dtype=np.bool_)
+def _heading_into(out, z, var, offset, valid, gate, y, nis, dof, acc):
+    """The heading update applied to the state arrays ``out`` in place."""
+    quat, bm = out[2], out[6]
     w = _work(1)
     Hv, yv, Rv = w[0], w[1], w[2]
     if offset:
         Hv[0, 16] = 1.0
-    for i in range(n):
+    for i in range(quat.shape[0]):
         if not (valid[i] and math.isfinite(z[i])):
             continue
         q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
@@ -479,24 +483,26 @@ def heading_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, var, offset, valid, ga
         Rv[0, 0] = var[i]
         dof[i] = 1
         nis[i], acc[i] = _update_drone(i, *out, 1, gate, w)
+
+
+@numba.njit(cache=True)
+def heading_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, var, offset, valid, gate):
+    """``ins._heading_update``: ``z = yaw (+ b_mag when offset) + noise`` of variance ``var`` (n,)."""
+    out = _copy_state(pos, vel, quat, ba, bg, bb, bm, cov)
+    y, nis, dof, acc = _innovations(pos.shape[0], 1)
+    _heading_into(out, z, var, offset, valid, gate, y, nis, dof, acc)
     return out, y, nis, dof, acc
 
 
 @numba.njit(cache=True)
-def fix_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, C, first, valid, gate):
-    """``ins.update_position`` (``first = 0``, ``z`` (n, 2 or 3)) and ``ins.update_velocity`` (``first = 3``):
-    the states ``first .. first + k`` measured directly with covariance ``C`` (n, k, k)."""
+def _fix_into(out, z, C, first, valid, gate, y, nis, dof, acc):
+    """The direct fix of states ``first .. first + k`` applied to the state arrays ``out`` in place."""
     n, k = z.shape
-    out = _copy_state(pos, vel, quat, ba, bg, bb, bm, cov)
-    y = np.zeros((n, k))
-    nis = np.full(n, np.nan)
-    dof = np.zeros(n, dtype=np.int64)
-    acc = np.zeros(n, dtype=np.bool_)
     w = _work(k)
     Hv, yv, Rv = w[0], w[1], w[2]
     for r in range(k):
         Hv[r, first + r] = 1.0
-    est = pos if first == 0 else vel
+    est = out[0] if first == 0 else out[1]
     for i in range(n):
         ok = valid[i]
         for r in range(k):
@@ -511,7 +517,65 @@ def fix_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, C, first, valid, gate):
                 Rv[r, q] = C[i, r, q]
         dof[i] = k
         nis[i], acc[i] = _update_drone(i, *out, k, gate, w)
+
+
+@numba.njit(cache=True)
+def fix_fleet(pos, vel, quat, ba, bg, bb, bm, cov, z, C, first, valid, gate):
+    """``ins.update_position`` (``first = 0``, ``z`` (n, 2 or 3)) and ``ins.update_velocity`` (``first = 3``):
+    the states ``first .. first + k`` measured directly with covariance ``C`` (n, k, k)."""
+    out = _copy_state(pos, vel, quat, ba, bg, bb, bm, cov)
+    y, nis, dof, acc = _innovations(z.shape[0], z.shape[1])
+    _fix_into(out, z, C, first, valid, gate, y, nis, dof, acc)
     return out, y, nis, dof, acc
+
+
+@numba.njit(cache=True)
+def env_step_fleet(
+    pos,
+    vel,
+    quat,
+    ba,
+    bg,
+    bm,
+    cquat,
+    cba,
+    cbg,
+    cbb,
+    ccov,
+    accel,
+    gyro,
+    dt,
+    gravity,
+    inv_tau,
+    q_rates,
+    baro_var,
+    alive,
+    z_baro,
+    var_baro,
+    z_mag,
+    var_mag,
+    rest,
+    var_zupt,
+):
+    """``ins.env_step``: the covariance propagated from the last covariance step's state (``c*``) over the env
+    step, on the strapdown's nominal state; then barometer, magnetometer (both where ``alive``) and zero
+    velocity (where ``rest``). Returns the new state arrays."""
+    n = pos.shape[0]
+    _, _, _, bb, cov = predict_fleet(pos, vel, cquat, cba, cbg, cbb, ccov, accel, gyro, dt, gravity, inv_tau,
+                                     q_rates, baro_var, alive)  # fmt: skip
+    out = (pos.copy(), vel.copy(), quat.copy(), ba.copy(), bg.copy(), bb, bm.copy(), cov)
+    y, nis, dof, acc = _innovations(n, 1)
+    _baro_into(out, z_baro, var_baro, alive, math.inf, y, nis, dof, acc)
+    y, nis, dof, acc = _innovations(n, 1)
+    _heading_into(out, z_mag, var_mag, True, alive, math.inf, y, nis, dof, acc)
+    zero = np.zeros((n, 3))
+    C = np.zeros((n, 3, 3))
+    for i in range(n):
+        for k in range(3):
+            C[i, k, k] = var_zupt
+    y, nis, dof, acc = _innovations(n, 3)
+    _fix_into(out, zero, C, 3, rest, math.inf, y, nis, dof, acc)
+    return out
 
 
 @numba.njit(cache=True)
