@@ -4,7 +4,8 @@ Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/ins_kernels.py`` (writes ``
 
 Per fleet size, the wall time of one call of each public function of :mod:`swarm.agents.estimation.ins` as
 :meth:`swarm.env.perception.FleetPerception.step_update` calls them once per env step (covariance propagation,
-barometer, magnetometer, zero velocity, the two passes of camera bearings with depth to 1 + 7 landmarks, the
+barometer, magnetometer, zero velocity, the four fused in :func:`~swarm.agents.estimation.ins.env_step`
+(what the env calls), the two passes of camera bearings with depth to 1 + 7 landmarks, the
 euler read-out, the flight log's errors and NEES), with ``backend="numba"`` and ``backend="numpy"``, and their
 ratio. The first compiled call (numba's cache load or compile) is timed apart as ``first_call_s``.
 """
@@ -57,6 +58,22 @@ def _cases(n: int, seed: int = 0):
         "baro": lambda be: ins.update_baro_altitude(st, z, 0.3, valid=alive, backend=be),
         "mag": lambda be: ins.update_mag_heading(st, rng.normal(0, 0.05, n), 0.05, valid=alive, backend=be),
         "zupt": lambda be: ins.update_velocity(st, np.zeros((n, 3)), 0.02**2, valid=alive, backend=be),
+        "env_step (the four above)": lambda be: ins.env_step(
+            st,
+            st,
+            acc,
+            gyr,
+            0.1,
+            cfg,
+            alive,
+            baro_m=z,
+            baro_sigma_m=0.3,
+            mag_yaw_rad=np.zeros(n),
+            mag_sigma_rad=0.05,
+            zero_velocity=alive,
+            zero_velocity_var=0.02**2,
+            backend=be,
+        ),
         "landmarks 1st": lambda be: lm(first, be),
         "landmarks rest": lambda be: lm(rest, be),
         "euler": lambda be: ins.euler_rpy(st, backend=be),
@@ -96,10 +113,13 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"| {r['drones']} | {r['call']} | {r['numba_us']:.1f} | {r['numpy_us']:.1f} | "
               f"{r['numpy_us'] / r['numba_us']:.1f}x |")  # fmt: skip
+    # what FleetPerception.step_update calls once per env step (the euler read-out three times)
+    per_step = {"env_step (the four above)": 1, "landmarks 1st": 1, "landmarks rest": 1, "euler": 3,
+                "log (errors, NEES)": 1}  # fmt: skip
     for n in a.drones:
-        nb = sum(r["numba_us"] for r in rows if r["drones"] == n)
-        npy = sum(r["numpy_us"] for r in rows if r["drones"] == n)
-        print(f"| {n} | **all, one env step** | {nb:.1f} | {npy:.1f} | {npy / nb:.1f}x |")
+        nb = sum(per_step.get(r["call"], 0) * r["numba_us"] for r in rows if r["drones"] == n)
+        npy = sum(per_step.get(r["call"], 0) * r["numpy_us"] for r in rows if r["drones"] == n)
+        print(f"| {n} | **one env step's INS work** | {nb:.1f} | {npy:.1f} | {npy / nb:.1f}x |")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = a.out.with_suffix(".json.tmp")
     tmp.write_text(json.dumps({"first_call_s": first_call_s, "rows": rows}, indent=2))
