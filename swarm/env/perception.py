@@ -146,9 +146,8 @@ class FleetPerception:
 
             self.isams = [Isam2Slam(self.slam_config, p) for p in st[:, [0, 1, 5]]]
         self.legs_z_m = np.array([lowest_point_m(af) for af in world.airframes], dtype=float)
-        self._boxes_arrays = (
-            None  # the building footprints as the contact kernel reads them (built on first use)
-        )
+        # the building footprints as the contact kernel reads them (built on first use)
+        self._boxes_arrays = None
         self._landmarks_3d_c = np.ascontiguousarray(self.landmarks_3d, dtype=float).reshape(-1, 3)
         self.errors = EstimationLog(n)
 
