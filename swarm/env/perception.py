@@ -30,7 +30,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import numba
 import numpy as np
 
 from swarm.agents.estimation import ins as nav
@@ -42,6 +41,7 @@ from swarm.agents.slam.batched import BatchedEkfSlam
 from swarm.agents.slam.models import SlamConfig
 from swarm.env.builder import ground_markers
 from swarm.env.observations import NavView
+from swarm.env.perception_kernels import contact_switches, nearest_detections, planar_odometry_cov
 from swarm.geometry import wrap_angle
 from swarm.world.barometer import Barometer, BarometerConfig
 from swarm.world.camera import CameraConfig
@@ -215,13 +215,19 @@ class FleetPerception:
                 b.center_m.reshape(-1, 2), np.cos(b.yaw_rad).reshape(-1), np.sin(b.yaw_rad).reshape(-1),
                 b.half_size_m.reshape(-1, 2), b.height_m.reshape(-1)))  # fmt: skip
         out = np.empty(self.n, dtype=bool)
-        _contact_switches(np.ascontiguousarray(states, dtype=float), self.legs_z_m, *self._boxes_arrays, out)
+        contact_switches(
+            np.ascontiguousarray(states, dtype=float),
+            self.legs_z_m,
+            *self._boxes_arrays,
+            CONTACT_HEIGHT_M,
+            out,
+        )
         return out
 
     def _accumulate_odometry(self, ins, dt: float) -> None:
         """The covariance of the INS's planar motion over the step, in the SLAM's body frame."""
         k = self.imu_noise_scale * self.config.gyro_noise_density
-        _planar_odometry_cov(
+        planar_odometry_cov(
             ins.quat_wxyz, ins.cov, (k**2) * self.imu_part.rate_hz, float(dt), self._slam_odo_cov
         )
         self._slam_t += dt
@@ -249,7 +255,7 @@ class FleetPerception:
             sel = np.argsort(np.where(frame.valid, np.nan_to_num(frame.range_m, nan=1e3), np.inf), axis=1)[
                 :, :k
             ]
-            ok, pts, rng_m, az, el = _nearest_detections(
+            ok, pts, rng_m, az, el = nearest_detections(
                 np.ascontiguousarray(sel), frame.valid, frame.ids, frame.range_m, frame.azimuth_rad,
                 frame.elevation_rad, np.asarray(alive, dtype=bool), self._landmarks_3d_c,
             )  # fmt: skip
@@ -396,62 +402,6 @@ class EstimationLog:
             "nees_mean": self.nees_sum / c,
         }
         return per
-
-
-@numba.njit(cache=True)
-def _contact_switches(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, out):
-    """(N,) some leg tip within :data:`CONTACT_HEIGHT_M` of the ground, or of the roof of the first building
-    whose footprint holds the drone."""
-    for i in range(states.shape[0]):
-        legs = states[i, 2] + legs_z[i] * math.cos(states[i, 3]) * math.cos(states[i, 4])
-        ground = 0.0
-        for b in range(center.shape[0]):
-            dx, dy = states[i, 0] - center[b, 0], states[i, 1] - center[b, 1]
-            lx = cos_yaw[b] * dx + sin_yaw[b] * dy
-            ly = -sin_yaw[b] * dx + cos_yaw[b] * dy
-            if abs(lx) <= half_xy[b, 0] and abs(ly) <= half_xy[b, 1]:
-                ground = height[b]
-                break
-        out[i] = legs - ground < CONTACT_HEIGHT_M
-
-
-@numba.njit(cache=True)
-def _planar_odometry_cov(quat, cov, yaw_rate_var, dt, acc):
-    """``acc += dt * C``: ``C`` the covariance of the planar velocity (x, y) rotated into the heading frame and
-    the yaw rate's (gyro white noise plus the gyro-bias uncertainty about z)."""
-    for i in range(quat.shape[0]):
-        q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
-        yaw = math.atan2(2 * (q1 * q2 + q0 * q3), 1 - 2 * (q2 * q2 + q3 * q3))
-        c, s = math.cos(yaw), math.sin(yaw)
-        v00, v01, v10, v11 = cov[i, 3, 3], cov[i, 3, 4], cov[i, 4, 3], cov[i, 4, 4]
-        a00, a01 = c * v00 + s * v10, c * v01 + s * v11  # rot V, rot = [[c, s], [-s, c]]
-        a10, a11 = -s * v00 + c * v10, -s * v01 + c * v11
-        acc[i, 0, 0] += (a00 * c + a01 * s) * dt  # (rot V) rot^T
-        acc[i, 0, 1] += (a00 * -s + a01 * c) * dt
-        acc[i, 1, 0] += (a10 * c + a11 * s) * dt
-        acc[i, 1, 1] += (a10 * -s + a11 * c) * dt
-        acc[i, 2, 2] += (yaw_rate_var + cov[i, 14, 14]) * dt
-
-
-@numba.njit(cache=True)
-def _nearest_detections(sel, valid, ids, range_m, az, el, alive, landmarks_3d):
-    """The columns ``sel`` (N, k) of a camera frame: fused mask, landmark points (N, k, 3), range, az, el."""
-    n, k = sel.shape
-    ok = np.empty((n, k), dtype=np.bool_)
-    pts = np.empty((n, k, 3))
-    rng, a, e = np.empty((n, k)), np.empty((n, k)), np.empty((n, k))
-    for i in range(n):
-        for j in range(k):
-            c = sel[i, j]
-            ok[i, j] = valid[i, c] and alive[i]
-            lm = max(ids[i, c], 0)
-            pts[i, j, 0], pts[i, j, 1], pts[i, j, 2] = (
-                landmarks_3d[lm, 0],
-                landmarks_3d[lm, 1],
-                landmarks_3d[lm, 2],
-            )
-            rng[i, j], a[i, j], e[i, j] = range_m[i, c], az[i, c], el[i, c]
-    return ok, pts, rng, a, e
 
 
 __all__ = ["EstimationLog", "FleetPerception", "rpy_to_quat"]

@@ -1,0 +1,68 @@
+"""The env's per-step perception helpers compiled (numba): contact switches, odometry noise, detection gather.
+
+Scalar loops over the drones doing what :class:`swarm.env.perception.FleetPerception` did in numpy (the same
+arithmetic, in the same order per drone): ``tests/test_perception.py`` and the seeded env runs hold the results.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def contact_switches(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_height_m, out):
+    """``out`` (N,): some leg tip within ``contact_height_m`` of the ground, or of the roof of the first
+    building (footprint centre, yaw cosine and sine, half extents, height) whose footprint holds the drone."""
+    for i in range(states.shape[0]):
+        legs = states[i, 2] + legs_z[i] * math.cos(states[i, 3]) * math.cos(states[i, 4])
+        ground = 0.0
+        for b in range(center.shape[0]):
+            dx, dy = states[i, 0] - center[b, 0], states[i, 1] - center[b, 1]
+            lx = cos_yaw[b] * dx + sin_yaw[b] * dy
+            ly = -sin_yaw[b] * dx + cos_yaw[b] * dy
+            if abs(lx) <= half_xy[b, 0] and abs(ly) <= half_xy[b, 1]:
+                ground = height[b]
+                break
+        out[i] = legs - ground < contact_height_m
+
+
+@numba.njit(cache=True)
+def planar_odometry_cov(quat, cov, yaw_rate_var, dt, acc):
+    """``acc += dt * C``: ``C`` the covariance of the planar velocity (x, y) rotated into the heading frame and
+    the yaw rate's (gyro white noise plus the gyro-bias uncertainty about z)."""
+    for i in range(quat.shape[0]):
+        q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        yaw = math.atan2(2 * (q1 * q2 + q0 * q3), 1 - 2 * (q2 * q2 + q3 * q3))
+        c, s = math.cos(yaw), math.sin(yaw)
+        v00, v01, v10, v11 = cov[i, 3, 3], cov[i, 3, 4], cov[i, 4, 3], cov[i, 4, 4]
+        a00, a01 = c * v00 + s * v10, c * v01 + s * v11  # rot V, rot = [[c, s], [-s, c]]
+        a10, a11 = -s * v00 + c * v10, -s * v01 + c * v11
+        acc[i, 0, 0] += (a00 * c + a01 * s) * dt  # (rot V) rot^T
+        acc[i, 0, 1] += (a00 * -s + a01 * c) * dt
+        acc[i, 1, 0] += (a10 * c + a11 * s) * dt
+        acc[i, 1, 1] += (a10 * -s + a11 * c) * dt
+        acc[i, 2, 2] += (yaw_rate_var + cov[i, 14, 14]) * dt
+
+
+@numba.njit(cache=True)
+def nearest_detections(sel, valid, ids, range_m, az, el, alive, landmarks_3d):
+    """The columns ``sel`` (N, k) of a camera frame: fused mask, landmark points (N, k, 3), range, az, el."""
+    n, k = sel.shape
+    ok = np.empty((n, k), dtype=np.bool_)
+    pts = np.empty((n, k, 3))
+    rng, a, e = np.empty((n, k)), np.empty((n, k)), np.empty((n, k))
+    for i in range(n):
+        for j in range(k):
+            c = sel[i, j]
+            ok[i, j] = valid[i, c] and alive[i]
+            lm = max(ids[i, c], 0)
+            pts[i, j, 0], pts[i, j, 1], pts[i, j, 2] = (
+                landmarks_3d[lm, 0],
+                landmarks_3d[lm, 1],
+                landmarks_3d[lm, 2],
+            )
+            rng[i, j], a[i, j], e[i, j] = range_m[i, c], az[i, c], el[i, c]
+    return ok, pts, rng, a, e
