@@ -42,6 +42,7 @@ from swarm.agents.slam.batched import BatchedEkfSlam
 from swarm.agents.slam.models import SlamConfig
 from swarm.env.builder import ground_markers
 from swarm.env.observations import NavView
+from swarm.env.perception_kernels import contact_switches, nearest_detections, planar_odometry_cov
 from swarm.geometry import wrap_angle
 from swarm.world.barometer import Barometer, BarometerConfig
 from swarm.world.camera import CameraConfig
@@ -145,7 +146,10 @@ class FleetPerception:
             from swarm.agents.slam.isam2 import Isam2Slam
 
             self.isams = [Isam2Slam(self.slam_config, p) for p in st[:, [0, 1, 5]]]
-        self.legs_z_m = np.array([lowest_point_m(af) for af in world.airframes])
+        self.legs_z_m = np.array([lowest_point_m(af) for af in world.airframes], dtype=float)
+        # the building footprints as the contact kernel reads them (built on first use)
+        self._boxes_arrays = None
+        self._landmarks_3d_c = np.ascontiguousarray(self.landmarks_3d, dtype=float).reshape(-1, 3)
         self.errors = EstimationLog(n)
 
     # ----- every control period ----------------------------------------------------------------------
@@ -197,24 +201,22 @@ class FleetPerception:
         dt = self._sum_t
         f_mean, w_mean = self._sum_f / dt, self._sum_w / dt
         self._sum_f[:], self._sum_w[:], self._sum_t = 0.0, 0.0, 0.0
-        prior = nav.ins_predict(self._cov_state, f_mean, w_mean, dt, self.config, active=alive)
-        nominal = self.ins
-        ins = dataclasses.replace(nominal, cov=prior.cov, baro_bias_m=prior.baro_bias_m)
         rng = self.rng_aid
-        ins, _ = nav.update_baro_altitude(
-            ins, self.baro.measure(states[:, 2], rng, dt_s=dt), self.baro_cfg.noise_sigma_m, valid=alive
-        )
-        ins, _ = nav.update_mag_heading(
-            ins, self.mag.measure(states[:, 5], rng), self.mag_cfg.heading_sigma_rad, valid=alive
-        )
+        z_baro = self.baro.measure(states[:, 2], rng, dt_s=dt)
+        yaw_mag = self.mag.measure(states[:, 5], rng)
         contact = self.contact(states)
         # at rest: the specific force is gravity alone and the gyro is still (not at take-off or touch-down)
         quiet = (np.abs(np.linalg.norm(f_mean, axis=1) - self.config.gravity_m_s2) < 0.3) & (
             np.linalg.norm(w_mean, axis=1) < 0.05
         )
         rest = alive & contact & quiet
-        if rest.any():
-            ins, _ = nav.update_velocity(ins, np.zeros((self.n, 3)), ZERO_VELOCITY_SIGMA_M_S**2, valid=rest)
+        # covariance over the step (from the last covariance step's state) on the strapdown's nominal, then
+        # barometer, magnetometer and zero velocity while at rest: one compiled call
+        ins = nav.env_step(
+            self.ins, self._cov_state, f_mean, w_mean, dt, self.config, alive, baro_m=z_baro,
+            baro_sigma_m=self.baro_cfg.noise_sigma_m, mag_yaw_rad=yaw_mag, mag_sigma_rad=self.mag_cfg.heading_sigma_rad,
+            zero_velocity=rest, zero_velocity_var=ZERO_VELOCITY_SIGMA_M_S**2,
+        )  # fmt: skip
         self._accumulate_odometry(ins, dt)
         if t_s + 1e-9 >= self._slam_next_t:
             self._slam_next_t += self.slam_period_s
@@ -227,34 +229,27 @@ class FleetPerception:
 
     def contact(self, states: np.ndarray) -> np.ndarray:
         """(N,) the legs' contact switches: some leg tip within :data:`CONTACT_HEIGHT_M` of the ground or a roof."""
-        legs = states[:, 2] + self.legs_z_m * np.cos(states[:, 3]) * np.cos(states[:, 4])
-        ground = np.zeros(self.n)
-        if len(self.boxes):
-            inside = self._inside_footprints(states[:, :2])
-            ground = np.where(inside >= 0, self.boxes.height_m[np.maximum(inside, 0)], 0.0)
-        return legs - ground < CONTACT_HEIGHT_M
-
-    def _inside_footprints(self, xy: np.ndarray) -> np.ndarray:
         b = self.boxes
-        d = xy[:, None, :] - b.center_m[None]
-        c, s = np.cos(b.yaw_rad), np.sin(b.yaw_rad)
-        lx = c * d[..., 0] + s * d[..., 1]
-        ly = -s * d[..., 0] + c * d[..., 1]
-        hit = (np.abs(lx) <= b.half_size_m[:, 0]) & (np.abs(ly) <= b.half_size_m[:, 1])
-        return np.where(hit.any(axis=1), np.argmax(hit, axis=1), -1)
+        if self._boxes_arrays is None:
+            self._boxes_arrays = tuple(np.ascontiguousarray(a, dtype=float) for a in (
+                b.center_m.reshape(-1, 2), np.cos(b.yaw_rad).reshape(-1), np.sin(b.yaw_rad).reshape(-1),
+                b.half_size_m.reshape(-1, 2), b.height_m.reshape(-1)))  # fmt: skip
+        out = np.empty(self.n, dtype=bool)
+        contact_switches(
+            np.ascontiguousarray(states, dtype=float),
+            self.legs_z_m,
+            *self._boxes_arrays,
+            CONTACT_HEIGHT_M,
+            out,
+        )
+        return out
 
     def _accumulate_odometry(self, ins, dt: float) -> None:
         """The covariance of the INS's planar motion over the step, in the SLAM's body frame."""
-        yaw = nav.euler_rpy(ins)[:, 2]
-        c, s = np.cos(yaw), np.sin(yaw)
-        rot = np.zeros((self.n, 3, 3))
-        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, s, -s, c
-        cov_v = np.zeros((self.n, 3, 3))
-        cov_v[:, :2, :2] = ins.cov[:, 3:5, 3:5]
-        cov = rot @ cov_v @ np.swapaxes(rot, 1, 2)
         k = self.imu_noise_scale * self.config.gyro_noise_density
-        cov[:, 2, 2] += (k**2) * self.imu_part.rate_hz + ins.cov[:, 14, 14]
-        self._slam_odo_cov += cov * dt  # mean over the period: weighted by time
+        planar_odometry_cov(
+            ins.quat_wxyz, ins.cov, (k**2) * self.imu_part.rate_hz, float(dt), self._slam_odo_cov
+        )
         self._slam_t += dt
 
     def _slam_step(self, states: np.ndarray, ins, alive: np.ndarray):
@@ -280,12 +275,11 @@ class FleetPerception:
             sel = np.argsort(np.where(frame.valid, np.nan_to_num(frame.range_m, nan=1e3), np.inf), axis=1)[
                 :, :k
             ]
-            take = lambda a: np.take_along_axis(a, sel, axis=1)  # noqa: E731
-            ok = take(frame.valid) & alive[:, None]
-            pts = self.landmarks_3d[np.maximum(take(frame.ids), 0)]
-            rng_m = take(frame.range_m)
+            ok, pts, rng_m, az, el = nearest_detections(
+                np.ascontiguousarray(sel), frame.valid, frame.ids, frame.range_m, frame.azimuth_rad,
+                frame.elevation_rad, np.asarray(alive, dtype=bool), self._landmarks_3d_c,
+            )  # fmt: skip
             sig_r = np.nan_to_num(self.camera.range_sigma_m(rng_m), nan=1.0)
-            az, el = take(frame.azimuth_rad), take(frame.elevation_rad)
             # nearest first, then the rest: the second pass relinearises about the first's correction (an
             # iterated update; a drone back in view after an outage can be metres off)
             for cols in (slice(0, 1), slice(1, k)):
@@ -424,17 +418,15 @@ class EstimationLog:
         self.series: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (errors (N, 9), 3-sigma (N, 9))
 
     def record(self, states: np.ndarray, ins, alive: np.ndarray) -> None:
-        e_pos = ins.position_m - states[:, 0:3]
-        e_vel = ins.velocity_m_s - states[:, 6:9]
-        e_att = nav.attitude_error(ins, states[:, 3:6])
+        err, nees, sd = nav.navigation_errors(ins, states[:, 0:3], states[:, 6:9], states[:, 3:6])
         m = alive.astype(float)
-        self.sq_pos += m * np.einsum("ij,ij->i", e_pos, e_pos)
-        self.sq_vel += m * np.einsum("ij,ij->i", e_vel, e_vel)
-        self.sq_att += m * np.einsum("ij,ij->i", e_att, e_att)
-        self.nees_sum += m * nav.nees(ins, states[:, 0:3], states[:, 6:9], states[:, 3:6])
+        sq = np.einsum("nkj,nkj->nk", err.reshape(-1, 3, 3), err.reshape(-1, 3, 3))  # (N, 3): pos, vel, att
+        self.sq_pos += m * sq[:, 0]
+        self.sq_vel += m * sq[:, 1]
+        self.sq_att += m * sq[:, 2]
+        self.nees_sum += m * nees
         self.count += m
-        sd = nav.std(ins)[:, :9]
-        self.series.append((np.concatenate([e_pos, e_vel, e_att], axis=1), 3.0 * sd, alive.copy()))
+        self.series.append((err, 3.0 * sd, alive.copy()))
 
     def summary(self) -> dict:
         c = np.maximum(self.count, 1)

@@ -1,7 +1,9 @@
 """State estimation on each drone: the batched error-state Kalman filter INS and its rotation helpers.
 
-Modules: :mod:`~swarm.agents.estimation.ins` (configuration, state, predict, updates, NEES) and
-:mod:`~swarm.agents.estimation.rotations` (batched quaternions and SO(3)). Only numpy is imported.
+Modules: :mod:`~swarm.agents.estimation.ins` (configuration, state, predict, updates, NEES),
+:mod:`~swarm.agents.estimation.ins_kernels` (the same maths compiled with numba: what ``ins`` runs by default,
+``backend="numpy"`` gives the reference), :mod:`~swarm.agents.estimation.strapdown` (the IMU-rate step) and
+:mod:`~swarm.agents.estimation.rotations` (batched quaternions and SO(3)).
 
 Wiring, per env (SI units; world z up, body FLU, quaternion body -> world ``[w, x, y, z]``)::
 
@@ -28,11 +30,13 @@ from swarm.agents.estimation.ins import (
     InsState,
     attitude_error,
     body_rates,
+    env_step,
     euler_rpy,
     ins_init,
     ins_predict,
     kalman_update,
     landmark_model,
+    navigation_errors,
     nees,
     std,
     update_baro_altitude,
@@ -50,11 +54,13 @@ __all__ = [
     "InsState",
     "attitude_error",
     "body_rates",
+    "env_step",
     "euler_rpy",
     "ins_init",
     "ins_predict",
     "kalman_update",
     "landmark_model",
+    "navigation_errors",
     "nees",
     "std",
     "update_baro_altitude",

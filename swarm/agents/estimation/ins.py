@@ -29,6 +29,11 @@ Every update is the Kalman update in Joseph form ``P = (I - K H) P (I - K H)^T +
 error injection and the reset ``G = blockdiag(I, I, I + [dtheta / 2]x, I, ...)`` (Sola 7.2). Every function
 is pure: it returns a new :class:`InsState`; inactive drones (``active``/``valid`` False) are returned
 unchanged. Each update also returns an :class:`Innovation` (normalised innovation squared for NIS tests).
+
+Backends: every public function runs the compiled fleet kernels of
+:mod:`~swarm.agents.estimation.ins_kernels` by default (``backend="numba"``: scalar loops over the drones, the
+update on each drone's fused rows only, Cholesky solves); ``backend="numpy"`` runs the batched numpy bodies
+below, the reference ``tests/test_ins_kernels.py`` holds the kernels to (1e-10).
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from swarm.agents.estimation import ins_kernels as _k
 from swarm.agents.estimation.rotations import (
     quat_conjugate,
     quat_exp,
@@ -308,6 +314,51 @@ def _noise_rates(config: InsConfig) -> np.ndarray:
     return q
 
 
+_BACKENDS = ("numba", "numpy")
+
+
+def _backend(name: str) -> str:
+    if name not in _BACKENDS:
+        raise SwarmInputError("ins backend", f"must be one of {_BACKENDS}, got {name!r}")
+    return name
+
+
+def _f(x) -> np.ndarray:
+    """``x`` as a C-contiguous, writable float64 array (one compiled signature per kernel)."""
+    a = np.ascontiguousarray(x, dtype=np.float64)
+    return a if a.flags.writeable else a.copy()
+
+
+def _active(mask, n: int) -> np.ndarray:
+    if mask is None:
+        return np.ones(n, dtype=np.bool_)
+    if (
+        isinstance(mask, np.ndarray)
+        and mask.dtype == np.bool_
+        and mask.shape == (n,)
+        and mask.flags.c_contiguous
+    ):
+        return mask if mask.flags.writeable else mask.copy()  # the kernels only read it
+    m = np.ascontiguousarray(np.broadcast_to(np.asarray(mask, dtype=np.bool_), (n,)))
+    return m if m.flags.writeable else m.copy()
+
+
+def _state_arrays(state: InsState) -> tuple[np.ndarray, ...]:
+    return (_f(state.position_m), _f(state.velocity_m_s), _f(state.quat_wxyz), _f(state.accel_bias_m_s2),
+            _f(state.gyro_bias_rad_s), _f(state.baro_bias_m), _f(state.mag_offset_rad), _f(state.cov))  # fmt: skip
+
+
+def _gate(gate_nis: float | None) -> float:
+    return math.inf if gate_nis is None else float(gate_nis)
+
+
+def _compiled_result(result) -> tuple[InsState, Innovation]:
+    (pos, vel, quat, ba, bg, bb, bm, P), y, nis, dof, accepted = result
+    new = InsState(position_m=pos, velocity_m_s=vel, quat_wxyz=quat, accel_bias_m_s2=ba, gyro_bias_rad_s=bg,
+                   baro_bias_m=bb, mag_offset_rad=bm, cov=P)  # fmt: skip
+    return new, Innovation(residual=y, nis=nis, dof=dof, accepted=accepted)
+
+
 def ins_predict(
     state: InsState,
     accel_m_s2: np.ndarray,
@@ -315,6 +366,8 @@ def ins_predict(
     dt_s: float | np.ndarray,
     config: InsConfig,
     active: np.ndarray | None = None,
+    *,
+    backend: str = "numba",
 ) -> InsState:
     """Strapdown propagation over one IMU period and the covariance ``Phi P Phi^T + Q``.
 
@@ -327,11 +380,25 @@ def ins_predict(
             integrates it exactly, the velocity increment is rotated with the mid-period attitude.
         config: Noise model.
         active: (n,) bool; drones where False are returned unchanged (default all).
+        backend: ``"numba"`` (compiled, :mod:`~swarm.agents.estimation.ins_kernels`) or ``"numpy"`` (the
+            reference it is held to).
     """
     n = state.n
-    dt = np.broadcast_to(np.asarray(dt_s, dtype=float), (n,))
-    if np.any(~np.isfinite(dt)) or np.any(dt < 0):
-        raise SwarmInputError("ins_predict.dt_s", "must be finite and non-negative")
+    if isinstance(dt_s, float | int) and math.isfinite(dt_s) and dt_s >= 0:
+        dt = np.full(n, float(dt_s))
+    else:
+        dt = np.broadcast_to(np.asarray(dt_s, dtype=float), (n,))
+        if np.any(~np.isfinite(dt)) or np.any(dt < 0):
+            raise SwarmInputError("ins_predict.dt_s", "must be finite and non-negative")
+    if _backend(backend) == "numba":
+        pos, vel, quat, baro, P = _k.predict_fleet(
+            _f(state.position_m), _f(state.velocity_m_s), _f(state.quat_wxyz), _f(state.accel_bias_m_s2),
+            _f(state.gyro_bias_rad_s), _f(state.baro_bias_m), _f(state.cov), _f(accel_m_s2).reshape(n, 3),
+            _f(gyro_rad_s).reshape(n, 3), _f(dt), float(config.gravity_m_s2),
+            1.0 / config.baro_bias_time_constant_s, _noise_rates(config), float(config.baro_bias_sigma_m**2),
+            _active(active, n),
+        )  # fmt: skip
+        return replace(state, position_m=pos, velocity_m_s=vel, quat_wxyz=quat, baro_bias_m=baro, cov=P)
     f = np.asarray(accel_m_s2, dtype=float).reshape(n, 3) - state.accel_bias_m_s2
     w = np.asarray(gyro_rad_s, dtype=float).reshape(n, 3) - state.gyro_bias_rad_s
     d1 = dt[:, None]
@@ -414,6 +481,8 @@ def kalman_update(
     R: np.ndarray,
     valid: np.ndarray,
     gate_nis: float | None = None,
+    *,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """The generic batched update: ``m`` scalar rows per drone, rows masked by ``valid``.
 
@@ -424,9 +493,21 @@ def kalman_update(
         R: (n, m, m) measurement noise covariance.
         valid: (n, m) bool, rows to fuse.
         gate_nis: If given, a drone whose NIS exceeds it fuses nothing this time (outlier rejection).
+        backend: ``"numba"`` (compiled) or ``"numpy"`` (the reference).
     """
     valid = np.asarray(valid, dtype=bool)
     n, m = valid.shape
+    if _backend(backend) == "numba":
+        return _compiled_result(
+            _k.kalman_fleet(
+                *_state_arrays(state),
+                _f(np.broadcast_to(residual, (n, m))),
+                _f(np.broadcast_to(H, (n, m, DIM))),
+                _f(np.broadcast_to(R, (n, m, m))),
+                np.ascontiguousarray(valid),
+                _gate(gate_nis),
+            )  # fmt: skip
+        )
     vm = valid.astype(float)
     y = np.where(valid, residual, 0.0)
     Hm = H * vm[:, :, None]
@@ -460,6 +541,8 @@ def _mask(valid: np.ndarray | None, n: int, m: int | None = None) -> np.ndarray:
 
 
 def _variance(value, n: int) -> np.ndarray:
+    if isinstance(value, float | int) and math.isfinite(value) and value > 0:
+        return np.full(n, float(value))
     v = np.broadcast_to(np.asarray(value, dtype=float), (n,))
     if np.any(~np.isfinite(v)) or np.any(v <= 0):
         raise SwarmInputError("ins update noise", "sigma/variance must be positive and finite")
@@ -481,6 +564,7 @@ def update_baro_altitude(
     valid: np.ndarray | None = None,
     *,
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse barometric altitudes ``z = p_z + b_baro + noise`` (m, world z up).
 
@@ -493,19 +577,31 @@ def update_baro_altitude(
     """
     n = state.n
     z = np.asarray(z_m, dtype=float).reshape(n)
+    R = _variance(sigma_m, n) ** 2
+    if _backend(backend) == "numba":
+        return _compiled_result(
+            _k.baro_fleet(*_state_arrays(state), _f(z), _f(R), _active(valid, n), _gate(gate_nis))
+        )
     H = np.zeros((n, 1, DIM))
     H[:, 0, 2] = 1.0
     H[:, 0, BARO_BIAS] = 1.0
     y = (z - state.position_m[:, 2] - state.baro_bias_m)[:, None]
-    R = _variance(sigma_m, n) ** 2
     ok = _mask(valid, n) & np.isfinite(z)
-    return kalman_update(state, np.nan_to_num(y), H, R[:, None, None], ok[:, None], gate_nis)
+    return kalman_update(state, np.nan_to_num(y), H, R[:, None, None], ok[:, None], gate_nis, backend="numpy")
 
 
-def _heading_update(state, yaw_rad, var_rad2, offset: bool, valid, gate_nis) -> tuple[InsState, Innovation]:
+def _heading_update(
+    state, yaw_rad, var_rad2, offset: bool, valid, gate_nis, backend
+) -> tuple[InsState, Innovation]:
     """Fuse ``z = yaw (+ b_mag when offset) + noise`` of variance ``var_rad2`` (the two heading aids)."""
     n = state.n
     z = np.asarray(yaw_rad, dtype=float).reshape(n)
+    if _backend(backend) == "numba":
+        return _compiled_result(
+            _k.heading_fleet(
+                *_state_arrays(state), _f(z), _f(var_rad2), bool(offset), _active(valid, n), _gate(gate_nis)
+            )  # fmt: skip
+        )
     yaw, J = _yaw_and_jacobian(state.rotation())
     H = np.zeros((n, 1, DIM))
     H[:, 0, ATT] = J
@@ -513,7 +609,9 @@ def _heading_update(state, yaw_rad, var_rad2, offset: bool, valid, gate_nis) -> 
         H[:, 0, MAG_OFFSET] = 1.0
     y = wrap_angle(z - yaw - (state.mag_offset_rad if offset else 0.0))[:, None]
     ok = _mask(valid, n) & np.isfinite(z)
-    return kalman_update(state, np.nan_to_num(y), H, var_rad2[:, None, None], ok[:, None], gate_nis)
+    return kalman_update(
+        state, np.nan_to_num(y), H, var_rad2[:, None, None], ok[:, None], gate_nis, backend="numpy"
+    )
 
 
 def update_mag_heading(
@@ -523,9 +621,10 @@ def update_mag_heading(
     valid: np.ndarray | None = None,
     *,
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse magnetometer headings ``z = yaw + b_mag + noise`` (rad; the offset state absorbs calibration)."""
-    return _heading_update(state, yaw_rad, _variance(sigma_rad, state.n) ** 2, True, valid, gate_nis)
+    return _heading_update(state, yaw_rad, _variance(sigma_rad, state.n) ** 2, True, valid, gate_nis, backend)
 
 
 def update_yaw(
@@ -535,9 +634,10 @@ def update_yaw(
     valid: np.ndarray | None = None,
     *,
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse an absolute heading without offset (e.g. the SLAM pose's yaw), variance ``var_rad2``."""
-    return _heading_update(state, yaw_rad, _variance(var_rad2, state.n), False, valid, gate_nis)
+    return _heading_update(state, yaw_rad, _variance(var_rad2, state.n), False, valid, gate_nis, backend)
 
 
 def update_position(
@@ -547,6 +647,7 @@ def update_position(
     valid: np.ndarray | None = None,
     *,
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse a position fix of the first ``k`` world axes (k = 2: the planar SLAM's x, y; k = 3: x, y, z).
 
@@ -563,11 +664,17 @@ def update_position(
     if k not in (2, 3):
         raise SwarmInputError("update_position.pos_m", f"must be (n, 2) or (n, 3), got {z.shape}")
     C = np.broadcast_to(np.asarray(cov_m2, dtype=float), (n, k, k))
+    if _backend(backend) == "numba":
+        return _compiled_result(
+            _k.fix_fleet(*_state_arrays(state), _f(z), _f(C), 0, _active(valid, n), _gate(gate_nis))
+        )
     H = np.zeros((n, k, DIM))
     H[:, np.arange(k), np.arange(k)] = 1.0
     y = z - state.position_m[:, :k]
     ok = _mask(valid, n) & np.all(np.isfinite(z), axis=1)
-    return kalman_update(state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], k, 1), gate_nis)
+    return kalman_update(
+        state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], k, 1), gate_nis, backend="numpy"
+    )
 
 
 def update_velocity(
@@ -577,6 +684,7 @@ def update_velocity(
     valid: np.ndarray | None = None,
     *,
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse a world-frame velocity (e.g. zero velocity while landed, contact sensing).
 
@@ -591,15 +699,78 @@ def update_velocity(
     z = np.asarray(vel_m_s, dtype=float).reshape(n, 3)
     C = np.asarray(cov_m2_s2, dtype=float)
     C = np.broadcast_to(C * np.eye(3) if C.ndim == 0 else C, (n, 3, 3))
+    if _backend(backend) == "numba":
+        return _compiled_result(
+            _k.fix_fleet(*_state_arrays(state), _f(z), _f(C), 3, _active(valid, n), _gate(gate_nis))
+        )
     H = np.zeros((n, 3, DIM))
     H[:, np.arange(3), 3 + np.arange(3)] = 1.0
     y = z - state.velocity_m_s
     ok = _mask(valid, n) & np.all(np.isfinite(z), axis=1)
-    return kalman_update(state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], 3, 1), gate_nis)
+    return kalman_update(
+        state, np.nan_to_num(y), H, C, np.repeat(ok[:, None], 3, 1), gate_nis, backend="numpy"
+    )
+
+
+def env_step(
+    nominal: InsState,
+    cov_state: InsState,
+    accel_m_s2: np.ndarray,
+    gyro_rad_s: np.ndarray,
+    dt_s: float,
+    config: InsConfig,
+    alive: np.ndarray,
+    *,
+    baro_m: np.ndarray,
+    baro_sigma_m: float,
+    mag_yaw_rad: np.ndarray,
+    mag_sigma_rad: float,
+    zero_velocity: np.ndarray,
+    zero_velocity_var: float,
+    backend: str = "numba",
+) -> InsState:
+    """The filter's once-per-env-step work before the camera, as the fleet runs it (PX4's EKF2 split).
+
+    The nominal state comes from the strapdown at the IMU rate (``nominal``); the covariance (and the
+    barometer bias) is propagated over the env step from ``cov_state``, the state of the last covariance step
+    (its attitude and biases set the transition) with the step's mean IMU sample; then the barometer and
+    magnetometer updates where ``alive`` and the zero-velocity update where ``zero_velocity``. The same as
+    :func:`ins_predict`, :func:`update_baro_altitude`, :func:`update_mag_heading` and :func:`update_velocity`
+    in turn (the ``"numpy"`` backend calls exactly those), in one compiled call.
+    """
+    if _backend(backend) == "numpy":
+        prior = ins_predict(cov_state, accel_m_s2, gyro_rad_s, dt_s, config, active=alive, backend="numpy")
+        st = replace(nominal, cov=prior.cov, baro_bias_m=prior.baro_bias_m)
+        st, _ = update_baro_altitude(st, baro_m, baro_sigma_m, valid=alive, backend="numpy")
+        st, _ = update_mag_heading(st, mag_yaw_rad, mag_sigma_rad, valid=alive, backend="numpy")
+        if np.any(zero_velocity):
+            st, _ = update_velocity(
+                st, np.zeros((st.n, 3)), zero_velocity_var, valid=zero_velocity, backend="numpy"
+            )
+        return st
+    n = nominal.n
+    if not (math.isfinite(dt_s) and dt_s >= 0):
+        raise SwarmInputError("env_step.dt_s", "must be finite and non-negative")
+    pos, vel, quat, ba, bg, bb, bm, P = _k.env_step_fleet(
+        _f(nominal.position_m), _f(nominal.velocity_m_s), _f(nominal.quat_wxyz), _f(nominal.accel_bias_m_s2),
+        _f(nominal.gyro_bias_rad_s), _f(nominal.mag_offset_rad), _f(cov_state.quat_wxyz),
+        _f(cov_state.accel_bias_m_s2), _f(cov_state.gyro_bias_rad_s), _f(cov_state.baro_bias_m), _f(cov_state.cov),
+        _f(accel_m_s2).reshape(n, 3), _f(gyro_rad_s).reshape(n, 3), np.full(n, float(dt_s)),
+        float(config.gravity_m_s2), 1.0 / config.baro_bias_time_constant_s, _noise_rates(config),
+        float(config.baro_bias_sigma_m**2), _active(alive, n), _f(baro_m).reshape(n),
+        _variance(baro_sigma_m, n) ** 2, _f(mag_yaw_rad).reshape(n), _variance(mag_sigma_rad, n) ** 2,
+        _active(zero_velocity, n), float(_variance(zero_velocity_var, 1)[0]),
+    )  # fmt: skip
+    return InsState(position_m=pos, velocity_m_s=vel, quat_wxyz=quat, accel_bias_m_s2=ba, gyro_bias_rad_s=bg,
+                    baro_bias_m=bb, mag_offset_rad=bm, cov=P)  # fmt: skip
 
 
 def landmark_model(
-    state: InsState, landmarks_m: np.ndarray, mount_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    state: InsState,
+    landmarks_m: np.ndarray,
+    mount_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    *,
+    backend: str = "numba",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Predicted ``[azimuth, elevation, range]`` (n, K, 3) of known points and its Jacobian (n, K, 3, 17).
 
@@ -608,6 +779,8 @@ def landmark_model(
     """
     n = state.n
     L = np.asarray(landmarks_m, dtype=float).reshape(n, -1, 3)
+    if _backend(backend) == "numba":
+        return _k.landmark_model_fleet(_f(state.quat_wxyz), _f(state.position_m), _f(L), _f(mount_xyz_m))
     K = L.shape[1]
     R = state.rotation()
     w = L - state.position_m[:, None, :]  # (n, K, 3) world
@@ -646,6 +819,7 @@ def update_landmark_bearings(
     range_sigma_m: np.ndarray | float | None = None,
     mount_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
     gate_nis: float | None = None,
+    backend: str = "numba",
 ) -> tuple[InsState, Innovation]:
     """Fuse camera bearings (and optionally ranges) to known 3-D points, ``K`` per drone at most.
 
@@ -663,12 +837,36 @@ def update_landmark_bearings(
         range_sigma_m: Range noise, scalar or (n, K) (required with ``range_m``).
         mount_xyz_m: Camera centre in the body frame.
         gate_nis: Optional chi-square gate on the drone's whole scan.
+        backend: ``"numba"`` (compiled) or ``"numpy"`` (the reference).
     """
     n = state.n
     L = np.asarray(landmarks_m, dtype=float).reshape(n, -1, 3)
     K = L.shape[1]
+    if range_m is not None and range_sigma_m is None:
+        raise SwarmInputError("update_landmark_bearings.range_sigma_m", "is required with range_m")
+    if _backend(backend) == "numba":
+        with_range = range_m is not None
+        rng = _f(np.broadcast_to(range_m if with_range else 0.0, (n, K)))
+        var_r = _f(
+            np.broadcast_to(np.asarray(range_sigma_m if with_range else 1.0, dtype=float), (n, K)) ** 2
+        )
+        return _compiled_result(
+            _k.landmark_fleet(
+                *_state_arrays(state),
+                _f(L),
+                _f(np.reshape(azimuth_rad, (n, K))),
+                _f(np.reshape(elevation_rad, (n, K))),
+                rng,
+                float(sigma_rad) ** 2,
+                var_r,
+                with_range,
+                _f(mount_xyz_m),
+                np.ascontiguousarray(np.reshape(valid, (n, K)), dtype=np.bool_),
+                _gate(gate_nis),
+            )  # fmt: skip
+        )
     ok = np.asarray(valid, dtype=bool).reshape(n, K) & np.all(np.isfinite(L), axis=2)
-    pred, H = landmark_model(state, np.nan_to_num(L), mount_xyz_m)
+    pred, H = landmark_model(state, np.nan_to_num(L), mount_xyz_m, backend="numpy")
     y = [
         wrap_angle(np.asarray(azimuth_rad, float).reshape(n, K) - pred[..., 0]),
         wrap_angle(np.asarray(elevation_rad, float).reshape(n, K) - pred[..., 1]),
@@ -693,12 +891,15 @@ def update_landmark_bearings(
         Rm,
         ok_rows.reshape(n, m),
         gate_nis,
+        backend="numpy",
     )
 
 
 # ----- read-outs --------------------------------------------------------------------------------------------
-def euler_rpy(state: InsState) -> np.ndarray:
+def euler_rpy(state: InsState, *, backend: str = "numba") -> np.ndarray:
     """(n, 3) estimated ZYX roll, pitch, yaw (rad)."""
+    if _backend(backend) == "numba":
+        return _k.rpy_fleet(_f(state.quat_wxyz))
     return rotation_to_rpy(state.rotation())
 
 
@@ -712,24 +913,47 @@ def std(state: InsState) -> np.ndarray:
     return np.sqrt(np.maximum(np.diagonal(state.cov, axis1=1, axis2=2), 0.0))
 
 
-def attitude_error(state: InsState, true_rpy: np.ndarray) -> np.ndarray:
+def attitude_error(state: InsState, true_rpy: np.ndarray, *, backend: str = "numba") -> np.ndarray:
     """(n, 3) world-frame rotation error ``Log(R_true R_est^T)`` (rad), the filter's ``dtheta``."""
+    if _backend(backend) == "numba":
+        return _k.attitude_error_fleet(_f(state.quat_wxyz), _f(true_rpy).reshape(-1, 3))
     q_true = rpy_to_quat(np.asarray(true_rpy, dtype=float).reshape(-1, 3))
     return quat_log(quat_multiply(q_true, quat_conjugate(state.quat_wxyz)))
 
 
-def nees(state: InsState, true_pos: np.ndarray, true_vel: np.ndarray, true_rpy: np.ndarray) -> np.ndarray:
+def nees(
+    state: InsState,
+    true_pos: np.ndarray,
+    true_vel: np.ndarray,
+    true_rpy: np.ndarray,
+    *,
+    backend: str = "numba",
+) -> np.ndarray:
     """(n,) normalised estimation error squared over position, velocity and attitude, divided by its 9 dof.
 
     1.0 on average when the filter is consistent (its covariance matches its errors).
     """
+    if _backend(backend) == "numba":
+        return navigation_errors(state, true_pos, true_vel, true_rpy)[1]
     e = np.concatenate(
         [
             np.asarray(true_pos, dtype=float).reshape(-1, 3) - state.position_m,
             np.asarray(true_vel, dtype=float).reshape(-1, 3) - state.velocity_m_s,
-            attitude_error(state, true_rpy),
+            attitude_error(state, true_rpy, backend="numpy"),
         ],
         axis=1,
     )
     P9 = state.cov[:, :9, :9]
     return np.einsum("ni,ni->n", e, np.linalg.solve(P9, e[:, :, None])[:, :, 0]) / 9.0
+
+
+def navigation_errors(
+    state: InsState, true_pos: np.ndarray, true_vel: np.ndarray, true_rpy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One compiled pass: errors ``[p - p_true, v - v_true, attitude_error]`` (n, 9), :func:`nees` (n,) and
+    the one sigma of position, velocity and attitude (n, 9) (what a flight log records per step)."""
+    n = state.n
+    return _k.nav_errors_fleet(
+        _f(state.position_m), _f(state.velocity_m_s), _f(state.quat_wxyz), _f(state.cov),
+        _f(true_pos).reshape(n, 3), _f(true_vel).reshape(n, 3), _f(true_rpy).reshape(n, 3),
+    )  # fmt: skip
