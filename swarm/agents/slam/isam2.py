@@ -66,6 +66,13 @@ class Isam2Slam:
             :attr:`pose_cov`; costs a little per step).
         refresh_every: With known ids, the newest pose's initial value is dead-reckoned from iSAM2's estimate
             for at most this many steps (reading the estimate costs a partial back-substitution).
+        max_deferred_scans: Smoothing mode only: with known ids, up to this many scans whose detections all
+            belong to mapped landmarks (and any number of steps without detections) are queued and enter iSAM2 together in one
+            ``ISAM2.update`` (0: one update per step). A scan that starts a landmark commits the queue at once.
+            Association meanwhile uses the marginals of the last committed pose, propagated through the queued
+            odometry (a conservative covariance: the queued sightings are left out), and the same final graph
+            is built either way. With nn/jcbb only steps without detections are deferred (their queue is
+            exact: the newest pose is the last estimate composed with the odometry, its covariance propagated).
     """
 
     def __init__(
@@ -79,12 +86,26 @@ class Isam2Slam:
         relinearize_skip: int = 10,
         track_pose_cov: bool = True,
         refresh_every: int = 10,
+        max_deferred_scans: int = 0,
     ) -> None:
         if mode not in ("smoothing", "ekf"):
             raise SwarmInputError("mode", f"unknown iSAM2 mode {mode!r}", "use 'smoothing' or 'ekf'")
         self.config = config
         self.mode = mode
         self.track_pose_cov = track_pose_cov
+        if max_deferred_scans < 0:
+            raise SwarmInputError("max_deferred_scans", f"must be >= 0, got {max_deferred_scans}")
+        self.max_deferred_scans = max_deferred_scans if mode == "smoothing" else 0
+        # Steps queued for the next ISAM2.update: factors, values, scans with detections among them, and the
+        # propagation (world-frame Jacobian and noise) from the last committed pose to the newest one.
+        self._queue_graph = gtsam.NonlinearFactorGraph()
+        self._queue_values = gtsam.Values()
+        self._queued_scans = 0
+        self._k_graph = 0
+        self._F_acc = np.eye(3)
+        self._Q_acc = np.zeros((3, 3))
+        self._seen_queued: set[int] = set()
+        self._jm_cache: tuple | None = None  # (keys, JointMarginal) of the last committed state
         params = gtsam.ISAM2Params()
         if mode == "ekf":
             params.enableRelinearization = False
@@ -110,6 +131,7 @@ class Isam2Slam:
         self.isam.update(graph, values)
         self.k = 0
         self._pose = pose0
+        self._base_pose = pose0.copy()  # value of the last committed pose the queue is propagated from
         self._pose_exact = True
         self._stale_steps = 0
         self.refresh_every = refresh_every
@@ -144,10 +166,8 @@ class Isam2Slam:
 
     @property
     def pose_cov(self) -> np.ndarray:
-        if self._pending is not None:
-            F, GQG = self._pending[3:5]
-            return F @ self._pose_cov @ F.T + GQG
-        return self._pose_cov.copy()
+        F, GQG = self._pending[3:5] if self._pending is not None else (self._F_acc, self._Q_acc)
+        return F @ self._pose_cov @ F.T + GQG
 
     @property
     def n_landmarks(self) -> int:
@@ -165,27 +185,27 @@ class Isam2Slam:
 
     def finalize(self) -> None:
         """End of a run: commit a queued step and forget the tentative landmarks (never in the graph)."""
-        self.flush()
+        self.flush(force=True)
         self.n_deleted += len(self._tentative)
         self._tentative = []
 
     @property
     def landmarks(self) -> np.ndarray:
-        self.flush()
+        self.flush(force=True)
         return self._landmark_estimates()[self.keys]
 
     def landmark_cov(self, i: int) -> np.ndarray:
         """Marginal covariance (2x2) of landmark ``i``."""
-        self.flush()
+        self.flush(force=True)
         return np.asarray(self.isam.marginalCovariance(L(self.keys[i])))
 
     def trajectory(self) -> np.ndarray:
-        self.flush()
+        self.flush(force=True)
         return gtsam.utilities.extractPose2(self.isam.calculateEstimate())
 
     def graph(self) -> gtsam.NonlinearFactorGraph:
         """Every factor added so far (for a batch solution of the same problem)."""
-        self.flush()
+        self.flush(force=True)
         return self.isam.getFactorsUnsafe()
 
     # ------------------------------------------------------------------ steps
@@ -200,27 +220,35 @@ class Isam2Slam:
 
     def _prediction(self, u: np.ndarray, dt: float) -> tuple:
         delta = u * dt
-        pred, F, G = motion(self._pose, u, dt)
+        pred, F1, G = motion(self._pose, u, dt)
         GQG = G @ self.config.Q @ G.T
+        # From the last committed pose through the queue to the predicted one.
+        F = F1 @ self._F_acc
+        Q_total = F1 @ self._Q_acc @ F1.T + GQG
         # Noise of the relative pose in GTSAM's between-error coordinates: blockdiag(R(-dyaw), 1) dt^2 Q (.)^T.
         J = np.eye(3)
         J[:2, :2] = rot2(-delta[2])
         cov = J @ (dt**2 * self.config.Q) @ J.T
         noise = gtsam.noiseModel.Gaussian.Covariance(cov)
-        return (gtsam.Pose2(*delta), noise, pred, F, GQG, u, dt)
+        return (gtsam.Pose2(*delta), noise, pred, F, Q_total, u, dt, GQG)
 
     def _refresh_pose(self) -> None:
-        """Replace the dead-reckoned latest pose by iSAM2's estimate (a partial back-substitution)."""
+        """Replace the dead-reckoned latest pose by iSAM2's estimate (a partial back-substitution); a queue of
+        deferred steps is committed first."""
         if not self._pose_exact:
+            self._commit_queue()
             est = self.isam.calculateEstimatePose2(X(self.k))
             self._pose = np.array([est.x(), est.y(), est.theta()])
+            self._base_pose = self._pose.copy()
             self._pose_exact = True
             self._stale_steps = 0
 
-    def flush(self) -> None:
-        """Commit a queued odometry step that had no :meth:`update`."""
+    def flush(self, force: bool = False) -> None:
+        """Commit a queued odometry step that had no :meth:`update` (``force``: and every deferred step)."""
         if self._pending is not None:
-            self._commit([], [], np.zeros((0, 2)), [])
+            self._commit([], [], np.zeros((0, 2)), [], defer=not force)
+        if force:
+            self._commit_queue()
 
     def update(self, ranges: np.ndarray, bearings: np.ndarray, ids: np.ndarray | None = None) -> np.ndarray:
         """Associate and add one scan, then run one ``ISAM2.update``; return each detection's landmark."""
@@ -239,7 +267,7 @@ class Isam2Slam:
             # Association and new landmarks need the best estimate: re-predict from it. (With known ids the
             # latest pose is dead-reckoned for up to refresh_every steps, as only new landmarks need it.)
             self._refresh_pose()
-            self._pending = self._prediction(*self._pending[5:])
+            self._pending = self._prediction(*self._pending[5:7])
         pred = self._pending[2]
         new_rows: list[int] = []
         new_ids: list[int] = []
@@ -300,14 +328,23 @@ class Isam2Slam:
         spawned = np.zeros(m, dtype=bool)
         scan = self.log.record(out, spawned)
         extra = self._confirm_tentatives(new_rows, out, scan) if self.managed else []
-        self._commit(paired + new_rows, list(out[paired + new_rows]), z, new_rows, extra)
+        # A scan that starts a landmark commits at once (the next scan must be able to pair with it).
+        defer = (
+            not new_rows
+            and not extra
+            and (m == 0 or (cfg.association == "known" and self._queued_scans < self.max_deferred_scans))
+        )
+        committed = self._commit(paired + new_rows, list(out[paired + new_rows]), z, new_rows, extra, defer)
         seen = {int(j) for j in out if j >= 0}
         for j in seen:
             self._scans_by_key[j].add(self.step)
         for k, j, _, _ in extra:  # earlier sightings (pose index k is the step it was seen at)
             self._scans_by_key[j].add(k)
-        if self.managed and cfg.merge_duplicates:
-            self._merge_step(seen)
+        self._seen_queued |= seen
+        if committed and self.managed and cfg.merge_duplicates:
+            self._merge_step(self._seen_queued)
+        if committed:
+            self._seen_queued = set()
         if self._merged:
             row = {k: i for i, k in enumerate(self.keys)}
             out = np.array([row.get(int(j), -1) if j >= 0 else -1 for j in out], dtype=int)
@@ -372,7 +409,7 @@ class Isam2Slam:
         if len(rows) == 0:
             return []
         pts, Gx, Gz = inverse_observe(pred, z[rows])
-        GQG = self._pending[4]
+        GQG = self._pending[7]  # one step's odometry noise
         Cz = Gz @ cfg.R @ Gz.transpose(0, 2, 1)
         gate = chi2_quantile(cfg.new_landmark_prob, 2)  # only detections no landmark explains come here
         d2 = np.full((len(rows), len(self._tentative)), np.inf)
@@ -433,13 +470,21 @@ class Isam2Slam:
 
     # ------------------------------------------------------------------ internals
     def _commit(
-        self, rows: list[int], lms: list[int], z: np.ndarray, new_rows: list[int], extra: list | None = None
-    ) -> None:
+        self,
+        rows: list[int],
+        lms: list[int],
+        z: np.ndarray,
+        new_rows: list[int],
+        extra: list | None = None,
+        defer: bool = False,
+    ) -> bool:
+        """Add this step's factors; run ``ISAM2.update`` on them and the queue unless ``defer`` (and the queue
+        has room). Return whether iSAM2 was updated."""
         assert self._pending is not None
-        delta, noise, pred = self._pending[:3]
+        delta, noise, pred, F, Q_total = self._pending[:5]
         k1 = self.k + 1
-        graph = gtsam.NonlinearFactorGraph()
-        values = gtsam.Values()
+        graph = self._queue_graph
+        values = self._queue_values
         graph.add(gtsam.BetweenFactorPose2(X(self.k), X(k1), delta, noise))
         values.insert(X(k1), gtsam.Pose2(*pred))
         obs_noise = gtsam.noiseModel.Diagonal.Sigmas(
@@ -454,20 +499,39 @@ class Isam2Slam:
                 values.insert(L(int(j)), gtsam.Point2(*p[0]))
         for k, j, r, b in extra or []:  # earlier sightings of a landmark confirmed now
             graph.add(gtsam.BearingRangeFactor2D(X(k), L(j), gtsam.Rot2(b), r, obs_noise))
-        self.initial.insert(values)
-        self.isam.update(graph, values)
-        self.n_updates += 1
+        self._queued_scans += int(len(rows) > 0)
         self.k = k1
         self._pending = None
-        # The latest pose is dead-reckoned from the last estimate until someone needs the estimate itself.
         self._pose = np.asarray(pred, dtype=float)
+        self._F_acc, self._Q_acc = F, Q_total
+        if defer and self.max_deferred_scans > 0:
+            # The newest pose stays dead-reckoned from the last committed estimate (exact if that one was).
+            return False
+        self._commit_queue()
+        return True
+
+    def _commit_queue(self) -> None:
+        """Run one ``ISAM2.update`` on every queued factor and value."""
+        if self._queue_graph.size() == 0:
+            return
+        self.initial.insert(self._queue_values)
+        self.isam.update(self._queue_graph, self._queue_values)
+        self.n_updates += 1
+        self._queue_graph = gtsam.NonlinearFactorGraph()
+        self._queue_values = gtsam.Values()
+        self._queued_scans = 0
+        self._k_graph = self.k
+        self._base_pose = self._pose.copy()
+        self._F_acc, self._Q_acc = np.eye(3), np.zeros((3, 3))
+        self._jm_cache = None
+        # The latest pose is dead-reckoned from the last estimate until someone needs the estimate itself.
         self._pose_exact = False
         self._stale_steps += 1
         if self.mode == "ekf":
             self._refresh_pose()
         if self.track_pose_cov:
             T = _tangent_to_world(self._pose[2])
-            self._pose_cov = T @ np.asarray(self.isam.marginalCovariance(X(k1))) @ T.T
+            self._pose_cov = T @ np.asarray(self.isam.marginalCovariance(X(self.k))) @ T.T
         self._lm_cache = None  # type: ignore[assignment]
 
     def _landmark_estimates(self) -> np.ndarray:
@@ -481,8 +545,13 @@ class Isam2Slam:
         """World-frame joint covariance of [predicted pose, candidate landmarks] from iSAM2's marginals."""
         assert self._pending is not None
         F, GQG = self._pending[3:5]
-        keys = [X(self.k)] + [L(int(j)) for j in cand]
-        jm = self.isam.jointMarginalCovariance(keys)
+        keys = [X(self._k_graph)] + [L(int(j)) for j in cand]
+        # Consecutive scans between two commits mostly see the same landmarks: reuse the joint marginal.
+        if self._jm_cache is not None and set(keys) <= self._jm_cache[0]:
+            jm = self._jm_cache[1]
+        else:
+            jm = self.isam.jointMarginalCovariance(keys)
+            self._jm_cache = (set(keys), jm)
         n = len(keys)
         sizes = [3] + [2] * (n - 1)
         off = np.concatenate([[0], np.cumsum(sizes)])
@@ -493,7 +562,7 @@ class Isam2Slam:
                 P[off[a] : off[a + 1], off[b] : off[b + 1]] = blk
                 P[off[b] : off[b + 1], off[a] : off[a + 1]] = blk.T
         T = np.eye(off[-1])
-        T[:3, :3] = _tangent_to_world(self._pose[2])
+        T[:3, :3] = _tangent_to_world(self._base_pose[2])
         P = T @ P @ T.T
         # EKF prediction on the marginal: pose rows/cols through F, plus process noise.
         P[:3, :] = F @ P[:3, :]
