@@ -174,3 +174,26 @@ def test_isam2_ekf_mode_on_noisy_data_differs_from_the_ekf_only_by_linearisation
             est.update(ds.obs_range[scans[t]], ds.obs_bearing[scans[t]], ds.obs_landmark[scans[t]])
         diffs.append(np.hypot(*(ekf.pose - isam.pose)[:2]))
     assert 1e-5 < max(diffs) < 0.01  # not equal, and millimetres (7.1 mm measured)
+
+
+def test_isam2_deferred_commits_build_the_same_solution_with_fewer_updates():
+    """``max_deferred_scans``: with known ids several scans enter iSAM2 in one update, with JCBB only the steps
+    without detections are queued (Victoria Park's first 400 steps: 46 % have none); the associations are the
+    same, the graph is the same and the smoothed trajectory agrees to millimetres (iSAM2 relinearises on its
+    own schedule, so the linearisation points differ), with fewer ``ISAM2.update`` calls."""
+    from swarm.agents.slam.datasets import victoria_park
+    from swarm.agents.slam.isam2 import Isam2Slam
+
+    for ds, association in (
+        (regime_dataset("cluttered", 2).prefix(150), "known"),
+        (victoria_park().prefix(400), "jcbb"),
+    ):
+        cfg = config_for(ds, association, SlamConfig(min_hits=1, candidate_radius_m=10.0))
+        every = Isam2Slam(cfg, ds.initial_pose, track_pose_cov=False)
+        queued = Isam2Slam(cfg, ds.initial_pose, track_pose_cov=False, max_deferred_scans=4)
+        use_ids = association == "known"
+        a, b = run_slam(ds, every, use_ids=use_ids), run_slam(ds, queued, use_ids=use_ids)
+        np.testing.assert_array_equal(a.associations, b.associations)
+        assert np.max(np.hypot(*(a.poses - b.poses)[:, :2].T)) < 5e-3
+        assert queued.n_updates < 0.8 * every.n_updates
+        assert queued.graph().size() == every.graph().size()
