@@ -178,7 +178,7 @@ def test_isam2_ekf_mode_on_noisy_data_differs_from_the_ekf_only_by_linearisation
 
 def test_isam2_deferred_commits_build_the_same_solution_with_fewer_updates():
     """``max_deferred_scans``: with known ids several scans enter iSAM2 in one update, with JCBB only the steps
-    without detections are queued (Victoria Park's first 400 steps: 46 % have none); the associations are the
+    without detections are queued (Victoria Park's first 400 steps: 44 % have none); the associations are the
     same, the graph is the same and the smoothed trajectory agrees to millimetres (iSAM2 relinearises on its
     own schedule, so the linearisation points differ), with fewer ``ISAM2.update`` calls."""
     from swarm.agents.slam.datasets import victoria_park
