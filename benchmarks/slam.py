@@ -26,6 +26,7 @@ from swarm.agents.slam.datasets import victoria_park  # noqa: E402
 from swarm.agents.slam.models import SlamConfig  # noqa: E402
 from swarm.agents.slam.runner import config_for, make_estimator, run_slam  # noqa: E402
 from swarm.commands.slam import (  # noqa: E402
+    VICTORIA_PARK_ISAM2_OPTIONS,
     VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE,
     VICTORIA_PARK_UNKNOWN_SETTINGS,
 )
@@ -102,7 +103,7 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
         # as the truth of the association diagnostics (mismatched, split landmarks).
         ds = replace(ds, odometry_sigma=ds.odometry_sigma * VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE)
         base = replace(base, **VICTORIA_PARK_UNKNOWN_SETTINGS)
-    kwargs = {"track_pose_cov": False} if method == "isam2" else {}
+    kwargs = {"track_pose_cov": False, **VICTORIA_PARK_ISAM2_OPTIONS} if method == "isam2" else {}
     t0, c0 = time.perf_counter(), time.process_time()
     est = make_estimator(method, config_for(ds, association, base), ds.initial_pose, **kwargs)
     res = run_slam(ds, est, use_ids=association == "known")
@@ -120,6 +121,8 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
         "poses": res.poses,
     }
     if known_poses is not None:
+        # Reference: GTSAM batch Levenberg-Marquardt on the graph with the ids (iSAM2 with ids lies 1.4 mm from
+        # it); for the EKF, the EKF's own run with ids.
         d = res.poses[:, :2] - known_poses[:, :2]
         out["rms_vs_ids_m"] = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
         out["max_vs_ids_m"] = float(np.max(np.hypot(d[:, 0], d[:, 1])))
@@ -132,6 +135,14 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
         out["rms_vs_batch_lm_m"] = float(np.sqrt(np.mean(np.sum((poses[:, :2] - res.poses[:, :2]) ** 2, 1))))
         out["graph_error_isam2"] = float(graph.error(est.isam.calculateEstimate()))
         out["graph_error_batch_lm"] = float(graph.error(lm))
+        out["batch_lm_poses"] = poses
+        # The yardstick for a run without ids: this solution's own position uncertainty, the RMS over every
+        # 20th pose of sqrt(trace) of its 2x2 position marginal (world frame; the trace is rotation-invariant).
+        sig = [
+            float(np.sqrt(np.trace(np.asarray(est.isam.marginalCovariance(gtsam.symbol("x", k)))[:2, :2])))
+            for k in range(0, ds.n_steps + 1, 20)
+        ]
+        out["position_sigma_rms_m"] = float(np.sqrt(np.mean(np.square(sig))))
     return out
 
 
@@ -221,7 +232,8 @@ def main() -> int:
     for method in args.vp_methods.split(",") if "victoria-park" in parts else ():
         known = victoria_park_run(method, "known", vp_steps)
         runs.append(known)
-        runs.append(victoria_park_run(method, "jcbb", vp_steps, known_poses=known["poses"]))
+        ref = known.get("batch_lm_poses", known["poses"])
+        runs.append(victoria_park_run(method, "jcbb", vp_steps, known_poses=ref))
     if runs:
         print()
         print(
@@ -232,12 +244,12 @@ def main() -> int:
         if "rms_vs_batch_lm_m" in r:
             note = (
                 f"RMS vs batch LM {r['rms_vs_batch_lm_m']:.3f} m (error {r['graph_error_isam2']:.0f} vs "
-                f"{r['graph_error_batch_lm']:.0f})"
+                f"{r['graph_error_batch_lm']:.0f}); position sigma RMS {r['position_sigma_rms_m']:.2f} m"
             )
         if "rms_vs_ids_m" in r:
             d = r["diagnostics"]
             note = (
-                f"RMS vs the run with ids {r['rms_vs_ids_m']:.2f} m (max {r['max_vs_ids_m']:.2f} m); "
+                f"RMS vs the reference with ids {r['rms_vs_ids_m']:.2f} m (max {r['max_vs_ids_m']:.2f} m); "
                 f"mismatched {d.get('mismatched')}, split {d.get('split_landmarks')}"
             )
         name = f"{r['method']}/{r['association']}"
@@ -247,6 +259,7 @@ def main() -> int:
         )
     for r in runs:
         r.pop("poses")
+        r.pop("batch_lm_poses", None)
     results = RESULTS if args.only is None else RESULTS.with_name(f"slam_{'_'.join(sorted(parts))}.json")
     write_json(
         results,

@@ -39,6 +39,11 @@ VICTORIA_PARK_UNKNOWN_SETTINGS: dict = {
 }
 
 
+#: Isam2Slam options on Victoria Park, with and without ids: steps without detections (and, with ids, up to 4
+#: scans) are queued and enter iSAM2 in one update (the same graph, about half the updates).
+VICTORIA_PARK_ISAM2_OPTIONS: dict = {"max_deferred_scans": 4}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", nargs="?", type=Path, help="dataset .npz (see swarm.agents.slam.datasets)")
     parser.add_argument("--victoria-park", action="store_true", help="use GTSAM's Victoria Park dataset")
@@ -130,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
         base = replace(base, **VICTORIA_PARK_UNKNOWN_SETTINGS)
     cfg = config_for(ds, args.association, base)
     kwargs = {"mode": args.mode} if args.method == "isam2" else {}
+    if args.method == "isam2" and args.victoria_park and args.mode == "smoothing":
+        kwargs.update(VICTORIA_PARK_ISAM2_OPTIONS)
     t0 = time.perf_counter()
     est = make_estimator(args.method, cfg, ds.initial_pose, **kwargs)
     res = run_slam(ds, est, use_ids=args.association == "known")

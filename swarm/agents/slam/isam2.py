@@ -93,6 +93,7 @@ class Isam2Slam:
         self.config = config
         self.mode = mode
         self.track_pose_cov = track_pose_cov
+        self._relinearize_skip = relinearize_skip
         if max_deferred_scans < 0:
             raise SwarmInputError("max_deferred_scans", f"must be >= 0, got {max_deferred_scans}")
         self.max_deferred_scans = max_deferred_scans if mode == "smoothing" else 0
@@ -184,8 +185,15 @@ class Isam2Slam:
         return [self._key_ids[k] for k in self.keys]
 
     def finalize(self) -> None:
-        """End of a run: commit a queued step and forget the tentative landmarks (never in the graph)."""
+        """End of a run: commit the queued steps, let iSAM2 settle (in smoothing mode, ``relinearize_skip``
+        empty updates: one relinearisation check and Gauss-Newton steps on the whole tree; on Victoria Park's
+        first 2000 steps this takes the graph error from 1254 to 1175, batch Levenberg-Marquardt's 1173) and
+        forget the tentative landmarks (never in the graph)."""
         self.flush(force=True)
+        if self.mode == "smoothing":
+            for _ in range(self._relinearize_skip):
+                self.isam.update()
+            self.n_updates += self._relinearize_skip
         self.n_deleted += len(self._tentative)
         self._tentative = []
 
