@@ -2,9 +2,10 @@
 
 Poses ``x_k`` are ``gtsam.Pose2``, landmarks ``l_j`` ``gtsam.Point2``; odometry enters as
 ``BetweenFactorPose2(x_k, x_{k+1}, Pose2(vx dt, vy dt, yaw_rate dt))`` and detections as
-``BearingRangeFactor2D``. Each step makes exactly one ``ISAM2.update`` holding only that step's new factors and
-values. Data association (NN or JCBB) uses iSAM2's joint marginal of the last pose and the candidate landmarks,
-propagated through the motion model to the predicted pose — the same problem the EKF solves.
+``BearingRangeFactor2D``. By default each step makes exactly one ``ISAM2.update`` holding only that step's new
+factors and values; with ``max_deferred_scans`` steps are queued and enter together. Data association (NN or
+JCBB) uses iSAM2's joint marginal of the last committed pose and the candidate landmarks, propagated through the
+motion model to the predicted pose — the same problem the EKF solves.
 
 Two modes:
 
