@@ -201,11 +201,14 @@ def test_victoria_park_isam2_matches_batch_levenberg_marquardt(vp_prefix):
     ds = vp_prefix
     est = Isam2Slam(config_for(ds, "known"), ds.initial_pose, track_pose_cov=False)
     res = run_slam(ds, est, use_ids=True)
-    assert est.n_updates == ds.n_steps + 1  # one ISAM2.update per step (plus the prior)
+    # one ISAM2.update per step, the prior's, and relinearize_skip (10) settling updates at the end of the run
+    assert est.n_updates == ds.n_steps + 1 + 10
     batch = gtsam.LevenbergMarquardtOptimizer(est.graph(), est.initial).optimize()
     poses = gtsam.utilities.extractPose2(batch)
     rms = np.sqrt(np.mean(np.sum((poses[:, :2] - res.poses[:, :2]) ** 2, axis=1)))
-    assert rms < 0.5
+    assert (
+        rms < 0.02
+    )  # 2.7 mm measured (the settling updates; without them the first 3500 steps end unconverged)
     assert len(res.landmarks) == len(set(ds.obs_landmark))
 
 
