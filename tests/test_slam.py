@@ -206,9 +206,8 @@ def test_victoria_park_isam2_matches_batch_levenberg_marquardt(vp_prefix):
     batch = gtsam.LevenbergMarquardtOptimizer(est.graph(), est.initial).optimize()
     poses = gtsam.utilities.extractPose2(batch)
     rms = np.sqrt(np.mean(np.sum((poses[:, :2] - res.poses[:, :2]) ** 2, axis=1)))
-    assert (
-        rms < 0.02
-    )  # 2.7 mm measured (the settling updates; without them the first 3500 steps end unconverged)
+    # 2.7 mm measured, with the settling updates (the first 2000 steps end unconverged without them)
+    assert rms < 0.02
     assert len(res.landmarks) == len(set(ds.obs_landmark))
 
 
