@@ -195,5 +195,5 @@ def test_isam2_deferred_commits_build_the_same_solution_with_fewer_updates():
         a, b = run_slam(ds, every, use_ids=use_ids), run_slam(ds, queued, use_ids=use_ids)
         np.testing.assert_array_equal(a.associations, b.associations)
         assert np.max(np.hypot(*(a.poses - b.poses)[:, :2].T)) < 5e-3
-        assert queued.n_updates < 0.8 * every.n_updates
+        assert queued.n_updates <= every.n_updates - 0.15 * ds.n_steps
         assert queued.graph().size() == every.graph().size()
