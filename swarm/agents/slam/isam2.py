@@ -94,6 +94,10 @@ class Isam2Slam:
         self.config = config
         self.mode = mode
         self.track_pose_cov = track_pose_cov
+        self._Q = config.Q
+        self._obs_noise = gtsam.noiseModel.Diagonal.Sigmas(
+            np.array([config.bearing_sigma_rad, config.range_sigma_m])
+        )
         self._relinearize_skip = relinearize_skip
         if max_deferred_scans < 0:
             raise SwarmInputError("max_deferred_scans", f"must be >= 0, got {max_deferred_scans}")
@@ -230,14 +234,14 @@ class Isam2Slam:
     def _prediction(self, u: np.ndarray, dt: float) -> tuple:
         delta = u * dt
         pred, F1, G = motion(self._pose, u, dt)
-        GQG = G @ self.config.Q @ G.T
+        GQG = G @ self._Q @ G.T
         # From the last committed pose through the queue to the predicted one.
         F = F1 @ self._F_acc
         Q_total = F1 @ self._Q_acc @ F1.T + GQG
         # Noise of the relative pose in GTSAM's between-error coordinates: blockdiag(R(-dyaw), 1) dt^2 Q (.)^T.
         J = np.eye(3)
         J[:2, :2] = rot2(-delta[2])
-        cov = J @ (dt**2 * self.config.Q) @ J.T
+        cov = J @ (dt**2 * self._Q) @ J.T
         noise = gtsam.noiseModel.Gaussian.Covariance(cov)
         return (gtsam.Pose2(*delta), noise, pred, F, Q_total, u, dt, GQG)
 
@@ -496,9 +500,7 @@ class Isam2Slam:
         values = self._queue_values
         graph.add(gtsam.BetweenFactorPose2(X(self.k), X(k1), delta, noise))
         values.insert(X(k1), gtsam.Pose2(*pred))
-        obs_noise = gtsam.noiseModel.Diagonal.Sigmas(
-            np.array([self.config.bearing_sigma_rad, self.config.range_sigma_m])
-        )
+        obs_noise = self._obs_noise
         new_set = set(new_rows)
         for i, j in zip(rows, lms):
             r, b = z[i]
