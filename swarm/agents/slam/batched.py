@@ -50,6 +50,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from swarm.agents.slam import batched_kernels as kernels
 from swarm.agents.slam.association import chi2_quantile
 from swarm.agents.slam.ekf import EkfSlam
 from swarm.agents.slam.models import SlamConfig, wrap_angle
@@ -245,6 +246,8 @@ class BatchedEkfSlam:
         max_landmarks: Landmark slots per drone; a new landmark beyond them is dropped and counted.
         start_cov: Initial pose covariance, ``(3, 3)`` for every drone or ``(N, 3, 3)`` (symmetrised); default
             ``config.P0``.
+        compiled: Run ``predict`` and ``update`` (``"known"``, ``"nn"``) in the compiled kernels of
+            :mod:`~swarm.agents.slam.batched_kernels` (default), or in numpy (the reference they are held to).
 
     Attributes:
         step: ``(N,)`` number of predictions so far (the clock of the tentative-landmark rule).
@@ -256,6 +259,7 @@ class BatchedEkfSlam:
         start_poses: np.ndarray,
         max_landmarks: int = 64,
         start_cov: np.ndarray | None = None,
+        compiled: bool = True,
     ) -> None:
         if not isinstance(config, SlamConfig):
             raise SwarmInputError("config", f"must be a SlamConfig, got {type(config).__name__}")
@@ -274,6 +278,7 @@ class BatchedEkfSlam:
             cov = _floats("start_cov", c, (3, 3) if c.ndim == 2 else (n, 3, 3))
             cov = np.broadcast_to(0.5 * (cov + np.swapaxes(cov, -1, -2)), (n, 3, 3))  # kept exactly symmetric
         self.config = config
+        self.compiled = bool(compiled)
         self.n = n
         self.max_landmarks = int(max_landmarks)
         self._slots = min(self.max_landmarks, FIRST_SLOTS)
@@ -399,6 +404,10 @@ class BatchedEkfSlam:
             for i in np.flatnonzero(act):
                 self._fallback[i].predict(u[i], dt, None if Q is None else Q[i])
             return
+        if self.compiled:
+            Qn = np.ascontiguousarray(np.broadcast_to(self.config.Q if Q is None else Q, (n, 3, 3)), dtype=float)
+            kernels.predict_fleet(self.mu, self.P, self.count, self.step, u, dt, Qn, act)
+            return
         idx = np.flatnonzero(act)
         if len(idx) == 0:
             return
@@ -471,6 +480,8 @@ class BatchedEkfSlam:
         if self._fallback is not None:
             self._update_per_drone(r, b, v, ids, act, out)
             return out
+        if self.compiled:
+            return self._update_compiled(r, b, mask, ids if known else None, known)
         drones = np.flatnonzero(mask.any(axis=1))
         if len(drones) == 0:
             return out
@@ -493,6 +504,36 @@ class BatchedEkfSlam:
         sub = np.full((len(drones), k), -1, dtype=np.int64)
         np.put_along_axis(sub, order, res, axis=1)
         out[drones] = sub
+        return out
+
+    def _update_compiled(self, r, b, mask, ids, known) -> np.ndarray:
+        """``update`` in the compiled kernels: association, then growth of the slots, then correction."""
+        cfg = self.config
+        n, k = r.shape
+        r = np.where(mask, r, 0.0)
+        b = np.where(mask, b, 0.0)
+        lids = np.full((n, k), -1, dtype=np.int64) if ids is None else ids
+        need = int(self._tent_n.max()) + k
+        if not known and self._tent_pts.shape[1] < need:  # room for every detection to start a tentative one
+            grow = need - self._tent_pts.shape[1]
+            self._tent_pts = np.concatenate([self._tent_pts, np.zeros((n, grow, 2))], axis=1)
+            self._tent_hits = np.concatenate([self._tent_hits, np.zeros((n, grow), np.int64)], axis=1)
+            self._tent_last = np.concatenate([self._tent_last, np.zeros((n, grow), np.int64)], axis=1)
+        slot = np.empty((n, k), dtype=np.int64)
+        new = np.empty((n, k), dtype=bool)
+        kernels.associate_fleet(self.mu, self.P, self.count, self.slot_ids, self.step, r, b, mask, lids, known,
+                                self._gate, self._explained, cfg.candidate_radius_m, np.asarray(cfg.R, float),
+                                cfg.min_hits, cfg.tentative_radius_m, cfg.tentative_window_steps, self._tent_pts,
+                                self._tent_hits, self._tent_last, self._tent_n, slot, new)  # fmt: skip
+        new &= mask
+        if new.any():
+            need = int(np.minimum(self.count + new.sum(axis=1), self.max_landmarks).max())
+            if need > self._slots:
+                self._grow(need)
+        out = np.empty((n, k), dtype=np.int64)
+        kernels.correct_fleet(self.mu, self.P, self.count, self.slot_ids, r, b, mask, lids, slot, new,
+                              self.max_landmarks, self._r_diag, self._nis, self._nis_dof, self._paired, self._new,
+                              self.dropped, out)  # fmt: skip
         return out
 
     def _update_per_drone(self, r, b, v, ids, act, out) -> None:
