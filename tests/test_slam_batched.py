@@ -65,7 +65,7 @@ def fleet_scans(rng, true, world, *, max_range=10.0, fov=1.1, miss=0.15, clutter
     return (*out, R, B, I)
 
 
-def run_parity(association, *, seed, n=5, steps=50, min_hits=3, cap=None):
+def run_parity(association, *, seed, n=5, steps=50, min_hits=3, cap=None, compiled=True):
     rng = np.random.default_rng(seed)
     cfg = SlamConfig(association=association, min_hits=min_hits)
     world = rng.uniform(-25, 25, (70, 2))
@@ -74,7 +74,7 @@ def run_parity(association, *, seed, n=5, steps=50, min_hits=3, cap=None):
     big = 10_000 if cap is None else cap
     a = rng.normal(0.0, 0.03, (n, 3, 3))
     start_cov = a @ a.transpose(0, 2, 1) + np.diag([1e-4, 1e-4, 1e-5])  # a different one for each drone
-    batched = BatchedEkfSlam(cfg, true, max_landmarks=big, start_cov=start_cov)
+    batched = BatchedEkfSlam(cfg, true, max_landmarks=big, start_cov=start_cov, compiled=compiled)
     refs = [_CappedEkf(cfg, p, big, c) for p, c in zip(true, start_cov)]
     stats = {"inactive": 0, "paired": 0, "new": 0, "clutter": 0, "left_view": 0}
     seen_before = [set() for _ in range(n)]
@@ -118,14 +118,15 @@ def run_parity(association, *, seed, n=5, steps=50, min_hits=3, cap=None):
     return batched, refs, stats
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
 @pytest.mark.parametrize(
     ("association", "min_hits", "cap", "seed"),
     [("known", 3, None, 1), ("nn", 3, None, 2), ("nn", 1, None, 3), ("nn", 3, 6, 4), ("known", 3, 3, 5)],
 )
-def test_batched_equals_per_drone_ekf(association, min_hits, cap, seed, monkeypatch):
-    if cap is not None:  # also run the correction one drone per chunk
+def test_batched_equals_per_drone_ekf(association, min_hits, cap, seed, compiled, monkeypatch):
+    if cap is not None:  # also run the numpy correction one drone per chunk
         monkeypatch.setattr(batched_module, "CHUNK_BYTES", 1)
-    batched, refs, stats = run_parity(association, seed=seed, min_hits=min_hits, cap=cap)
+    batched, refs, stats = run_parity(association, seed=seed, min_hits=min_hits, cap=cap, compiled=compiled)
     # The run exercised what it claims: idle drones, clutter, landmarks leaving view, fusion and growth.
     assert stats["inactive"] > 10 and stats["clutter"] > 50 and stats["left_view"] > 30
     assert stats["paired"] > 200 and stats["new"] > 10
@@ -230,3 +231,64 @@ def test_bad_input_names_the_argument(call, field):
     slam = BatchedEkfSlam(SlamConfig(association="known"), np.zeros((3, 3)))
     with pytest.raises(ValueError, match=rf"^{field}: "):
         call(slam)
+
+
+@pytest.mark.parametrize(
+    ("association", "min_hits", "cap"), [("nn", 3, None), ("nn", 2, 12), ("known", 3, 9)]
+)
+def test_compiled_equals_numpy_batched(association, min_hits, cap):
+    """The compiled kernels against the numpy path, 20 drones: pairings, map, covariances, every counter.
+
+    Both evaluate the same algebra in a different order (scalar loops and BLAS against stacked numpy
+    products), so they agree to rounding: held to 1e-10 (a different pairing or a lost tentative landmark moves
+    them by far more, and the pairings and counters must be equal).
+    """
+    rng = np.random.default_rng(11)
+    n, steps = 20, 40
+    cfg = SlamConfig(association=association, min_hits=min_hits)
+    world = rng.uniform(-30, 30, (90, 2))
+    true = np.column_stack([rng.uniform(-10, 10, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    vel = np.column_stack([rng.uniform(0.5, 2.5, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.5, 0.5, n)])
+    big = 10_000 if cap is None else cap
+    fast = BatchedEkfSlam(cfg, true, max_landmarks=big, compiled=True)
+    ref = BatchedEkfSlam(cfg, true, max_landmarks=big, compiled=False)
+    tentative_seen = paired_total = 0
+    for t in range(steps):
+        active = rng.random(n) > 0.1
+        u = vel + np.array([0.05, 0.05, 0.02]) * rng.standard_normal((n, 3))
+        u_cov = np.einsum("n,ij->nij", rng.uniform(0.5, 2.0, n), cfg.Q) if t % 2 else None
+        c, s = np.cos(true[:, 2]), np.sin(true[:, 2])
+        true[:, 0] += DT_S * (c * vel[:, 0] - s * vel[:, 1])
+        true[:, 1] += DT_S * (s * vel[:, 0] + c * vel[:, 1])
+        true[:, 2] = wrap_angle(true[:, 2] + DT_S * vel[:, 2])
+        ranges, bearings, valid, ids, *_ = fleet_scans(rng, true, world, clutter=1.5)
+        for slam in (fast, ref):
+            slam.predict(u, DT_S, active=active, u_cov=u_cov)
+        got = fast.update(ranges, bearings, valid, ids, active=active)
+        want = ref.update(ranges, bearings, valid, ids, active=active)
+        np.testing.assert_array_equal(got, want, err_msg=f"pairings, step {t}")
+        df, dr = fast.diagnostics(), ref.diagnostics()
+        for key in (
+            "landmark_count",
+            "dropped_landmarks",
+            "tentative_count",
+            "paired",
+            "new_landmarks",
+            "nis_dof",
+        ):
+            np.testing.assert_array_equal(df[key], dr[key], err_msg=f"{key}, step {t}")
+        np.testing.assert_allclose(df["nis"], dr["nis"], rtol=1e-9, atol=1e-12)
+        tentative_seen += int(dr["tentative_count"].sum())
+        paired_total += int(dr["paired"].sum())
+        np.testing.assert_array_equal(fast.step, ref.step)
+        d = min(fast.mu.shape[1], ref.mu.shape[1])
+        np.testing.assert_allclose(fast.mu[:, :d], ref.mu[:, :d], rtol=0, atol=1e-10)
+        scale = np.abs(ref.P).max()
+        np.testing.assert_allclose(fast.P[:, :d, :d], ref.P[:, :d, :d], rtol=0, atol=1e-10 * scale)
+    assert np.abs(fast.mu[:, d:]).max(initial=0.0) == 0.0 and np.abs(ref.mu[:, d:]).max(initial=0.0) == 0.0
+    d = ref.diagnostics()
+    assert paired_total > 500 and d["landmark_count"].sum() > 60
+    if association == "nn":
+        assert tentative_seen > 0
+    if cap is not None:
+        assert d["dropped_total"] > 0

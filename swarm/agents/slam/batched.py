@@ -405,7 +405,9 @@ class BatchedEkfSlam:
                 self._fallback[i].predict(u[i], dt, None if Q is None else Q[i])
             return
         if self.compiled:
-            Qn = np.ascontiguousarray(np.broadcast_to(self.config.Q if Q is None else Q, (n, 3, 3)), dtype=float)
+            Qn = np.ascontiguousarray(
+                np.broadcast_to(self.config.Q if Q is None else Q, (n, 3, 3)), dtype=float
+            )
             kernels.predict_fleet(self.mu, self.P, self.count, self.step, u, dt, Qn, act)
             return
         idx = np.flatnonzero(act)

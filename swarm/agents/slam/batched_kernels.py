@@ -86,7 +86,9 @@ def predict_fleet(mu, P, count, step, u, dt, Q, act):
 
 
 @numba.njit(cache=True)
-def _tentative(i, px, py, unexpl, confirmed, tent_pts, tent_hits, tent_last, tent_n, step, min_hits, radius, window):
+def _tentative(
+    i, px, py, unexpl, confirmed, tent_pts, tent_hits, tent_last, tent_n, step, min_hits, radius, window
+):
     """TentativeLandmarks.observe for drone ``i``: unexplained detections (column order) -> confirmed."""
     # forget the ones not seen within the window (order kept)
     w = 0
