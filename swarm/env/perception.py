@@ -48,7 +48,7 @@ from swarm.world.camera_landmarks import (
     Boxes,
     CameraLandmarkConfig,
     observe_landmarks,
-    planar_landmark_ids,
+    planar_scan,
     scene_landmarks,
 )
 from swarm.world.imu_kinematics import imu_kinematics
@@ -75,10 +75,12 @@ class FleetPerception:
         rng: Source of every sensor's noise.
         slam: ``"ekf"``, ``"isam2"`` or ``"none"`` (no SLAM: the INS alone).
         association: ``"known"``, ``"nn"`` or ``"jcbb"``.
+        compiled: The camera frame and the batched EKF-SLAM in their compiled kernels (default) or in numpy
+            (the reference paths; the same results to rounding).
     """
 
     def __init__(self, world, start_states: np.ndarray, rng: np.random.Generator, *, slam: str = "ekf",
-                 association: str = "nn") -> None:  # fmt: skip
+                 association: str = "nn", compiled: bool = True) -> None:  # fmt: skip
         sc = world.scenario
         s = sc.sensors
         n = world.n
@@ -129,6 +131,7 @@ class FleetPerception:
             bearing_sigma_rad=math.radians(s.bearing_sigma_deg), association=association,
         )  # fmt: skip
         self.association = association
+        self.compiled = bool(compiled)
         self.slam_period_s = 1.0 / sc.rates.slam_hz
         self._slam_next_t = self.slam_period_s
         self._slam_anchor = st[:, [0, 1, 5]].copy()  # INS pose at the previous SLAM update
@@ -138,7 +141,10 @@ class FleetPerception:
         self.isams = None
         if slam == "ekf":
             self.slams = BatchedEkfSlam(
-                self.slam_config, st[:, [0, 1, 5]], max_landmarks=max(8, len(self.landmarks) + 8)
+                self.slam_config,
+                st[:, [0, 1, 5]],
+                max_landmarks=max(8, len(self.landmarks) + 8),
+                compiled=self.compiled,
             )
         elif slam == "isam2":
             from swarm.agents.slam.isam2 import Isam2Slam
@@ -298,32 +304,25 @@ class FleetPerception:
         if not self.landmarks_on or len(self.landmarks_3d) == 0:
             z = np.zeros((n, 1))
             return None, (z, z, np.zeros((n, 1), dtype=bool), np.full((n, 1), -1))
-        frame = observe_landmarks(
-            cfg, self.landmarks_3d, self.boxes, states[:, 0:3], rpy_to_rotation(states[:, 3:6]), rng
-        )
-        rng_m, brg = frame.planar_range_bearing(nav.euler_rpy(ins)[:, :2])
+        frame = observe_landmarks(cfg, self.landmarks_3d, self.boxes, states[:, 0:3],
+                                  rpy_to_rotation(states[:, 3:6]), rng, compiled=self.compiled)  # fmt: skip
+        K = frame.valid.shape[1]
         missed = rng.random(frame.valid.shape) < s.miss_probability
-        valid = frame.valid & np.isfinite(rng_m) & ~missed
-        ids = planar_landmark_ids(frame.ids, len(self.boxes))
-        # the same planar landmark seen at ground and roof level: keep one (the first) per drone
-        order = np.argsort(np.where(valid, ids, 1 << 30), axis=1, kind="stable")
-        sid = np.take_along_axis(np.where(valid, ids, -1), order, axis=1)
-        dup = np.zeros_like(valid)
-        dup_sorted = np.zeros_like(sid, dtype=bool)
-        dup_sorted[:, 1:] = (sid[:, 1:] == sid[:, :-1]) & (sid[:, 1:] >= 0)
-        np.put_along_axis(dup, order, dup_sorted, axis=1)
-        valid &= ~dup
-        r = np.where(valid, rng_m, 0.0)  # the camera's own noise (pixels, depth) is in the frame already
-        b = np.where(valid, brg, 0.0)
+        # one scan: the frame's detections (levelled with the drone's own attitude estimate; the camera's own
+        # noise, pixels and depth, is in the frame already), then the clutter columns
+        r, b = np.empty((n, K + k_clutter)), np.empty((n, K + k_clutter))
+        valid, ids = np.empty((n, K + k_clutter), dtype=bool), np.full((n, K + k_clutter), -1, dtype=np.int64)
+        r[:, :K], b[:, :K], valid[:, :K], ids[:, :K] = planar_scan(
+            frame, nav.euler_rpy(ins)[:, :2], missed, len(self.boxes), compiled=self.compiled
+        )
         # clutter: Poisson false detections inside the horizontal field of view
         counts = np.minimum(rng.poisson(s.clutter_rate, n), k_clutter)
         half_fov = math.atan(math.tan(cfg.camera.fov_y_rad / 2) * cfg.camera.width / cfg.camera.height)
-        cv = np.arange(k_clutter)[None, :] < counts[:, None]
-        cr = rng.uniform(1.0, cfg.max_range_m, (n, k_clutter))
-        cb = rng.uniform(-half_fov, half_fov, (n, k_clutter))
+        valid[:, K:] = np.arange(k_clutter)[None, :] < counts[:, None]
+        r[:, K:] = rng.uniform(1.0, cfg.max_range_m, (n, k_clutter))
+        b[:, K:] = rng.uniform(-half_fov, half_fov, (n, k_clutter))
         frame = dataclasses.replace(frame, valid=frame.valid & ~missed)
-        return frame, (np.concatenate([r, cr], axis=1), np.concatenate([b, cb], axis=1),
-                np.concatenate([valid, cv], axis=1), np.concatenate([np.where(valid, ids, -1), np.full((n, k_clutter), -1)], axis=1))  # fmt: skip
+        return frame, (r, b, valid, ids)
 
     # ----- what a drone believes ---------------------------------------------------------------------
     def feedback(self, states: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ SLAM consumes (levelled with the roll and pitch the caller gives, e.g. the INS e
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ from typing import Protocol
 import numpy as np
 
 from swarm.errors import SwarmInputError
+from swarm.world import camera_landmark_kernels as kernels
 from swarm.world.camera import CameraConfig
 
 
@@ -219,6 +221,14 @@ class CameraLandmarks:
         return np.where(self.valid, rng, np.nan), np.where(self.valid, brg, np.nan)
 
 
+@functools.lru_cache(maxsize=64)
+def _R_BC(cam: CameraConfig) -> np.ndarray:
+    """``cam.R_BC()``, computed once per camera (read-only)."""
+    R = np.ascontiguousarray(cam.R_BC(), dtype=float)
+    R.flags.writeable = False
+    return R
+
+
 def segments_blocked(start: np.ndarray, end: np.ndarray, boxes: Boxes, margin_m: float = 0.0) -> np.ndarray:
     """(P,) whether each segment ``start -> end`` ((P, 3) each) passes through any box (shrunk by margin).
 
@@ -278,6 +288,8 @@ def observe_landmarks(
     position_m: np.ndarray,
     R_world_body: np.ndarray,
     rng: np.random.Generator,
+    *,
+    compiled: bool = True,
 ) -> CameraLandmarks:
     """One camera frame for every drone (true pose in, noisy detections out).
 
@@ -288,6 +300,8 @@ def observe_landmarks(
         position_m: (n, 3) true body positions.
         R_world_body: (n, 3, 3) true body -> world rotations.
         rng: Source of the pixel and depth noise.
+        compiled: Run the compiled kernels of :mod:`~swarm.world.camera_landmark_kernels` (default), or the numpy
+            code (the reference they are held to). Both draw the same noise from ``rng`` in the same order.
     """
     cam = config.camera
     L = np.asarray(landmarks_m, dtype=float).reshape(-1, 3)
@@ -295,8 +309,11 @@ def observe_landmarks(
     R = np.asarray(R_world_body, dtype=float).reshape(-1, 3, 3)
     n, K = len(p), config.max_landmarks
     mount = np.asarray(cam.mount_xyz_m, dtype=float)
-    R_wc = R @ cam.R_BC()
+    R_BC = _R_BC(cam)
+    R_wc = R @ R_BC
     centre = p + R @ mount
+    if compiled:
+        return _observe_compiled(config, L, boxes, centre, R_wc, R_BC, n, rng)
     # 1. range cull (the only n x M pass)
     diff = L[None, :, :] - centre[:, None, :]
     dist2 = np.einsum("nmk,nmk->nm", diff, diff)
@@ -322,7 +339,7 @@ def observe_landmarks(
     inside = _in_image(u, v, cam)
     di, li, u, v, zc, z_noisy = di[inside], li[inside], u[inside], v[inside], zc[inside], z_noisy[inside]
     ray_c = np.column_stack([(u - cx) / f, (v - cy) / f, np.ones(len(u))])
-    ray_b = ray_c @ cam.R_BC().T
+    ray_b = ray_c @ R_BC.T
     az = np.arctan2(ray_b[:, 1], ray_b[:, 0])
     el = np.arctan2(ray_b[:, 2], np.hypot(ray_b[:, 0], ray_b[:, 1]))
     rng_m = np.where(zc <= config.max_depth_m, z_noisy * np.linalg.norm(ray_c, axis=1), np.nan)
@@ -355,3 +372,73 @@ def observe_landmarks(
 def _in_image(u: np.ndarray, v: np.ndarray, cam: CameraConfig) -> np.ndarray:
     """Pixel centres run 0..width-1; a point within half a pixel of the border is still imaged."""
     return (u >= -0.5) & (u <= cam.width - 0.5) & (v >= -0.5) & (v <= cam.height - 0.5)
+
+
+def _observe_compiled(config, L, boxes, centre, R_wc, R_BC, n, rng) -> CameraLandmarks:
+    """:func:`observe_landmarks` in the compiled kernels (the same steps and the same noise draws)."""
+    cam = config.camera
+    f = float(cam.focal_px)
+    cx, cy = (float(c) for c in cam.center_px)
+    mg = float(config.occlusion_margin_m)
+    yaw = boxes.yaw_rad
+    di, li, vals = kernels.candidates(
+        np.ascontiguousarray(L), np.ascontiguousarray(centre), np.ascontiguousarray(R_wc),
+        config.min_range_m**2, config.max_range_m**2, f, cx, cy, float(cam.near_m), float(cam.width),
+        float(cam.height), np.ascontiguousarray(boxes.center_m[:, 0]), np.ascontiguousarray(boxes.center_m[:, 1]),
+        np.ascontiguousarray(boxes.half_size_m[:, 0]), np.ascontiguousarray(boxes.half_size_m[:, 1]),
+        np.ascontiguousarray(boxes.height_m, dtype=float), np.cos(yaw), np.sin(yaw), mg,
+    )  # fmt: skip
+    m = len(di)
+    noise = np.empty((3, m))  # as the numpy path: u, then v, then the depth
+    for row in noise:
+        row[:] = rng.standard_normal(m)
+    K = config.max_landmarks
+    ids = np.empty((n, K), dtype=np.int64)
+    valid = np.empty((n, K), dtype=bool)
+    u, v, az, el, r = (np.empty((n, K)) for _ in range(5))
+    kernels.finish(n, di, li, vals, noise, float(config.pixel_sigma_px), float(config.depth_sigma_at_1m_m), f, cx,
+                   cy, float(cam.width), float(cam.height), R_BC,
+                   float(config.max_depth_m), ids, u, v, az, el, r, valid)  # fmt: skip
+    return CameraLandmarks(
+        ids=ids, u_px=u, v_px=v, azimuth_rad=az, elevation_rad=el, range_m=r, valid=valid,
+        mount_xyz_m=tuple(float(x) for x in cam.mount_xyz_m),
+    )  # fmt: skip
+
+
+def planar_scan(
+    frame: CameraLandmarks,
+    roll_pitch_rad: np.ndarray,
+    drop: np.ndarray,
+    n_boxes: int,
+    *,
+    compiled: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The planar scan the SLAM consumes: ``(n, K)`` range, bearing, valid and planar id of each detection.
+
+    :meth:`CameraLandmarks.planar_range_bearing` levelled with ``roll_pitch_rad`` ``(n, 2)``; detections that
+    are not valid, have no range or are in ``drop`` ``(n, K)`` (missed) are left out (range and bearing 0, id
+    -1); ids become :func:`planar_landmark_ids` and of several detections of one planar landmark (a ground and
+    a roof corner) only the first (in column order) is kept. ``compiled=False``: the numpy reference.
+    """
+    rp = np.ascontiguousarray(np.asarray(roll_pitch_rad, dtype=float).reshape(-1, 2))
+    drop = np.asarray(drop, dtype=bool)
+    if compiled:
+        shape = frame.valid.shape
+        r, b = np.empty(shape), np.empty(shape)
+        valid, ids = np.empty(shape, dtype=bool), np.empty(shape, dtype=np.int64)
+        kernels.planar_scan(frame.azimuth_rad, frame.elevation_rad, frame.range_m, frame.valid,
+                            np.asarray(frame.ids, dtype=np.int64), np.asarray(frame.mount_xyz_m, dtype=float), rp,
+                            drop, int(n_boxes), r, b, valid, ids)  # fmt: skip
+        return r, b, valid, ids
+    rng_m, brg = frame.planar_range_bearing(rp)
+    valid = frame.valid & np.isfinite(rng_m) & ~drop
+    ids = planar_landmark_ids(frame.ids, n_boxes)
+    # the same planar landmark seen at ground and roof level: keep one (the first) per drone
+    order = np.argsort(np.where(valid, ids, 1 << 30), axis=1, kind="stable")
+    sid = np.take_along_axis(np.where(valid, ids, -1), order, axis=1)
+    dup = np.zeros_like(valid)
+    dup_sorted = np.zeros_like(sid, dtype=bool)
+    dup_sorted[:, 1:] = (sid[:, 1:] == sid[:, :-1]) & (sid[:, 1:] >= 0)
+    np.put_along_axis(dup, order, dup_sorted, axis=1)
+    valid &= ~dup
+    return np.where(valid, rng_m, 0.0), np.where(valid, brg, 0.0), valid, np.where(valid, ids, -1)
