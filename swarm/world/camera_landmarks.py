@@ -15,8 +15,13 @@ at ground and roof level, lamp-post tops, delivery markers):
    bearings follow from the noisy pixel, the range from the noisy depth along the pixel's ray;
 5. each drone keeps its ``max_landmarks`` nearest detections, packed into padded ``(n, K)`` arrays.
 
+By default the frame is computed by the compiled kernels of :mod:`~swarm.world.camera_landmark_kernels`
+(scalar loops over drones, landmarks and boxes; the noise still drawn from the Generator passed in, in the same
+order), held to the numpy code here (``compiled=False``) by ``tests/test_camera_landmarks_compiled.py``.
+
 :meth:`CameraLandmarks.planar_range_bearing` turns these into the horizontal range-bearing pairs the planar
-SLAM consumes (levelled with the roll and pitch the caller gives, e.g. the INS estimate).
+SLAM consumes (levelled with the roll and pitch the caller gives, e.g. the INS estimate); :func:`planar_scan`
+adds the planar ids and keeps one detection per planar landmark.
 """
 
 from __future__ import annotations

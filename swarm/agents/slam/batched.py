@@ -36,6 +36,13 @@ one drone in the scan), vectorised over drones. The correction walks over chunks
 ``"nn"``.
 Only exact ties of two floating-point distances (probability zero with noisy data) may be broken differently.
 
+By default (``compiled=True``) ``predict`` and ``update`` run in the numba kernels of
+:mod:`~swarm.agents.slam.batched_kernels` instead: the same steps as scalar loops over the drones and their
+landmark slots (the greedy pass in sorted order, the tentative rule in detection order, the correction on each
+drone's own ``3 + 2 M_i`` states with BLAS for its two dense products), so a drone's cost follows its own map.
+The numpy code below is the reference they are held to (``tests/test_slam_batched.py``: both paths equal
+:class:`EkfSlam` to 1e-9 and each other to 1e-10).
+
 Association ``"jcbb"`` (a tree search per drone) falls back to one :class:`EkfSlam` per drone inside this class
 (a per-drone Python loop, with the same full-map rule).
 
