@@ -19,6 +19,22 @@ import numpy as np
 
 
 @numba.njit(cache=True)
+def _stable_order(values):
+    """Indices that sort ``values`` ascending, equal ones in their order (insertion sort: short lists)."""
+    m = values.shape[0]
+    order = np.arange(m)
+    for a in range(1, m):
+        o = order[a]
+        v = values[o]
+        b = a - 1
+        while b >= 0 and values[order[b]] > v:
+            order[b + 1] = order[b]
+            b -= 1
+        order[b + 1] = o
+    return order
+
+
+@numba.njit(cache=True)
 def _blocked(sx, sy, sz, ex, ey, ez, bcx, bcy, bhx, bhy, bh, bc, bs, radius2, margin):
     """Whether the segment ``s -> e`` passes through any box (broad phase, then a slab test in its frame)."""
     ox, oy = sx, sy
@@ -129,7 +145,7 @@ def finish(n, di, li, vals, noise, pixel_sigma, depth_sigma, f, cx, cy, width, h
                 keep[nk] = p
                 nk += 1
         if nk:
-            order = np.argsort(vals[keep[:nk], 3], kind="mergesort")
+            order = _stable_order(vals[keep[:nk], 3])
             for col in range(min(nk, K)):
                 p = keep[order[col]]
                 zc = vals[p, 2]

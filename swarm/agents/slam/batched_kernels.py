@@ -33,6 +33,22 @@ def _wrap(a):
 
 
 @numba.njit(cache=True)
+def _stable_order(values):
+    """Indices that sort ``values`` ascending, equal ones in their order (insertion sort: short lists)."""
+    m = values.shape[0]
+    order = np.arange(m)
+    for a in range(1, m):
+        o = order[a]
+        v = values[o]
+        b = a - 1
+        while b >= 0 and values[order[b]] > v:
+            order[b + 1] = order[b]
+            b -= 1
+        order[b + 1] = o
+    return order
+
+
+@numba.njit(cache=True)
 def predict_fleet(mu, P, count, step, u, dt, Q, act):
     """Propagate every active drone (arrays updated in place); ``Q`` ``(N, 3, 3)``."""
     n = mu.shape[0]
@@ -271,7 +287,7 @@ def associate_fleet(mu, P, count, slot_ids, step, r, b, mask, ids, known, gate, 
                         npair += 1
             # greedy nearest neighbour: gated pairings in order of distance, one landmark per detection
             if npair:
-                order = np.argsort(pair_d[:npair], kind="mergesort")
+                order = _stable_order(pair_d[:npair])
                 for c in range(kc):
                     row_free[c] = True
                 for j in range(cnt):
@@ -345,6 +361,40 @@ def _cholesky_solve(S, B):
 
 
 @numba.njit(cache=True)
+def _lu_solve(S, B):
+    """``S^-1 B`` by Gaussian elimination with partial pivoting (in place; ``S`` is overwritten)."""
+    m = S.shape[0]
+    ncol = B.shape[1]
+    for j in range(m):
+        p = j
+        for i in range(j + 1, m):
+            if abs(S[i, j]) > abs(S[p, j]):
+                p = i
+        if p != j:
+            for c in range(m):
+                S[j, c], S[p, c] = S[p, c], S[j, c]
+            for c in range(ncol):
+                B[j, c], B[p, c] = B[p, c], B[j, c]
+        piv = S[j, j]
+        for i in range(j + 1, m):
+            f = S[i, j] / piv
+            if f != 0.0:
+                for c in range(j, m):
+                    S[i, c] -= f * S[j, c]
+                for c in range(ncol):
+                    B[i, c] -= f * B[j, c]
+    for i in range(m - 1, -1, -1):
+        for k in range(i + 1, m):
+            f = S[i, k]
+            if f != 0.0:
+                for c in range(ncol):
+                    B[i, c] -= f * B[k, c]
+        inv = 1.0 / S[i, i]
+        for c in range(ncol):
+            B[i, c] *= inv
+
+
+@numba.njit(cache=True)
 def _correct_one(mu_i, P_i, d, zr, zb, sl, kp, R, out_nis):
     """Joseph-form correction of one drone with ``kp`` paired detections (slots ``sl``) on its ``d`` states."""
     m = 2 * kp
@@ -385,8 +435,9 @@ def _correct_one(mu_i, P_i, d, zr, zb, sl, kp, R, out_nis):
         S[a, a] += R[a % 2]
     HPn = HP[:, :d].copy()
     sol = HP.copy()
-    if not _cholesky_solve(S, sol):
-        sol = np.linalg.solve(S, HP)
+    if not _cholesky_solve(S, sol):  # not positive definite (rounding): LU, as the numpy path's fallback
+        sol = HP.copy()
+        _lu_solve(S.copy(), sol)
     Kt = np.ascontiguousarray(sol[:, :d])
     nis = 0.0
     for a in range(m):
