@@ -12,6 +12,7 @@ from scipy.integrate import quad, solve_ivp
 from swarm.world import simulate_open_loop
 from swarm.world.airframe import GRAVITY_M_S2, RPM_PER_RAD_S, Airframe, compute_mass_properties, shape_inertia
 from swarm.world.plant import (
+    DEFAULT_STEP_S,
     BoxObstacle,
     WindParams,
     make_simulator,
@@ -352,7 +353,10 @@ def test_dropped_drone_rests_on_the_ground(preset: str) -> None:
     )
     assert kin.position_m[0, 2] == pytest.approx(leg_depth - 0.002, abs=0.003)  # on its legs, 2 mm sink
     assert np.linalg.norm(kin.velocity_m_s[0]) < 1e-2
-    assert lowest > 0.0  # the hub never went below the ground
+    # Discrete point contact engages once a leg penetrates, so the first contact step sinks by at most one
+    # step's travel at the impact speed (4.2 cm at 10 ms from 1 m: below the hub for quad_sim's 2.5 cm legs).
+    v_impact = math.sqrt(2.0 * GRAVITY_M_S2 * (1.0 - leg_depth))
+    assert lowest > leg_depth - 0.002 - v_impact * swarm.plant.time_step()
     assert np.max(np.abs(kin.rpy_rad[0, :2])) < 0.02  # level
 
 
@@ -412,7 +416,10 @@ def test_rpy_joint_matches_free_body() -> None:
     w = airframe.hover_rotor_speeds_rad_s() * np.array([1.0, 1.02, 1.0, 0.99])
     results = []
     for joint in ("quaternion", "rpy"):
-        swarm = make_swarm_diagram([airframe], [(0, 0, 5.0, 0.5)], floating_joint=joint, drag=False)
+        # 4 ms: the two joints' first-order discretisations differ by O(step) (2e-4 rad yaw after 1 s at 10 ms)
+        swarm = make_swarm_diagram(
+            [airframe], [(0, 0, 5.0, 0.5)], floating_joint=joint, drag=False, time_step=0.004
+        )
         _, context = _run(swarm, w, 1.0)
         assert swarm.diagram.GetOutputPort("drone_0.state").size() == swarm.state_size
         results.append(unpack_states(swarm.states(context), joint))
@@ -426,15 +433,17 @@ def test_fixed_steps_are_close_to_error_controlled_reference() -> None:
     w = airframe.hover_rotor_speeds_rad_s() * np.array([1.01, 1.02, 1.0, 0.99])
     out = []
     reference = {"integrator": "runge_kutta3", "accuracy": 1e-9, "step_s": 0.004}
-    for time_step, kwargs in ((0.004, {}), (0.0, {}), (0.0, reference)):
+    for time_step, kwargs in ((0.004, {}), (0.0, {}), (DEFAULT_STEP_S, {}), (0.0, reference)):
         swarm = make_swarm_diagram([airframe], [(0, 0, 20.0)], time_step=time_step)
         _, context = _run(swarm, w, 2.0, **kwargs)
         out.append(unpack_states(swarm.states(context)).position_m[0])
-    travelled = np.linalg.norm(out[2] - [0.0, 0.0, 20.0])
+    travelled = np.linalg.norm(out[3] - [0.0, 0.0, 20.0])
     assert travelled > 5.0  # a real manoeuvre
-    # Discrete SAP plant (default) and continuous semi-explicit Euler, both at 4 ms: measured 0.2 % (2 cm / 11 m).
-    assert np.linalg.norm(out[0] - out[2]) < 0.005 * travelled
-    assert np.linalg.norm(out[1] - out[2]) < 0.005 * travelled
+    # Discrete SAP plant and continuous semi-explicit Euler, both at 4 ms: measured 0.2 % (2 cm / 11 m).
+    assert np.linalg.norm(out[0] - out[3]) < 0.005 * travelled
+    assert np.linalg.norm(out[1] - out[3]) < 0.005 * travelled
+    # The default discrete step (10 ms, one per control period): first order, measured 0.53 % (5.8 cm / 11 m).
+    assert np.linalg.norm(out[2] - out[3]) < 0.0075 * travelled
 
 
 TILTED_DROPS = [
@@ -518,3 +527,42 @@ def test_rpy_diagram_linearises_at_hover_to_the_mixer() -> None:
     # Gravity tilts the thrust: d(v_x dot)/d(pitch) = g, d(v_y dot)/d(roll) = -g.
     assert lin.A()[9, 1] == pytest.approx(GRAVITY_M_S2, rel=1e-9)
     assert lin.A()[10, 0] == pytest.approx(-GRAVITY_M_S2, rel=1e-9)
+
+
+def test_a_sleeping_drone_keeps_its_rest_pose_without_contact_and_wakes_into_the_same_contact() -> None:
+    airframe = Airframe.preset("seed")
+    swarm = make_swarm_diagram([airframe, airframe], [(0, 0, 0.3), (3.0, 0, 0.3)])
+    simulator = make_simulator(swarm, initial_rotor_speeds="zero")
+    context = simulator.get_mutable_context()
+    for name in swarm.command_ports:
+        swarm.diagram.GetInputPort(name).FixValue(context, np.zeros(4))
+    simulator.AdvanceTo(2.0)
+    rest = swarm.states(context).copy()
+    contacts = swarm.plant.get_contact_results_output_port()
+    assert contacts.Eval(swarm.plant_context(context)).num_point_pair_contacts() == 8  # four legs each
+    swarm.set_asleep(context, 0, True)
+    assert swarm.is_asleep(context, 0) and not swarm.is_asleep(context, 1)
+    simulator.AdvanceTo(3.0)
+    x = swarm.states(context)
+    np.testing.assert_array_equal(x[0, :7], rest[0, :7])  # the pose is kept exactly
+    assert np.abs(x[0, 7:]).max() == 0.0
+    assert contacts.Eval(swarm.plant_context(context)).num_point_pair_contacts() == 4  # only drone 1's legs
+    swarm.set_asleep(context, 0, False)
+    simulator.AdvanceTo(4.0)
+    x = swarm.states(context)
+    assert contacts.Eval(swarm.plant_context(context)).num_point_pair_contacts() == 8
+    np.testing.assert_allclose(x[0, 4:7], rest[0, 4:7], atol=1e-5)  # no transient on waking
+    np.testing.assert_allclose(x[0, 4:7], x[1, 4:7] - [3.0, 0.0, 0.0], atol=1e-5)  # as the one that never slept
+    # Hover speeds after waking: it takes off.
+    for name in swarm.command_ports:
+        swarm.diagram.GetInputPort(name).FixValue(context, 1.2 * airframe.hover_rotor_speeds_rad_s())
+    simulator.AdvanceTo(5.0)
+    assert swarm.states(context)[0, 6] > 0.5
+
+
+def test_sleeping_needs_the_discrete_plant() -> None:
+    from swarm.errors import SwarmInputError
+
+    swarm = make_swarm_diagram([Airframe.preset("seed")], [(0, 0, 1)], time_step=0.0)
+    with pytest.raises(SwarmInputError, match="set_asleep: needs the discrete plant"):
+        swarm.set_asleep(swarm.diagram.CreateDefaultContext(), 0, True)

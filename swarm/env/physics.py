@@ -4,6 +4,13 @@
 :class:`~swarm.env.builder.WorldModel` and gives the env vectorised access: ``advance(t, commands)``,
 ``states()`` (N, 12, :data:`swarm.world.state.STATE`), ``rotor_speeds()``, payload masses and (with the camera
 on) each drone's forward camera frame. :class:`swarm.world.fleet_physics.FleetPhysics` has the same interface.
+
+The plant steps once per control period (its step is the largest divisor of the period up to
+:data:`swarm.world.plant.DEFAULT_STEP_S`). Drones at rest with their rotors stopped sleep
+(:meth:`swarm.world.plant.SwarmDiagram.set_asleep`): a drone whose command and rotor speeds have been zero and
+whose speed has stayed under :data:`SLEEP_SPEED_M_S` (angular :data:`SLEEP_RATE_RAD_S`) for
+:data:`SLEEP_AFTER_S` keeps its pose at zero velocity without contact solving, and wakes before the period in
+which its command turns non-zero or an awake drone comes within :data:`WAKE_RADIUS_M` of it.
 """
 
 from __future__ import annotations
@@ -12,7 +19,15 @@ import math
 
 import numpy as np
 
-from swarm.world.plant import make_simulator, make_swarm_diagram, unpack_states
+from swarm.world.plant import DEFAULT_STEP_S, make_simulator, make_swarm_diagram, unpack_states
+
+#: A drone sleeps after this long at rest with its rotors stopped (s).
+SLEEP_AFTER_S = 0.2
+#: "At rest": speed (m/s) and angular rate (rad/s) below these, every rotor below 1 rad/s.
+SLEEP_SPEED_M_S = 2e-3
+SLEEP_RATE_RAD_S = 2e-2
+#: An awake drone within this distance (m, centre to centre) wakes a sleeping one.
+WAKE_RADIUS_M = 1.5
 
 
 class SwarmPhysics:
@@ -35,9 +50,11 @@ class SwarmPhysics:
                 near_m=0.3,  # the front arm, rotor and leg are within 0.3 m of the lens: clip them
             )  # fmt: skip
             extra = {"visual": True, "camera": self.camera}
+        control_s = 1.0 / scenario.rates.control_hz
+        self.time_step_s = control_s / math.ceil(control_s / DEFAULT_STEP_S - 1e-9)
         self.swarm = make_swarm_diagram(
             self.airframes, [tuple(p) for p in world.start_poses], buildings=world.buildings, wind=world.wind,
-            command_ports="stacked", **extra,
+            command_ports="stacked", time_step=self.time_step_s, **extra,
         )  # fmt: skip
         self._frames: dict[int, tuple[float, np.ndarray]] = {}
         self.simulator = make_simulator(self.swarm, initial_rotor_speeds="zero")
@@ -51,11 +68,15 @@ class SwarmPhysics:
         self._cmd_port.FixValue(self.context, np.zeros(4 * self.n))
         self._cache_t = -1.0
         self._cache_states: np.ndarray | None = None
+        self.asleep = np.zeros(self.n, dtype=bool)
+        self._rest_s = np.zeros(self.n)
 
     def reset(self, seed: int) -> None:
         """Back to t = 0: drones at their start poses at rest, rotors stopped, gusts reseeded."""
         ctx = self.context
         ctx.SetTime(0.0)
+        self._set_asleep(np.zeros(self.n, dtype=bool))
+        self._rest_s[:] = 0.0
         self.simulator.Initialize()
         for i, pose in enumerate(self.world.start_poses):
             self.swarm.set_drone_state(
@@ -74,8 +95,38 @@ class SwarmPhysics:
 
     def advance(self, t_end_s: float, rotor_speed_command_rad_s: np.ndarray) -> None:
         """Hold the (N, 4) rotor speed commands and integrate to ``t_end_s``."""
-        self._cmd_port.FixValue(self.context, np.asarray(rotor_speed_command_rad_s, dtype=float).reshape(-1))
+        cmd = np.asarray(rotor_speed_command_rad_s, dtype=float).reshape(self.n, 4)
+        commanded = np.any(cmd != 0.0, axis=1)
+        if self.asleep.any():
+            wake = self.asleep & commanded
+            if not self.asleep.all():
+                pos = self.states()[:, :3]
+                d2 = ((pos[self.asleep, None, :] - pos[None, ~self.asleep, :]) ** 2).sum(axis=2)
+                wake[self.asleep] |= (d2 < WAKE_RADIUS_M**2).any(axis=1)
+            if wake.any():
+                self._set_asleep(self.asleep & ~wake)
+                self._rest_s[wake] = 0.0
+        t0 = self.time_s
+        self._cmd_port.FixValue(self.context, cmd.reshape(-1))
         self.simulator.AdvanceTo(t_end_s)
+        self._cache_t = -1.0
+        # Who is at rest with the rotors stopped (and has been for SLEEP_AFTER_S) goes to sleep.
+        x = self.states()
+        still = (
+            ~commanded
+            & (np.abs(self.rotor_speeds()).max(axis=1) < 1.0)
+            & ((x[:, 6:9] ** 2).sum(axis=1) < SLEEP_SPEED_M_S**2)
+            & ((x[:, 9:12] ** 2).sum(axis=1) < SLEEP_RATE_RAD_S**2)
+        )
+        self._rest_s = np.where(still, self._rest_s + (self.time_s - t0), 0.0)
+        fall = ~self.asleep & (self._rest_s >= SLEEP_AFTER_S - 1e-9)
+        if fall.any():
+            self._set_asleep(self.asleep | fall)
+
+    def _set_asleep(self, asleep: np.ndarray) -> None:
+        for i in np.flatnonzero(asleep != self.asleep):
+            self.swarm.set_asleep(self.context, int(i), bool(asleep[i]))
+        self.asleep = asleep.copy()
         self._cache_t = -1.0
 
     @property

@@ -64,6 +64,7 @@ from pydrake.geometry import (
     Box,
     HalfSpace,
     ProximityProperties,
+    Role,
     SceneGraph,
     Sphere,
 )
@@ -88,8 +89,10 @@ from swarm.world.airframe import GRAVITY_M_S2, Airframe
 from swarm.world.sdf import airframe_to_sdf
 
 COLLISION_MODES = ("proxy", "components", "none")
-#: Default fixed integration step (s). 4 ms is PyBullet's 240 Hz class; see ``make_simulator``.
-DEFAULT_STEP_S = 0.004
+#: Default step of the discrete plant (s): the env's 100 Hz control period (one contact solve per period).
+DEFAULT_STEP_S = 0.01
+#: Default fixed step of the integrator of a continuous plant (``time_step=0``; s), see ``make_simulator``.
+CONTINUOUS_STEP_S = 0.004
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -195,6 +198,8 @@ class SwarmDiagram:
     motor_bank: LeafSystem | None = None
     aero: LeafSystem | None = None
     hover_rotor_speeds_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: Per drone: its floating joint and its collision geometries with their proximity properties.
+    sleep_handles: tuple = ()
 
     @property
     def num_drones(self) -> int:
@@ -243,6 +248,37 @@ class SwarmDiagram:
             joint.set_translation(ctx, p)
             joint.set_angular_velocity(ctx, w_world)
             joint.set_translational_velocity(ctx, v)
+
+    def is_asleep(self, root_context, i: int) -> bool:
+        """Whether drone ``i`` is asleep (see :meth:`set_asleep`)."""
+        joint, _ = self.sleep_handles[i]
+        return bool(joint.is_locked(self.plant_context(root_context)))
+
+    def set_asleep(self, root_context, i: int, asleep: bool) -> None:
+        """Put drone ``i`` to sleep (its floating joint locked, its collision geometry out of contact) or wake it.
+
+        A drone at rest on a support with its rotors stopped stays where it is until its rotors spin or
+        something touches it; asleep it keeps exactly that pose at zero velocity and costs the contact solver
+        nothing (its four leg contacts are the bulk of a resting fleet's step). The caller decides when (see
+        :class:`swarm.env.physics.SwarmPhysics`); waking restores the contact geometry, so the next step
+        solves the same contact as before it slept. Needs the discrete plant (joint locking is discrete only).
+        """
+        if self.plant.time_step() <= 0.0:
+            raise SwarmInputError("set_asleep", "needs the discrete plant", "build with time_step > 0")
+        joint, geometries = self.sleep_handles[i]
+        ctx = self.plant_context(root_context)
+        if bool(joint.is_locked(ctx)) == bool(asleep):
+            return
+        sg_ctx = self.scene_graph.GetMyMutableContextFromRoot(root_context)
+        source = self.plant.get_source_id()
+        if asleep:
+            joint.Lock(ctx)
+            for gid, _props in geometries:
+                self.scene_graph.RemoveRole(sg_ctx, source, gid, Role.kProximity)
+        else:
+            joint.Unlock(ctx)
+            for gid, props in geometries:
+                self.scene_graph.AssignRole(sg_ctx, source, gid, props)
 
     def states(self, root_context) -> np.ndarray:
         """(N, nx) per-drone states (the ``state`` output port reshaped); any root context containing it."""
@@ -790,7 +826,7 @@ def make_swarm_diagram(
     if time_step < 0:
         raise SwarmInputError("time_step", "must not be negative", "give 0 (continuous) or a step in seconds")
     if motor_period_s is None:
-        motor_period_s = time_step if time_step > 0 else DEFAULT_STEP_S
+        motor_period_s = time_step if time_step > 0 else CONTINUOUS_STEP_S
     builder = DiagramBuilder()
     config = MultibodyPlantConfig(
         time_step=time_step,
@@ -945,6 +981,20 @@ def make_swarm_diagram(
             builder.Connect(port, total.get_input_port(k))
         builder.Connect(total.get_output_port(), plant.get_applied_generalized_force_input_port())
 
+    inspector = scene_graph.model_inspector()
+    sleep_handles = []
+    for i, body in enumerate(bodies):
+        if floating_joint == "quaternion":
+            (joint_index,) = [j for j in plant.GetJointIndices(instances[i]) if plant.get_joint(j).num_velocities() == 6]
+            joint = plant.get_joint(joint_index)
+        else:
+            joint = joints[i]
+        geometries = tuple(
+            (g, ProximityProperties(inspector.GetProximityProperties(g)))
+            for g in plant.GetCollisionGeometriesForBody(body)
+        )
+        sleep_handles.append((joint, geometries))
+
     nx = 13 if floating_joint == "quaternion" else 12
     state_mux = builder.AddNamedSystem("state_mux", Multiplexer([nx] * n))
     state_names = tuple(f"drone_{i}.state" for i in range(n))
@@ -972,6 +1022,7 @@ def make_swarm_diagram(
         motor_bank=motor_bank,
         aero=aero,
         hover_rotor_speeds_rad_s=hover,
+        sleep_handles=tuple(sleep_handles),
     )
 
 
@@ -979,7 +1030,7 @@ def make_simulator(
     swarm: SwarmDiagram,
     *,
     integrator: str = "semi_explicit_euler",
-    step_s: float = DEFAULT_STEP_S,
+    step_s: float = CONTINUOUS_STEP_S,
     accuracy: float | None = None,
     initial_rotor_speeds: str | np.ndarray = "hover",
     diagram: Diagram | None = None,
