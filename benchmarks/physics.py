@@ -8,7 +8,7 @@ One Python ``LeafSystem`` reads every drone's state at once at 100 Hz and sets a
 (``w = w_hover sqrt(1 + (kp (z_ref - z) - kd v_z) / g)``). The real-time factor is simulated seconds per
 wall-clock second after a 0.5 s warm-up, best of ``--repeats`` runs (``RTF/cpu`` divides by the process's CPU time instead, which is
 less sensitive to other jobs on a shared machine; the 1-minute load average is recorded with each row).
-The default plant is the discrete SAP plant at 4 ms; ``--continuous`` adds the continuous plant with fixed
+The default plant is the discrete SAP plant at 10 ms (its default step); ``--continuous`` adds the continuous plant with fixed
 semi-explicit Euler steps of 4 ms. The bar: gym-pybullet-drones on this machine, 30x (1 drone), 4.3x
 (10) and 1.7x (30), aim 10x that.
 """
@@ -54,7 +54,7 @@ def run_case(
     n: int,
     sim_seconds: float,
     *,
-    time_step: float = 0.004,
+    time_step: float = 0.01,  # swarm.world.plant.DEFAULT_STEP_S (not imported at module level)
     integrator: str = "semi_explicit_euler",
     collision: str = "proxy",
     step_s: float = 0.004,
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
 
     rows = []
     for n in args.drones:
-        for time_step in (0.004, 0.0) if args.continuous else (0.004,):
+        for time_step in (0.01, 0.0) if args.continuous else (0.01,):
             runs = [
                 run_case(n, SIM_SECONDS.get(n, 3.0), time_step=time_step) for _ in range(max(1, args.repeats))
             ]

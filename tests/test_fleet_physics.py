@@ -1,6 +1,6 @@
 """The fast batched physics path held equal to the Drake world on the same commands.
 
-Tolerances: the Drake plant is a discrete SAP plant at 4 ms with contact through a convex solver, the fast
+Tolerances: the Drake plant is a discrete SAP plant at 10 ms (its default) with contact through a convex solver, the fast
 path a symplectic Euler at 2 ms with penalty contact; both share the airframe figures, the motor solution and
 the gust sequence. Free flight: positions within 1 mm at hover and 8 cm over an 8 s closed-loop manoeuvre in
 gusts; rest heights within 1 mm; terminal drift speed in steady wind within 1 %; a crash into a building

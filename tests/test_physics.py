@@ -552,7 +552,9 @@ def test_a_sleeping_drone_keeps_its_rest_pose_without_contact_and_wakes_into_the
     x = swarm.states(context)
     assert contacts.Eval(swarm.plant_context(context)).num_point_pair_contacts() == 8
     np.testing.assert_allclose(x[0, 4:7], rest[0, 4:7], atol=1e-5)  # no transient on waking
-    np.testing.assert_allclose(x[0, 4:7], x[1, 4:7] - [3.0, 0.0, 0.0], atol=1e-5)  # as the one that never slept
+    np.testing.assert_allclose(
+        x[0, 4:7], x[1, 4:7] - [3.0, 0.0, 0.0], atol=1e-5
+    )  # as the one that never slept
     # Hover speeds after waking: it takes off.
     for name in swarm.command_ports:
         swarm.diagram.GetInputPort(name).FixValue(context, 1.2 * airframe.hover_rotor_speeds_rad_s())

@@ -2,12 +2,16 @@
 
 :func:`make_swarm_diagram` builds one diagram:
 
-* **Plant.** One discrete ``MultibodyPlant`` (SAP contact solver, ``time_step`` 4 ms by default, PyBullet's
-  240 Hz class) with one model instance ``drone_i`` per airframe, parsed from
+* **Plant.** One discrete ``MultibodyPlant`` (SAP contact solver, ``time_step`` 10 ms by default: one step,
+  one contact solve, per 100 Hz control period) with one model instance ``drone_i`` per airframe, parsed from
   :func:`swarm.world.sdf.airframe_to_sdf`. SAP's implicit contact is stable at this step for any impact (a
   continuous plant with penalty contact and fixed explicit steps, ``time_step=0``, is as fast in flight and
-  kept as an option, but tilted drops from 1-3 m made it diverge). Free flight is first order in the step:
-  2 cm off an error-controlled RK3 reference after a 2 s, 11 m tumbling manoeuvre (0.2 %).
+  kept as an option, but tilted drops from 1-3 m made it diverge); point contact engages once a leg
+  penetrates, so an impact sinks by up to one step's travel before it is caught. Free flight is first order
+  in the step: 5.8 cm (0.53 %) off an error-controlled RK3 reference after a 2 s, 11 m tumbling manoeuvre at
+  10 ms, 2 cm (0.2 %) at 4 ms. A drone at rest with its rotors stopped can be put to sleep
+  (:meth:`SwarmDiagram.set_asleep`: its joint locked, its collision geometry out of contact) so a resting
+  fleet costs no contact solving; the env's bridge does so (:mod:`swarm.env.physics`).
   :func:`swarm.world.open_loop.simulate_open_loop` uses the same builder with a continuous plant and RK3 at
   1e-9 for reference trajectories. Each drone is a free body (quaternion floating joint) or, with
   ``floating_joint="rpy"``, has a ``RpyFloatingJoint`` to the world (for linearisation; singular at pitch
@@ -798,7 +802,7 @@ def make_swarm_diagram(
         visual: Register the SDF's visual geometry (for Meshcat and cameras; costs speed).
         camera: A :class:`swarm.world.camera.CameraConfig` to mount one forward ``RgbdSensor`` per drone
             (``RenderEngineVtk``; output ``drone_i.camera_rgb``); needs ``visual=True`` to see the drones.
-        time_step: Step of the discrete SAP plant (default 4 ms); 0 for a continuous plant (penalty contact,
+        time_step: Step of the discrete SAP plant (default 10 ms); 0 for a continuous plant (penalty contact,
             needs an integrator: see :func:`make_simulator`).
         contact: Contact parameters (defaults: :class:`ContactParams`).
 
@@ -985,7 +989,9 @@ def make_swarm_diagram(
     sleep_handles = []
     for i, body in enumerate(bodies):
         if floating_joint == "quaternion":
-            (joint_index,) = [j for j in plant.GetJointIndices(instances[i]) if plant.get_joint(j).num_velocities() == 6]
+            (joint_index,) = [
+                j for j in plant.GetJointIndices(instances[i]) if plant.get_joint(j).num_velocities() == 6
+            ]
             joint = plant.get_joint(joint_index)
         else:
             joint = joints[i]
