@@ -63,10 +63,25 @@ def test_an_awake_drone_nearby_wakes_a_sleeper():
         t = round(t + 0.01, 10)
         ph.advance(t, zero)
     assert ph.asleep.all()
-    ph._set_asleep(np.array([False, True]))  # drone 0 awake, placed next to the sleeper
+    ph._set_asleep(np.array([False, True]))  # drone 0 awake, placed next to the sleeper, rotors commanded
     p1 = ph.states()[1, :3]
-    ph.swarm.set_drone_state(ph.context, 0, position_m=p1 + [0.5 * WAKE_RADIUS_M, 0.0, 1.0])
+    ph.swarm.set_drone_state(ph.context, 0, position_m=p1 + [0.5 * WAKE_RADIUS_M, 0.0, 0.5 * WAKE_RADIUS_M])
     ph._cache_t = -1.0
+    cmd = zero.copy()
+    cmd[0] = ph.swarm.hover_rotor_speeds_rad_s[:4]
     t = round(t + 0.01, 10)
-    ph.advance(t, zero)
+    ph.advance(t, cmd)
     assert not ph.asleep[1]
+
+
+def test_resting_neighbours_do_not_keep_each_other_awake():
+    ph = _bridge(40)
+    p = ph.states()[:, :3]
+    spacing = np.sqrt(((p[:, None] - p[None]) ** 2).sum(axis=2) + 1e9 * np.eye(ph.n)).min()
+    assert spacing < 2.0  # the depot slots are close (1.5 m with 40 drones)
+    zero = np.zeros((ph.n, 4))
+    t = ph.time_s
+    for _ in range(60):
+        t = round(t + 0.01, 10)
+        ph.advance(t, zero)
+    assert ph.asleep.all()

@@ -10,7 +10,7 @@ The plant steps once per control period (its step is the largest divisor of the 
 (:meth:`swarm.world.plant.SwarmDiagram.set_asleep`): a drone whose command and rotor speeds have been zero and
 whose speed has stayed under :data:`SLEEP_SPEED_M_S` (angular :data:`SLEEP_RATE_RAD_S`) for
 :data:`SLEEP_AFTER_S` keeps its pose at zero velocity without contact solving, and wakes before the period in
-which its command turns non-zero or an awake drone comes within :data:`WAKE_RADIUS_M` of it.
+which its command turns non-zero or a moving drone comes within :data:`WAKE_RADIUS_M` of it.
 """
 
 from __future__ import annotations
@@ -26,8 +26,9 @@ SLEEP_AFTER_S = 0.2
 #: "At rest": speed (m/s) and angular rate (rad/s) below these, every rotor below 1 rad/s.
 SLEEP_SPEED_M_S = 2e-3
 SLEEP_RATE_RAD_S = 2e-2
-#: An awake drone within this distance (m, centre to centre) wakes a sleeping one.
-WAKE_RADIUS_M = 1.5
+#: A moving or commanded drone within this distance (m, centre to centre) wakes a sleeping one (two drones
+#: of the default airframe touch at about 0.6 m; at 10 m/s a drone covers 0.1 m per period).
+WAKE_RADIUS_M = 1.0
 
 
 class SwarmPhysics:
@@ -99,9 +100,10 @@ class SwarmPhysics:
         commanded = np.any(cmd != 0.0, axis=1)
         if self.asleep.any():
             wake = self.asleep & commanded
-            if not self.asleep.all():
+            movers = ~self.asleep & (commanded | (self._rest_s == 0.0))
+            if movers.any():
                 pos = self.states()[:, :3]
-                d2 = ((pos[self.asleep, None, :] - pos[None, ~self.asleep, :]) ** 2).sum(axis=2)
+                d2 = ((pos[self.asleep, None, :] - pos[None, movers, :]) ** 2).sum(axis=2)
                 wake[self.asleep] |= (d2 < WAKE_RADIUS_M**2).any(axis=1)
             if wake.any():
                 self._set_asleep(self.asleep & ~wake)
