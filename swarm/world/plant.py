@@ -2,12 +2,16 @@
 
 :func:`make_swarm_diagram` builds one diagram:
 
-* **Plant.** One discrete ``MultibodyPlant`` (SAP contact solver, ``time_step`` 4 ms by default, PyBullet's
-  240 Hz class) with one model instance ``drone_i`` per airframe, parsed from
+* **Plant.** One discrete ``MultibodyPlant`` (SAP contact solver, ``time_step`` 10 ms by default: one step,
+  one contact solve, per 100 Hz control period) with one model instance ``drone_i`` per airframe, parsed from
   :func:`swarm.world.sdf.airframe_to_sdf`. SAP's implicit contact is stable at this step for any impact (a
   continuous plant with penalty contact and fixed explicit steps, ``time_step=0``, is as fast in flight and
-  kept as an option, but tilted drops from 1-3 m made it diverge). Free flight is first order in the step:
-  2 cm off an error-controlled RK3 reference after a 2 s, 11 m tumbling manoeuvre (0.2 %).
+  kept as an option, but tilted drops from 1-3 m made it diverge); point contact engages once a leg
+  penetrates, so an impact sinks by up to one step's travel before it is caught. Free flight is first order
+  in the step: 5.8 cm (0.53 %) off an error-controlled RK3 reference after a 2 s, 11 m tumbling manoeuvre at
+  10 ms, 2 cm (0.2 %) at 4 ms. A drone at rest with its rotors stopped can be put to sleep
+  (:meth:`SwarmDiagram.set_asleep`: its joint locked, its collision geometry out of contact) so a resting
+  fleet costs no contact solving; the env's bridge does so (:mod:`swarm.env.physics`).
   :func:`swarm.world.open_loop.simulate_open_loop` uses the same builder with a continuous plant and RK3 at
   1e-9 for reference trajectories. Each drone is a free body (quaternion floating joint) or, with
   ``floating_joint="rpy"``, has a ``RpyFloatingJoint`` to the world (for linearisation; singular at pitch
@@ -64,6 +68,7 @@ from pydrake.geometry import (
     Box,
     HalfSpace,
     ProximityProperties,
+    Role,
     SceneGraph,
     Sphere,
 )
@@ -88,8 +93,10 @@ from swarm.world.airframe import GRAVITY_M_S2, Airframe
 from swarm.world.sdf import airframe_to_sdf
 
 COLLISION_MODES = ("proxy", "components", "none")
-#: Default fixed integration step (s). 4 ms is PyBullet's 240 Hz class; see ``make_simulator``.
-DEFAULT_STEP_S = 0.004
+#: Default step of the discrete plant (s): the env's 100 Hz control period (one contact solve per period).
+DEFAULT_STEP_S = 0.01
+#: Default fixed step of the integrator of a continuous plant (``time_step=0``; s), see ``make_simulator``.
+CONTINUOUS_STEP_S = 0.004
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -195,6 +202,8 @@ class SwarmDiagram:
     motor_bank: LeafSystem | None = None
     aero: LeafSystem | None = None
     hover_rotor_speeds_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: Per drone: its floating joint and its collision geometries with their proximity properties.
+    sleep_handles: tuple = ()
 
     @property
     def num_drones(self) -> int:
@@ -243,6 +252,37 @@ class SwarmDiagram:
             joint.set_translation(ctx, p)
             joint.set_angular_velocity(ctx, w_world)
             joint.set_translational_velocity(ctx, v)
+
+    def is_asleep(self, root_context, i: int) -> bool:
+        """Whether drone ``i`` is asleep (see :meth:`set_asleep`)."""
+        joint, _ = self.sleep_handles[i]
+        return bool(joint.is_locked(self.plant_context(root_context)))
+
+    def set_asleep(self, root_context, i: int, asleep: bool) -> None:
+        """Put drone ``i`` to sleep (its floating joint locked, its collision geometry out of contact) or wake it.
+
+        A drone at rest on a support with its rotors stopped stays where it is until its rotors spin or
+        something touches it; asleep it keeps exactly that pose at zero velocity and costs the contact solver
+        nothing (its four leg contacts are the bulk of a resting fleet's step). The caller decides when (see
+        :class:`swarm.env.physics.SwarmPhysics`); waking restores the contact geometry, so the next step
+        solves the same contact as before it slept. Needs the discrete plant (joint locking is discrete only).
+        """
+        if self.plant.time_step() <= 0.0:
+            raise SwarmInputError("set_asleep", "needs the discrete plant", "build with time_step > 0")
+        joint, geometries = self.sleep_handles[i]
+        ctx = self.plant_context(root_context)
+        if bool(joint.is_locked(ctx)) == bool(asleep):
+            return
+        sg_ctx = self.scene_graph.GetMyMutableContextFromRoot(root_context)
+        source = self.plant.get_source_id()
+        if asleep:
+            joint.Lock(ctx)
+            for gid, _props in geometries:
+                self.scene_graph.RemoveRole(sg_ctx, source, gid, Role.kProximity)
+        else:
+            joint.Unlock(ctx)
+            for gid, props in geometries:
+                self.scene_graph.AssignRole(sg_ctx, source, gid, props)
 
     def states(self, root_context) -> np.ndarray:
         """(N, nx) per-drone states (the ``state`` output port reshaped); any root context containing it."""
@@ -762,7 +802,7 @@ def make_swarm_diagram(
         visual: Register the SDF's visual geometry (for Meshcat and cameras; costs speed).
         camera: A :class:`swarm.world.camera.CameraConfig` to mount one forward ``RgbdSensor`` per drone
             (``RenderEngineVtk``; output ``drone_i.camera_rgb``); needs ``visual=True`` to see the drones.
-        time_step: Step of the discrete SAP plant (default 4 ms); 0 for a continuous plant (penalty contact,
+        time_step: Step of the discrete SAP plant (default 10 ms); 0 for a continuous plant (penalty contact,
             needs an integrator: see :func:`make_simulator`).
         contact: Contact parameters (defaults: :class:`ContactParams`).
 
@@ -790,7 +830,7 @@ def make_swarm_diagram(
     if time_step < 0:
         raise SwarmInputError("time_step", "must not be negative", "give 0 (continuous) or a step in seconds")
     if motor_period_s is None:
-        motor_period_s = time_step if time_step > 0 else DEFAULT_STEP_S
+        motor_period_s = time_step if time_step > 0 else CONTINUOUS_STEP_S
     builder = DiagramBuilder()
     config = MultibodyPlantConfig(
         time_step=time_step,
@@ -945,6 +985,22 @@ def make_swarm_diagram(
             builder.Connect(port, total.get_input_port(k))
         builder.Connect(total.get_output_port(), plant.get_applied_generalized_force_input_port())
 
+    inspector = scene_graph.model_inspector()
+    sleep_handles = []
+    for i, body in enumerate(bodies):
+        if floating_joint == "quaternion":
+            (joint_index,) = [
+                j for j in plant.GetJointIndices(instances[i]) if plant.get_joint(j).num_velocities() == 6
+            ]
+            joint = plant.get_joint(joint_index)
+        else:
+            joint = joints[i]
+        geometries = tuple(
+            (g, ProximityProperties(inspector.GetProximityProperties(g)))
+            for g in plant.GetCollisionGeometriesForBody(body)
+        )
+        sleep_handles.append((joint, geometries))
+
     nx = 13 if floating_joint == "quaternion" else 12
     state_mux = builder.AddNamedSystem("state_mux", Multiplexer([nx] * n))
     state_names = tuple(f"drone_{i}.state" for i in range(n))
@@ -972,6 +1028,7 @@ def make_swarm_diagram(
         motor_bank=motor_bank,
         aero=aero,
         hover_rotor_speeds_rad_s=hover,
+        sleep_handles=tuple(sleep_handles),
     )
 
 
@@ -979,7 +1036,7 @@ def make_simulator(
     swarm: SwarmDiagram,
     *,
     integrator: str = "semi_explicit_euler",
-    step_s: float = DEFAULT_STEP_S,
+    step_s: float = CONTINUOUS_STEP_S,
     accuracy: float | None = None,
     initial_rotor_speeds: str | np.ndarray = "hover",
     diagram: Diagram | None = None,
