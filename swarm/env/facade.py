@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm.agents import facade_approach as fa
-from swarm.env import cargo as cg
+from swarm.env.sites import serve
 from swarm.errors import SwarmInputError
 
 #: How far from the standoff (truth) a release still lands the parcel in the box, and sideways from the point.
@@ -142,14 +142,8 @@ class FacadeApproaches:
                 release_measured_m=a.state.measured_m, release_true_m=true, release_lateral_m=lateral
             )
             r = board.get(p.request)
-            ok = abs(true - p.standoff_m) <= RELEASE_WINDOW_M and lateral <= RELEASE_LATERAL_M and r.open
-            if ok and cg.can_serve(st.cargo[i], r.items, item_weights, float(st.capacity_kg[i])):
-                st.set_cargo(i, cg.apply_request(st.cargo[i], r.items), item_weights)
-                board.serve(r.name, agents[i], time_s)
-                if r.is_pickup:
-                    st.pickups[i] += 1
-                else:
-                    st.deliveries[i] += 1
+            ok = abs(true - p.standoff_m) <= RELEASE_WINDOW_M and lateral <= RELEASE_LATERAL_M
+            if ok and serve(st, i, r, board, item_weights, agents[i], time_s):
                 changed.append(int(i))
                 self._finish(i, "served", time_s)
             else:

@@ -63,16 +63,24 @@ def request_events(status, states: FleetState, board, item_weights, agents, time
         r = open_r[k]
         if r.name in wall_requests:  # served on the drone's release (swarm.env.facade)
             continue
-        if not r.open or not cg.can_serve(st.cargo[i], r.items, item_weights, float(st.capacity_kg[i])):
-            continue
-        st.set_cargo(i, cg.apply_request(st.cargo[i], r.items), item_weights)
-        board.serve(r.name, agents[i], time_s)
-        if r.is_pickup:
-            st.pickups[i] += 1
-        else:
-            st.deliveries[i] += 1
-        changed.append(int(i))
+        if serve(st, int(i), r, board, item_weights, agents[i], time_s):
+            changed.append(int(i))
     return changed
+
+
+def serve(status, i: int, request, board, item_weights, agent: str, time_s: float) -> bool:
+    """Drone ``i`` serves the open ``request`` if it carries what it needs (or has room for the pickup): its
+    cargo changes, the board marks it served, the drone's counter goes up. Whether it was served."""
+    st, r = status, request
+    if not r.open or not cg.can_serve(st.cargo[i], r.items, item_weights, float(st.capacity_kg[i])):
+        return False
+    st.set_cargo(i, cg.apply_request(st.cargo[i], r.items), item_weights)
+    board.serve(r.name, agent, time_s)
+    if r.is_pickup:
+        st.pickups[i] += 1
+    else:
+        st.deliveries[i] += 1
+    return True
 
 
 class GoalProgress:

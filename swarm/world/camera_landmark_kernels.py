@@ -19,8 +19,9 @@ import numpy as np
 
 
 @numba.njit(cache=True)
-def _stable_order(values):
-    """Indices that sort ``values`` ascending, equal ones in their order (insertion sort: short lists)."""
+def stable_order(values):
+    """Indices that sort ``values`` ascending, equal ones in their order (insertion sort: short lists; the
+    SLAM's kernels use it too)."""
     m = values.shape[0]
     order = np.arange(m)
     for a in range(1, m):
@@ -145,7 +146,7 @@ def finish(n, di, li, vals, noise, pixel_sigma, depth_sigma, f, cx, cy, width, h
                 keep[nk] = p
                 nk += 1
         if nk:
-            order = _stable_order(vals[keep[:nk], 3])
+            order = stable_order(vals[keep[:nk], 3])
             for col in range(min(nk, K)):
                 p = keep[order[col]]
                 zc = vals[p, 2]

@@ -21,6 +21,8 @@ import math
 import numba
 import numpy as np
 
+from swarm.agents.estimation.strapdown import _qmul
+
 DIM = 17
 _TWO_PI = 2.0 * math.pi
 
@@ -40,16 +42,6 @@ def _rot(q0, q1, q2, q3, R):
     R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
     R[1, 0], R[1, 1], R[1, 2] = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
     R[2, 0], R[2, 1], R[2, 2] = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
-
-
-@numba.njit(cache=True)
-def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
-    return (
-        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
-    )
 
 
 @numba.njit(cache=True)

@@ -24,28 +24,14 @@ import math
 import numba
 import numpy as np
 
+from swarm.world.camera_landmark_kernels import stable_order
+
 TWO_PI = 2.0 * math.pi
 
 
 @numba.njit(cache=True)
 def _wrap(a):
     return (a + math.pi) % TWO_PI - math.pi
-
-
-@numba.njit(cache=True)
-def _stable_order(values):
-    """Indices that sort ``values`` ascending, equal ones in their order (insertion sort: short lists)."""
-    m = values.shape[0]
-    order = np.arange(m)
-    for a in range(1, m):
-        o = order[a]
-        v = values[o]
-        b = a - 1
-        while b >= 0 and values[order[b]] > v:
-            order[b + 1] = order[b]
-            b -= 1
-        order[b + 1] = o
-    return order
 
 
 @numba.njit(cache=True)
@@ -287,7 +273,7 @@ def associate_fleet(mu, P, count, slot_ids, step, r, b, mask, ids, known, gate, 
                         npair += 1
             # greedy nearest neighbour: gated pairings in order of distance, one landmark per detection
             if npair:
-                order = _stable_order(pair_d[:npair])
+                order = stable_order(pair_d[:npair])
                 for c in range(kc):
                     row_free[c] = True
                 for j in range(cnt):
