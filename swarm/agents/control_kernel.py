@@ -858,7 +858,7 @@ class FastCascadedPID(CascadedPID):
     ) -> tuple[ControllerState, np.ndarray]:
         """One update for N drones (see :meth:`CascadedPID.step`); the input state is not modified."""
         n = setpoint.n
-        mass = self._mass(n, mass_kg, payload_kg)
+        mass = self.resolve_mass(n, mass_kg, payload_kg)
         given = mass is not None
         if mass is None:
             mass = np.full(n, self.params.mass_kg)
@@ -871,20 +871,3 @@ class FastCascadedPID(CascadedPID):
         G, P = self.packed
         kernel(G, P, cs, x, setpoint_rows(setpoint), mass, given, cmd)
         return controller_state(cs), cmd
-
-    def _mass(self, n: int, mass_kg: Any, payload_kg: Any) -> np.ndarray | None:
-        """The (N,) masses :meth:`CascadedPID.step` would use (None: the airframe's), with its errors."""
-        if mass_kg is not None and payload_kg is not None:
-            raise SwarmInputError("mass_kg", "both mass_kg and payload_kg given", "give one of them")
-        if payload_kg is not None:
-            return np.ascontiguousarray(self.mass_with_payload(payload_kg, n), dtype=np.float64)
-        if mass_kg is None:
-            return None
-        mass = np.asarray(mass_kg, dtype=float)
-        if mass.shape in ((), (1,)):
-            mass = np.full(n, float(mass.reshape(-1)[0]))
-        if mass.shape != (n,) or not np.all(np.isfinite(mass)) or np.any(mass <= 0.0):
-            raise SwarmInputError(
-                "mass_kg", f"expected finite positive kg per drone, got {mass_kg!r}", "give (N,) kg > 0"
-            )
-        return np.ascontiguousarray(mass)

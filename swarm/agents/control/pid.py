@@ -72,18 +72,22 @@ class CascadedPID:
 
         Without either the hover feed-forward is the empty airframe's (a drone carrying cargo then sinks).
         """
-        n = setpoint.n
+        mass = self.resolve_mass(setpoint.n, mass_kg, payload_kg)
+        return step(self.gains, self.params, cstate, np.asarray(states, dtype=float), setpoint, mass_kg=mass)
+
+    def resolve_mass(self, n: int, mass_kg=None, payload_kg=None) -> np.ndarray | None:
+        """The (N,) total masses :meth:`step` flies with (``None``: the empty airframe's), with its errors."""
         if mass_kg is not None and payload_kg is not None:
             raise SwarmInputError("mass_kg", "both mass_kg and payload_kg given", "give one of them")
-        mass = None
         if payload_kg is not None:
-            mass = self.mass_with_payload(payload_kg, n)
-        elif mass_kg is not None:
-            mass = np.asarray(mass_kg, dtype=float)
-            if mass.shape in ((), (1,)):
-                mass = np.full(n, float(mass.reshape(-1)[0]))
-            if mass.shape != (n,) or not np.all(np.isfinite(mass)) or np.any(mass <= 0.0):
-                raise SwarmInputError(
-                    "mass_kg", f"expected finite positive kg per drone, got {mass_kg!r}", "give (N,) kg > 0"
-                )
-        return step(self.gains, self.params, cstate, np.asarray(states, dtype=float), setpoint, mass_kg=mass)
+            return np.ascontiguousarray(self.mass_with_payload(payload_kg, n), dtype=float)
+        if mass_kg is None:
+            return None
+        mass = np.asarray(mass_kg, dtype=float)
+        if mass.shape in ((), (1,)):
+            mass = np.full(n, float(mass.reshape(-1)[0]))
+        if mass.shape != (n,) or not np.all(np.isfinite(mass)) or np.any(mass <= 0.0):
+            raise SwarmInputError(
+                "mass_kg", f"expected finite positive kg per drone, got {mass_kg!r}", "give (N,) kg > 0"
+            )
+        return np.ascontiguousarray(mass)
