@@ -81,6 +81,14 @@ class _Pilot:
     done: bool = False
 
 
+def closest_approach_xy(rel: np.ndarray, vrel: np.ndarray, horizon_s: float) -> np.ndarray:
+    """(M, 2) horizontal offsets at the closest approach within ``[0, horizon_s]`` of points ``rel`` (M, 2) away
+    moving at ``vrel`` (M, 2) relative to the observer (now, for points at rest relative to it)."""
+    speed2 = np.einsum("ij,ij->i", vrel, vrel)
+    t = np.where(speed2 < 1e-9, 0.0, -np.einsum("ij,ij->i", rel, vrel) / np.maximum(speed2, 1e-9))
+    return rel + np.clip(t, 0.0, horizon_s)[:, None] * vrel
+
+
 def _footprints(sc: Scenario) -> list[Footprint]:
     return [
         Footprint(b.center_m, (b.size_m[0] / 2, b.size_m[1] / 2), math.radians(b.yaw_deg))
@@ -525,12 +533,9 @@ class ScriptedSwarm:
             return False
         others = bc.active & bc.alive
         others[i] = False
-        rel, v = bc.position_m[:, :2] - pos[:2], bc.velocity_m_s[:, :2]
         # closest approach to this spot over the horizon, from the broadcast positions and velocities
-        t = np.clip(
-            -np.einsum("ij,ij->i", rel, v) / np.maximum(np.einsum("ij,ij->i", v, v), 1e-9), 0, self.horizon_s
-        )
-        near = others & (np.hypot(*(rel + t[:, None] * v).T) < self.clearance_m)
+        cpa = closest_approach_xy(bc.position_m[:, :2] - pos[:2], bc.velocity_m_s[:, :2], self.horizon_s)
+        near = others & (np.hypot(*cpa.T) < self.clearance_m)
         in_air = (bc.position_m[:, 2] > 0.3) & (bc.position_m[:, 2] < top_m)
         return not (near & (in_air | (self._vertical > 0))).any()
 
@@ -571,12 +576,7 @@ class ScriptedSwarm:
             return out
         rel = pos_o - p
         vrel = vel_o - v
-        speed2 = np.einsum("ij,ij->i", vrel[:, :2], vrel[:, :2])
-        t_cpa = np.where(
-            speed2 < 1e-9, 0.0, -np.einsum("ij,ij->i", rel[:, :2], vrel[:, :2]) / np.maximum(speed2, 1e-9)
-        )
-        t_cpa = np.clip(t_cpa, 0.0, self.horizon_s)
-        cpa = rel[:, :2] + t_cpa[:, None] * vrel[:, :2]
+        cpa = closest_approach_xy(rel[:, :2], vrel[:, :2], self.horizon_s)
         giving_way = self._give_way_until_s[i] > bc.time_s
         margin = GIVE_WAY_MARGIN_M if giving_way else 0.0  # hysteresis: a conflict ends with a margin
         # vertically: the heights the two pass through (this drone: between where it is and its target) come
