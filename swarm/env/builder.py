@@ -8,7 +8,6 @@ reference world; ``"fast"``: the compiled batched path of :mod:`swarm.world.flee
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -184,16 +183,6 @@ def make_controllers(world: WorldModel, rate_hz: float) -> dict:
         except SwarmInputError:
             out[name] = CascadedPID.for_airframe(af, gains)
     return out
-
-
-def reset_rows(cstate, rows: np.ndarray):
-    """A fleet controller state with the rows of ``rows`` (disarmed drones) re-initialised."""
-    fresh = type(cstate).zeros(len(rows))
-    fields = {}
-    for f in dataclasses.fields(cstate):
-        old, new = np.asarray(getattr(cstate, f.name)), np.asarray(getattr(fresh, f.name))
-        fields[f.name] = np.where(rows.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)
-    return type(cstate)(**fields)
 
 
 def make_physics(world: WorldModel, kind: str = "drake"):

@@ -11,10 +11,12 @@ physics, then the IMU sample and the INS strapdown.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from swarm.env.actions import take
-from swarm.env.builder import WorldModel, make_controllers, reset_rows
+from swarm.env.builder import WorldModel, make_controllers
 from swarm.env.fleet_loop import FusedControlLoop
 
 
@@ -41,7 +43,7 @@ class FleetControl:
         """Re-initialise the controllers of the drones in ``rows`` (N,) (disarmed: no integrator wind-up)."""
         for name, idx in self.world.groups.items():
             if rows[idx].any():
-                self.cstate[name] = reset_rows(self.cstate[name], rows[idx])
+                self.cstate[name] = _reset_rows(self.cstate[name], rows[idx])
 
     def run(self, physics, perception, sp, mass_kg, off, rotor_failed, alive, t0_s: float, clock):
         """The step's periods from mission time ``t0_s``; returns the (K, N, 4) rotor speeds at their ends and
@@ -92,3 +94,13 @@ class FleetControl:
         perception.integrate(new, accel, self.dt_s, t_end_s, alive)
         clock.lap("sensors")
         return speeds
+
+
+def _reset_rows(cstate, rows: np.ndarray):
+    """A fleet controller state with the rows of ``rows`` (disarmed drones) re-initialised."""
+    fresh = type(cstate).zeros(len(rows))
+    fields = {}
+    for f in dataclasses.fields(cstate):
+        old, new = np.asarray(getattr(cstate, f.name)), np.asarray(getattr(fresh, f.name))
+        fields[f.name] = np.where(rows.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)
+    return type(cstate)(**fields)

@@ -109,7 +109,6 @@ class DeliveryEnv(ParallelEnv):
         self._physics = self._renderer = None
         self.time_s = 0.0
         self.stage_clock = StageClock()
-        #: Run the fast path's control periods in one compiled call (False: the per-period Python loop).
 
     # ----- PettingZoo API ----------------------------------------------------------------------------
     @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo expects
@@ -166,9 +165,9 @@ class DeliveryEnv(ParallelEnv):
         )
         acts[~given] = self.mode.default_actions(self._ctx)[~given]
         states = FleetState(self._physics.states())
-        if self.facade.active:
+        if self.facade.active:  # drones closing on a facade fly on their camera
             acts = self.facade.steer(acts, states, self.perception.feedback(states.array), st.alive, self.time_s,
-                                     self._physics.camera_image)  # fmt: skip  # drones closing on a facade fly on their camera
+                                     self._physics.camera_image)  # fmt: skip
         sp = self.mode.setpoints(acts, self._ctx)  # once per env step
         # landed (as the drone itself knows: contact switches, velocity estimate) and asked to stay down: disarm
         disarm = self.mode.disarm(acts, self.perception.landed_estimate(states.array))
