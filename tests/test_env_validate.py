@@ -117,3 +117,32 @@ def test_good_constructor_arguments_are_normalised():
         "camera": None, "record": True, "action_mode": "velocity", "scenario": None,
     }  # fmt: skip
     assert type(out["num_drones"]) is int and type(out["max_duration_s"]) is float
+
+
+def test_the_batched_check_equals_the_per_agent_reference_on_random_dicts():
+    from swarm.env import validate
+
+    rng = np.random.default_rng(5)
+    agents = [f"drone_{i}" for i in range(12)]
+    for _ in range(50):
+        live = [a for a in agents if rng.random() < 0.8]
+        given_agents = [a for a in agents if rng.random() < 0.7]
+        actions = {}
+        for a in given_agents:
+            v = rng.uniform(-10.0, 100.0, size=4)
+            actions[a] = v.tolist() if rng.random() < 0.5 else v.astype(np.float32)
+        index = {a: i for i, a in enumerate(agents)}
+        outs = []
+        for batched in (True, False):
+            acts, clipped, given = np.zeros((12, 4)), np.zeros(12, dtype=int), np.zeros(12, dtype=bool)
+            if batched:
+                assert validate._check_actions_batched(
+                    actions, index, set(live), LOW, HIGH, acts, clipped, given
+                )
+            else:
+                validate._check_actions_each(
+                    actions, index, set(live), agents, LOW, HIGH, acts, clipped, given
+                )
+            outs.append((acts, clipped, given))
+        for x, y in zip(*outs, strict=True):
+            np.testing.assert_array_equal(x, y)

@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from swarm.world.plant import DEFAULT_STEP_S, make_simulator, make_swarm_diagram, unpack_states
+from swarm.world.plant_kernels import fleet_rows_from_plant
 
 #: A drone sleeps after this long at rest with its rotors stopped (s).
 SLEEP_AFTER_S = 0.2
@@ -143,10 +144,15 @@ class SwarmPhysics:
         t = self.time_s
         if self._cache_t != t or self._cache_states is None:
             raw = self._state_port.Eval(self.context).reshape(self.n, self.swarm.state_size)
-            k = unpack_states(raw, self.swarm.floating_joint)
-            self._cache_states = np.concatenate(
-                [k.position_m, k.rpy_rad, k.velocity_m_s, k.body_rates_rad_s], axis=1
-            )
+            if self.swarm.floating_joint == "quaternion":
+                out = np.empty((self.n, 12))
+                fleet_rows_from_plant(np.ascontiguousarray(raw), out)
+                self._cache_states = out
+            else:
+                k = unpack_states(raw, self.swarm.floating_joint)
+                self._cache_states = np.concatenate(
+                    [k.position_m, k.rpy_rad, k.velocity_m_s, k.body_rates_rad_s], axis=1
+                )
             self._cache_t = t
         return self._cache_states.copy()
 

@@ -86,6 +86,14 @@ def check_actions(
                               f"pass {{agent: action}} for the agents {_agent_list(agents)}")  # fmt: skip
     index = {a: i for i, a in enumerate(possible_agents)}
     live = set(agents)
+    if not _check_actions_batched(actions, index, live, low, high, acts, clipped, given):
+        _check_actions_each(actions, index, live, possible_agents, low, high, acts, clipped, given)
+    return acts, clipped, given
+
+
+def _check_actions_each(actions, index, live, possible_agents, low, high, acts, clipped, given) -> None:
+    """The reference: agent by agent, raising on the first bad one (see :func:`check_actions`)."""
+    shape = low.shape
     for agent, action in actions.items():
         if agent not in index:
             close = difflib.get_close_matches(str(agent), [str(a) for a in possible_agents], n=1)
@@ -114,7 +122,34 @@ def check_actions(
         clipped[i] = int(np.count_nonzero(c != a))
         acts[i] = c
         given[i] = True
-    return acts, clipped, given
+
+
+def _check_actions_batched(actions, index, live, low, high, acts, clipped, given) -> bool:
+    """The common case in one vectorised pass: every agent known, every live action finite and of the right
+    shape. Fills ``acts``/``clipped``/``given`` and returns True; False (nothing written) sends the caller to
+    the per-agent loop, which names the first offending agent."""
+    rows, values = [], []
+    for agent, action in actions.items():
+        i = index.get(agent)
+        if i is None:
+            return False
+        if agent in live:
+            rows.append(i)
+            values.append(action)
+    if not rows:
+        return True
+    try:
+        a = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):  # ragged or non-numeric: the loop says which agent
+        return False
+    if a.shape != (len(rows),) + low.shape or not np.isfinite(a).all():
+        return False
+    c = np.clip(a, low, high)
+    rows_i = np.asarray(rows)
+    acts[rows_i] = c
+    clipped[rows_i] = np.count_nonzero((c != a).reshape(len(rows), -1), axis=1)
+    given[rows_i] = True
+    return True
 
 
 def _short(value: Any) -> str:

@@ -618,9 +618,14 @@ class AeroForces(LeafSystem):
         seed: int,
         drag: bool,
         rotor_weights: np.ndarray | None = None,
+        backend: str = "compiled",
     ):
         super().__init__()
+        if backend not in ("compiled", "numpy"):
+            raise SwarmInputError("backend", f"unknown {backend!r}", "use 'compiled' or 'numpy'")
         n = len(airframes)
+        # The compiled kernel (swarm.world.plant_kernels.aero_update) serves free bodies; numpy is the reference.
+        self.backend = backend if floating_joint == "quaternion" else "numpy"
         self._n = n
         self._nq, self._nv = plant.num_positions(), plant.num_velocities()
         self._q0 = np.asarray(q_starts, dtype=int)
@@ -650,6 +655,10 @@ class AeroForces(LeafSystem):
         self._wind_idx = self.DeclareDiscreteState((self._steady + gust0).reshape(-1))
         self._gust_idx = self.DeclareDiscreteState(gust0.reshape(-1))
         self._force_idx = self.DeclareDiscreteState(np.zeros(self._nv))
+        self._q_starts = np.ascontiguousarray(self._q0, dtype=np.int64)
+        self._v_starts = np.ascontiguousarray(self._v0, dtype=np.int64)
+        self._rotor_w = np.zeros((0, 4)) if self._rotor_weights is None else self._rotor_weights.copy()
+        self._no_speed = np.zeros(0)
         self.DeclarePeriodicDiscreteUpdateEvent(wind.sample_period_s, 0.0, self._update)
         self.DeclareStateOutputPort("generalized_force", self._force_idx)
         self.DeclareStateOutputPort("wind_velocity", self._wind_idx)
@@ -675,6 +684,16 @@ class AeroForces(LeafSystem):
         k = int(round(context.get_time() / self._wind.sample_period_s)) + 1
         gust = discrete_state.get_mutable_value(self._gust_idx)
         noise = gust_noise(self._seed, k, self._n, self._noise_cache).reshape(-1)
+        if self.backend == "compiled":
+            from swarm.world.plant_kernels import aero_update
+
+            speed = self._no_speed if self._rotor_weights is None else self._rotor.Eval(context)
+            aero_update(
+                self._state.Eval(context), self._nq, self._q_starts, self._v_starts, self._phi, gust,
+                self._gust_gain, noise, self._steady, discrete_state.get_mutable_value(self._wind_idx),
+                self._drag, self._com, self._rotor_w, speed, discrete_state.get_mutable_value(self._force_idx),
+            )  # fmt: skip
+            return
         gust[:] = self._phi * gust + self._gust_gain * noise
         wind = discrete_state.get_mutable_value(self._wind_idx)
         wind[:] = self._steady_flat + gust
@@ -779,6 +798,7 @@ def make_swarm_diagram(
     camera=None,
     time_step: float = DEFAULT_STEP_S,
     contact: ContactParams | None = None,
+    aero_backend: str = "compiled",
 ) -> SwarmDiagram:
     """Build the swarm's Drake diagram (see the module docstring for the model and the ports).
 
@@ -805,6 +825,8 @@ def make_swarm_diagram(
         time_step: Step of the discrete SAP plant (default 10 ms); 0 for a continuous plant (penalty contact,
             needs an integrator: see :func:`make_simulator`).
         contact: Contact parameters (defaults: :class:`ContactParams`).
+        aero_backend: ``"compiled"`` (:func:`swarm.world.plant_kernels.aero_update`, free bodies) or
+            ``"numpy"`` (the reference it is held equal to) for :class:`AeroForces`.
 
     Returns:
         The :class:`SwarmDiagram`.
@@ -954,7 +976,7 @@ def make_swarm_diagram(
             "aero",
             AeroForces(
                 plant, airframes, q_starts, v_starts, floating_joint, wind or WindParams(), seed, drag,
-                rotor_weights=gyro_weights if has_gyro else None,
+                rotor_weights=gyro_weights if has_gyro else None, backend=aero_backend,
             ),
         )  # fmt: skip
         builder.Connect(plant.get_state_output_port(), aero.get_input_port(0))

@@ -1,0 +1,111 @@
+"""Compiled per-period arithmetic of the Drake world's Python systems (numba), held equal to the numpy reference.
+
+The Drake world (:mod:`swarm.world.plant`) keeps one Python callback per sample period, the aerodynamics
+(:class:`swarm.world.plant.AeroForces`: gust recurrence, linear drag, rotor gyroscopic torque), and the env's
+bridge (:class:`swarm.env.physics.SwarmPhysics`) converts the plant's quaternion states to the fleet layout
+after every period. Written with numpy these cost more than the plant's own step at small fleets (many small
+array operations per call); the kernels here do the same arithmetic in one pass over the drones:
+
+* :func:`aero_update`: the same formulas as ``AeroForces._update_numpy`` (:func:`swarm.world.plant.drag_forces`
+  plus the gyroscopic term), for free bodies (quaternion floating joints);
+* :func:`fleet_rows_from_plant`: :func:`swarm.world.plant.unpack_states` followed by the env's
+  ``[position, roll-pitch-yaw, world velocity, body rates]`` rows (:data:`swarm.world.state.STATE`).
+
+``tests/test_plant_kernels.py`` holds both equal to the numpy paths (1e-12) and a flight with either backend
+equal to the other.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def _rotation(x: np.ndarray, q0: int, R: np.ndarray) -> None:
+    """Body-to-world rotation of the (normalised) quaternion ``x[q0:q0+4]`` (w, x, y, z) into ``R``."""
+    w, a, b, c = x[q0], x[q0 + 1], x[q0 + 2], x[q0 + 3]
+    n2 = w * w + a * a + b * b + c * c
+    R[0, 0] = (w * w + a * a - b * b - c * c) / n2
+    R[1, 1] = (w * w - a * a + b * b - c * c) / n2
+    R[2, 2] = (w * w - a * a - b * b + c * c) / n2
+    R[0, 1] = (2 * a * b - 2 * w * c) / n2
+    R[0, 2] = (2 * a * c + 2 * w * b) / n2
+    R[1, 0] = (2 * a * b + 2 * w * c) / n2
+    R[1, 2] = (2 * b * c - 2 * w * a) / n2
+    R[2, 0] = (2 * a * c - 2 * w * b) / n2
+    R[2, 1] = (2 * b * c + 2 * w * a) / n2
+
+
+@numba.njit(cache=True)
+def aero_update(
+    x, nq, q_starts, v_starts, phi, gust, gust_gain, noise, steady, wind, drag, com, rotor_w, speed, gen
+):  # fmt: skip
+    """One aerodynamics sample for every drone (free bodies), in place.
+
+    ``x`` the plant state, ``q_starts``/``v_starts`` (N,) each body's first position/velocity index;
+    gusts ``gust`` (3N) advanced as ``phi gust + gust_gain noise`` and ``wind = steady + gust`` (world);
+    linear drag ``F_W = -R diag(c) R^T (v - wind)`` at the centre of mass ``com`` (N, 3, body), with its
+    moment about the body origin; with ``rotor_w`` (N, 4: ``J_r s_i``, or shape (0, 4) for none) and
+    ``speed`` (4N, rad/s) the gyroscopic torque ``-(sum_i J_r s_i w_i) (omega x z_B)``. ``gen`` (nv)
+    receives the moments (angular rows) and forces (translational rows).
+    """
+    n = q_starts.shape[0]
+    R = np.empty((3, 3))
+    gyro = rotor_w.shape[0] > 0
+    for i in range(n):
+        for k in range(3):
+            j = 3 * i + k
+            gust[j] = phi * gust[j] + gust_gain[j] * noise[j]
+            wind[j] = steady[k] + gust[j]
+        _rotation(x, q_starts[i], R)
+        vb = nq + v_starts[i]
+        rel0 = x[vb + 3] - wind[3 * i]
+        rel1 = x[vb + 4] - wind[3 * i + 1]
+        rel2 = x[vb + 5] - wind[3 * i + 2]
+        # body-frame relative velocity, scaled by the drag coefficients
+        b0 = drag[i, 0] * (R[0, 0] * rel0 + R[1, 0] * rel1 + R[2, 0] * rel2)
+        b1 = drag[i, 1] * (R[0, 1] * rel0 + R[1, 1] * rel1 + R[2, 1] * rel2)
+        b2 = drag[i, 2] * (R[0, 2] * rel0 + R[1, 2] * rel1 + R[2, 2] * rel2)
+        f0 = -(R[0, 0] * b0 + R[0, 1] * b1 + R[0, 2] * b2)
+        f1 = -(R[1, 0] * b0 + R[1, 1] * b1 + R[1, 2] * b2)
+        f2 = -(R[2, 0] * b0 + R[2, 1] * b1 + R[2, 2] * b2)
+        r0 = R[0, 0] * com[i, 0] + R[0, 1] * com[i, 1] + R[0, 2] * com[i, 2]
+        r1 = R[1, 0] * com[i, 0] + R[1, 1] * com[i, 1] + R[1, 2] * com[i, 2]
+        r2 = R[2, 0] * com[i, 0] + R[2, 1] * com[i, 1] + R[2, 2] * com[i, 2]
+        m0 = r1 * f2 - r2 * f1
+        m1 = r2 * f0 - r0 * f2
+        m2 = r0 * f1 - r1 * f0
+        if gyro:
+            big_w = 0.0
+            for r in range(4):
+                big_w += rotor_w[i, r] * speed[4 * i + r]
+            w0, w1, w2 = x[vb], x[vb + 1], x[vb + 2]
+            m0 = m0 - big_w * (w1 * R[2, 2] - w2 * R[1, 2])
+            m1 = m1 - big_w * (w2 * R[0, 2] - w0 * R[2, 2])
+            m2 = m2 - big_w * (w0 * R[1, 2] - w1 * R[0, 2])
+        vs = v_starts[i]
+        gen[vs], gen[vs + 1], gen[vs + 2] = m0, m1, m2
+        gen[vs + 3], gen[vs + 4], gen[vs + 5] = f0, f1, f2
+
+
+@numba.njit(cache=True)
+def fleet_rows_from_plant(raw: np.ndarray, out: np.ndarray) -> None:
+    """(N, 13) free-body plant states ``[q (w,x,y,z), p, w_world, v]`` to (N, 12) ``[p, rpy, v, body rates]``."""
+    n = raw.shape[0]
+    R = np.empty((3, 3))
+    for i in range(n):
+        _rotation(raw[i], 0, R)
+        out[i, 0], out[i, 1], out[i, 2] = raw[i, 4], raw[i, 5], raw[i, 6]
+        out[i, 3] = math.atan2(R[2, 1], R[2, 2])
+        out[i, 4] = math.asin(min(1.0, max(-1.0, -R[2, 0])))
+        out[i, 5] = math.atan2(R[1, 0], R[0, 0])
+        out[i, 6], out[i, 7], out[i, 8] = raw[i, 10], raw[i, 11], raw[i, 12]
+        w0, w1, w2 = raw[i, 7], raw[i, 8], raw[i, 9]
+        for k in range(3):  # body rates: R^T w_world
+            out[i, 9 + k] = R[0, k] * w0 + R[1, k] * w1 + R[2, k] * w2
+
+
+__all__ = ["aero_update", "fleet_rows_from_plant"]

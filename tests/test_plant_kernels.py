@@ -1,0 +1,99 @@
+"""The Drake world's compiled per-period arithmetic equals its numpy reference (swarm.world.plant_kernels)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from swarm.world.airframe import Airframe
+from swarm.world.plant import WindParams, make_swarm_diagram, unpack_states
+from swarm.world.plant_kernels import fleet_rows_from_plant
+
+WIND = WindParams(steady_m_s=(3.0, -1.0, 0.2), gust_std_m_s=(0.8, 0.6, 0.3), gust_time_constant_s=0.7)
+
+
+def _random_states(rng: np.random.Generator, n: int) -> np.ndarray:
+    x = np.zeros((n, 13))
+    x[:, 0:4] = rng.normal(size=(n, 4)) * rng.uniform(0.5, 2.0, size=(n, 1))  # not normalised on purpose
+    x[:, 4:13] = rng.normal(scale=3.0, size=(n, 9))
+    return x
+
+
+def test_fleet_rows_equal_unpack_states_for_any_quaternion():
+    rng = np.random.default_rng(4)
+    raw = _random_states(rng, 64)
+    raw[0, 0:4] = [0.0, 0.0, 1.0, 0.0]  # pitch 180 deg: gimbal-lock neighbourhood of the rpy conversion
+    raw[1, 0:4] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]  # pitch exactly +90 deg
+    out = np.empty((64, 12))
+    fleet_rows_from_plant(raw, out)
+    k = unpack_states(raw)
+    ref = np.concatenate([k.position_m, k.rpy_rad, k.velocity_m_s, k.body_rates_rad_s], axis=1)
+    np.testing.assert_allclose(out[:, [0, 1, 2, 6, 7, 8, 9, 10, 11]], ref[:, [0, 1, 2, 6, 7, 8, 9, 10, 11]],
+                               rtol=0, atol=1e-12)  # fmt: skip
+    # Roll-pitch-yaw: the same rotation (angles themselves are ambiguous at +-90 deg pitch).
+    from swarm.world.plant import rpy_to_rotation
+
+    np.testing.assert_allclose(rpy_to_rotation(out[:, 3:6]), rpy_to_rotation(ref[:, 3:6]), atol=1e-9)
+    np.testing.assert_allclose(out[2:, 3:6], ref[2:, 3:6], atol=1e-12)
+
+
+def _aero_outputs(backend: str, x: np.ndarray, speeds: np.ndarray, n: int):
+    """The aerodynamics' discrete state after its first sample, taken at the plant state ``x``."""
+    airframes = [Airframe.preset("seed"), Airframe.preset("quad_sim")] * (n // 2)  # two airframes, mixed
+    sw = make_swarm_diagram(airframes, [(3.0 * i, 0.0, 2.0) for i in range(n)], wind=WIND, seed=11,
+                            command_ports="stacked", aero_backend=backend)  # fmt: skip
+    sim = Simulator(sw.diagram)
+    ctx = sim.get_mutable_context()
+    sw.plant.SetPositionsAndVelocities(sw.plant_context(ctx), x)
+    sw.set_rotor_speeds(ctx, speeds)
+    sw.diagram.GetInputPort("rotor_speed_command").FixValue(ctx, speeds)
+    sim.Initialize()
+    sim.AdvanceTo(WIND.sample_period_s)  # the sample at t = 0 reads x
+    sub = sw.aero.GetMyContextFromRoot(ctx)
+    state = sub.get_discrete_state()
+    return [np.array(state.get_vector(k).value()) for k in range(state.num_groups())], sw.aero
+
+
+def test_compiled_aero_sample_equals_the_numpy_reference():
+    rng = np.random.default_rng(7)
+    n = 6
+    raw = _random_states(rng, n)
+    raw[:, 0:4] /= np.linalg.norm(raw[:, 0:4], axis=1, keepdims=True)  # the plant keeps them unit
+    x = np.concatenate([raw[:, 0:7].reshape(-1), raw[:, 7:13].reshape(-1)])
+    speeds = rng.uniform(200.0, 900.0, size=4 * n)
+    compiled, aero_c = _aero_outputs("compiled", x, speeds, n)
+    numpy_, aero_n = _aero_outputs("numpy", x, speeds, n)
+    assert aero_c.backend == "compiled" and aero_n.backend == "numpy"
+    assert len(compiled) == len(numpy_) == 3
+    for a, b in zip(compiled, numpy_, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert np.abs(compiled[2]).max() > 0.1  # drag and gyroscopic moments are really there
+
+
+def test_unknown_aero_backend_is_a_clear_error():
+    from swarm.errors import SwarmInputError
+
+    with pytest.raises(SwarmInputError, match="backend"):
+        make_swarm_diagram([Airframe.preset("seed")], [(0, 0, 2)], wind=WIND, aero_backend="fortran")
+
+
+@pytest.mark.parametrize("n", [3])
+def test_a_gusty_manoeuvre_flies_the_same_with_either_backend(n):
+    finals = []
+    for backend in ("compiled", "numpy"):
+        sw = make_swarm_diagram([Airframe.preset("seed")] * n, [(4.0 * i, 0.0, 2.0) for i in range(n)],
+                                wind=WIND, seed=3, command_ports="stacked", aero_backend=backend)  # fmt: skip
+        sim = Simulator(sw.diagram)
+        ctx = sim.get_mutable_context()
+        port = sw.diagram.GetInputPort("rotor_speed_command")
+        hover = sw.hover_rotor_speeds_rad_s.reshape(n, 4)
+        sim.Initialize()
+        for k in range(150):  # 1.5 s: a roll doublet on top of hover, in gusts
+            cmd = hover * (1.0 + 0.04 * np.sin(0.2 * k) * np.array([1.0, -1.0, 1.0, -1.0]))
+            cmd[:, 1] *= 1.0 + 0.03 * np.cos(0.1 * k)
+            port.FixValue(ctx, cmd.reshape(-1))
+            sim.AdvanceTo(0.01 * (k + 1))
+        finals.append(sw.states(ctx).copy())
+    assert np.abs(finals[0] - finals[1]).max() < 1e-9
+    assert np.abs(finals[0][:, 4:7] - [[4.0 * i, 0.0, 2.0] for i in range(n)]).max() > 0.05  # it moved
