@@ -85,3 +85,26 @@ def test_resting_neighbours_do_not_keep_each_other_awake():
         t = round(t + 0.01, 10)
         ph.advance(t, zero)
     assert ph.asleep.all()
+
+
+def test_a_fleet_on_its_pads_starts_asleep_at_the_equilibrium_of_its_leg_contacts():
+    ph = _bridge()
+    assert ph.asleep.all()  # from reset, before any step
+    for payload_kg in (0.0, 0.7):  # loading a sleeping drone sinks it to the equilibrium of the new weight
+        for i in range(ph.n):
+            ph.set_payload_mass(i, payload_kg)
+        z0 = ph.states()[:, 2].copy()
+        mass = [ph._base_mass[i] + payload_kg for i in range(ph.n)]
+        np.testing.assert_allclose(z0, [ph.swarm.resting_height_m(i, m) for i, m in enumerate(mass)], atol=1e-12)
+        # Woken with the rotors stopped, the contact holds the drone where it slept: the height is the equilibrium.
+        ph._set_asleep(np.zeros(ph.n, dtype=bool))
+        ph._rest_s[:] = 0.0
+        zero = np.zeros((ph.n, 4))
+        t = ph.time_s
+        for _ in range(15):  # fewer than SLEEP_AFTER_S: it stays awake and the contact is solved
+            t = round(t + 0.01, 10)
+            ph.advance(t, zero)
+        assert not ph.asleep.any()
+        assert np.abs(ph.states()[:, 2] - z0).max() < 5e-5
+        assert np.abs(ph.states()[:, 6:9]).max() < 2e-3
+        ph._set_asleep(np.ones(ph.n, dtype=bool))

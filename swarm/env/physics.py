@@ -12,7 +12,11 @@ The plant steps once per control period (its step is the largest divisor of the 
 (:meth:`swarm.world.plant.SwarmDiagram.set_asleep`): a drone whose command and rotor speeds have been zero and
 whose speed has stayed under :data:`SLEEP_SPEED_M_S` (angular :data:`SLEEP_RATE_RAD_S`) for
 :data:`SLEEP_AFTER_S` keeps its pose at zero velocity without contact solving, and wakes before the period in
-which its command turns non-zero or a moving drone comes within :data:`WAKE_RADIUS_M` of it.
+which its command turns non-zero or a moving drone comes within :data:`WAKE_RADIUS_M` of it. A drone that
+starts on the ground (within :data:`START_AT_REST_M` of its resting height) is placed at that height, the
+static equilibrium of its leg contacts, and starts asleep: a fleet on its pads costs no contact solving from
+the first step (400 resting leg contacts cost about 28 ms per period at 100 drones: Drake builds each
+contact's dense Jacobian over the whole fleet's velocities).
 """
 
 from __future__ import annotations
@@ -33,6 +37,9 @@ SLEEP_RATE_RAD_S = 2e-2
 #: A moving or commanded drone within this distance (m, centre to centre) wakes a sleeping one (two drones
 #: of the default airframe touch at about 0.6 m; at 10 m/s a drone covers 0.1 m per period).
 WAKE_RADIUS_M = 1.0
+#: A drone whose start height is within this of its resting height on the ground
+#: (:attr:`swarm.world.plant.SwarmDiagram.rest_height_m`) starts there, at rest and asleep.
+START_AT_REST_M = 0.01
 
 
 class SwarmPhysics:
@@ -82,9 +89,12 @@ class SwarmPhysics:
         self._set_asleep(np.zeros(self.n, dtype=bool))
         self._rest_s[:] = 0.0
         self.simulator.Initialize()
+        rest_z = np.array([self.swarm.resting_height_m(i, m) for i, m in enumerate(self._base_mass)])
+        resting = np.abs(self.world.start_poses[:, 2] - rest_z) <= START_AT_REST_M  # NaN: never
         for i, pose in enumerate(self.world.start_poses):
+            z = rest_z[i] if resting[i] else pose[2]
             self.swarm.set_drone_state(
-                ctx, i, position_m=pose[:3], rpy_rad=(0.0, 0.0, pose[3]), velocity_m_s=np.zeros(3),
+                ctx, i, position_m=(pose[0], pose[1], z), rpy_rad=(0.0, 0.0, pose[3]), velocity_m_s=np.zeros(3),
                 body_rates_rad_s=np.zeros(3),
             )  # fmt: skip
             self.set_payload_mass(i, 0.0)
@@ -94,6 +104,7 @@ class SwarmPhysics:
             aero.reseed(aero.GetMyMutableContextFromRoot(ctx), int(seed))
         self._cmd_port.FixValue(ctx, np.zeros(4 * self.n))
         self.simulator.Initialize()
+        self._set_asleep(resting)  # at rest on the ground, rotors stopped: asleep from the start
         self._cache_t = -1.0
         self._frames = {}
         self.frames_rendered, self.render_wall_s = 0, 0.0
@@ -161,8 +172,21 @@ class SwarmPhysics:
         return np.asarray(self._rotor_port.Eval(self.context)).reshape(self.n, 4)
 
     def set_payload_mass(self, i: int, payload_kg: float) -> None:
-        """Carry ``payload_kg`` (added to the body's mass; its inertia scales with it)."""
-        self._bodies[i].SetMass(self._plant_ctx, self._base_mass[i] + float(payload_kg))
+        """Carry ``payload_kg`` (added to the body's mass; its inertia scales with it).
+
+        A drone asleep on the ground settles to its resting height with the new weight (the sink its legs take
+        awake), so it wakes in equilibrium."""
+        body = self._bodies[i]
+        old_kg = body.get_mass(self._plant_ctx)
+        new_kg = self._base_mass[i] + float(payload_kg)
+        body.SetMass(self._plant_ctx, new_kg)
+        if self.asleep[i] and new_kg != old_kg:
+            z = self.states()[i, 2]
+            if abs(z - self.swarm.resting_height_m(i, old_kg)) <= START_AT_REST_M:
+                p = self.states()[i, :3]
+                self.swarm.set_drone_state(
+                    self.context, i, position_m=(p[0], p[1], self.swarm.resting_height_m(i, new_kg))
+                )
         self._cache_t = -1.0
 
     def camera_image(self, i: int) -> np.ndarray:

@@ -204,10 +204,21 @@ class SwarmDiagram:
     hover_rotor_speeds_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: Per drone: its floating joint and its collision geometries with their proximity properties.
     sleep_handles: tuple = ()
+    #: Per drone (N,): the body height at which its leg tips touch the ground, and the compliance of its four
+    #: leg contacts in parallel (m/N; legs and ground in series): see :meth:`resting_height_m`. NaN without
+    #: proxies or ground.
+    rest_tip_height_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    rest_compliance_m_per_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def num_drones(self) -> int:
         return len(self.airframes)
+
+    def resting_height_m(self, i: int, mass_kg: float) -> float:
+        """Drone ``i``'s body height resting level on its four leg proxies on the ground at equilibrium with
+        ``mass_kg`` aboard (body plus cargo): its tips' height less the sink ``m g c`` (see
+        :func:`leg_contact_compliance_m_per_n`). NaN without leg proxies or ground."""
+        return float(self.rest_tip_height_m[i] - mass_kg * GRAVITY_M_S2 * self.rest_compliance_m_per_n[i])
 
     def plant_context(self, root_context):
         """The plant's context inside ``root_context`` (the root diagram's context)."""
@@ -755,6 +766,20 @@ def lowest_point_m(airframe: Airframe) -> float:
     return bottom
 
 
+def leg_contact_compliance_m_per_n(
+    airframe: Airframe, contact: ContactParams, ground_stiffness_n_per_m: float
+) -> float:
+    """Compliance (m/N) of ``airframe``'s four leg proxies standing level on the ground.
+
+    Each leg's point contact has stiffness ``k_leg = m0 g / (4 static_sink)`` (``m0`` the airframe's own mass,
+    :func:`_register_proxy_collision`) in series with the ground's ``k_g`` (Drake combines point-contact
+    stiffnesses as ``k_leg k_g / (k_leg + k_g)``); four in parallel. A weight ``W`` sinks the legs by
+    ``W`` times this below their tips' height: the empty airframe by ``static_sink (1 + k_leg / k_g)``.
+    """
+    k_leg = airframe.mass_kg * GRAVITY_M_S2 / (4.0 * contact.static_sink_m)
+    return (1.0 / k_leg + 1.0 / ground_stiffness_n_per_m) / 4.0
+
+
 def _register_proxy_collision(
     plant: MultibodyPlant, body, airframe: Airframe, contact: ContactParams
 ) -> None:
@@ -886,11 +911,11 @@ def make_swarm_diagram(
             plant.SetDefaultFloatingBaseBodyPose(body, pose)
         instances.append(instance)
         bodies.append(body)
-    hard = _contact_properties(
-        100.0 * max(a.mass_kg for a in airframes) * GRAVITY_M_S2 / contact.static_sink_m,
-        contact.dissipation_s_per_m,
-        contact.friction,
-    )
+    ground_k = 100.0 * max(a.mass_kg for a in airframes) * GRAVITY_M_S2 / contact.static_sink_m
+    hard = _contact_properties(ground_k, contact.dissipation_s_per_m, contact.friction)
+    legs = ground and collision == "proxy"
+    rest_tip = np.array([-lowest_point_m(a) if legs else np.nan for a in airframes])
+    rest_c = np.array([leg_contact_compliance_m_per_n(a, contact, ground_k) if legs else np.nan for a in airframes])
     if ground:
         plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "ground", hard)
         if visual:
@@ -1051,6 +1076,8 @@ def make_swarm_diagram(
         aero=aero,
         hover_rotor_speeds_rad_s=hover,
         sleep_handles=tuple(sleep_handles),
+        rest_tip_height_m=rest_tip,
+        rest_compliance_m_per_n=rest_c,
     )
 
 
@@ -1118,6 +1145,7 @@ __all__ = [
     "make_simulator",
     "make_swarm_diagram",
     "motor_step",
+    "leg_contact_compliance_m_per_n",
     "quaternion_to_rotation",
     "rotation_to_rpy",
     "rpy_to_rotation",
