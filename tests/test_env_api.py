@@ -112,3 +112,21 @@ def test_observations_exclude_truth_unless_asked():
     # the estimate differs from the truth by the navigation error, and the barometer by its noise
     assert obs["drone_0"][ix] != pytest.approx(states[0, 0], abs=1e-6)
     assert abs(obs["drone_0"][ix] - states[0, 0]) < 0.5
+
+
+def test_step_infos_are_the_per_drone_info_dicts_exactly():
+    """FleetStatus.outcomes builds the infos column-wise; each equals FleetStatus.info, types included."""
+    from swarm.env.delivery import DeliveryEnv
+
+    env = DeliveryEnv("tests/scenarios/small.toml", slam="none", physics="fast", action_mode="velocity")
+    env.reset(seed=0)
+    act = {a: np.array([0.5, 0.0, 1.0, 0.0], dtype=np.float32) for a in env.agents}
+    act["drone_1"] = np.array([9.0, 0.0, 1.0, 0.0], dtype=np.float32)  # clipped components are counted
+    for _ in range(3):
+        _, _, _, _, infos = env.step(act)
+    names = [s.name for s in env.scenario.stations]
+    for i, a in enumerate(env.possible_agents):
+        expected = env.status.info(i, env.time_s, names, infos[a]["clipped_actions"])
+        assert infos[a] == expected
+        assert [type(v) for v in infos[a].values()] == [type(v) for v in expected.values()]
+    assert infos["drone_1"]["clipped_actions"] >= 1

@@ -95,7 +95,9 @@ def test_a_fleet_on_its_pads_starts_asleep_at_the_equilibrium_of_its_leg_contact
             ph.set_payload_mass(i, payload_kg)
         z0 = ph.states()[:, 2].copy()
         mass = [ph._base_mass[i] + payload_kg for i in range(ph.n)]
-        np.testing.assert_allclose(z0, [ph.swarm.resting_height_m(i, m) for i, m in enumerate(mass)], atol=1e-12)
+        np.testing.assert_allclose(
+            z0, [ph.swarm.resting_height_m(i, m) for i, m in enumerate(mass)], atol=1e-12
+        )
         # Woken with the rotors stopped, the contact holds the drone where it slept: the height is the equilibrium.
         ph._set_asleep(np.zeros(ph.n, dtype=bool))
         ph._rest_s[:] = 0.0

@@ -146,3 +146,14 @@ def test_the_batched_check_equals_the_per_agent_reference_on_random_dicts():
             outs.append((acts, clipped, given))
         for x, y in zip(*outs, strict=True):
             np.testing.assert_array_equal(x, y)
+
+
+def test_an_unknown_agent_name_in_an_env_call_is_one_line_with_a_suggestion():
+    from swarm.env.delivery import DeliveryEnv
+
+    env = DeliveryEnv("tests/scenarios/small.toml", slam="none", physics="fast")
+    env.reset(seed=0)
+    with pytest.raises(SwarmInputError, match=r"^agent: no such agent 'drone_7'; did you mean 'drone_\d'\?$"):
+        env.set_loading_order("drone_7", {"box": 1})
+    env.set_loading_order("drone_1", {"box": 1})
+    assert env.status.loading_order[1] == {"box": 1}

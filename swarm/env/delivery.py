@@ -33,7 +33,7 @@ from swarm.env.perception import FleetPerception
 from swarm.env.rewards import RewardWeights
 from swarm.env.rules import DeliveryRules
 from swarm.env.spaces import ObservationLayout, action_space, observation_space
-from swarm.env.validate import check_actions, check_env_args
+from swarm.env.validate import agent_row, check_actions, check_env_args
 from swarm.scenario import Scenario, with_num_drones
 from swarm.world.state import FleetState
 
@@ -80,6 +80,7 @@ class DeliveryEnv(ParallelEnv):
         self.record = record or render_mode == "human"
         self.world = build_world(sc)
         self.possible_agents = [f"drone_{i}" for i in range(len(sc.drones))]
+        self._row = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         self.n = len(self.possible_agents)
         self.dt_s = float(sc.rates.env_step_s)
@@ -247,14 +248,14 @@ class DeliveryEnv(ParallelEnv):
     def approach_facade(self, agent: str, request: str) -> None:
         """Hand ``agent`` over to its onboard final approach to the wall-mounted ``request`` (see
         :mod:`swarm.env.facade`); it must be at the approach point, facing the wall, in waypoint mode."""
-        i = self.possible_agents.index(agent)
+        i = agent_row(self._row, agent)
         self.facade.command(
             i, agent, request, self.time_s, self.perception.position_estimate()[i, :2], self.action_mode
         )
 
     def set_loading_order(self, agent: str, items: dict[str, int] | None) -> None:
         """What ``agent`` loads at its next station stop (``None``: the greedy default)."""
-        self.status.loading_order[self.possible_agents.index(agent)] = None if items is None else dict(items)
+        self.status.loading_order[agent_row(self._row, agent)] = None if items is None else dict(items)
 
     @property
     def renderer(self):
@@ -277,7 +278,7 @@ class DeliveryEnv(ParallelEnv):
         mat = fleet_observations(self.layout, self.status, nav, self.board, self.world, where,
                                  states.velocity if truth else nav.velocity_m_s, self.time_s)  # fmt: skip
         agents = self.agents
-        idx = [self.possible_agents.index(a) for a in agents]
+        idx = [self._row[a] for a in agents]
         if self.scenario.camera.enabled and self.scenario.camera.in_observations:
             return {
                 a: {"vector": mat[i], "image": self._physics.camera_image(i)} for a, i in zip(agents, idx)

@@ -95,12 +95,23 @@ class FleetStatus:
         if all_served:
             for i in np.flatnonzero(self.alive):
                 self.reason[i] = "all_requests_served"
-        rew, term, trunc, info = {}, {}, {}, {}
-        for i in np.flatnonzero(live):
-            a = agents[i]
-            done = (not self.alive[i]) or all_served
-            rew[a], term[a], trunc[a] = float(rewards[i]), bool(done), bool(timeout and not done)
-            info[a] = self.info(i, time_s, station_names, int(clipped[i]))
+        rows = np.flatnonzero(live)
+        names = [agents[i] for i in rows.tolist()]
+        done = ~self.alive[rows] | all_served
+        rew = dict(zip(names, np.asarray(rewards, dtype=float)[rows].tolist(), strict=True))
+        term = dict(zip(names, done.tolist(), strict=True))
+        trunc = dict(zip(names, (~done & bool(timeout)).tolist(), strict=True))
+        # The info dicts, as :meth:`info` builds them, from whole-column conversions (one per field, not per drone).
+        at = self.at_station[rows].tolist()
+        cols = zip(rows.tolist(), self.soc[rows].tolist(), self.deliveries[rows].tolist(),
+                   self.pickups[rows].tolist(), self.energy_j[rows].tolist(), self.alive[rows].tolist(),
+                   np.asarray(clipped)[rows].tolist(), at, strict=True)  # fmt: skip
+        info = {
+            a: {"time_s": time_s, "soc": soc, "cargo": dict(self.cargo[i]), "deliveries": dl, "pickups": pk,
+                "energy_j": e, "alive": al, "reason": self.reason[i], "clipped_actions": c,
+                "at_station": station_names[k] if k >= 0 else ""}
+            for a, (i, soc, dl, pk, e, al, c, k) in zip(names, cols, strict=True)
+        }  # fmt: skip
         return rew, term, trunc, info
 
     def counters(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -91,6 +91,16 @@ def check_actions(
     return acts, clipped, given
 
 
+def agent_row(rows: Mapping[str, int], agent: Any, field: str = "agent") -> int:
+    """Row of ``agent`` in ``rows`` (agent name -> row), or one line naming the unknown agent."""
+    try:
+        return rows[agent]
+    except (KeyError, TypeError):
+        close = difflib.get_close_matches(str(agent), [str(a) for a in rows], n=1)
+        hint = f"did you mean {close[0]!r}?" if close else f"the agents are {_agent_list(list(rows))}"
+        raise SwarmInputError(field, f"no such agent {agent!r}", hint) from None
+
+
 def _check_actions_each(actions, index, live, possible_agents, low, high, acts, clipped, given) -> None:
     """The reference: agent by agent, raising on the first bad one (see :func:`check_actions`)."""
     shape = low.shape

@@ -915,7 +915,9 @@ def make_swarm_diagram(
     hard = _contact_properties(ground_k, contact.dissipation_s_per_m, contact.friction)
     legs = ground and collision == "proxy"
     rest_tip = np.array([-lowest_point_m(a) if legs else np.nan for a in airframes])
-    rest_c = np.array([leg_contact_compliance_m_per_n(a, contact, ground_k) if legs else np.nan for a in airframes])
+    rest_c = np.array(
+        [leg_contact_compliance_m_per_n(a, contact, ground_k) if legs else np.nan for a in airframes]
+    )
     if ground:
         plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "ground", hard)
         if visual:
