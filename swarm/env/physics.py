@@ -38,7 +38,7 @@ SLEEP_RATE_RAD_S = 2e-2
 #: of the default airframe touch at about 0.6 m; at 10 m/s a drone covers 0.1 m per period).
 WAKE_RADIUS_M = 1.0
 #: A drone whose start height is within this of its resting height on the ground
-#: (:attr:`swarm.world.plant.SwarmDiagram.rest_height_m`) starts there, at rest and asleep.
+#: (:meth:`swarm.world.plant.SwarmDiagram.resting_height_m`) starts there, at rest and asleep.
 START_AT_REST_M = 0.01
 
 
@@ -181,9 +181,8 @@ class SwarmPhysics:
         new_kg = self._base_mass[i] + float(payload_kg)
         body.SetMass(self._plant_ctx, new_kg)
         if self.asleep[i] and new_kg != old_kg:
-            z = self.states()[i, 2]
-            if abs(z - self.swarm.resting_height_m(i, old_kg)) <= START_AT_REST_M:
-                p = self.states()[i, :3]
+            p = self.states()[i, :3]
+            if abs(p[2] - self.swarm.resting_height_m(i, old_kg)) <= START_AT_REST_M:
                 self.swarm.set_drone_state(
                     self.context, i, position_m=(p[0], p[1], self.swarm.resting_height_m(i, new_kg))
                 )

@@ -35,7 +35,8 @@
   airframe's ``linear_drag_n_s_per_m``, applied as generalized forces; see :class:`AeroForces`. Wind is a steady
   world-frame vector plus per-drone gusts from a first-order Gauss-Markov process (Dryden-like low-pass noise)
   sampled every ``wind.sample_period_s``; drag is evaluated with it at the same period and held (zero-order
-  hold). The gust noise of sample ``k`` is a pure function of ``(seed, k)`` (:func:`gust_noise`: blocks of
+  hold; the sample's arithmetic is compiled, :mod:`swarm.world.plant_kernels`, numpy kept as the reference).
+  The gust noise of sample ``k`` is a pure function of ``(seed, k)`` (:func:`gust_noise`: blocks of
   1024 samples from ``numpy.random.default_rng([seed, k // 1024])``), so a seed fixes the whole wind
   history regardless of how the simulation is advanced or reset.
 * **Scene.** A ground half space at z = 0 and static boxes (buildings, walls) welded to the world, with point
@@ -670,6 +671,11 @@ class AeroForces(LeafSystem):
         self._v_starts = np.ascontiguousarray(self._v0, dtype=np.int64)
         self._rotor_w = np.zeros((0, 4)) if self._rotor_weights is None else self._rotor_weights.copy()
         self._no_speed = np.zeros(0)
+        self._kernel = None
+        if self.backend == "compiled":  # numba loads here, not when this module is imported
+            from swarm.world.plant_kernels import aero_update
+
+            self._kernel = aero_update
         self.DeclarePeriodicDiscreteUpdateEvent(wind.sample_period_s, 0.0, self._update)
         self.DeclareStateOutputPort("generalized_force", self._force_idx)
         self.DeclareStateOutputPort("wind_velocity", self._wind_idx)
@@ -695,11 +701,9 @@ class AeroForces(LeafSystem):
         k = int(round(context.get_time() / self._wind.sample_period_s)) + 1
         gust = discrete_state.get_mutable_value(self._gust_idx)
         noise = gust_noise(self._seed, k, self._n, self._noise_cache).reshape(-1)
-        if self.backend == "compiled":
-            from swarm.world.plant_kernels import aero_update
-
+        if self._kernel is not None:
             speed = self._no_speed if self._rotor_weights is None else self._rotor.Eval(context)
-            aero_update(
+            self._kernel(
                 self._state.Eval(context), self._nq, self._q_starts, self._v_starts, self._phi, gust,
                 self._gust_gain, noise, self._steady, discrete_state.get_mutable_value(self._wind_idx),
                 self._drag, self._com, self._rotor_w, speed, discrete_state.get_mutable_value(self._force_idx),
