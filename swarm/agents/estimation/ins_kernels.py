@@ -77,6 +77,7 @@ def predict_fleet(
     R = np.empty((3, 3))
     A = np.zeros((DIM, DIM))  # F dt
     M = np.zeros((DIM, DIM))  # F dt P
+    T = np.zeros((DIM, DIM))  # A M^T
     for i in range(n):
         if not active[i]:
             continue
@@ -120,15 +121,18 @@ def predict_fleet(
         for r in range(DIM):
             for j in range(DIM):
                 Po[r, j] = P[r, j] + M[r, j] + M[j, r]
-        # + dt^2 F P F^T = A M^T, symmetrised
+        # + dt^2 F P F^T = A M^T, symmetrised. T = A M^T over A's non-zeros only (row by row, columns
+        # ascending: the same sums as the dense product, whose other terms are exact zeros).
+        T[:] = 0.0
+        for r in range(DIM):
+            for c in range(DIM):
+                a = A[r, c]
+                if a != 0.0:
+                    for j in range(DIM):
+                        T[r, j] += a * M[j, c]
         for r in range(DIM):
             for j in range(r, DIM):
-                t_rj = 0.0
-                t_jr = 0.0
-                for c in range(DIM):
-                    t_rj += A[r, c] * M[j, c]
-                    t_jr += A[j, c] * M[r, c]
-                t = 0.5 * (t_rj + t_jr)
+                t = 0.5 * (T[r, j] + T[j, r])
                 Po[r, j] += t
                 if j != r:
                     Po[j, r] += t
