@@ -18,6 +18,7 @@ runs on object arrays of Drake ``AutoDiffXd`` (the control law relies on that fo
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,14 +129,28 @@ def euler_rates(rpy: np.ndarray, rates_body: np.ndarray) -> np.ndarray:
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.stack(
-        [
-            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
-        ],
-        axis=1,
-    )
+    """Row-wise ``a x b`` of two (N, 3) arrays (float or object, e.g. Drake AutoDiffXd)."""
+    out = np.empty(a.shape, dtype=np.result_type(a, b))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _constants(params: RigidBodyParams) -> tuple:
+    """The figures :func:`state_derivative` needs as arrays, built once per (frozen, hashable) params."""
+    inertia = params.inertia
+    arm = np.array(params.rotor_positions_m) - params.com  # (4, 3) about the centre of mass
+    kf = params.thrust_coefficient
+    torque_rows = np.stack(
+        [kf * arm[:, 1], -kf * arm[:, 0], np.array(params.yaw_moment_per_w2)], axis=1
+    )  # (4, 3)
+    return (
+        params.com, inertia, np.linalg.inv(inertia), np.array(params.linear_drag_n_s_per_m),
+        np.full(4, kf), torque_rows, np.array([0.0, 0.0, -params.mass_kg * GRAVITY_M_S2]),
+        np.array(params.spin_directions),
+    )  # fmt: skip
 
 
 def rotor_gyroscopic_torque(params: RigidBodyParams, rates_body: np.ndarray, rotor_speed_rad_s: np.ndarray):
@@ -145,8 +160,12 @@ def rotor_gyroscopic_torque(params: RigidBodyParams, rates_body: np.ndarray, rot
     takes ``Omega x h_i``, so the body feels ``-sum_i s_i J_r w_i (Omega x e_z)
     = J_r W (-Omega_y, Omega_x, 0)`` with ``W = sum_i s_i w_i``.
     """
-    big_w = params.rotor_inertia_kg_m2 * (rotor_speed_rad_s @ np.array(params.spin_directions))
-    return np.stack([-big_w * rates_body[:, 1], big_w * rates_body[:, 0], 0.0 * big_w], axis=1)
+    big_w = params.rotor_inertia_kg_m2 * (rotor_speed_rad_s @ _constants(params)[7])
+    out = np.empty((big_w.shape[0], 3), dtype=np.result_type(big_w, rates_body))
+    out[:, 0] = -big_w * rates_body[:, 1]
+    out[:, 1] = big_w * rates_body[:, 0]
+    out[:, 2] = 0.0 * big_w
+    return out
 
 
 def _matvec(m: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -157,26 +176,17 @@ def state_derivative(params: RigidBodyParams, state: np.ndarray, rotor_speed_rad
     """(N, 12) time derivative of the rigid-body state for actual rotor speeds (N, 4)."""
     state = np.asarray(state)
     w2 = rotor_speed_rad_s * rotor_speed_rad_s
-    n = state.shape[0]
     rpy, vel, omega = state[:, RPY], state[:, VEL], state[:, RATES]
     rot = rotation_matrix(rpy)
-    com = np.tile(params.com, (n, 1))
-    inertia = params.inertia
-    inv_inertia = np.linalg.inv(inertia)
+    com, inertia, inv_inertia, drag, thrust_row, torque_rows, gravity, _ = _constants(params)
+    com = np.broadcast_to(com, omega.shape)
     # centre-of-mass velocity in world, then body
     v_com = vel + _matvec(rot, _cross(omega, com))
     v_com_body = np.einsum("nji,nj->ni", rot, v_com)
-    drag = np.array(params.linear_drag_n_s_per_m)
     force_body = -drag * v_com_body
-    thrust = w2 @ np.full(4, params.thrust_coefficient)
-    force_body = force_body + np.stack([0.0 * thrust, 0.0 * thrust, thrust], axis=1)
-    gravity = np.array([0.0, 0.0, -params.mass_kg * GRAVITY_M_S2])
+    force_body[:, 2] = force_body[:, 2] + w2 @ thrust_row
     acc_com = (_matvec(rot, force_body) + gravity) / params.mass_kg
-    arm = np.array(params.rotor_positions_m) - params.com  # (4, 3)
-    kf = params.thrust_coefficient
-    torque = np.stack(
-        [w2 @ (kf * arm[:, 1]), w2 @ (-kf * arm[:, 0]), w2 @ np.array(params.yaw_moment_per_w2)], axis=1
-    ) + rotor_gyroscopic_torque(params, omega, rotor_speed_rad_s)
+    torque = w2 @ torque_rows + rotor_gyroscopic_torque(params, omega, rotor_speed_rad_s)
     j_omega = omega @ inertia.T
     omega_dot = (torque - _cross(omega, j_omega)) @ inv_inertia.T
     acc_origin = acc_com - _matvec(rot, _cross(omega_dot, com) + _cross(omega, _cross(omega, com)))
