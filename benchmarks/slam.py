@@ -146,6 +146,51 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
     return out
 
 
+def heading_bias_diagnosis(ref_poses: np.ndarray, window: int = 21) -> dict:
+    """Where Victoria Park without ids breaks: the odometry's heading error, read off the run with ids.
+
+    The yaw residual of every step in the reference (``yaw_{k+1} - yaw_k - dyaw_k`` of batch LM with the ids) is
+    summarised (its autocorrelation and the spread of its 50-step means: a white error averages out, a bias
+    does not). Then, as a counterfactual and not a method (it uses the ids' solution), the run without ids is
+    repeated on odometry whose yaw increments carry that residual's ``window``-step moving average: if the
+    association now holds, the heading bias is what breaks it.
+    """
+    ds = victoria_park()
+    res = wrap_angle(np.diff(ref_poses[:, 2])) - ds.odometry[:, 2]
+    mean50 = np.convolve(res, np.ones(50) / 50, mode="valid")
+    out = {
+        "yaw_residual_rms_rad": float(np.sqrt(np.mean(res**2))),
+        "yaw_sigma_rad": float(ds.odometry_sigma[2] * ds.dt),
+        "yaw_residual_autocorr": {
+            lag: float(np.corrcoef(res[:-lag], res[lag:])[0, 1]) for lag in (1, 10, 50)
+        },
+        "yaw_residual_50_step_mean_pct_10_50_90": [float(v) for v in np.percentile(mean50, [10, 50, 90])],
+    }
+    odo = ds.odometry.copy()
+    odo[:, 2] += np.convolve(res, np.ones(window) / window, mode="same") / ds.dt
+    ds = replace(ds, odometry=odo, odometry_sigma=ds.odometry_sigma * VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE)
+    base = replace(SlamConfig(), **VICTORIA_PARK_UNKNOWN_SETTINGS)
+    c0 = time.process_time()
+    est = make_estimator(
+        "isam2",
+        config_for(ds, "jcbb", base),
+        ds.initial_pose,
+        track_pose_cov=False,
+        **VICTORIA_PARK_ISAM2_OPTIONS,
+    )
+    run = run_slam(ds, est)
+    d = run.poses[:, :2] - ref_poses[:, :2]
+    out.update(
+        {
+            "debiased_cpu_seconds": time.process_time() - c0,
+            "debiased_landmarks": len(run.landmarks),
+            "debiased_rms_vs_ids_m": float(np.sqrt(np.mean(np.sum(d**2, axis=1)))),
+            "debiased_diagnostics": run.diagnostics,
+        }
+    )
+    return out
+
+
 def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
     """JCBB against the true ids on the simulated regimes: EKF vs EKF with ids, iSAM2 vs batch LM with ids."""
     from swarm.agents.slam.datasets import REGIMES, regime_dataset
@@ -200,6 +245,11 @@ def main() -> int:
         choices=("updates", "regimes", "victoria-park"),
         action="append",
         help="run only these parts (repeatable; default all)",
+    )
+    parser.add_argument(
+        "--vp-heading-diagnosis",
+        action="store_true",
+        help="with victoria-park and isam2: also the heading-bias diagnosis (a counterfactual run)",
     )
     parser.add_argument(
         "--vp-methods",
@@ -257,6 +307,22 @@ def main() -> int:
             f"{name:<16}{r['steps']:>6}{r['seconds']:>8.1f}{r['cpu_seconds']:>8.1f}{r['landmarks']:>10}"
             f"{r['true_landmarks']:>6}  {note}"
         )
+    diagnosis = None
+    if args.vp_heading_diagnosis and any("batch_lm_poses" in r for r in runs) and not vp_steps:
+        ref = next(r["batch_lm_poses"] for r in runs if "batch_lm_poses" in r)
+        diagnosis = heading_bias_diagnosis(ref)
+        ac = diagnosis["yaw_residual_autocorr"]
+        print(
+            f"\nheading: yaw residual of the run with ids RMS {diagnosis['yaw_residual_rms_rad']:.5f} rad a step "
+            f"(model sigma {diagnosis['yaw_sigma_rad']:.5f}), autocorrelation lag 1/10/50 "
+            f"{ac[1]:.3f}/{ac[10]:.3f}/{ac[50]:.3f}, 50-step means 10/50/90 % "
+            + "/".join(f"{v:.5f}" for v in diagnosis["yaw_residual_50_step_mean_pct_10_50_90"])
+        )
+        print(
+            f"counterfactual (that residual's 21-step mean added to the odometry, no ids): "
+            f"{diagnosis['debiased_landmarks']} landmarks, RMS vs the reference with ids "
+            f"{diagnosis['debiased_rms_vs_ids_m']:.2f} m, {diagnosis['debiased_cpu_seconds']:.1f} s CPU"
+        )
     for r in runs:
         r.pop("poses")
         r.pop("batch_lm_poses", None)
@@ -273,6 +339,7 @@ def main() -> int:
             "per_update": rows,
             "regimes": regimes,
             "victoria_park": runs,
+            "victoria_park_heading_diagnosis": diagnosis,
         },
     )
     print(f"\nwrote {results}")

@@ -114,7 +114,10 @@ class SlamConfig:
         recover_unambiguous: ``"jcbb"`` only: after the search, a detection left out by the ``gate_prob`` gate
             whose only candidate within the ``new_landmark_prob`` gate is a landmark no other detection took is
             paired with it if the hypothesis stays jointly compatible at ``new_landmark_prob`` (the 1 % of true
-            pairings a 99 % gate rejects are not lost).
+            pairings a 99 % gate rejects are not lost). Off by default: "only candidate" says nothing against
+            the other reading, a landmark not mapped yet, and when a loop closes with a pose uncertainty of
+            metres the wide gate around an old landmark takes in new ones (on the ``long_loop`` regime, seed 1,
+            a tree never seen before was paired with a mapped one 4.8 m away, and the map split 72 landmarks).
     """
 
     odometry_sigma: tuple[float, float, float] = (0.05, 0.05, 0.02)
@@ -129,7 +132,7 @@ class SlamConfig:
     candidate_radius_m: float = 5.0
     initial_pose_sigma: tuple[float, float, float] = (1e-3, 1e-3, 1e-4)
     merge_duplicates: bool = True
-    recover_unambiguous: bool = True
+    recover_unambiguous: bool = False
 
     def __post_init__(self) -> None:
         if self.association not in ASSOCIATIONS:
