@@ -197,3 +197,17 @@ def test_isam2_deferred_commits_build_the_same_solution_with_fewer_updates():
         assert np.max(np.hypot(*(a.poses - b.poses)[:, :2].T)) < 5e-3
         assert queued.n_updates <= every.n_updates - 0.15 * ds.n_steps
         assert queued.graph().size() == every.graph().size()
+
+
+def test_long_loop_closes_without_pairing_new_landmarks_with_old_ones():
+    """A 250 m loop (``long_loop``, seed 2, whole run): when the loop closes, the pose is uncertain by metres
+    and trees never seen before come into view among mapped ones. The EKF with JCBB must close the loop like
+    the EKF with the ids (the 'recover an unambiguous pairing' rule, on, paired a new tree with a mapped one
+    4.8 m away on seed 1; on this seed the EKF ended 2.8x the EKF with ids with 175 landmarks for 120)."""
+    ds = regime_dataset("long_loop", 2)
+    known = run_slam(ds, EkfSlam(config_for(ds, "known"), ds.initial_pose), use_ids=True)
+    res = run_slam(ds, EkfSlam(config_for(ds, "jcbb"), ds.initial_pose))
+    ratio = ate(res.poses, ds.true_poses) / ate(known.poses, ds.true_poses)
+    assert ratio <= 1.25, f"long loop: EKF JCBB ATE {ratio:.2f}x the EKF with ids"
+    assert abs(len(res.landmarks) - seen(ds)) <= 0.1 * seen(ds)
+    assert res.diagnostics["split_landmarks"] <= 2
