@@ -201,6 +201,74 @@ def test_commands_stay_within_motor_limits_and_raw_mode_passes_through():
     np.testing.assert_allclose(cmd, [[100.0, 0.0, af.propulsion.max_rotor_speed_rad_s, 300.0]])
 
 
+def _channels_of(params: law.ControlParams, throttle: np.ndarray) -> np.ndarray:
+    """(N, 4) collective, roll, pitch, yaw content of motor throttles (the mixing matrix inverted)."""
+    return np.linalg.solve(np.array(params.mixing), throttle.T).T
+
+
+def test_desaturation_is_the_plain_mix_inside_the_motor_range():
+    params = law.ControlParams.from_airframe(Airframe.preset("seed"))
+    rng = np.random.default_rng(3)
+    v = rng.normal(scale=[5.0, 3.0, 3.0, 8.0], size=(50, 4))
+    sp = law.Setpoint.position(np.zeros((50, 3)))
+    mixed = law.mix(params, v, sp)
+    assert mixed.min() > params.throttle_cutoff_pct and mixed.max() < 100.0
+    np.testing.assert_allclose(law.desaturate(params, v, sp), mixed, rtol=0, atol=1e-12)
+
+
+def test_desaturation_matches_px4s_airmode_off_mixer_by_hand():
+    """Trim 50 %, cutoff 2 %, plus mixing (roll 0 +1 0 -1, pitch -1 0 +1 0, yaw + - + -), worked by hand:
+
+    1. yaw -60: plain mix (-10, 110, -10, 110); yaw is desaturated against [2, 114.7] (100 % + 15 % of the
+       range): the low motors need +12 -> (2, 98, 2, 98), yaw cut to -48.
+    2. roll 60, yaw 20: without yaw (50, 110, 50, -10); the collective would have to rise (+12 - 10 = +2):
+       never; along roll's (0, 1, 0, -1) motor 2 needs -10 and motor 4 (2 + 10) / -1 = -12: the most negative
+       plus the most positive (none) -> -12 -> (50, 98, 50, 2); yaw +20 would take motor 4 to -18: yaw gives
+       up all of it -> (50, 98, 50, 2).
+    3. collective +60, pitch 10: (100, 110, 120, 110); the collective comes down by 20 -> (80, 90, 100, 90).
+    """
+    params = law.ControlParams.from_airframe(Airframe.preset("seed"))
+    params = law.ControlParams(
+        **{**params.__dict__, "trim_throttle_pct": (50.0,) * 4, "throttle_cutoff_pct": 2.0}
+    )
+    assert np.array(params.mixing)[:, 1:].T.tolist() == [[0, 1, 0, -1], [-1, 0, 1, 0], [1, -1, 1, -1]]
+    sp = law.Setpoint.position(np.zeros((3, 3)))
+    v = np.array([[0.0, 0.0, 0.0, -60.0], [0.0, 60.0, 0.0, 20.0], [60.0, 0.0, 10.0, 0.0]])
+    np.testing.assert_allclose(law.mix(params, v, sp)[0], [-10.0, 110.0, -10.0, 110.0])
+    expected = [[2.0, 98.0, 2.0, 98.0], [50.0, 98.0, 50.0, 2.0], [80.0, 90.0, 100.0, 90.0]]
+    np.testing.assert_allclose(law.desaturate(params, v, sp), expected, atol=1e-12)
+
+
+def test_desaturation_gives_up_yaw_first_then_keeps_roll_pitch_over_the_collective():
+    """Yaw saturating: roll, pitch and collective kept exactly, yaw cut to what fits (a motor at a bound).
+    The collective saturating at the top: lowered, roll and pitch kept. Low collective: never raised (airmode
+    off); roll gives way. Every command ends inside the motors' range."""
+    params = law.ControlParams.from_airframe(Airframe.preset("seed"))
+    lo = params.throttle_cutoff_pct
+    sp = law.Setpoint.position(np.zeros((3, 3)))
+    v = np.array(
+        [
+            [0.0, 3.0, -2.0, -40.0],  # yaw far beyond the trim's room below (trim about 37 %)
+            [70.0, 5.0, 0.0, 0.0],  # collective above 100 %
+            [-30.0, 10.0, 0.0, 0.0],  # collective near the cutoff with a roll demand
+        ]
+    )
+    mixed, out = law.mix(params, v, sp), law.desaturate(params, v, sp)
+    assert (np.any((mixed > 100) | (mixed < lo), axis=1)).all()  # every case saturates the plain mix
+    assert out.min() >= lo - 1e-9 and out.max() <= 100.0 + 1e-9
+    trim = _channels_of(params, np.array([params.trim_throttle_pct]))[0]
+    got = _channels_of(params, out) - trim  # channel content added to the trim
+    # yaw: collective, roll and pitch exact; yaw same sign, smaller, as large as fits (a motor at the cutoff)
+    np.testing.assert_allclose(got[0, :3], v[0, :3], atol=1e-9)
+    assert -40.0 < got[0, 3] < -20.0 and math.isclose(out[0].min(), lo)
+    # collective at the top: lowered until the highest motor is at 100 %, roll kept
+    np.testing.assert_allclose(got[1, 1:], v[1, 1:], atol=1e-9)
+    assert got[1, 0] < 70.0 and math.isclose(out[1].max(), 100.0)
+    # collective low: kept (not raised), roll reduced until the lowest motor is at the cutoff
+    assert math.isclose(got[2, 0], v[2, 0], abs_tol=1e-9) and 0.0 < got[2, 1] < 10.0
+    assert math.isclose(out[2].min(), lo)
+
+
 def test_integrators_clamp_and_freeze_under_saturation():
     af = Airframe.preset("quad_sim")
     params = law.ControlParams.from_airframe(af)

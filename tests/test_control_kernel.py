@@ -184,7 +184,7 @@ def test_random_fleets_equal_the_numpy_law_step_for_step(name, structure):
         # the cases the draw must exercise
         mass = kwargs.get("mass_kg", slow.params.mass_kg + kwargs.get("payload_kg", 0.0) * np.ones(n))
         tel = law.evaluate(slow.gains, slow.params, cs_s, states, sp, mass_kg=mass)[3]
-        sat = (tel.throttle_pct > 100.0) | (tel.throttle_pct < slow.params.throttle_cutoff_pct)
+        sat = (tel.mixed_pct > 100.0) | (tel.mixed_pct < slow.params.throttle_cutoff_pct)
         saturated += int(np.sum(np.any(sat, axis=1)))
         clamped += int(np.sum(np.isclose(np.abs(new_s[0].integrator), slow.gains.integrator_limits())))
         at_tilt += int(np.sum(np.isclose(np.abs(tel.attitude_command_rad), slow.gains.max_tilt_rad)))
@@ -192,6 +192,38 @@ def test_random_fleets_equal_the_numpy_law_step_for_step(name, structure):
     # (10 steps of n drones: both saturated and running integrators, clamps and the tilt limit all hit)
     assert n <= saturated <= 9 * n and clamped >= 5 and at_tilt >= 5, (saturated, clamped, at_tilt)
     assert {int(m) for m in sp.mode} == {int(m) for m in law.Mode}
+
+
+@pytest.mark.parametrize("name", PRESETS, ids=PRESETS)
+def test_saturated_fleets_equal_the_numpy_laws_prioritised_desaturation(name):
+    """Most drones' plain mix leaves the motor range (half turns of yaw, large roll and pitch errors, climbs
+    and drops, heavy payloads, attitude-thrust at 0-2.5 hover thrusts): both paths desaturate alike."""
+    slow, fast = _controllers(name)
+    rng = np.random.default_rng(21)
+    n = 64
+    states = rb.hover_state(n, np.array([0.0, 0.0, 3.0]))
+    states[:, 3:5] = rng.uniform(-0.9, 0.9, (n, 2))
+    states[:, 5] = _yaws(rng, n)
+    states[:, 9:12] = rng.normal(scale=2.0, size=(n, 3))
+    target = np.column_stack([rng.normal(scale=30.0, size=(n, 2)), 3.0 + rng.choice([-20.0, 0.0, 20.0], n)])
+    yaw_sp = law.wrap_angle(states[:, 5] + math.pi + rng.normal(scale=0.2, size=n))  # half turns
+    sp = law.Setpoint.position(target, yaw_sp)
+    thrust = law.Setpoint.attitude(
+        rng.normal(scale=0.5, size=(n, 3)), thrust_n=slow.params.mass_kg * 9.80665 * rng.uniform(0.0, 2.5, n)
+    )
+    mass = slow.params.mass_kg * rng.uniform(1.0, 1.9, n)
+    cs_s = cs_f = slow.initial_state(n)
+    counts = []
+    for setpoint in [sp, sp, thrust, sp]:
+        new_s = slow.step(cs_s, states, setpoint, mass_kg=mass)
+        new_f = fast.step(cs_f, states, setpoint, mass_kg=mass)
+        _assert_same(new_f, new_s)
+        tel = law.evaluate(slow.gains, slow.params, cs_s, states, setpoint, mass_kg=mass)[3]
+        lo = slow.params.throttle_cutoff_pct
+        out_of_range = np.any((tel.mixed_pct > 100.0) | (tel.mixed_pct < lo), axis=1)
+        counts.append(int(out_of_range.sum()))
+        cs_s, cs_f = new_s[0], new_f[0]
+    assert sum(counts) >= 2 * n, counts  # (measured: 168 and 128 of 256 drone-steps)
 
 
 def test_parallel_fleet_kernel_equals_the_serial_one():

@@ -50,6 +50,7 @@ from swarm.agents.control import (
     Mode,
     Setpoint,
 )
+from swarm.agents.control.law import DESATURATION_EPS, YAW_HEADROOM
 from swarm.errors import SwarmInputError
 from swarm.world.airframe import GRAVITY_M_S2
 
@@ -246,6 +247,8 @@ MODE_ROTOR_SPEEDS = int(Mode.ROTOR_SPEEDS)
 GRAVITY = float(GRAVITY_M_S2)
 TWO_PI = 2.0 * math.pi
 BRAKING = float(BRAKING_SHARE)
+DESAT_EPS = float(DESATURATION_EPS)
+YAW_HEAD = float(YAW_HEADROOM)
 
 #: Outer position-loop structures the kernel implements (``ControlGains.outer_structure``; gains without that
 #: field are ``pd``).
@@ -591,9 +594,41 @@ def _reference(G, i, cs, states, sp, fresh):
 
 
 @njit(cache=True)
+def _desaturation_gain(P, col, out, lo, hi):
+    """``swarm.agents.control.law._desaturation_gain`` for one drone: the shift along mixing column ``col``
+    that brings the saturated motors of ``out`` (4,) back to ``[lo, hi]``."""
+    k_min, k_max = 0.0, 0.0
+    for k in range(4):
+        d = P[P_MIXING + 4 * k + col]
+        if abs(d) <= DESAT_EPS:
+            continue
+        if out[k] < lo:
+            g = (lo - out[k]) / d
+            k_min, k_max = min(k_min, g), max(k_max, g)
+        if out[k] > hi:
+            g = (hi - out[k]) / d
+            k_min, k_max = min(k_min, g), max(k_max, g)
+    return k_min + k_max
+
+
+@njit(cache=True)
+def _minimize_saturation(P, col, out, lo, hi, reduce_only):
+    """``swarm.agents.control.law._minimize_saturation`` for one drone, in place on ``out`` (4,)."""
+    k1 = _desaturation_gain(P, col, out, lo, hi)
+    if reduce_only and k1 > 0.0:
+        return
+    for k in range(4):
+        out[k] = out[k] + k1 * P[P_MIXING + 4 * k + col]
+    k2 = 0.5 * _desaturation_gain(P, col, out, lo, hi)
+    for k in range(4):
+        out[k] = out[k] + k2 * P[P_MIXING + 4 * k + col]
+
+
+@njit(cache=True)
 def _mix(P, i, v0, v1, v2, v3, mode, thrust_n, sp, mix_mass, mass_trim, cmd_out):
-    """``mix`` and ``rotor_commands`` for drone ``i``: writes its rotor commands, returns whether any motor
-    saturates (throttle above 100 % or below the cutoff)."""
+    """``mix``, ``desaturate`` and ``rotor_commands`` for drone ``i``: writes its rotor commands, returns
+    whether any motor of the plain mix saturates (throttle above 100 % or below the cutoff; the anti-windup
+    rule)."""
     thrust_mode = mode == MODE_ATTITUDE_THRUST
     scale = 1.0
     if thrust_mode:
@@ -603,19 +638,31 @@ def _mix(P, i, v0, v1, v2, v3, mode, thrust_n, sp, mix_mass, mass_trim, cmd_out)
         scale = math.sqrt(max(mix_mass * GRAVITY, 0.0) / P[P_WEIGHT])
     rotor_mode = mode == MODE_ROTOR_SPEEDS
     saturated = False
+    lo, hi = P[P_CUTOFF], 100.0
+    out = np.empty(4)
     for k in range(4):
         if thrust_mode or mass_trim:
             trim = _throttle_for_speed(P, scale * P[P_TRIM_SPEED + k])
         else:
             trim = P[P_TRIM_THROTTLE + k]
         row = P_MIXING + 4 * k
-        throttle = trim + (v0 * P[row] + v1 * P[row + 1] + v2 * P[row + 2] + v3 * P[row + 3])
-        if throttle > 100.0 or throttle < P[P_CUTOFF]:
+        throttle = trim + (((v0 * P[row] + v1 * P[row + 1]) + v2 * P[row + 2]) + v3 * P[row + 3])
+        if throttle > hi or throttle < lo:
             saturated = True
+        out[k] = trim + ((v0 * P[row] + v1 * P[row + 1]) + v2 * P[row + 2])
+    # prioritised desaturation (PX4's airmode off): collective down only, roll, pitch; then yaw, collective
+    _minimize_saturation(P, 0, out, lo, hi, True)
+    _minimize_saturation(P, 1, out, lo, hi, False)
+    _minimize_saturation(P, 2, out, lo, hi, False)
+    for k in range(4):
+        out[k] = out[k] + v3 * P[P_MIXING + 4 * k + 3]
+    _minimize_saturation(P, 3, out, lo, hi + YAW_HEAD * (hi - lo), False)
+    _minimize_saturation(P, 0, out, lo, hi, True)
+    for k in range(4):
         if rotor_mode:
             cmd_out[i, k] = _clip(sp[i, S_ROTOR_SPEEDS + k], 0.0, P[P_MAX_ROTOR_SPEED])
         else:
-            cmd_out[i, k] = _speed_for_throttle(P, throttle)
+            cmd_out[i, k] = _speed_for_throttle(P, out[k])
     return saturated
 
 

@@ -16,8 +16,11 @@ The law, per drone, as reference [7]'s attitude- and position-control models do 
 3. The four loop outputs are **throttle-percent corrections** added to each motor's hover trim throttle (the
    feed-forward: the throttle at which the rotors carry the airframe's weight with zero torque about its centre
    of mass) and **mixed for the plus configuration** (signs from the airframe's mixer: roll on rotors 2/4,
-   pitch on 3/1, yaw on 1+3 against 2+4). The throttle is saturated to 0-100 % (the motors' limits), cut below
-   the ESC cutoff and mapped to a rotor speed command in rad/s with the airframe's throttle map.
+   pitch on 3/1, yaw on 1+3 against 2+4) with **prioritised desaturation** (PX4's mixer with airmode off,
+   :func:`desaturate`): where a motor would leave the range from the ESC cutoff to 100 %, the collective is
+   lowered (never raised), then roll and pitch give way, and yaw, mixed last, is the first given up. The
+   throttle is then saturated to 0-100 % (the motors' limits), cut below the ESC cutoff and mapped to a rotor
+   speed command in rad/s with the airframe's throttle map.
 
 Setpoint modes (:class:`Mode`, one per drone): position (waypoint + yaw), velocity (world or body frame + yaw
 rate; the controller integrates a moving reference so velocity is tracked without steady-state error),
@@ -39,6 +42,7 @@ from swarm.agents.control.law import (
     Telemetry,
     channels,
     continuous_dynamics,
+    desaturate,
     evaluate,
     loop_errors,
     measured_loops,
@@ -88,6 +92,7 @@ __all__ = [
     "channel_authority",
     "channels",
     "continuous_dynamics",
+    "desaturate",
     "evaluate",
     "heading_frame",
     "loop_errors",

@@ -71,13 +71,17 @@ def channels(
     return k[0] * err + k[1] * integrator + k[2] * (setpoint_rate - meas_rate)
 
 
-def mix(params: ControlParams, v: np.ndarray, sp: Setpoint, mass_kg: np.ndarray | None = None) -> np.ndarray:
-    """(N, 4) motor throttle percent (unsaturated) from the channel outputs, per mode's feed-forward.
+#: How far past 100 % (a share of the throttle range) yaw may push a motor before the collective makes room for
+#: it (PX4's multicopter mixer with airmode off: ``mix_yaw`` desaturates yaw against an upper bound of 1.15).
+YAW_HEADROOM = 0.15
+DESATURATION_EPS = 1e-9  # mixing entries smaller than this do not move a motor
 
-    The hover feed-forward is the airframe's trim, or with ``mass_kg`` (N,) the trim of each drone's current
-    mass (:meth:`ControlParams.trim_throttle_for_mass`).
-    """
-    m = np.array(params.mixing)
+
+def _trim_and_channels(
+    params: ControlParams, v: np.ndarray, sp: Setpoint, mass_kg: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 4) per-motor feed-forward throttle and the (N, 4) channels to mix on it (collective zeroed in
+    attitude-thrust mode, whose collective is the feed-forward)."""
     if mass_kg is None:
         trim = np.tile(np.array(params.trim_throttle_pct), (sp.n, 1))
     else:
@@ -86,7 +90,70 @@ def mix(params: ControlParams, v: np.ndarray, sp: Setpoint, mass_kg: np.ndarray 
     if np.any(thrust_mode):
         trim = np.where(thrust_mode, params.throttle_per_rotor_thrust(sp.thrust_n), trim)
     v = np.concatenate([np.where(thrust_mode, 0.0 * v[:, :1], v[:, :1]), v[:, 1:]], axis=1)
-    return trim + v @ m.T
+    return trim, v
+
+
+def mix(params: ControlParams, v: np.ndarray, sp: Setpoint, mass_kg: np.ndarray | None = None) -> np.ndarray:
+    """(N, 4) motor throttle percent (unsaturated) from the channel outputs, per mode's feed-forward.
+
+    The hover feed-forward is the airframe's trim, or with ``mass_kg`` (N,) the trim of each drone's current
+    mass (:meth:`ControlParams.trim_throttle_for_mass`). This is the plain linear mix (the anti-windup rule reads
+    it); the motors are commanded :func:`desaturate`'s throttle.
+    """
+    trim, v = _trim_and_channels(params, v, sp, mass_kg)
+    m = np.array(params.mixing)
+    return trim + (((v[:, :1] * m[:, 0] + v[:, 1:2] * m[:, 1]) + v[:, 2:3] * m[:, 2]) + v[:, 3:4] * m[:, 3])
+
+
+def _desaturation_gain(d: np.ndarray, out: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """(N,) the shift along the motor vector ``d`` (4,) that brings the saturated motors of ``out`` (N, 4) back
+    to ``[lo, hi]``: the most negative plus the most positive of the per-motor shifts (PX4's
+    ``compute_desaturation_gain``; zero when no motor is saturated)."""
+    use = np.abs(d) > DESATURATION_EPS
+    den = np.where(use, d, 1.0)
+    k_lo = np.where(use & (out < lo), (lo - out) / den, 0.0)
+    k_hi = np.where(use & (out > hi), (hi - out) / den, 0.0)
+    k_min = np.minimum(np.minimum(k_lo.min(axis=1), k_hi.min(axis=1)), 0.0)
+    k_max = np.maximum(np.maximum(k_lo.max(axis=1), k_hi.max(axis=1)), 0.0)
+    return k_min + k_max
+
+
+def _minimize_saturation(
+    d: np.ndarray, out: np.ndarray, lo: float, hi: float, reduce_only: bool = False
+) -> np.ndarray:
+    """``out`` shifted along ``d`` to unsaturate it, then by half the remaining gain (which splits a range
+    wider than ``[lo, hi]`` evenly between the two bounds); ``reduce_only``: never a positive shift (PX4's
+    ``minimize_saturation``)."""
+    k1 = _desaturation_gain(d, out, lo, hi)
+    skip = (k1 > 0.0) if reduce_only else np.zeros(len(out), dtype=bool)
+    out1 = out + k1[:, None] * d
+    k2 = 0.5 * _desaturation_gain(d, out1, lo, hi)
+    out2 = out1 + k2[:, None] * d
+    return np.where(skip[:, None], out, out2)
+
+
+def desaturate(
+    params: ControlParams, v: np.ndarray, sp: Setpoint, mass_kg: np.ndarray | None = None
+) -> np.ndarray:
+    """(N, 4) motor throttle percent with prioritised desaturation: what the motors are commanded.
+
+    PX4's multicopter mixer with airmode off, in throttle percent between the ESC cutoff and 100 %: the
+    collective and roll and pitch are mixed first; the collective is lowered (never raised) to bring motors
+    above 100 % back; then roll, then pitch give up what still saturates; yaw is added last and is the first
+    sacrificed (desaturated against 100 % plus :data:`YAW_HEADROOM` of the range), and the collective is
+    lowered once more for what yaw kept. Without saturation it is :func:`mix`. Arguments as :func:`mix`.
+    """
+    trim, v = _trim_and_channels(params, v, sp, mass_kg)
+    m = np.array(params.mixing)
+    c, r, p, y = m[:, 0], m[:, 1], m[:, 2], m[:, 3]
+    lo, hi = float(params.throttle_cutoff_pct), 100.0
+    out = trim + ((v[:, :1] * c + v[:, 1:2] * r) + v[:, 2:3] * p)
+    out = _minimize_saturation(c, out, lo, hi, reduce_only=True)
+    out = _minimize_saturation(r, out, lo, hi)
+    out = _minimize_saturation(p, out, lo, hi)
+    out = out + v[:, 3:4] * y
+    out = _minimize_saturation(y, out, lo, hi + YAW_HEADROOM * (hi - lo))
+    return _minimize_saturation(c, out, lo, hi, reduce_only=True)
 
 
 def rotor_commands(params: ControlParams, throttle_pct: np.ndarray, sp: Setpoint) -> np.ndarray:
@@ -115,6 +182,7 @@ class Telemetry:
     throttle_pct: np.ndarray
     rotor_command_rad_s: np.ndarray
     reference: Reference | None = None
+    mixed_pct: np.ndarray | None = None  # the plain linear mix before desaturation (throttle_pct is after)
 
 
 def evaluate(
@@ -176,10 +244,12 @@ def evaluate(
         mix_mass = (params.mass_kg if mass_kg is None else mass_kg) / tilt
     if mass_kg is not None:
         v = v * params.channel_scale(mass_kg)
-    throttle = mix(params, v if injection is None else v + injection[:, 2:], sp, mix_mass)
+    v_in = v if injection is None else v + injection[:, 2:]
+    mixed = mix(params, v_in, sp, mix_mass)
+    throttle = desaturate(params, v_in, sp, mix_mass)
     cmd = rotor_commands(params, throttle, sp)
-    mask = _integrating(sp, throttle, params)
-    return cmd, err * mask.astype(float), ref, Telemetry(att, err, v, throttle, cmd, reference)
+    mask = _integrating(sp, mixed, params)
+    return cmd, err * mask.astype(float), ref, Telemetry(att, err, v, throttle, cmd, reference, mixed)
 
 
 def step(
