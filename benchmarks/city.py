@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
+#: Terminal reasons of a mission that ended well (not listed as events).
+DONE = ("all_requests_served", "time_limit", "")
 
 
 def fly(
@@ -62,7 +64,7 @@ def fly(
             env.approach_facade(agent, request)
         _, _, _, _, infos = env.step(actions)
         s = env.true_states()
-        ended = {a: d["reason"] for a, d in infos.items() if d.get("reason")}
+        ended = {a: d["reason"] for a, d in infos.items() if d.get("reason") not in DONE}
         hit = collisions(s.position, np.ones(env.n, dtype=bool))
         for agent, reason in ended.items():
             i = env.possible_agents.index(agent)
@@ -122,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['crash_building']} | {r['crash_flipped']} | {r['other_crashes']} | {r['sim_time_s']:.1f} | "
               f"{r['wall_time_s']:.0f} |", flush=True)  # fmt: skip
         for e in r["events"]:
-            print(f"    {e}", flush=True)
+            if e["reason"] not in DONE:
+                print(f"    {e}", flush=True)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = a.out.with_suffix(".json.tmp")
     tmp.write_text(json.dumps({"scenario": a.scenario, "runs": rows}, indent=2))

@@ -794,10 +794,8 @@ def control_step_drone(G, P, i, cs, states, sp, mass_kg, mass_given, cmd_out):
         mix_mass = mass / tilt
     if mass_given:
         rm = math.sqrt(mass / P[P_MASS])
-        if P[P_THRUST_LINEAR] > 0.5:
-            v0 = v0 * (rm * rm)
-        else:
-            v0, v1, v2, v3 = v0 * rm, v1 * (1.0 / rm), v2 * (1.0 / rm), v3 * (1.0 / rm)
+        sc = rm * rm if P[P_THRUST_LINEAR] > 0.5 else rm  # ControlParams.channel_scale
+        v0, v1, v2, v3 = v0 * sc, v1 * sc, v2 * sc, v3 * sc
     saturated = _mix(P, i, v0, v1, v2, v3, m_now, sp[i, S_THRUST], sp, mix_mass, ff or mass_given, cmd_out)
 
     # ---- integrators (anti-windup) and the derivative filter (step)

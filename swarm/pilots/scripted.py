@@ -20,9 +20,11 @@ at its next station stop (:attr:`ScriptedSwarm.loading_orders`, applied by the m
    charge when the next leg needs more charge than the battery holds.
 4. **Separation**: altitude layers, plus a priority rule: when the predicted closest approach of two airborne
    drones (from their broadcast positions and velocities, over ``horizon_s``) is closer than ``separation_m``
-   horizontally while they are within 0.6 m in height, the drone of lower priority stops its horizontal motion
-   and climbs 0.7 m above the other until the conflict is gone (priority: a drone cleared for a lift-off or a
-   descent, rule 5, before the others; then the lower index).
+   horizontally while the heights they pass through (to the heights the ground station sent them to) come
+   within 0.6 m, the drone of lower priority stops its horizontal motion and gets clear without crossing the
+   other's height: 0.7 m over it when the other is below, 0.7 m under it when it is above and there is room
+   (:data:`GIVE_WAY_FLOOR_M`), else it steps aside at its height, until the conflict is gone (priority: a drone
+   cleared for a lift-off or a descent, rule 5, before the others, from the ground up; then the lower index).
 5. **Lift-off and landing clearance** (a vertiport's rule, for packed station parks): drones climb out and
    descend vertically over their own spot, and the ground station clears one vertical movement at a time
    within ``clearance_m`` horizontally: a drone lifts off only when no other drone within that radius (now or
@@ -65,6 +67,10 @@ GIVE_WAY_MARGIN_M = 0.5
 YAW_RATE_RAD_S = 1.5
 #: Pads per station (loading and charging), on a 1.2 m circle around it.
 PADS = 3
+#: Every target stays this far inside the world's edges (a drone drifting past the edge by 1 m is out of bounds).
+WORLD_EDGE_M = 3.0
+#: A drone giving way never descends below this to pass under another.
+GIVE_WAY_FLOOR_M = 1.0
 
 
 @dataclass
@@ -135,8 +141,12 @@ class ScriptedSwarm:
         self.low_charge_margin = low_charge_margin
         self.clearance_m = float(clearance_m)
         self._give_way_until_s = np.full(self.n, -np.inf)  # giving way to another drone until then
-        self._give_way_z = np.zeros(self.n)  # at this height at least
+        self._give_way_z = np.zeros(self.n)  # at this height (above or below the others, or held)
+        self._give_way_dir = np.zeros(self.n, dtype=int)  # +1 over the others, -1 under them, 0 aside
         self._give_way_xy = np.zeros((self.n, 2))  # stopped over this point
+        self._target_z = np.full(self.n, np.nan)  # each drone's target height of the last step
+        self._spots: dict[str, list[np.ndarray]] = {}  # each station's landing spots, in order
+        self._spot_rings: dict[str, int] = {}  # rings of them laid out so far
         self._vertical = np.zeros(
             self.n, dtype=int
         )  # cleared vertical movement: 1 climbing out, 2 descending
@@ -244,13 +254,43 @@ class ScriptedSwarm:
                 else positions[n]
                 for k, n in enumerate(route)
             ]
+            # a drone within the roadmap's margin of a building (a corner cut, a stop to give way) first moves
+            # straight out of it: from inside the grown footprint no roadmap node is visible and the path
+            # would be the straight line to the next site, through the building
+            exit_xy = self._out_of_margin(start)
+            sites[0] = exit_xy
             wps = waypoints_for_route(self.roadmap, sites, float(self.layers[i]))
+            if np.hypot(*(exit_xy - start)) > 1e-9:
+                wps.insert(0, (np.array([exit_xy[0], exit_xy[1], self.layers[i]]), -1))
             if bc.position_m[i, 2] < 0.5 * self.layers[i]:  # on the ground: climb first
                 wps.insert(0, (np.array([start[0], start[1], self.layers[i]]), -1))
             self.pilots[i] = _Pilot(route=route, waypoints=wps)
         self.replans += 1
         self._known_requests = {r.name for r in bc.requests}
         self._alive = self._active_agents()
+
+    def _out_of_margin(self, xy: np.ndarray) -> np.ndarray:
+        """The nearest point to ``xy`` outside every building footprint grown by the roadmap's margin (``xy``
+        itself when it is outside already): pushed out across the nearest face, as far as the roadmap's corner
+        nodes lie (so every node the building does not hide is visible from it)."""
+        out = np.array(xy, dtype=float)
+        rm = self.roadmap
+        clear = rm.margin_m * 1.05 + 0.05
+        for _ in range(3):  # (a push out of one footprint into another's margin: again from there)
+            inside = [fp for fp in rm.footprints if fp.contains(out, rm.margin_m)]
+            if not inside:
+                break
+            for fp in inside:
+                c, s = math.cos(fp.yaw_rad), math.sin(fp.yaw_rad)
+                d = out - np.asarray(fp.center)
+                local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+                room = np.asarray(fp.half_size) + clear - np.abs(local)
+                k = int(np.argmin(room))
+                local[k] = math.copysign(fp.half_size[k] + clear, local[k] if local[k] != 0.0 else 1.0)
+                out = np.asarray(fp.center) + np.array(
+                    [c * local[0] - s * local[1], s * local[0] + c * local[1]]
+                )
+        return out
 
     def _active_agents(self) -> set[str]:
         bc = self.bc
@@ -307,7 +347,7 @@ class ScriptedSwarm:
             pilot = self.pilots[i]
             pos = bc.position_m[i]
             if pilot.done or not pilot.waypoints:
-                target = self._vertical_rules(i, pos, self._park(i, pos, stations), cleared)
+                target = self._commit(i, self._vertical_rules(i, pos, self._park(i, pos, stations), cleared))
                 acts[agent] = np.array([*target, bc.yaw_rad[i]], dtype=np.float32)
                 continue
             wp, tag = pilot.waypoints[pilot.index]
@@ -317,10 +357,13 @@ class ScriptedSwarm:
                 if wp is None:  # every pad taken: wait down, or hold over its own outer spot
                     hold = self._pad_spot(i, stations[site], charging=False)
                     hold[2] = 0.0 if pos[2] < 0.3 else self.layers[i]
-                    target = self._separate(
+                    target = self._commit(
                         i,
-                        self._vertical_rules(
-                            i, pos, np.array([pos[0], pos[1], 0.0]) if pos[2] < 0.3 else hold, cleared
+                        self._separate(
+                            i,
+                            self._vertical_rules(
+                                i, pos, np.array([pos[0], pos[1], 0.0]) if pos[2] < 0.3 else hold, cleared
+                            ),
                         ),
                     )
                     acts[agent] = np.array([*target[:3], self._heading(i, pos, target)], dtype=np.float32)
@@ -348,11 +391,21 @@ class ScriptedSwarm:
                 pilot.at_stop = False
                 if pilot.index >= len(pilot.waypoints):
                     pilot.done = True
-            target = self._separate(i, self._vertical_rules(i, pos, target, cleared))
+            target = self._commit(i, self._separate(i, self._vertical_rules(i, pos, target, cleared)))
             acts[agent] = np.array(
                 [target[0], target[1], target[2], self._heading(i, pos, target)], dtype=np.float32
             )
         return acts
+
+    def _commit(self, i: int, target: np.ndarray) -> np.ndarray:
+        """Drone ``i``'s target of this step, kept :data:`WORLD_EDGE_M` inside the world and remembered (the
+        heights it is headed for are what the others' give-way rule reads)."""
+        sx, sy = self.scenario.world.size_m
+        out = np.array(target, dtype=float)
+        out[0] = min(max(out[0], WORLD_EDGE_M), sx - WORLD_EDGE_M)
+        out[1] = min(max(out[1], WORLD_EDGE_M), sy - WORLD_EDGE_M)
+        self._target_z[i] = out[2]
+        return out
 
     def _heading(self, i: int, pos: np.ndarray, target: np.ndarray) -> float:
         """Face the direction of travel (the forward camera sees what the drone flies into), turning at most
@@ -434,22 +487,36 @@ class ScriptedSwarm:
 
         Loading and charging need a pad: pad ``pad`` of :data:`PADS` on a 1.2 m circle (inside the 1.5 m site
         and charging radius, 2.1 m apart; by drone index when not given). Otherwise every drone has its own
-        spot on rings 2.5 m, 4 m, ... out (six, then more, per ring), so drones ending their routes at the same
-        station never land on each other.
+        spot, the ``i``-th of the station's spots on rings 2.5 m, 4 m, ... out (six, then more, per ring) that
+        lie :data:`WORLD_EDGE_M` inside the world and outside the buildings' roadmap margin, so drones ending
+        their routes at the same station never land on each other.
         """
         if charging:
             k = i % PADS if pad is None else pad
             r, ang = 1.2, 2 * math.pi * k / PADS + math.pi / 2
-        else:
-            ring, k = 0, i
-            while k >= 6 * (ring + 1):
-                k -= 6 * (ring + 1)
-                ring += 1
-            r, ang = 2.5 + 1.5 * ring, 2 * math.pi * k / (6 * (ring + 1)) + 0.3 * ring
-        x = station.position_m[0] + r * math.cos(ang)
-        y = station.position_m[1] + r * math.sin(ang)
+            x = station.position_m[0] + r * math.cos(ang)
+            y = station.position_m[1] + r * math.sin(ang)
+            return np.array([x, y, 0.12])
+        spots = self._spots.setdefault(station.name, [])
+        ring = len(spots) and self._spot_rings[station.name]
+        while len(spots) <= i:
+            for k in range(6 * (ring + 1)):
+                r, ang = 2.5 + 1.5 * ring, 2 * math.pi * k / (6 * (ring + 1)) + 0.3 * ring
+                xy = np.asarray(station.position_m[:2], dtype=float) + r * np.array(
+                    [math.cos(ang), math.sin(ang)]
+                )
+                if self._spot_ok(xy):
+                    spots.append(xy)
+            ring += 1
+            self._spot_rings[station.name] = ring
+        return np.array([spots[i][0], spots[i][1], 0.12])
+
+    def _spot_ok(self, xy: np.ndarray) -> bool:
         sx, sy = self.scenario.world.size_m
-        return np.array([min(max(x, 0.5), sx - 0.5), min(max(y, 0.5), sy - 0.5), 0.12])
+        e = WORLD_EDGE_M
+        rm = self.roadmap
+        inside = e <= xy[0] <= sx - e and e <= xy[1] <= sy - e
+        return inside and not any(fp.contains(xy, rm.margin_m) for fp in rm.footprints)
 
     def _park(self, i, position, stations) -> np.ndarray:
         """A drone with nothing to do: stays down where it is, or lands on its own spot at the nearest station."""
@@ -543,8 +610,11 @@ class ScriptedSwarm:
         """Give way to higher-priority drones (in a cleared vertical movement, then lower index) and moving
         obstacles: predict the closest approach over the next ``horizon_s`` from the broadcast positions and
         velocities; if it comes within ``separation_m`` horizontally while the heights the two pass through
-        (the other's over the horizon or up to its climb-out height, this drone's up to its target) come within
-        0.6 m, stop over the point where the conflict was seen and climb 0.7 m above the other's highest."""
+        (the other's up to its target height or its climb-out height, this drone's up to its target) come within
+        0.6 m, stop over the point where the conflict was seen and get clear vertically without crossing the
+        other's height: 0.7 m over the other's highest when it is below, 0.7 m under its lowest when it is above
+        (never below :data:`GIVE_WAY_FLOOR_M`), else hold the height and step aside, away from the closest
+        approach."""
         bc = self.bc
         p, v = bc.position_m[i], bc.velocity_m_s[i]
         if p[2] < 0.5:
@@ -553,14 +623,17 @@ class ScriptedSwarm:
         # higher-priority drones (vectorised), then the moving obstacles: a drone cleared for a vertical movement
         # goes before every other, then lower index first
         rank = np.where(self._vertical > 0, 0, self.n) + np.arange(self.n)
-        up = np.flatnonzero(bc.alive & (bc.position_m[:, 2] >= 0.5) & (rank < rank[i]))
+        # (a drone cleared to lift off counts from the ground up: it climbs into this drone's heights)
+        flying = (bc.position_m[:, 2] >= 0.5) | (self._vertical > 0)
+        up = np.flatnonzero(bc.alive & bc.active & flying & (rank < rank[i]))
         pos_o = [bc.position_m[up]]
         vel_o = [bc.velocity_m_s[up]]
         rad_o = [np.zeros(len(up))]
         # the heights each other drone passes through over the horizon: to its climb-out height in a cleared
-        # climb, else along its vertical speed
+        # climb, else to the height the ground station sent it to (along its vertical speed before it had one)
         z_o, vz_o = bc.position_m[up, 2], bc.velocity_m_s[up, 2]
-        z_end = np.where(self._vertical[up] == 1, self._climb_z[up], z_o + vz_o * self.horizon_s)
+        headed = np.where(np.isnan(self._target_z[up]), z_o + vz_o * self.horizon_s, self._target_z[up])
+        z_end = np.where(self._vertical[up] == 1, self._climb_z[up], headed)
         lo_o, hi_o = [np.minimum(z_o, z_end)], [np.maximum(z_o, z_end)]
         if bc.obstacles:
             a = np.array([q for q, _ in bc.obstacles]).reshape(-1, 3)
@@ -588,15 +661,45 @@ class ScriptedSwarm:
         )
         if not conflict.any() and not giving_way:
             return out
-        # give way: stop the horizontal motion and climb clear; hold that for GIVE_WAY_HOLD_S after the conflict
+        # give way: stop the horizontal motion and get clear vertically without crossing the other's height
+        # (over it when it is below, under it when it is above and there is room, else aside at this height);
+        # hold that for GIVE_WAY_HOLD_S after the conflict
         if conflict.any():
-            need = float(np.max(hi_o[conflict] + 0.7 + rad_o[conflict]))
-            self._give_way_z[i] = max(need, self._give_way_z[i]) if giving_way else need
-            if not giving_way:  # stop where the conflict was seen (braking to it, not drifting on)
+            drones = conflict & (np.arange(len(conflict)) < len(up))
+            above = bool(np.any(pos_o[drones, 2] > p[2]))
+            over_z = float(np.max(hi_o[conflict] + 0.7 + rad_o[conflict]))
+            under_z = float(np.min(lo_o[conflict] - 0.7 - rad_o[conflict]))
+            way = 1 if not above else (-1 if under_z >= GIVE_WAY_FLOOR_M else 0)
+            same = giving_way and self._give_way_dir[i] == way
+            if way == 1:
+                self._give_way_z[i] = max(over_z, self._give_way_z[i]) if same else over_z
+            elif way == -1:
+                self._give_way_z[i] = min(under_z, self._give_way_z[i]) if same else under_z
+            elif not same:
+                self._give_way_z[i] = p[2]
+            if way == 0:  # aside, away from the others' closest approach (out of the buildings' margin)
+                away = np.zeros(2)
+                for j in np.flatnonzero(drones):
+                    u = vrel[j, :2] / max(np.hypot(*vrel[j, :2]), 1e-9)
+                    a = -cpa[j] if np.hypot(*cpa[j]) > 1e-3 else np.array([-u[1], u[0]])
+                    away += a / np.hypot(*a)
+                if np.hypot(*away) > 1e-9:
+                    self._give_way_xy[i] = self._out_of_margin(p[:2] + 1.5 * away / np.hypot(*away))
+                elif not same:
+                    self._give_way_xy[i] = p[:2]
+            elif (
+                not giving_way or not same
+            ):  # stop where the conflict was seen (braking to it, not drifting on)
                 self._give_way_xy[i] = p[:2]
+            self._give_way_dir[i] = way
             self._give_way_until_s[i] = bc.time_s + GIVE_WAY_HOLD_S
         out[:2] = self._give_way_xy[i]
-        out[2] = max(out[2], self._give_way_z[i])
+        if self._give_way_dir[i] == 1:
+            out[2] = max(out[2], self._give_way_z[i])
+        elif self._give_way_dir[i] == -1:
+            out[2] = min(out[2], self._give_way_z[i])
+        else:
+            out[2] = self._give_way_z[i]
         for j in np.flatnonzero(conflict):
             d = np.hypot(*rel[j, :2])
             # a moving obstacle gives no way: step aside, across its motion relative to the drone

@@ -109,12 +109,13 @@ class ControlParams:
 
         A throttle percent changes ``w^2`` by ``d(w^2)/du`` at the trim: constant for ``thrust_linear`` and
         proportional to the trim speed (``sqrt(m)``) for ``speed_linear``. The altitude loop's authority is that
-        over the mass, the attitude loops' that over the (unchanged) inertia, so the schedule is
-        ``[m/m0, 1, 1, 1]`` (``thrust_linear``) or ``[r, 1/r, 1/r, 1/r]`` with ``r = sqrt(m/m0)``
-        (``speed_linear``).
+        over the mass, the attitude loops' that over the inertia, which grows with the mass in the worlds the
+        drones fly in (both carry cargo as Drake's ``SetMass`` does: the body's mass changes, its unit inertia
+        stays, so the inertia scales with ``m``; with the inertia held at the airframe's a 1 kg payload on the
+        seed cut its attitude loops' crossover by 42 % and a hop with a half turn flipped it). So the schedule
+        is ``[m/m0] * 4`` (``thrust_linear``) or ``[r] * 4`` with ``r = sqrt(m/m0)`` (``speed_linear``).
         """
         r = np.sqrt(np.asarray(mass_kg) / self.mass_kg)
         if self.throttle_map == "speed_linear":
-            return np.stack([r, 1.0 / r, 1.0 / r, 1.0 / r], axis=1)
-        one = 0.0 * r + 1.0
-        return np.stack([r * r, one, one, one], axis=1)
+            return np.stack([r, r, r, r], axis=1)
+        return np.stack([r * r, r * r, r * r, r * r], axis=1)
