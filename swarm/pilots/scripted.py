@@ -248,26 +248,34 @@ class ScriptedSwarm:
                 continue
             # station stops go to the drone's own spot: on the pad ring when it may load or charge there, on
             # its own outer spot at the end of its route (so drones never converge on one point)
-            sites = [start] + [
+            sites = [
                 self._pad_spot(i, stations[n], charging=k < len(route) - 1)[:2]
                 if n in stations
                 else positions[n]
                 for k, n in enumerate(route)
             ]
-            # a drone within the roadmap's margin of a building (a corner cut, a stop to give way) first moves
-            # straight out of it: from inside the grown footprint no roadmap node is visible and the path
-            # would be the straight line to the next site, through the building
-            exit_xy = self._out_of_margin(start)
-            sites[0] = exit_xy
-            wps = waypoints_for_route(self.roadmap, sites, float(self.layers[i]))
-            if np.hypot(*(exit_xy - start)) > 1e-9:
-                wps.insert(0, (np.array([exit_xy[0], exit_xy[1], self.layers[i]]), -1))
-            if bc.position_m[i, 2] < 0.5 * self.layers[i]:  # on the ground: climb first
-                wps.insert(0, (np.array([start[0], start[1], self.layers[i]]), -1))
+            wps = self.route_waypoints(i, bc.position_m[i], sites)
             self.pilots[i] = _Pilot(route=route, waypoints=wps)
         self.replans += 1
         self._known_requests = {r.name for r in bc.requests}
         self._alive = self._active_agents()
+
+    def route_waypoints(self, i: int, position_m: np.ndarray, sites_xy: list) -> list[tuple[np.ndarray, int]]:
+        """Drone ``i``'s waypoints (x, y, z; site tag) from ``position_m`` through ``sites_xy`` at its layer.
+
+        On the ground it climbs over its spot first. Within the roadmap's margin of a building (a corner cut,
+        a stop to give way) it first moves straight out of that margin: from inside a grown footprint no
+        roadmap node is visible and the path would be the straight line to the next site, through buildings.
+        """
+        start = np.asarray(position_m[:2], dtype=float)
+        layer = float(self.layers[i])
+        exit_xy = self._out_of_margin(start)
+        wps = waypoints_for_route(self.roadmap, [exit_xy, *sites_xy], layer)
+        if np.hypot(*(exit_xy - start)) > 1e-9:
+            wps.insert(0, (np.array([exit_xy[0], exit_xy[1], layer]), -1))
+        if position_m[2] < 0.5 * layer:  # on the ground: climb first
+            wps.insert(0, (np.array([start[0], start[1], layer]), -1))
+        return wps
 
     def _out_of_margin(self, xy: np.ndarray) -> np.ndarray:
         """The nearest point to ``xy`` outside every building footprint grown by the roadmap's margin (``xy``
