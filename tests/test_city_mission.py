@@ -26,7 +26,7 @@ from swarm.citygen import city_scenario_path
 from swarm.env.broadcast import FleetBroadcast
 from swarm.env.safety import COLLISION_RADIUS_M
 from swarm.pilots import ScriptedSwarm
-from swarm.pilots.scripted import GIVE_WAY_FLOOR_M, WORLD_EDGE_M
+from swarm.pilots.scripted import GIVE_WAY_FLOOR_M, GIVE_WAY_OVER_M, GIVE_WAY_UNDER_M, WORLD_EDGE_M
 from swarm.scenario import Scenario, with_num_drones
 
 SCENARIOS = Path(__file__).parent / "scenarios"
@@ -102,12 +102,12 @@ def pair() -> ScriptedSwarm:
 
 def test_a_drone_giving_way_passes_under_one_descending_to_its_layer(pair):
     """drone_0 (priority) returns from 3.1 m to its 1.8 m layer 1.5 m away; drone_1 at 1.8 m, headed across
-    drone_0's spot, stops and goes under drone_0's lowest by 0.7 m (it used to climb through it)."""
+    drone_0's spot, stops and goes under drone_0's lowest (it used to climb through it)."""
     pair.bc = _broadcast(pair.scenario, [[10.0, 10.0, 3.1], [11.5, 10.0, 1.8]], [[0, 0, -0.7], [0, 0, 0]])
     pair._target_z[0] = 1.8
     out = pair._separate(1, np.array([6.0, 10.0, 1.8]))
     np.testing.assert_allclose(out[:2], [11.5, 10.0])  # stopped
-    assert GIVE_WAY_FLOOR_M <= out[2] <= 1.8 - 0.7 + 1e-9
+    assert GIVE_WAY_FLOOR_M <= out[2] <= 1.8 - GIVE_WAY_UNDER_M + 1e-9
 
 
 def test_a_drone_giving_way_with_no_room_under_steps_aside_at_its_height(pair):
@@ -126,4 +126,4 @@ def test_a_drone_cleared_to_lift_off_is_seen_from_the_ground(pair):
     pair._vertical[0], pair._climb_z[0] = 1, 1.5
     out = pair._separate(1, np.array([6.0, 10.0, 1.8]))
     np.testing.assert_allclose(out[:2], [11.0, 10.0])
-    assert out[2] >= 1.5 + 0.7 - 1e-9
+    assert out[2] >= 1.5 + GIVE_WAY_OVER_M - 1e-9

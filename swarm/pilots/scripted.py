@@ -22,7 +22,7 @@ at its next station stop (:attr:`ScriptedSwarm.loading_orders`, applied by the m
    drones (from their broadcast positions and velocities, over ``horizon_s``) is closer than ``separation_m``
    horizontally while the heights they pass through (to the heights the ground station sent them to) come
    within 0.6 m, the drone of lower priority stops its horizontal motion and gets clear without crossing the
-   other's height: 0.7 m over it when the other is below, 0.7 m under it when it is above and there is room
+   other's height: 0.7 m over it unless the other is above, then 0.5 m under it when there is room
    (:data:`GIVE_WAY_FLOOR_M`), else it steps aside at its height, until the conflict is gone (priority: a drone
    cleared for a lift-off or a descent, rule 5, before the others, from the ground up; then the lower index).
 5. **Lift-off and landing clearance** (a vertiport's rule, for packed station parks): drones climb out and
@@ -69,8 +69,9 @@ YAW_RATE_RAD_S = 1.5
 PADS = 3
 #: Every target stays this far inside the world's edges (a drone drifting past the edge by 1 m is out of bounds).
 WORLD_EDGE_M = 3.0
-#: A drone giving way never descends below this to pass under another.
-GIVE_WAY_FLOOR_M = 1.0
+#: A drone giving way passes this far over another's highest or under its lowest (the drones' collision cylinders
+#: are 0.24 m tall), never below GIVE_WAY_FLOOR_M; it counts the other as above it from ABOVE_M higher up.
+GIVE_WAY_OVER_M, GIVE_WAY_UNDER_M, GIVE_WAY_FLOOR_M, ABOVE_M = 0.7, 0.5, 0.9, 0.25
 
 
 @dataclass
@@ -620,9 +621,9 @@ class ScriptedSwarm:
         velocities; if it comes within ``separation_m`` horizontally while the heights the two pass through
         (the other's up to its target height or its climb-out height, this drone's up to its target) come within
         0.6 m, stop over the point where the conflict was seen and get clear vertically without crossing the
-        other's height: 0.7 m over the other's highest when it is below, 0.7 m under its lowest when it is above
-        (never below :data:`GIVE_WAY_FLOOR_M`), else hold the height and step aside, away from the closest
-        approach."""
+        other's height: :data:`GIVE_WAY_OVER_M` over the other's highest unless it is above, then
+        :data:`GIVE_WAY_UNDER_M` under its lowest (never below :data:`GIVE_WAY_FLOOR_M`), else hold the height
+        and step 2.5 m aside, away from the closest approach."""
         bc = self.bc
         p, v = bc.position_m[i], bc.velocity_m_s[i]
         if p[2] < 0.5:
@@ -674,30 +675,25 @@ class ScriptedSwarm:
         # hold that for GIVE_WAY_HOLD_S after the conflict
         if conflict.any():
             drones = conflict & (np.arange(len(conflict)) < len(up))
-            above = bool(np.any(pos_o[drones, 2] > p[2]))
-            over_z = float(np.max(hi_o[conflict] + 0.7 + rad_o[conflict]))
-            under_z = float(np.min(lo_o[conflict] - 0.7 - rad_o[conflict]))
+            above = bool(np.any(pos_o[drones, 2] > p[2] + ABOVE_M))
+            over_z = float(np.max(hi_o[conflict] + GIVE_WAY_OVER_M + rad_o[conflict]))
+            under_z = float(np.min(lo_o[conflict] - GIVE_WAY_UNDER_M - rad_o[conflict]))
             way = 1 if not above else (-1 if under_z >= GIVE_WAY_FLOOR_M else 0)
             same = giving_way and self._give_way_dir[i] == way
             if way == 1:
                 self._give_way_z[i] = max(over_z, self._give_way_z[i]) if same else over_z
             elif way == -1:
                 self._give_way_z[i] = min(under_z, self._give_way_z[i]) if same else under_z
-            elif not same:
+            elif not same:  # aside, at this height, away from the others' closest approach (chosen once)
                 self._give_way_z[i] = p[2]
-            if way == 0:  # aside, away from the others' closest approach (out of the buildings' margin)
                 away = np.zeros(2)
                 for j in np.flatnonzero(drones):
                     u = vrel[j, :2] / max(np.hypot(*vrel[j, :2]), 1e-9)
                     a = -cpa[j] if np.hypot(*cpa[j]) > 1e-3 else np.array([-u[1], u[0]])
                     away += a / np.hypot(*a)
-                if np.hypot(*away) > 1e-9:
-                    self._give_way_xy[i] = self._out_of_margin(p[:2] + 1.5 * away / np.hypot(*away))
-                elif not same:
-                    self._give_way_xy[i] = p[:2]
-            elif (
-                not giving_way or not same
-            ):  # stop where the conflict was seen (braking to it, not drifting on)
+                step = 2.5 * away / np.hypot(*away) if np.hypot(*away) > 1e-9 else np.zeros(2)
+                self._give_way_xy[i] = self._out_of_margin(p[:2] + step)
+            if way != 0 and not same:  # stop where the conflict was seen (braking to it, not drifting on)
                 self._give_way_xy[i] = p[:2]
             self._give_way_dir[i] = way
             self._give_way_until_s[i] = bc.time_s + GIVE_WAY_HOLD_S
