@@ -2,7 +2,7 @@
 
 :func:`control_step_drone` computes, for one drone, exactly what :func:`swarm.agents.control.step`
 computes for that drone (every setpoint mode, the shaped reference and its feed-forward, tilt compensation,
-the derivative filter, integrator clamps and anti-windup, saturation and mixing, the mass-dependent trim and
+the derivative filter, integrator clamps and anti-windup, mixing with prioritised desaturation, the mass-dependent trim and
 channel scale, both outer-loop structures ``pd`` and ``reference_7``); :func:`control_step_fleet` loops it over a fleet and :class:`FastCascadedPID` wraps that in
 :class:`~swarm.agents.control.CascadedPID`'s API, so either controller can be used.
 ``tests/test_control_kernel.py`` holds the two paths equal.
