@@ -99,6 +99,8 @@ def control_periods(
                 state_row(i, pos, quat, vel, omega, fb, R)
             else:
                 nav_feedback_drone(i, ins_pos, ins_vel, ins_quat, gyro, ins_gyro_bias, fb)
+            # the law with its prioritised desaturating mixer (numba's cache does not see edits to the callee's
+            # module: this file must change with control_kernel's kernels, or a stale compiled loop is loaded)
             control_step_drone(Gi, Pi, i, cs, fb, sp, mass_kg, True, cmd)
             if off[i]:
                 for r in range(4):
