@@ -127,3 +127,16 @@ def test_a_drone_cleared_to_lift_off_is_seen_from_the_ground(pair):
     out = pair._separate(1, np.array([6.0, 10.0, 1.8]))
     np.testing.assert_allclose(out[:2], [11.0, 10.0])
     assert out[2] >= 1.5 + GIVE_WAY_OVER_M - 1e-9
+
+
+def test_a_step_aside_next_to_a_corner_does_not_cut_it(city):
+    """At a block's corner the step aside goes where its straight way keeps clear of the building (or nowhere)."""
+    fp = city.roadmap.footprints[0]  # block_0_0: 16-40 m square
+    corner = np.array([fp.center[0] + fp.half_size[0], fp.center[1] + fp.half_size[1]])
+    p = corner + 1.2  # 1.2 m off the corner, diagonally (inside the 2 m roadmap margin)
+    moved = 0
+    for away in ([-1.0, 0.0], [0.0, -1.0], [-1.0, -1.0], [1.0, 1.0]):
+        q = city._aside(p, np.array(away))
+        assert visible(p, q, city.roadmap.footprints, 1.0 - 1e-6), (away, q)
+        moved += not np.allclose(q, p)
+    assert moved >= 2  # away from the block it does step aside

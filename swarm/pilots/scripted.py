@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from swarm.agents.facade_approach import wall_points
-from swarm.agents.navigation import Footprint, Roadmap, waypoints_for_route
+from swarm.agents.navigation import Footprint, Roadmap, visible, waypoints_for_route
 from swarm.env.broadcast import FleetBroadcast
 from swarm.geometry import wrap_angle
 from swarm.scenario import Scenario
@@ -277,6 +277,23 @@ class ScriptedSwarm:
         if position_m[2] < 0.5 * layer:  # on the ground: climb first
             wps.insert(0, (np.array([start[0], start[1], layer]), -1))
         return wps
+
+    def _aside(self, xy: np.ndarray, away: np.ndarray) -> np.ndarray:
+        """A point 2.5 m from ``xy`` along ``away`` (or across it, either side) whose straight way there keeps
+        1 m clear of every building and ends outside their roadmap margin; ``xy`` itself if none does (a
+        step aside next to a corner must not cut it)."""
+        n = float(np.hypot(*away))
+        if n < 1e-9:
+            return np.array(xy, dtype=float)
+        u = away / n
+        rm = self.roadmap
+        for d in (u, np.array([-u[1], u[0]]), np.array([u[1], -u[0]])):
+            q = xy + 2.5 * d
+            if visible(xy, q, rm.footprints, 1.0) and not any(
+                fp.contains(q, rm.margin_m) for fp in rm.footprints
+            ):
+                return q
+        return np.array(xy, dtype=float)
 
     def _out_of_margin(self, xy: np.ndarray) -> np.ndarray:
         """The nearest point to ``xy`` outside every building footprint grown by the roadmap's margin (``xy``
@@ -691,8 +708,7 @@ class ScriptedSwarm:
                     u = vrel[j, :2] / max(np.hypot(*vrel[j, :2]), 1e-9)
                     a = -cpa[j] if np.hypot(*cpa[j]) > 1e-3 else np.array([-u[1], u[0]])
                     away += a / np.hypot(*a)
-                step = 2.5 * away / np.hypot(*away) if np.hypot(*away) > 1e-9 else np.zeros(2)
-                self._give_way_xy[i] = self._out_of_margin(p[:2] + step)
+                self._give_way_xy[i] = self._aside(p[:2], away)
             if way != 0 and not same:  # stop where the conflict was seen (braking to it, not drifting on)
                 self._give_way_xy[i] = p[:2]
             self._give_way_dir[i] = way
