@@ -11,7 +11,9 @@ at its next station stop (:attr:`ScriptedSwarm.loading_orders`, applied by the m
    drone's charge falls below what its legs to the next station need (checked once a second).
 2. **Route to waypoints**: each drone's route (sites in order) becomes waypoints at the drone's cruise layer
    (``cruise_altitude_m + layer_spacing_m * (i mod 3 - 1)``: 1.5, 1.8, 2.1 m by default) through the
-   visibility graph around the buildings (:mod:`swarm.agents.navigation`).
+   visibility graph around the buildings (:mod:`swarm.agents.navigation`); a drone replanned within the
+   graph's 2 m margin of a building first moves straight out of it (:meth:`ScriptedSwarm.route_waypoints`).
+   Every target stays :data:`WORLD_EDGE_M` inside the world.
 3. **Fly** them in ``waypoint`` action mode with the cascaded controller; at a request site hover until the
    board shows it served; at a wall-mounted site (``wall_standoff_m > 0``) fly to its approach point (the
    standoff + 2 m out from the facade, at the point's height, facing the wall), hand the drone over to its
