@@ -22,7 +22,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check swarm verification tests benchmarks examples
 
 test: lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/physics.py
