@@ -22,7 +22,8 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check swarm verification tests benchmarks examples
 
 test: lint
-	$(BIN)/python -m pytest -q -n auto --dist loadfile
+	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not serial"
+	$(BIN)/python -m pytest -q -m serial
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/physics.py

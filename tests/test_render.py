@@ -28,6 +28,7 @@ def flown_env():
 
 
 @needs_browser
+@pytest.mark.serial
 def test_live_meshcat_page_draws_the_scene(flown_env, tmp_path):
     url = flown_env.unwrapped._renderer.url
     assert url.startswith("http://")
