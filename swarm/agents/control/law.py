@@ -100,7 +100,10 @@ def mix(params: ControlParams, v: np.ndarray, sp: Setpoint, mass_kg: np.ndarray 
     mass (:meth:`ControlParams.trim_throttle_for_mass`). This is the plain linear mix (the anti-windup rule reads
     it); the motors are commanded :func:`desaturate`'s throttle.
     """
-    trim, v = _trim_and_channels(params, v, sp, mass_kg)
+    return _linear_mix(params, *_trim_and_channels(params, v, sp, mass_kg))
+
+
+def _linear_mix(params: ControlParams, trim: np.ndarray, v: np.ndarray) -> np.ndarray:
     m = np.array(params.mixing)
     return trim + (((v[:, :1] * m[:, 0] + v[:, 1:2] * m[:, 1]) + v[:, 2:3] * m[:, 2]) + v[:, 3:4] * m[:, 3])
 
@@ -143,7 +146,10 @@ def desaturate(
     sacrificed (desaturated against 100 % plus :data:`YAW_HEADROOM` of the range), and the collective is
     lowered once more for what yaw kept. Without saturation it is :func:`mix`. Arguments as :func:`mix`.
     """
-    trim, v = _trim_and_channels(params, v, sp, mass_kg)
+    return _desaturated_mix(params, *_trim_and_channels(params, v, sp, mass_kg))
+
+
+def _desaturated_mix(params: ControlParams, trim: np.ndarray, v: np.ndarray) -> np.ndarray:
     m = np.array(params.mixing)
     c, r, p, y = m[:, 0], m[:, 1], m[:, 2], m[:, 3]
     lo, hi = float(params.throttle_cutoff_pct), 100.0
@@ -245,8 +251,9 @@ def evaluate(
     if mass_kg is not None:
         v = v * params.channel_scale(mass_kg)
     v_in = v if injection is None else v + injection[:, 2:]
-    mixed = mix(params, v_in, sp, mix_mass)
-    throttle = desaturate(params, v_in, sp, mix_mass)
+    trim, channels_in = _trim_and_channels(params, v_in, sp, mix_mass)  # once for both mixes
+    mixed = _linear_mix(params, trim, channels_in)
+    throttle = _desaturated_mix(params, trim, channels_in)
     cmd = rotor_commands(params, throttle, sp)
     mask = _integrating(sp, mixed, params)
     return cmd, err * mask.astype(float), ref, Telemetry(att, err, v, throttle, cmd, reference, mixed)
