@@ -179,7 +179,7 @@ def _invert(S, Si, m):
 
 @numba.njit(cache=True)
 def _work(m):
-    """Scratch of one update with at most ``m`` rows: (Hv, yv, Rv, PHt, S, Si, K, KH, A, cols)."""
+    """Scratch of one update with at most ``m`` rows: (Hv, yv, Rv, PHt, S, Si, K, W, A, cols, dx, z)."""
     return (
         np.zeros((m, DIM)),
         np.zeros(m),
@@ -191,6 +191,8 @@ def _work(m):
         np.zeros((DIM, DIM)),
         np.zeros((DIM, DIM)),
         np.zeros(DIM, dtype=np.int64),
+        np.zeros(DIM),
+        np.zeros(max(m, 1)),
     )
 
 
@@ -201,7 +203,7 @@ def _update_drone(i, pos, vel, quat, ba, bg, bb, bm, cov, m, gate, w):
     Returns ``(nis, accepted)``. The reference's rows that are not fused have ``H = 0``, unit noise and no
     coupling: they leave ``K``, ``dx`` and ``P`` unchanged, so only the fused rows are carried here.
     """
-    Hv, yv, Rv, PHt, S, Si, K, KH, A, cols = w
+    Hv, yv, Rv, PHt, S, Si, K, KH, A, cols = w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9]
     if m == 0:
         return math.nan, False
     # the columns of H that are not zero (the aids touch a few states: their products are skipped)
@@ -235,7 +237,7 @@ def _update_drone(i, pos, vel, quat, ba, bg, bb, bm, cov, m, gate, w):
             s = 0.5 * (S[r, q] + S[q, r])
             S[r, q] = s
             S[q, r] = s
-    dx = np.zeros(DIM)
+    dx = w[10]
     # S = L L^T (Cholesky, L in Si): K = PHt S^-1 by two triangular solves, nis = |L^-1 y|^2
     chol = True
     for j in range(m):
@@ -252,7 +254,7 @@ def _update_drone(i, pos, vel, quat, ba, bg, bb, bm, cov, m, gate, w):
                 t -= Si[r, k] * Si[j, k]
             Si[r, j] = t / Si[j, j]
     if chol:
-        z = np.empty(m)
+        z = w[11]
         nis = 0.0
         for r in range(m):
             t = yv[r]
@@ -278,7 +280,10 @@ def _update_drone(i, pos, vel, quat, ba, bg, bb, bm, cov, m, gate, w):
                     t -= Si[k, r] * K[a, k]
                 K[a, r] = t / Si[r, r]
     else:  # not positive definite to working precision: the explicit inverse, as the reference does
-        _invert(S, Si, m)
+        for r in range(m):  # (on a copy: S is needed below)
+            for q in range(m):
+                A[r, q] = S[r, q]
+        _invert(A, Si, m)
         nis = 0.0
         for r in range(m):
             t = 0.0
@@ -297,55 +302,24 @@ def _update_drone(i, pos, vel, quat, ba, bg, bb, bm, cov, m, gate, w):
             for r in range(m):
                 t += K[a, r] * yv[r]
             dx[a] = t
-    # Joseph form: (I - K H) P (I - K H)^T + K R K^T, with K H nonzero in the columns of H only
+    # Joseph form (I - K H) P (I - K H)^T + K R K^T, expanded: with PHt = P H^T and S = H P H^T + R it is
+    # P - K PHt^T - PHt K^T + K S K^T = P - K PHt^T - W K^T, W = PHt - K S (exact for any gain K, not only the
+    # optimal one, which makes W vanish); the result is symmetric, so the upper triangle is built and mirrored.
     for a in range(DIM):
-        for jc in range(nc):
-            c = cols[jc]
-            s = 0.0
+        for r in range(m):
+            t = PHt[a, r]
+            for q in range(m):
+                t -= K[a, q] * S[q, r]
+            KH[a, r] = t  # W
+    P = cov[i]
+    for a in range(DIM):
+        for b in range(a, DIM):
+            t = P[a, b]
             for r in range(m):
-                s += K[a, r] * Hv[r, c]
-            KH[a, jc] = s
-    for a in range(DIM):  # A = (I - K H) P
-        for b in range(DIM):
-            s = P[a, b]
-            for jc in range(nc):
-                s -= KH[a, jc] * P[cols[jc], b]
-            A[a, b] = s
-    Pn = np.empty((DIM, DIM))
-    for a in range(DIM):  # Pn = A (I - K H)^T
-        for b in range(DIM):
-            s = A[a, b]
-            for jc in range(nc):
-                s -= A[a, cols[jc]] * KH[b, jc]
-            Pn[a, b] = s
-    diag = True
-    for r in range(m):
-        for q in range(m):
-            if r != q and Rv[r, q] != 0.0:
-                diag = False
-    if diag:  # + K R K^T, R diagonal (every aid but a correlated fix)
-        for a in range(DIM):
-            for b in range(a, DIM):
-                s = 0.0
-                for r in range(m):
-                    s += K[a, r] * Rv[r, r] * K[b, r]
-                Pn[a, b] += s
-                if b != a:
-                    Pn[b, a] += s
-    else:
-        for a in range(DIM):  # + K R K^T
-            for r in range(m):
-                s = 0.0
-                for q in range(m):
-                    s += K[a, q] * Rv[q, r]
-                PHt[a, r] = s  # PHt is free now: K R
-        for a in range(DIM):
-            for b in range(DIM):
-                s = 0.0
-                for r in range(m):
-                    s += PHt[a, r] * K[b, r]
-                Pn[a, b] += s
-    # injection and the reset G = I + [dtheta / 2]x on the attitude rows and columns
+                t -= K[a, r] * PHt[b, r] + KH[a, r] * K[b, r]
+            P[a, b] = t
+            P[b, a] = t
+    # injection and the reset G = I + [dtheta / 2]x on the attitude rows and columns: P <- G P G^T
     for k in range(3):
         pos[i, k] += dx[k]
         vel[i, k] += dx[3 + k]
@@ -357,27 +331,24 @@ def _update_drone(i, pos, vel, quat, ba, bg, bb, bm, cov, m, gate, w):
     e0, e1, e2, e3 = _qexp(tx, ty, tz)
     q0, q1, q2, q3 = _qmul(e0, e1, e2, e3, quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3])
     quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3] = _qnormalize(q0, q1, q2, q3)
-    G = np.eye(3)
-    G[0, 1], G[0, 2] = -0.5 * tz, 0.5 * ty
-    G[1, 0], G[1, 2] = 0.5 * tz, -0.5 * tx
-    G[2, 0], G[2, 1] = -0.5 * ty, 0.5 * tx
-    rows = np.empty((3, DIM))
-    for k in range(3):
-        for b in range(DIM):
-            rows[k, b] = G[k, 0] * Pn[6, b] + G[k, 1] * Pn[7, b] + G[k, 2] * Pn[8, b]
-    for k in range(3):
-        for b in range(DIM):
-            Pn[6 + k, b] = rows[k, b]
-    colv = np.empty((DIM, 3))
-    for a in range(DIM):
-        for k in range(3):
-            colv[a, k] = Pn[a, 6] * G[k, 0] + Pn[a, 7] * G[k, 1] + Pn[a, 8] * G[k, 2]
-    for a in range(DIM):
-        for k in range(3):
-            Pn[a, 6 + k] = colv[a, k]
-    for a in range(DIM):
-        for b in range(DIM):
-            P[a, b] = 0.5 * (Pn[a, b] + Pn[b, a])
+    hx, hy, hz = 0.5 * tx, 0.5 * ty, 0.5 * tz
+    if hx != 0.0 or hy != 0.0 or hz != 0.0:
+        for b in range(DIM):  # rows 6..8 <- G rows 6..8
+            p6, p7, p8 = P[6, b], P[7, b], P[8, b]
+            P[6, b] = p6 - hz * p7 + hy * p8
+            P[7, b] = hz * p6 + p7 - hx * p8
+            P[8, b] = -hy * p6 + hx * p7 + p8
+        for a in range(DIM):  # columns 6..8 <- columns 6..8 G^T
+            p6, p7, p8 = P[a, 6], P[a, 7], P[a, 8]
+            P[a, 6] = p6 - hz * p7 + hy * p8
+            P[a, 7] = hz * p6 + p7 - hx * p8
+            P[a, 8] = -hy * p6 + hx * p7 + p8
+        for a in range(DIM):  # symmetric again (rounding), as the reference's final symmetrisation
+            for k in range(6, 9):
+                if a < 6 or a > k:
+                    t = 0.5 * (P[a, k] + P[k, a])
+                    P[a, k] = t
+                    P[k, a] = t
     return nis, True
 
 
