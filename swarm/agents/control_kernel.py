@@ -52,6 +52,7 @@ from swarm.agents.control import (
 )
 from swarm.agents.control.law import DESATURATION_EPS, YAW_HEADROOM
 from swarm.errors import SwarmInputError
+from swarm.jit import LEAF
 from swarm.world.airframe import GRAVITY_M_S2
 
 # ------------------------------------------------------------------------------------------------------
@@ -418,18 +419,18 @@ def named_view(packed: np.ndarray, layout: tuple[tuple[str, int], ...]) -> dict[
 # ------------------------------------------------------------------------------------------------------
 # the kernels
 # ------------------------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(**LEAF)
 def _wrap(a):
     """``swarm.geometry.wrap_angle``: ``[-pi, pi)`` as ``(a + pi) mod 2 pi - pi`` (Python's floored modulo)."""
     return (a + math.pi) % TWO_PI - math.pi
 
 
-@njit(cache=True)
+@njit(**LEAF)
 def _clip(x, lo, hi):
     return min(max(x, lo), hi)
 
 
-@njit(cache=True)
+@njit(**LEAF)
 def _xy_scale(x, y, xy_max):
     """Factor limiting the norm of (x, y) to ``xy_max`` (1 inside)."""
     n2 = x * x + y * y
@@ -439,7 +440,7 @@ def _xy_scale(x, y, xy_max):
     return 1.0
 
 
-@njit(cache=True)
+@njit(**LEAF)
 def _approach_scale(e2, accel, k):
     """The braking curve's factor of ``swarm.agents.control._approach_velocity`` for a squared error."""
     a = BRAKING * accel
@@ -450,7 +451,7 @@ def _approach_scale(e2, accel, k):
     return 1.0
 
 
-@njit(cache=True)
+@njit(**LEAF)
 def _throttle_for_speed(P, w):
     wmax = P[P_MAX_ROTOR_SPEED]
     if P[P_THRUST_LINEAR] > 0.5:
@@ -459,7 +460,7 @@ def _throttle_for_speed(P, w):
     return 100.0 * (w - w0) / (wmax - w0)
 
 
-@njit(cache=True)
+@njit(**LEAF)
 def _speed_for_throttle(P, throttle):
     u = _clip(throttle, 0.0, 100.0) / 100.0
     wmax = P[P_MAX_ROTOR_SPEED]
@@ -475,7 +476,7 @@ def _speed_for_throttle(P, throttle):
     return w
 
 
-@njit(cache=True)
+@njit(**LEAF)
 def _reference(G, i, cs, states, sp, fresh):
     """``swarm.agents.control.references`` for drone ``i``: returns the reference in use now (x, y, z, yaw),
     its rate (4), acceleration (3) and jerk (3); writes the next reference into ``cs[i]``."""
@@ -593,38 +594,38 @@ def _reference(G, i, cs, states, sp, fresh):
     return m0, m1, m2, r3, rv0, rv1, rv2, yaw_rate, ra0, ra1, ra2, j0, j1, j2
 
 
-@njit(cache=True)
-def _desaturation_gain(P, col, out, lo, hi):
+@njit(**LEAF)
+def _desaturation_gain(P, col, out, i, lo, hi):
     """``swarm.agents.control.law._desaturation_gain`` for one drone: the shift along mixing column ``col``
-    that brings the saturated motors of ``out`` (4,) back to ``[lo, hi]``."""
+    that brings the saturated motors of ``out[i]`` (4 throttles) back to ``[lo, hi]``."""
     k_min, k_max = 0.0, 0.0
     for k in range(4):
         d = P[P_MIXING + 4 * k + col]
         if abs(d) <= DESAT_EPS:
             continue
-        if out[k] < lo:
-            g = (lo - out[k]) / d
+        if out[i, k] < lo:
+            g = (lo - out[i, k]) / d
             k_min, k_max = min(k_min, g), max(k_max, g)
-        if out[k] > hi:
-            g = (hi - out[k]) / d
+        if out[i, k] > hi:
+            g = (hi - out[i, k]) / d
             k_min, k_max = min(k_min, g), max(k_max, g)
     return k_min + k_max
 
 
-@njit(cache=True)
-def _minimize_saturation(P, col, out, lo, hi, reduce_only):
-    """``swarm.agents.control.law._minimize_saturation`` for one drone, in place on ``out`` (4,)."""
-    k1 = _desaturation_gain(P, col, out, lo, hi)
+@njit(**LEAF)
+def _minimize_saturation(P, col, out, i, lo, hi, reduce_only):
+    """``swarm.agents.control.law._minimize_saturation`` for one drone, in place on ``out[i]`` (4 throttles)."""
+    k1 = _desaturation_gain(P, col, out, i, lo, hi)
     if reduce_only and k1 > 0.0:
         return
     for k in range(4):
-        out[k] = out[k] + k1 * P[P_MIXING + 4 * k + col]
-    k2 = 0.5 * _desaturation_gain(P, col, out, lo, hi)
+        out[i, k] = out[i, k] + k1 * P[P_MIXING + 4 * k + col]
+    k2 = 0.5 * _desaturation_gain(P, col, out, i, lo, hi)
     for k in range(4):
-        out[k] = out[k] + k2 * P[P_MIXING + 4 * k + col]
+        out[i, k] = out[i, k] + k2 * P[P_MIXING + 4 * k + col]
 
 
-@njit(cache=True)
+@njit(**LEAF)
 def _mix(P, i, v0, v1, v2, v3, mode, thrust_n, sp, mix_mass, mass_trim, cmd_out):
     """``mix``, ``desaturate`` and ``rotor_commands`` for drone ``i``: writes its rotor commands, returns
     whether any motor of the plain mix saturates (throttle above 100 % or below the cutoff; the anti-windup
@@ -639,7 +640,7 @@ def _mix(P, i, v0, v1, v2, v3, mode, thrust_n, sp, mix_mass, mass_trim, cmd_out)
     rotor_mode = mode == MODE_ROTOR_SPEEDS
     saturated = False
     lo, hi = P[P_CUTOFF], 100.0
-    out = np.empty(4)
+    out = cmd_out  # row i holds the throttles until they become rotor speeds (no scratch to allocate)
     for k in range(4):
         if thrust_mode or mass_trim:
             trim = _throttle_for_speed(P, scale * P[P_TRIM_SPEED + k])
@@ -649,24 +650,24 @@ def _mix(P, i, v0, v1, v2, v3, mode, thrust_n, sp, mix_mass, mass_trim, cmd_out)
         throttle = trim + (((v0 * P[row] + v1 * P[row + 1]) + v2 * P[row + 2]) + v3 * P[row + 3])
         if throttle > hi or throttle < lo:
             saturated = True
-        out[k] = trim + ((v0 * P[row] + v1 * P[row + 1]) + v2 * P[row + 2])
+        out[i, k] = trim + ((v0 * P[row] + v1 * P[row + 1]) + v2 * P[row + 2])
     # prioritised desaturation (PX4's airmode off): collective down only, roll, pitch; then yaw, collective
-    _minimize_saturation(P, 0, out, lo, hi, True)
-    _minimize_saturation(P, 1, out, lo, hi, False)
-    _minimize_saturation(P, 2, out, lo, hi, False)
+    _minimize_saturation(P, 0, out, i, lo, hi, True)
+    _minimize_saturation(P, 1, out, i, lo, hi, False)
+    _minimize_saturation(P, 2, out, i, lo, hi, False)
     for k in range(4):
-        out[k] = out[k] + v3 * P[P_MIXING + 4 * k + 3]
-    _minimize_saturation(P, 3, out, lo, hi + YAW_HEAD * (hi - lo), False)
-    _minimize_saturation(P, 0, out, lo, hi, True)
+        out[i, k] = out[i, k] + v3 * P[P_MIXING + 4 * k + 3]
+    _minimize_saturation(P, 3, out, i, lo, hi + YAW_HEAD * (hi - lo), False)
+    _minimize_saturation(P, 0, out, i, lo, hi, True)
     for k in range(4):
         if rotor_mode:
             cmd_out[i, k] = _clip(sp[i, S_ROTOR_SPEEDS + k], 0.0, P[P_MAX_ROTOR_SPEED])
         else:
-            cmd_out[i, k] = _speed_for_throttle(P, out[k])
+            cmd_out[i, k] = _speed_for_throttle(P, out[i, k])
     return saturated
 
 
-@njit(cache=True)
+@njit(**LEAF)
 def _reference_7_command(P, states, i, vd0, vd1, mass, kp, kd):
     """(pitch, roll) of reference [7]'s position controller for drone ``i`` (before the feed-forward and the
     limit): ``kp (v_des - U) - kd dU/dt`` with the body-axis velocity ``U, V`` (``R^T v``) and its rate
@@ -685,7 +686,7 @@ def _reference_7_command(P, states, i, vd0, vd1, mass, kp, kd):
     return kp * (vd0 - u) - kd * du, -(kp * (vd1 - v) - kd * dv)
 
 
-@njit(cache=True)
+@njit(**LEAF)
 def control_step_drone(G, P, i, cs, states, sp, mass_kg, mass_given, cmd_out):
     """Drone ``i``'s discrete update (``swarm.agents.control.step`` for row ``i``), in place on the fleet
     arrays.

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from swarm.jit import LEAF
 from swarm.world.airframe import GRAVITY_M_S2, Airframe
 from swarm.world.plant import GUST_BLOCK, BoxObstacle, ContactParams, WindParams, gust_noise, lowest_point_m
 
@@ -139,7 +140,7 @@ class Boxes:
 # ------------------------------------------------------------------------------------------------------
 # compiled kernels (one drone at a time; the fleet loop calls them)
 # ------------------------------------------------------------------------------------------------------
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(**LEAF)
 def quat_to_rot(q, out):
     """Rotation matrix (body to world) of a unit quaternion (w, x, y, z), written into ``out`` (3, 3)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -154,7 +155,7 @@ def quat_to_rot(q, out):
     out[2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def _contact_force(
     p_w, v_w, k, dissipation, mu, v_stiction, boxes_c, boxes_h, boxes_cos, boxes_sin, cand, nc, f_out
 ):  # fmt: skip
@@ -206,7 +207,7 @@ def _contact_force(
         f_out[2] += fn * nz - scale * tz
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def drone_substeps(
     i, n_sub, dt, pos, quat, vel, omega, speed, command, mass, P_com, P_uinertia, P_uinv, P_rotors, P_kf,
     P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, dissipation, mu, v_stiction, drag_force_w, boxes_c,
@@ -348,7 +349,7 @@ def drone_substeps(
     return nc
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def drag_update(i, quat, vel, wind_w, P_drag, out, R):
     """World drag force on drone ``i`` (at its centre of mass): ``-R diag(c) R^T (v - wind)``."""
     quat_to_rot(quat[i], R)
@@ -362,7 +363,7 @@ def drag_update(i, quat, vel, wind_w, P_drag, out, R):
         out[i, r] = R[r, 0] * bx + R[r, 1] * by + R[r, 2] * bz
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def state_row(i, pos, quat, vel, omega, out, R):
     """Drone ``i``'s row of :func:`states_kernel` into ``out[i]`` (``R`` (3, 3) scratch)."""
     quat_to_rot(quat[i], R)
@@ -429,7 +430,7 @@ def box_candidates(pos, vel, reach_m, accel_max, horizon_s, margin_m, boxes_c, b
     return start, index, travel
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def drone_periods(
     i, n_periods, p0, n_sub, dt, pos, quat, vel, omega, speed, commands, mass, P_com, P_uinertia, P_uinv,
     P_rotors, P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag, dissipation, mu, v_stiction,

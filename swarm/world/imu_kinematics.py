@@ -13,6 +13,8 @@ import math
 
 import numba
 
+from swarm.jit import LEAF
+
 
 @numba.njit(cache=True)
 def imu_kinematics(q_prev, rpy_new, accel_world, dt, gravity, f_out, w_out, q_new_out):
@@ -25,7 +27,7 @@ def imu_kinematics(q_prev, rpy_new, accel_world, dt, gravity, f_out, w_out, q_ne
         )  # fmt: skip
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def imu_kinematics_drone(i, q_prev, roll, pitch, yaw, ax, ay, az, dt, gravity, f_out, w_out, q_new_out):
     """Row ``i`` of :func:`imu_kinematics` (``q_new_out`` may be ``q_prev``: it is read first)."""
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
@@ -75,7 +77,7 @@ def imu_kinematics_drone(i, q_prev, roll, pitch, yaw, ax, ay, az, dt, gravity, f
     q_new_out[i, 0], q_new_out[i, 1], q_new_out[i, 2], q_new_out[i, 3] = n0, n1, n2, n3
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def imu_sample_drone(i, f_true, w_true, accel_bias, gyro_bias, draws, m, scales, accel_out, gyro_out):
     """Drone ``i``'s noisy IMU sample ``m`` (:meth:`swarm.world.sensors.ImuArray.measure_body` for one row).
 

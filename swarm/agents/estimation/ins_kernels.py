@@ -22,18 +22,19 @@ import numba
 import numpy as np
 
 from swarm.agents.estimation.strapdown import _qmul
+from swarm.jit import LEAF
 
 DIM = 17
 _TWO_PI = 2.0 * math.pi
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def _wrap(a):
     """``(a + pi) mod 2 pi - pi`` as :func:`swarm.geometry.wrap_angle` (floor modulo)."""
     return (a + math.pi) % _TWO_PI - math.pi
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def _rot(q0, q1, q2, q3, R):
     """``R`` (3, 3) of the unit quaternion ``[w, x, y, z]`` (formula of ``rotations.quat_to_rotation``)."""
     xx, yy, zz = q1 * q1, q2 * q2, q3 * q3
@@ -44,7 +45,7 @@ def _rot(q0, q1, q2, q3, R):
     R[2, 0], R[2, 1], R[2, 2] = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def _qexp(x, y, z):
     """``rotations.quat_exp`` of one rotation vector (its Taylor branch below 1e-8 rad included)."""
     ang = math.sqrt(x * x + y * y + z * z)
@@ -53,7 +54,7 @@ def _qexp(x, y, z):
     return math.cos(half), k * x, k * y, k * z
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def _qnormalize(q0, q1, q2, q3):
     """Unit quaternion with a non-negative scalar part (``rotations.quat_normalize``)."""
     nrm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
@@ -144,7 +145,7 @@ def predict_fleet(
 
 
 # ----- the update ------------------------------------------------------------------------------------------
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def _invert(S, Si, m):
     """``Si`` = inverse of the leading ``m x m`` block of ``S`` (Gauss-Jordan, partial pivoting; ``S`` is
     overwritten). Returns False when singular."""
@@ -196,7 +197,7 @@ def _work(m):
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def _update_drone(i, pos, vel, quat, ba, bg, bb, bm, cov, m, gate, w):
     """Fuse the ``m`` rows ``w.Hv, w.yv, w.Rv`` into drone ``i`` (arrays written in place).
 
@@ -545,7 +546,7 @@ def env_step_fleet(
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def _landmark_rows(R, px, py, pz, L, mount, J, Hrow):
     """Predicted ``(az, el, range)`` of the world point ``L`` (3,) and the rows ``Hrow`` (3, 17).
 
@@ -666,7 +667,7 @@ def _rpy_quat(r, p, y):
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def _attitude_error(quat, i, true_rpy, out, o):
     """``ins.attitude_error`` of drone ``i`` into ``out[o:o + 3]``: ``Log(q_true q_est^-1)``."""
     t0, t1, t2, t3 = _rpy_quat(true_rpy[i, 0], true_rpy[i, 1], true_rpy[i, 2])

@@ -13,9 +13,10 @@ import numba
 import numpy as np
 
 from swarm.agents.estimation.rotations import quat_exp, quat_multiply, quat_normalize, quat_to_rotation
+from swarm.jit import LEAF
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
     return (
         a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
@@ -25,7 +26,7 @@ def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def _qexp(x, y, z):
     ang = math.sqrt(x * x + y * y + z * z)
     if ang < 1e-12:
@@ -42,7 +43,7 @@ def strapdown_fleet(pos, vel, quat, accel_bias, gyro_bias, accel, gyro, dt, grav
             strapdown_drone(i, pos, vel, quat, accel_bias, gyro_bias, accel, gyro, dt, gravity)
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def strapdown_drone(i, pos, vel, quat, accel_bias, gyro_bias, accel, gyro, dt, gravity):
     """Drone ``i``'s row of :func:`strapdown_fleet` (a fused per-drone loop calls it)."""
     fx = accel[i, 0] - accel_bias[i, 0]
@@ -102,7 +103,7 @@ def nav_feedback(pos, vel, quat, gyro, gyro_bias, out):
         nav_feedback_drone(i, pos, vel, quat, gyro, gyro_bias, out)
 
 
-@numba.njit(cache=True)
+@numba.njit(**LEAF)
 def nav_feedback_drone(i, pos, vel, quat, gyro, gyro_bias, out):
     """Drone ``i``'s row of :func:`nav_feedback` into ``out[i]``."""
     q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
