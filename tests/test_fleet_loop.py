@@ -1,7 +1,8 @@
 """The fast path's fused control loop (swarm.env.fleet_loop) equals the env's per-period Python loop, and the
 fast physics' broad phase equals checking every box.
 
-The parity flights: four drones of both airframe presets (so both gain presets, packed per drone), seeded
+On both worlds (the fast path's one compiled call per step; the Drake path's compiled controller and sensor
+calls around each period's advance). The parity flights: four drones of both airframe presets (so both gain presets, packed per drone), seeded
 gusts, one drone starting on a roof (box contact), one left on the ground (disarmed, then re-armed), one
 losing a rotor mid-flight, the rest climbing, cruising and landing (ground contact, disarm); with the
 controller on the INS estimate at 100 Hz, and on the truth at 50 Hz (two wind periods per controller period)
@@ -60,8 +61,10 @@ def _snapshot(env: DeliveryEnv) -> np.ndarray:
     return np.concatenate([np.asarray(r, float).ravel() for r in rows] + [[env.time_s]])
 
 
-def _flight(fused: bool, feedback: str, rates: tuple[float, float], steps: int = 34):
-    env = DeliveryEnv(_scenario(*rates), action_mode="velocity", physics="fast", controller_feedback=feedback)
+def _flight(fused: bool, feedback: str, rates: tuple[float, float], steps: int = 34, physics: str = "fast"):
+    env = DeliveryEnv(
+        _scenario(*rates), action_mode="velocity", physics=physics, controller_feedback=feedback
+    )
     env.control.fused = fused
     env.reset(seed=5)
     snaps, disarmed, rewards = [], [], []
@@ -94,6 +97,19 @@ def test_fused_loop_equals_the_python_loop(feedback, rates):
     if rates[1] < rates[0]:  # the slower IMU: some periods hold the last sample
         slots = env_f.perception.begin_periods([env_f.time_s + 0.02 * k for k in (1, 2, 3, 4, 5)], 0.0).slot
         assert (slots < 0).any() and (slots >= 0).any()
+
+
+@pytest.mark.parametrize("feedback, rates", [("estimate", (100.0, 100.0)), ("truth", (50.0, 40.0))])
+def test_fused_calls_on_the_drake_world_equal_the_python_loop(feedback, rates):
+    """On the Drake path the compiled controller and sensor calls around each period's advance are the
+    per-period Python loop: the same flight (gusts, a roof, a rotor failure, a disarm) to rounding."""
+    fused, landed_f, rew_f, env_f, used_f = _flight(True, feedback, rates, steps=24, physics="drake")
+    loop, landed_l, rew_l, env_l, used_l = _flight(False, feedback, rates, steps=24, physics="drake")
+    assert used_f and not used_l and env_f.control._kernel.external
+    np.testing.assert_allclose(fused, loop, rtol=0.0, atol=TOL)
+    np.testing.assert_array_equal(landed_f, landed_l)
+    np.testing.assert_allclose(rew_f, rew_l, rtol=0.0, atol=TOL)
+    assert env_f.status.rotor_failed[2] and landed_f[:8, 1].all() and not landed_f[12:18, 1].any()
 
 
 def test_gust_samples_are_the_per_period_gust_noise_across_a_block():

@@ -2,11 +2,12 @@
 
 :class:`FleetControl` holds one controller per airframe group (:func:`swarm.env.builder.make_controllers`),
 their states and the velocity the IMU differences. :meth:`FleetControl.run` flies the ``K`` control periods of
-one env step: on the fast path with the compiled controller in one compiled call
-(:class:`swarm.env.fleet_loop.FusedControlLoop`, clock stage ``control_loop``); otherwise (Drake physics, the
-numpy controller, or ``fused = False``) period by period (:meth:`FleetControl.period`, the reference the fused
-call is held equal to by ``tests/test_fleet_loop.py``): controller on the navigation solution (or the truth),
-physics, then the IMU sample and the INS strapdown.
+one env step. With the compiled controller (the default) in compiled calls
+(:class:`swarm.env.fleet_loop.FusedControlLoop`): on the fast path the whole step in one (clock stage
+``control_loop``), on the Drake path one call for the fleet's controllers and one for its sensors around each
+period's ``advance``. Otherwise (the numpy controller, or ``fused = False``) period by period
+(:meth:`FleetControl.period`, the reference the fused calls are held equal to by ``tests/test_fleet_loop.py``):
+controller on the navigation solution (or the truth), physics, then the IMU sample and the INS strapdown.
 """
 
 from __future__ import annotations
@@ -66,8 +67,7 @@ class FleetControl:
                       for t in times]  # fmt: skip
             return np.stack(speeds), times[-1]
         speeds = self._kernel.run(physics, perception, self.cstate, sp, mass_kg, off, rotor_failed, alive,
-                                  self.last_velocity, times, self.dt_s, self.truth_feedback)  # fmt: skip
-        clock.lap("control_loop")
+                                  self.last_velocity, times, self.dt_s, self.truth_feedback, clock)  # fmt: skip
         return speeds, times[-1]
 
     def period(
