@@ -704,6 +704,7 @@ def nav_errors_fleet(pos, vel, quat, cov, true_pos, true_vel, true_rpy):
     S = np.empty((9, 9))
     Si = np.empty((9, 9))
     t_err = np.empty(9)
+    z9 = np.empty(9)
     for i in range(n):
         e = err[i]
         for k in range(3):
@@ -712,18 +713,43 @@ def nav_errors_fleet(pos, vel, quat, cov, true_pos, true_vel, true_rpy):
         _attitude_error(quat, i, true_rpy, e, 6)
         for a in range(9):
             sd[i, a] = math.sqrt(max(cov[i, a, a], 0.0))
-            for b in range(9):
-                S[a, b] = cov[i, a, b]
-        _invert(S, Si, 9)
         for a in range(6):  # the filter's error is truth minus estimate (as the attitude error is)
             t_err[a] = -e[a]
         for a in range(6, 9):
             t_err[a] = e[a]
+        # e^T P^-1 e = |L^-1 e|^2 with P = L L^T (Cholesky, L in Si); the explicit inverse where P is not
+        # positive definite to working precision
+        chol = True
+        for j in range(9):
+            d = cov[i, j, j]
+            for k in range(j):
+                d -= Si[j, k] * Si[j, k]
+            if not d > 0.0:
+                chol = False
+                break
+            Si[j, j] = math.sqrt(d)
+            for r in range(j + 1, 9):
+                t = cov[i, r, j]
+                for k in range(j):
+                    t -= Si[r, k] * Si[j, k]
+                Si[r, j] = t / Si[j, j]
         s = 0.0
-        for a in range(9):
-            t = 0.0
-            for b in range(9):
-                t += Si[a, b] * t_err[b]
-            s += t_err[a] * t
+        if chol:
+            for r in range(9):
+                t = t_err[r]
+                for k in range(r):
+                    t -= Si[r, k] * z9[k]
+                z9[r] = t / Si[r, r]
+                s += z9[r] * z9[r]
+        else:
+            for a in range(9):
+                for b in range(9):
+                    S[a, b] = cov[i, a, b]
+            _invert(S, Si, 9)
+            for a in range(9):
+                t = 0.0
+                for b in range(9):
+                    t += Si[a, b] * t_err[b]
+                s += t_err[a] * t
         nees[i] = s / 9.0
     return err, nees, sd
