@@ -111,6 +111,41 @@ def test_dropped_drone_rests_at_drakes_height(preset):
     np.testing.assert_allclose(a[:, [0, 1, 5]], np.array(poses)[:, [0, 1, 3]], atol=0.01)
 
 
+def test_a_settled_drone_sleeps_and_wakes_on_its_command_and_on_a_load():
+    """Asleep, a drone's pose is held exactly at zero velocity (nothing to integrate); a non-zero command wakes
+    it in that call; a payload wakes it and it settles, at the Drake world's resting height for the new mass."""
+    af = Airframe.preset("seed")
+    poses = [(0.0, 0.0, 0.4, 0.0), (3.0, 0.0, 0.4, 1.0)]
+    fast = FleetPhysics([af] * 2, poses)
+    zero = np.zeros((2, 4))
+    t = 0.0
+    for _ in range(150):
+        t = round(t + 0.01, 10)
+        fast.advance(t, zero)
+    assert fast.asleep.all()
+    frozen = fast.states()
+    assert (frozen[:, 6:] == 0.0).all()
+    for _ in range(20):
+        t = round(t + 0.01, 10)
+        fast.advance(t, zero)
+    np.testing.assert_array_equal(fast.states(), frozen)
+    cmd = zero.copy()
+    cmd[0] = 0.9 * af.propulsion.max_rotor_speed_rad_s
+    t = round(t + 0.01, 10)
+    fast.advance(t, cmd)
+    assert not fast.asleep[0] and fast.asleep[1] and fast.states()[0, 8] > 0.0
+    fast.set_payload_mass(1, 0.6)
+    assert not fast.asleep[1]
+    for _ in range(150):
+        t = round(t + 0.01, 10)
+        fast.advance(t, zero)
+    assert fast.asleep.all()
+    sw = make_swarm_diagram([af] * 2, poses)
+    z1 = fast.states()[1, 2]
+    assert z1 < frozen[1, 2]
+    np.testing.assert_allclose(z1, sw.resting_height_m(1, af.mass_kg + 0.6), atol=1e-3)
+
+
 def test_drone_lands_on_a_roof_on_both_paths():
     af = Airframe.preset("seed")
     roof = BoxObstacle((0.0, 0.0, 2.0), (4.0, 4.0, 4.0))

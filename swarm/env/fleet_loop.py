@@ -63,16 +63,17 @@ def control_periods(
     P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag, dissipation, mu, v_stiction, steady, gust, phi, gust_gain,
     gust_draws, wind_w, drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, reach_m, accel_max, last_vel,
     q_prev, imu_slot, imu_draws, imu_scales, accel_bias, gyro_bias, accel, gyro, ins_pos, ins_vel, ins_quat,
-    ins_accel_bias, ins_gyro_bias, alive, sum_f, sum_w, speeds_out,
+    ins_accel_bias, ins_gyro_bias, alive, sum_f, sum_w, speeds_out, asleep, rest_s,
 ):  # fmt: skip
     """``n_periods`` controller periods of ``dt_s`` for every drone (see the module docstring).
 
     Controller: ``G`` (N, GAINS_SIZE) and ``P`` (N, PARAMS_SIZE) per-drone packed gains, ``cs`` (N, 21)
     states, ``sp`` (N, 18) setpoints, ``mass_kg`` (N,), ``off`` / ``rotor_failed`` (N,) masks, ``fb``
     (N, 12) and ``cmd`` (N, 4) scratch. Physics: :class:`~swarm.world.fleet_physics.FleetPhysics`'s
-    arrays, ``n_wind`` wind periods per controller period (``gust_draws`` (n_periods n_wind, N, 3)).
-    Sensors: ``last_vel`` (N, 3) the velocity at the previous period's end, ``q_prev`` (N, 4) the attitude
-    there, ``imu_slot`` (n_periods,) the sample of ``imu_draws`` each period takes (-1: none, the sample is
+    arrays, ``n_wind`` wind periods per controller period (``gust_draws`` (n_periods n_wind, N, 3)), its
+    sleep ``asleep``, ``rest_s`` (N,) (:func:`~swarm.world.fleet_physics.drone_periods`). Sensors:
+    ``last_vel`` (N, 3) the velocity at the previous period's end, ``q_prev`` (N, 4) the attitude there,
+    ``imu_slot`` (n_periods,) the sample of ``imu_draws`` each period takes (-1: none, the sample is
     held), the IMU's biases and its latest ``accel``/``gyro``. INS: the nominal state (updated for
     ``alive`` drones), its biases, the sums ``sum_f``/``sum_w`` (N, 3). Every state array is updated in
     place; ``speeds_out`` (n_periods, N, 4) receives the rotor speeds at each period's end.
@@ -111,7 +112,7 @@ def control_periods(
                 P_uinertia, P_uinv, P_rotors, P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag,
                 dissipation, mu, v_stiction, steady, gust, phi, gust_gain, gust_draws, wind_w, drag_force_w, boxes_c,
                 boxes_h, boxes_cos, boxes_sin, cand, nc, anchor, travel[i], gravity, R, J, Jinv, f_leg, p_leg, v_leg,
-                cmd4,
+                cmd4, asleep, rest_s,
             )  # fmt: skip
             for r in range(4):
                 speeds_out[k, i, r] = speed[i, r]
@@ -264,7 +265,7 @@ def _run_fast(loop, physics, perception, cs, sp, mass_kg, off, rotor_failed, ali
         physics.accel_max_m_s2, last_velocity, imu.q_prev, imu.slot, imu.draws, imu.scales, imu.accel_bias,
         imu.gyro_bias, imu.accel, imu.gyro, ins.position_m, ins.velocity_m_s, ins.quat_wxyz,
         np.ascontiguousarray(ins.accel_bias_m_s2, dtype=float), np.ascontiguousarray(ins.gyro_bias_rad_s, dtype=float),
-        alive, imu.sum_f, imu.sum_w, speeds,
+        alive, imu.sum_f, imu.sum_w, speeds, physics.asleep, physics.rest_s,
     )  # fmt: skip
     return speeds
 

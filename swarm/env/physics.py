@@ -26,14 +26,10 @@ import time
 
 import numpy as np
 
+from swarm.world.fleet_physics import SLEEP_AFTER_S, SLEEP_RATE_RAD_S, SLEEP_SPEED_M_S
 from swarm.world.plant import DEFAULT_STEP_S, make_simulator, make_swarm_diagram, unpack_states
 from swarm.world.plant_kernels import fleet_rows_from_plant
 
-#: A drone sleeps after this long at rest with its rotors stopped (s).
-SLEEP_AFTER_S = 0.2
-#: "At rest": speed (m/s) and angular rate (rad/s) below these, every rotor below 1 rad/s.
-SLEEP_SPEED_M_S = 2e-3
-SLEEP_RATE_RAD_S = 2e-2
 #: A moving or commanded drone within this distance (m, centre to centre) wakes a sleeping one (two drones
 #: of the default airframe touch at about 0.6 m; at 10 m/s a drone covers 0.1 m per period).
 WAKE_RADIUS_M = 1.0
@@ -76,7 +72,8 @@ class SwarmPhysics:
         self._plant_ctx = self.swarm.plant_context(self.context)
         self._bodies = [self.swarm.plant.get_body(b) for b in self.swarm.body_indices]
         self._base_mass = [af.mass_kg for af in self.airframes]
-        self._cmd_port.FixValue(self.context, np.zeros(4 * self.n))
+        # the command's fixed value, written in place each period (half the cost of a new FixValue)
+        self._cmd_value = self._cmd_port.FixValue(self.context, np.zeros(4 * self.n))
         self._cache_t = -1.0
         self._cache_states: np.ndarray | None = None
         self.asleep = np.zeros(self.n, dtype=bool)
@@ -102,7 +99,7 @@ class SwarmPhysics:
         aero = self.swarm.aero
         if aero is not None:
             aero.reseed(aero.GetMyMutableContextFromRoot(ctx), int(seed))
-        self._cmd_port.FixValue(ctx, np.zeros(4 * self.n))
+        self._cmd_value = self._cmd_port.FixValue(ctx, np.zeros(4 * self.n))
         self.simulator.Initialize()
         self._set_asleep(resting)  # at rest on the ground, rotors stopped: asleep from the start
         self._cache_t = -1.0
@@ -124,9 +121,12 @@ class SwarmPhysics:
                 self._set_asleep(self.asleep & ~wake)
                 self._rest_s[wake] = 0.0
         t0 = self.time_s
-        self._cmd_port.FixValue(self.context, cmd.reshape(-1))
+        self._cmd_value.GetMutableData().get_mutable_value().SetFromVector(cmd.reshape(-1))
         self.simulator.AdvanceTo(t_end_s)
         self._cache_t = -1.0
+        if commanded.all():  # every drone commanded: none at rest
+            self._rest_s[:] = 0.0
+            return
         # Who is at rest with the rotors stopped (and has been for SLEEP_AFTER_S) goes to sleep.
         x = self.states()
         still = (

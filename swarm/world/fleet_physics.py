@@ -18,7 +18,13 @@
   the boxes its contact points can reach in the call's horizon, so the substeps check O(1) boxes; a drone
   that moves farther than that bound falls back to every box (the result is the same as checking all).
   Crashes into buildings, obstacles and other drones are detected analytically by the env's safety rules,
-  not by a contact solver.
+  not by a contact solver;
+- sleep, as the env's Drake bridge does (:mod:`swarm.env.physics`): a drone whose command and rotor speeds
+  have been zero and whose speed has stayed under :data:`SLEEP_SPEED_M_S` (angular :data:`SLEEP_RATE_RAD_S`)
+  for :data:`SLEEP_AFTER_S` keeps its pose at zero velocity without integrating its contacts (its gusts run
+  on), and wakes in the first call whose command is non-zero, when its state is set, or when its mass
+  changes (it then settles to the new load on its legs and sleeps again). The drones do not touch each
+  other on this path, so nothing else can disturb a sleeping one.
 
 Parity with Drake is held by ``tests/test_fleet_physics.py`` (hover, manoeuvres, gusts, ground contact and
 a crash, with the tolerances stated there).
@@ -43,6 +49,11 @@ DEFAULT_SUBSTEP_S = 0.002
 LEG_RADIUS_M = 0.006
 #: The broad phase's allowance (m) on top of the travel a drone's speed and thrust allow in its horizon.
 BROAD_PHASE_MARGIN_M = 0.25
+#: A drone sleeps after this long at rest with its rotors stopped (s); both worlds use it.
+SLEEP_AFTER_S = 0.2
+#: "At rest": speed (m/s) and angular rate (rad/s) below these, every rotor below 1 rad/s.
+SLEEP_SPEED_M_S = 2e-3
+SLEEP_RATE_RAD_S = 2e-2
 
 
 @dataclass(frozen=True)
@@ -435,14 +446,28 @@ def drone_periods(
     i, n_periods, p0, n_sub, dt, pos, quat, vel, omega, speed, commands, mass, P_com, P_uinertia, P_uinv,
     P_rotors, P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag, dissipation, mu, v_stiction,
     steady, gust, phi, gust_gain, noise, wind_w, drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, cand, nc,
-    anchor, travel, g, R, J, Jinv, f_leg, p_leg, v_leg, cmd,
+    anchor, travel, g, R, J, Jinv, f_leg, p_leg, v_leg, cmd, asleep, rest_s,
 ):  # fmt: skip
     """Drone ``i`` through ``n_periods`` wind sample periods (gusts ``noise[p0 + p, i]``) of ``n_sub``
-    substeps each, its command ``commands[i]`` held; returns the broad phase's ``nc`` in force after."""
+    substeps each, its command ``commands[i]`` held; returns the broad phase's ``nc`` in force after.
+
+    Asleep (``asleep[i]``) with a zero command, only its gusts run; a non-zero command wakes it first. After
+    the call its time at rest ``rest_s[i]`` grows or restarts, and it falls asleep at :data:`SLEEP_AFTER_S`.
+    """
+    sleeping = asleep[i]
+    if sleeping:
+        for r in range(4):
+            if commands[i, r] != 0.0:
+                sleeping = False
+        if not sleeping:
+            asleep[i] = False
+            rest_s[i] = 0.0
     for p in range(n_periods):
         for r in range(3):
             gust[i, r] = phi * gust[i, r] + gust_gain[r] * noise[p0 + p, i, r]
             wind_w[i, r] = steady[r] + gust[i, r]
+        if sleeping:
+            continue
         drag_update(i, quat, vel, wind_w, P_drag, drag_force_w, R)
         nc = drone_substeps(
             i, n_sub, dt, pos, quat, vel, omega, speed, commands, mass, P_com, P_uinertia, P_uinv, P_rotors,
@@ -450,6 +475,19 @@ def drone_periods(
             drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, cand, nc, anchor, travel, g, R, J, Jinv, f_leg,
             p_leg, v_leg, cmd,
         )  # fmt: skip
+    if not sleeping:
+        still = (vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2 < SLEEP_SPEED_M_S**2) and (
+            omega[i, 0] ** 2 + omega[i, 1] ** 2 + omega[i, 2] ** 2 < SLEEP_RATE_RAD_S**2
+        )
+        for r in range(4):
+            if commands[i, r] != 0.0 or abs(speed[i, r]) >= 1.0:
+                still = False
+        rest_s[i] = rest_s[i] + n_periods * n_sub * dt if still else 0.0
+        if rest_s[i] >= SLEEP_AFTER_S - 1e-9:
+            asleep[i] = True
+            for r in range(3):
+                vel[i, r] = 0.0
+                omega[i, r] = 0.0
     return nc
 
 
@@ -458,9 +496,10 @@ def advance_fleet(
     n_periods, n_sub, dt, pos, quat, vel, omega, speed, commands, mass, P_com, P_uinertia, P_uinv, P_rotors,
     P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag, dissipation, mu, v_stiction, steady,
     gust, phi, gust_gain, noise, wind_w, drag_force_w, boxes_c, boxes_h, boxes_cos, boxes_sin, g, reach_m,
-    accel_max,
+    accel_max, asleep, rest_s,
 ):  # fmt: skip
-    """``n_periods`` wind sample periods of ``n_sub`` substeps each, commands (N, 4) held throughout.
+    """``n_periods`` wind sample periods of ``n_sub`` substeps each, commands (N, 4) held throughout (the
+    drones' sleep ``asleep``/``rest_s`` (N,) updated, see :func:`drone_periods`).
 
     At the start of each period the gusts advance (``noise[p]`` (N, 3) standard normal) and the drag force
     is evaluated and then held, as the Drake world's aero system does. The drones do not touch each other:
@@ -486,7 +525,7 @@ def advance_fleet(
             P_rotors, P_kf, P_kyaw, P_spin, P_jr, P_wmin, P_wmax, P_tau, P_legs, P_k, P_drag, dissipation, mu,
             v_stiction, steady, gust, phi, gust_gain, noise, wind_w, drag_force_w, boxes_c, boxes_h, boxes_cos,
             boxes_sin, index[start[i] :], start[i + 1] - start[i], anchor, travel[i], g, R, J, Jinv, f_leg, p_leg,
-            v_leg, cmd,
+            v_leg, cmd, asleep, rest_s,
         )  # fmt: skip
 
 
@@ -557,6 +596,8 @@ class FleetPhysics:
         self.wind_w = self._steady + self.gust
         self.drag_force_w = np.zeros((n, 3))
         self._noise_cache = {}
+        self.asleep = np.zeros(n, dtype=bool)  # see the module docstring: settled drones sleep
+        self.rest_s = np.zeros(n)
 
     def advance(self, t_end_s: float, rotor_speed_command_rad_s: np.ndarray) -> None:
         """Hold the (N, 4) rotor speed commands and integrate to ``t_end_s`` (whole wind periods)."""
@@ -617,7 +658,8 @@ class FleetPhysics:
             P.max_rotor_speed_rad_s, P.motor_time_constant_s, P.legs_m, P.contact_stiffness_n_per_m,
             P.drag_n_s_per_m, c.dissipation_s_per_m, c.friction.dynamic_friction(), c.stiction_tolerance_m_s,
             self._steady, self.gust, self._phi, self._gust_gain, noise, self.wind_w, self.drag_force_w,
-            B.center_m, B.half_m, B.cos_yaw, B.sin_yaw, GRAVITY_M_S2, self.reach_m, self.accel_max_m_s2,
+            B.center_m, B.half_m, B.cos_yaw, B.sin_yaw, GRAVITY_M_S2, self.reach_m, self.accel_max_m_s2, self.asleep,
+            self.rest_s,
         )  # fmt: skip
 
     def states(self) -> np.ndarray:
@@ -631,8 +673,17 @@ class FleetPhysics:
         return self.speed.copy()
 
     def set_payload_mass(self, i: int, payload_kg: float) -> None:
-        """Carry ``payload_kg`` (added to the body's mass; its inertia scales with it, as in Drake)."""
-        self._mass[i] = self.params.base_mass_kg[i] + float(payload_kg)
+        """Carry ``payload_kg`` (added to the body's mass; its inertia scales with it, as in Drake); a sleeping
+        drone whose mass changes wakes and settles to the new load."""
+        new_kg = self.params.base_mass_kg[i] + float(payload_kg)
+        if new_kg != self._mass[i]:
+            self.wake(i)
+        self._mass[i] = new_kg
+
+    def wake(self, i: int) -> None:
+        """Drone ``i`` awake (its time at rest restarts)."""
+        self.asleep[i] = False
+        self.rest_s[i] = 0.0
 
     def set_drone_state(self, i: int, position_m, rpy_rad, velocity_m_s, body_rates_rad_s) -> None:
         """Set drone ``i``'s pose and velocity (world velocity, body rates)."""
@@ -648,9 +699,13 @@ class FleetPhysics:
         self.pos[i] = position_m
         self.vel[i] = velocity_m_s
         self.omega[i] = body_rates_rad_s
+        self.wake(i)
 
     def set_rotor_speeds(self, rotor_speed_rad_s: np.ndarray) -> None:
         self.speed[:] = np.asarray(rotor_speed_rad_s, dtype=float).reshape(self.n, 4)
 
 
-__all__ = ["BROAD_PHASE_MARGIN_M", "Boxes", "FleetParams", "FleetPhysics", "GUST_BLOCK", "DEFAULT_SUBSTEP_S"]
+__all__ = [
+    "BROAD_PHASE_MARGIN_M", "Boxes", "FleetParams", "FleetPhysics", "GUST_BLOCK", "DEFAULT_SUBSTEP_S", "SLEEP_AFTER_S",
+    "SLEEP_RATE_RAD_S", "SLEEP_SPEED_M_S",
+]  # fmt: skip
