@@ -97,3 +97,31 @@ def test_a_gusty_manoeuvre_flies_the_same_with_either_backend(n):
         finals.append(sw.states(ctx).copy())
     assert np.abs(finals[0] - finals[1]).max() < 1e-9
     assert np.abs(finals[0][:, 4:7] - [[4.0 * i, 0.0, 2.0] for i in range(n)]).max() > 0.05  # it moved
+
+
+def test_motor_bank_compiled_period_equals_numpy():
+    """The motor bank's compiled period equals its numpy arithmetic: the previous command's exact response, the
+    new command clipped to the motors' range (commands below and above it included) and the exact mean of
+    ``w**2`` over the period."""
+    from swarm.world.plant import MotorBank
+
+    afs = [Airframe.preset("seed"), Airframe.preset("quad_sim"), Airframe.preset("seed")]
+    rng = np.random.default_rng(11)
+    w0 = rng.uniform(0.0, 800.0, 12)
+    cmd = rng.uniform(-200.0, 2500.0, 12)  # some below zero, some above every airframe's maximum
+    out = {}
+    for compiled in (True, False):
+        bank = MotorBank(afs, 0.01, w0, compiled=compiled)
+        ctx = bank.CreateDefaultContext()
+        bank.get_input_port(0).FixValue(ctx, cmd)
+        values = [ctx.get_discrete_state(k).get_value().copy() for k in range(3)]
+        for _ in range(3):  # three periods, the state carried over
+            upd = bank.EvalUniquePeriodicDiscreteUpdate(ctx)
+            for k in range(3):
+                ctx.SetDiscreteState(k, upd.get_vector(k).get_value())
+            values += [ctx.get_discrete_state(k).get_value().copy() for k in range(3)]
+        out[compiled] = np.concatenate(values)
+    np.testing.assert_allclose(out[True], out[False], rtol=1e-14, atol=1e-9)
+    hi = np.repeat([a.propulsion.max_rotor_speed_rad_s for a in afs], 4)
+    held = out[True][-24:-12]
+    assert np.all(held <= hi) and np.all(held >= 0.0) and np.any(held == hi)

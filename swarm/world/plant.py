@@ -459,12 +459,24 @@ class MotorBank(LeafSystem):
 
     Input ``rotor_speed_command`` (4N, rad/s). Outputs (C++ state ports, no Python per evaluation):
     ``rotor_speed`` (4N, rad/s, at the latest update, at most one period old) and ``mean_square_speed`` (4N, (rad/s)^2, the mean of
-    ``w**2`` over the current period; the Propeller command).
+    ``w**2`` over the current period; the Propeller command). ``compiled``: the period's arithmetic in one
+    compiled pass (:func:`swarm.world.plant_kernels.motor_update`), else numpy (the reference).
     """
 
-    def __init__(self, airframes: Sequence[Airframe], period_s: float, initial_speed_rad_s: np.ndarray):
+    def __init__(
+        self,
+        airframes: Sequence[Airframe],
+        period_s: float,
+        initial_speed_rad_s: np.ndarray,
+        compiled: bool = True,
+    ):
         super().__init__()
         n = 4 * len(airframes)
+        self._kernel = None
+        if compiled:  # numba loads here, not when this module is imported
+            from swarm.world.plant_kernels import motor_update
+
+            self._kernel = motor_update
         self._period = float(period_s)
         self._tau = np.repeat([a.propulsion.motor_time_constant_s for a in airframes], 4)
         self._lo = np.repeat([a.propulsion.min_rotor_speed_rad_s for a in airframes], 4)
@@ -485,6 +497,10 @@ class MotorBank(LeafSystem):
         # ``discrete_state`` arrives holding the current values; update it in place.
         speed = discrete_state.get_mutable_value(self._speed)
         held = discrete_state.get_mutable_value(self._held)
+        if self._kernel is not None:
+            self._kernel(speed, held, self._cmd.Eval(context), self._lo, self._hi, self._e, self._a1, self._a2,
+                         discrete_state.get_mutable_value(self._mean_sq))  # fmt: skip
+            return
         # Speed now: the previous period's held command applied to the previous speed (motor_step, inlined).
         speed[:] = held + (speed - held) * self._e
         command = np.clip(self._cmd.Eval(context), self._lo, self._hi)
@@ -846,6 +862,9 @@ def make_swarm_diagram(
             ``time_step`` (or 4 ms for a continuous plant).
         command_ports: ``"per_drone"`` (``drone_i.rotor_speed_command``) or ``"stacked"``
             (``rotor_speed_command``, 4N).
+        aero_backend: ``"compiled"`` (:mod:`swarm.world.plant_kernels`: :func:`~swarm.world.plant_kernels.
+            aero_update` for free bodies, :func:`~swarm.world.plant_kernels.motor_update`) or ``"numpy"`` (the
+            reference they are held equal to) for :class:`AeroForces` and :class:`MotorBank`.
         collision: ``"proxy"`` (four leg-tip spheres and two crossed arm boxes, point contact),
             ``"components"`` (the SDF's per-component geometry; slow) or ``"none"``.
         visual: Register the SDF's visual geometry (for Meshcat and cameras; costs speed).
@@ -854,8 +873,6 @@ def make_swarm_diagram(
         time_step: Step of the discrete SAP plant (default 10 ms); 0 for a continuous plant (penalty contact,
             needs an integrator: see :func:`make_simulator`).
         contact: Contact parameters (defaults: :class:`ContactParams`).
-        aero_backend: ``"compiled"`` (:func:`swarm.world.plant_kernels.aero_update`, free bodies) or
-            ``"numpy"`` (the reference it is held equal to) for :class:`AeroForces`.
 
     Returns:
         The :class:`SwarmDiagram`.
@@ -972,7 +989,9 @@ def make_swarm_diagram(
     hover = np.concatenate([hover_of[id(a)] for a in airframes])
     motor_bank = None
     if motor_dynamics:
-        motor_bank = builder.AddNamedSystem("motors", MotorBank(airframes, motor_period_s, hover))
+        motor_bank = builder.AddNamedSystem(
+            "motors", MotorBank(airframes, motor_period_s, hover, compiled=aero_backend == "compiled")
+        )
         builder.Connect(motor_bank.GetOutputPort("mean_square_speed"), propeller.get_command_input_port())
         command_sink = motor_bank.get_input_port(0)
         builder.ExportOutput(motor_bank.GetOutputPort("rotor_speed"), "rotor_speed")

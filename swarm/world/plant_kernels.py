@@ -1,7 +1,8 @@
 """Compiled per-period arithmetic of the Drake world's Python systems (numba), held equal to the numpy reference.
 
-The Drake world (:mod:`swarm.world.plant`) keeps one Python callback per sample period, the aerodynamics
-(:class:`swarm.world.plant.AeroForces`: gust recurrence, linear drag, rotor gyroscopic torque), and the env's
+The Drake world (:mod:`swarm.world.plant`) keeps two Python callbacks per period, the aerodynamics
+(:class:`swarm.world.plant.AeroForces`: gust recurrence, linear drag, rotor gyroscopic torque) and the motor
+bank (:class:`swarm.world.plant.MotorBank`), and the env's
 bridge (:class:`swarm.env.physics.SwarmPhysics`) converts the plant's quaternion states to the fleet layout
 after every period. Written with numpy these cost more than the plant's own step at small fleets (many small
 array operations per call); the kernels here do the same arithmetic in one pass over the drones:
@@ -9,7 +10,9 @@ array operations per call); the kernels here do the same arithmetic in one pass 
 * :func:`aero_update`: the same formulas as ``AeroForces._update_numpy`` (:func:`swarm.world.plant.drag_forces`
   plus the gyroscopic term), for free bodies (quaternion floating joints);
 * :func:`fleet_rows_from_plant`: :func:`swarm.world.plant.unpack_states` followed by the env's
-  ``[position, roll-pitch-yaw, world velocity, body rates]`` rows (:data:`swarm.world.state.STATE`).
+  ``[position, roll-pitch-yaw, world velocity, body rates]`` rows (:data:`swarm.world.state.STATE`);
+* :func:`motor_update`: the motor bank's period (:class:`swarm.world.plant.MotorBank`, numpy kept as the
+  reference with ``compiled=False``).
 
 ``tests/test_plant_kernels.py`` holds both equal to the numpy paths (1e-12) and a flight with either backend
 equal to the other.
@@ -108,4 +111,20 @@ def fleet_rows_from_plant(raw: np.ndarray, out: np.ndarray) -> None:
             out[i, 9 + k] = R[0, k] * w0 + R[1, k] * w1 + R[2, k] * w2
 
 
-__all__ = ["aero_update", "fleet_rows_from_plant"]
+@numba.njit(cache=True)
+def motor_update(speed, held, command, lo, hi, e, a1, a2, mean_sq) -> None:
+    """One motor period for every rotor (4N,), in place: ``MotorBank``'s numpy arithmetic in one pass.
+
+    The previous period's held command applied to the previous speed (``held + (speed - held) e``), the new
+    command clipped to ``[lo, hi]`` and held, and the exact mean of ``w**2`` over the new period.
+    """
+    for j in range(speed.shape[0]):
+        w = held[j] + (speed[j] - held[j]) * e[j]
+        u = min(max(command[j], lo[j]), hi[j])
+        d = w - u
+        speed[j] = w
+        held[j] = u
+        mean_sq[j] = u * (u + a1[j] * d) + a2[j] * d * d
+
+
+__all__ = ["aero_update", "fleet_rows_from_plant", "motor_update"]
