@@ -21,6 +21,8 @@ import math
 import numba
 import numpy as np
 
+from swarm.agents.estimation.linalg import cholesky as _cholesky
+from swarm.agents.estimation.linalg import whitened_norm2 as _whitened_norm2
 from swarm.agents.estimation.strapdown import _qmul
 from swarm.jit import LEAF
 
@@ -240,29 +242,9 @@ def _update_drone(i, pos, vel, quat, ba, bg, bb, bm, cov, m, gate, w):
             S[q, r] = s
     dx = w[10]
     # S = L L^T (Cholesky, L in Si): K = PHt S^-1 by two triangular solves, nis = |L^-1 y|^2
-    chol = True
-    for j in range(m):
-        d = S[j, j]
-        for k in range(j):
-            d -= Si[j, k] * Si[j, k]
-        if not d > 0.0:
-            chol = False
-            break
-        Si[j, j] = math.sqrt(d)
-        for r in range(j + 1, m):
-            t = S[r, j]
-            for k in range(j):
-                t -= Si[r, k] * Si[j, k]
-            Si[r, j] = t / Si[j, j]
-    if chol:
+    if _cholesky(S, Si, m):
         z = w[11]
-        nis = 0.0
-        for r in range(m):
-            t = yv[r]
-            for k in range(r):
-                t -= Si[r, k] * z[k]
-            z[r] = t / Si[r, r]
-            nis += z[r] * z[r]
+        nis = _whitened_norm2(Si, yv, z, m)
         if nis > gate:
             return nis, False
         for a in range(DIM):  # U = PHt L^-T (in K), dx = U z, then K = U L^-1 (in place, last column first)
@@ -719,32 +701,13 @@ def nav_errors_fleet(pos, vel, quat, cov, true_pos, true_vel, true_rpy):
             t_err[a] = e[a]
         # e^T P^-1 e = |L^-1 e|^2 with P = L L^T (Cholesky, L in Si); the explicit inverse where P is not
         # positive definite to working precision
-        chol = True
-        for j in range(9):
-            d = cov[i, j, j]
-            for k in range(j):
-                d -= Si[j, k] * Si[j, k]
-            if not d > 0.0:
-                chol = False
-                break
-            Si[j, j] = math.sqrt(d)
-            for r in range(j + 1, 9):
-                t = cov[i, r, j]
-                for k in range(j):
-                    t -= Si[r, k] * Si[j, k]
-                Si[r, j] = t / Si[j, j]
-        s = 0.0
-        if chol:
-            for r in range(9):
-                t = t_err[r]
-                for k in range(r):
-                    t -= Si[r, k] * z9[k]
-                z9[r] = t / Si[r, r]
-                s += z9[r] * z9[r]
+        for a in range(9):
+            for b in range(9):
+                S[a, b] = cov[i, a, b]
+        if _cholesky(S, Si, 9):
+            s = _whitened_norm2(Si, t_err, z9, 9)
         else:
-            for a in range(9):
-                for b in range(9):
-                    S[a, b] = cov[i, a, b]
+            s = 0.0
             _invert(S, Si, 9)
             for a in range(9):
                 t = 0.0

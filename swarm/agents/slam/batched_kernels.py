@@ -24,6 +24,7 @@ import math
 import numba
 import numpy as np
 
+from swarm.agents.estimation.linalg import cholesky
 from swarm.world.camera_landmark_kernels import stable_order
 
 TWO_PI = 2.0 * math.pi
@@ -311,19 +312,8 @@ def _cholesky_solve(S, B):
     """``S^-1 B`` for symmetric positive definite ``S`` (in place in ``B``); False if not positive definite."""
     m = S.shape[0]
     L = np.zeros((m, m))
-    for j in range(m):
-        acc = S[j, j]
-        for k in range(j):
-            acc -= L[j, k] * L[j, k]
-        if not acc > 0.0:
-            return False
-        ljj = math.sqrt(acc)
-        L[j, j] = ljj
-        for i in range(j + 1, m):
-            acc = S[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            L[i, j] = acc / ljj
+    if not cholesky(S, L, m):
+        return False
     ncol = B.shape[1]
     for i in range(m):  # forward: L Y = B
         for k in range(i):
