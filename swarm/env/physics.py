@@ -108,8 +108,10 @@ class SwarmPhysics:
 
     def advance(self, t_end_s: float, rotor_speed_command_rad_s: np.ndarray) -> None:
         """Hold the (N, 4) rotor speed commands and integrate to ``t_end_s``."""
-        cmd = np.asarray(rotor_speed_command_rad_s, dtype=float).reshape(self.n, 4)
-        commanded = np.any(cmd != 0.0, axis=1)
+        cmd = rotor_speed_command_rad_s
+        if not (isinstance(cmd, np.ndarray) and cmd.dtype == np.float64 and cmd.shape == (self.n, 4)):
+            cmd = np.asarray(cmd, dtype=float).reshape(self.n, 4)
+        commanded = cmd.any(axis=1)  # non-zero (NaN counts as commanded, as != 0 does)
         if self.asleep.any():
             wake = self.asleep & commanded
             movers = ~self.asleep & (commanded | (self._rest_s == 0.0))
