@@ -200,7 +200,10 @@ class SimConfig:
         min_separation_m: Minimum distance between landmarks.
         path_clearance_m: Landmarks keep at least this distance from the path (nothing stands on the road;
             range-bearing is very nonlinear at short range).
-        odometry_sigma: Odometry noise ``[vx, vy, yaw_rate]``.
+        odometry_sigma: Odometry noise ``[vx, vy, yaw_rate]`` (white).
+        odometry_yaw_bias_rad_s: A bias added to every measured yaw rate at step 0 (rad/s; not in
+            ``odometry_sigma``: the estimators are told only of the white noise).
+        odometry_yaw_bias_walk_rad_s_sqrt_s: The bias then wanders as a random walk of this intensity.
         detector: Range-bearing detector (noise, field of view, misses, clutter).
     """
 
@@ -213,6 +216,8 @@ class SimConfig:
     min_separation_m: float = 2.0
     path_clearance_m: float = 1.5
     odometry_sigma: tuple[float, float, float] = (0.1, 0.05, 0.02)
+    odometry_yaw_bias_rad_s: float = 0.0
+    odometry_yaw_bias_walk_rad_s_sqrt_s: float = 0.0
     detector: LandmarkDetectorConfig = field(default_factory=LandmarkDetectorConfig)
 
 
@@ -243,10 +248,18 @@ def simulate_dataset(config: SimConfig, rng: np.random.Generator) -> SlamDataset
     odo = np.empty((c.n_steps, 3))
     steps, rng_r, rng_b, ids = [], [], [], []
     sig = np.asarray(c.odometry_sigma, dtype=float)
+    bias = float(c.odometry_yaw_bias_rad_s)
+    biases = np.empty(c.n_steps)
     for t in range(1, c.n_steps + 1):
         new, _, _ = motion(poses[-1], u_true, c.dt)
         poses.append(new)
         odo[t - 1] = u_true + sig * rng.standard_normal(3)
+        if (
+            c.odometry_yaw_bias_walk_rad_s_sqrt_s > 0
+        ):  # (no draw otherwise: the other regimes stay as they were)
+            bias += c.odometry_yaw_bias_walk_rad_s_sqrt_s * np.sqrt(c.dt) * rng.standard_normal()
+        odo[t - 1, 2] += bias
+        biases[t - 1] = bias
         det = detector.detect(new, rng)
         steps += [t] * len(det)
         rng_r.append(det.ranges)
@@ -266,6 +279,9 @@ def simulate_dataset(config: SimConfig, rng: np.random.Generator) -> SlamDataset
         initial_pose=np.zeros(3),
         true_poses=np.array(poses),
         true_landmarks=landmarks,
+        extra={"odometry_yaw_bias_rad_s": biases}
+        if c.odometry_yaw_bias_rad_s or c.odometry_yaw_bias_walk_rad_s_sqrt_s
+        else {},
     )
 
 
@@ -339,6 +355,8 @@ def victoria_park(path: str | os.PathLike[str] | None = None, *, strip_ids: bool
 
 #: Test regimes for association without ids (each a :class:`SimConfig`; see :func:`regime_config`).
 REGIMES: tuple[str, ...] = ("dense", "noisy", "cluttered", "long_loop")
+#: A further regime, for the odometry self-calibration: the yaw rate carries a wandering bias.
+BIASED_REGIME = "yaw_biased"
 
 
 def regime_config(name: str) -> SimConfig:
@@ -349,7 +367,9 @@ def regime_config(name: str) -> SimConfig:
     * ``"noisy"``: 40 landmarks, odometry noise ``(0.2 m/s, 0.1 m/s, 0.04 rad/s)`` and range-bearing noise
       ``(0.25 m, 2.5 degrees)``, two laps;
     * ``"cluttered"``: 50 landmarks, 20 % misses and 1.5 clutter detections a scan, two laps;
-    * ``"long_loop"``: 120 landmarks around a 40 m loop driven at 4 m/s, one lap and a half.
+    * ``"long_loop"``: 120 landmarks around a 40 m loop driven at 4 m/s, one lap and a half;
+    * ``"yaw_biased"`` (:data:`BIASED_REGIME`): 40 landmarks, two laps, and a yaw-rate bias of 0.03 rad/s
+      (1.5x the white yaw-rate sigma, 15 % of the turn rate) wandering at 0.005 rad/s per sqrt(s).
     """
     if name == "dense":
         det = LandmarkDetectorConfig(
@@ -386,7 +406,20 @@ def regime_config(name: str) -> SimConfig:
             landmark_band_m=8.0,
             detector=det,
         )
-    raise SwarmInputError("regime", f"unknown regime {name!r}", f"use one of {', '.join(REGIMES)}")
+    if name == BIASED_REGIME:
+        det = LandmarkDetectorConfig(
+            max_range_m=8.0, fov_rad=np.pi, range_sigma_m=0.1, bearing_sigma_rad=np.deg2rad(1.0)
+        )
+        return SimConfig(
+            n_steps=630,
+            n_landmarks=40,
+            min_separation_m=2.5,
+            odometry_yaw_bias_rad_s=0.03,
+            odometry_yaw_bias_walk_rad_s_sqrt_s=0.005,
+            detector=det,
+        )
+    names = ", ".join((*REGIMES, BIASED_REGIME))
+    raise SwarmInputError("regime", f"unknown regime {name!r}", f"use one of {names}")
 
 
 def regime_dataset(name: str, seed: int) -> SlamDataset:

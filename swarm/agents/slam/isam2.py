@@ -47,6 +47,11 @@ def L(j: int) -> int:
     return gtsam.symbol("l", j)
 
 
+def B(s: int) -> int:
+    """Key of the odometry's yaw-rate bias over segment ``s``."""
+    return gtsam.symbol("b", s)
+
+
 def _tangent_to_world(yaw: float) -> np.ndarray:
     T = np.eye(3)
     T[:2, :2] = rot2(yaw)
@@ -74,6 +79,9 @@ class Isam2Slam:
             odometry (a conservative covariance: the queued sightings are left out), and the same final graph
             is built either way. With nn/jcbb only steps without detections are deferred (their queue is
             exact: the newest pose is the last estimate composed with the odometry, its covariance propagated).
+        wildfire_threshold: Smoothing mode: iSAM2's Gauss-Newton wildfire threshold (GTSAM's default 0.001):
+            reading an estimate back-substitutes only where the update changed the solution by more than this
+            (tangent units: m, rad); larger is cheaper and less exact until :meth:`finalize` settles it.
     """
 
     def __init__(
@@ -88,6 +96,7 @@ class Isam2Slam:
         track_pose_cov: bool = True,
         refresh_every: int = 10,
         max_deferred_scans: int = 0,
+        wildfire_threshold: float = 0.001,
     ) -> None:
         if mode not in ("smoothing", "ekf"):
             raise SwarmInputError("mode", f"unknown iSAM2 mode {mode!r}", "use 'smoothing' or 'ekf'")
@@ -117,6 +126,7 @@ class Isam2Slam:
             params.enableRelinearization = False
             params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(0.0))
         else:
+            params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(wildfire_threshold))
             params.setRelinearizeThreshold(relinearize_threshold)
             params.relinearizeSkip = relinearize_skip
         self.isam = gtsam.ISAM2(params)
@@ -161,6 +171,11 @@ class Isam2Slam:
         self.log = AssociationLog()
         self.n_deleted = 0
         self.n_merged = 0
+        # Odometry self-calibration (smoothing mode): a yaw-rate bias per segment of steps, a random walk.
+        self.bias_on = mode == "smoothing" and config.odometry_yaw_bias_walk_rad_s_sqrt_s > 0
+        self._bias_seg = -1  # newest bias segment in the graph (or queue)
+        self._bias = 0.0  # the bias the odometry is corrected with (last read from the estimate)
+        self._bias_t = 0.0  # time since the newest segment began (s)
 
     # ------------------------------------------------------------------ protocol
     @property
@@ -216,6 +231,17 @@ class Isam2Slam:
         self.flush(force=True)
         return gtsam.utilities.extractPose2(self.isam.calculateEstimate())
 
+    def yaw_bias(self) -> np.ndarray:
+        """The smoothed odometry yaw-rate bias of every step ``(k,)`` (rad/s, the error of the measured yaw
+        rate: the estimator turns by ``yaw_rate - b``; zeros when the self-calibration is off): step ``t``
+        (pose ``t`` to ``t+1``) carries its segment's value."""
+        if not self.bias_on or self._bias_seg < 0:
+            return np.zeros(self.k)
+        self.flush(force=True)
+        est = self.isam.calculateEstimate()
+        seg = np.array([est.atVector(B(s))[0] for s in range(self._bias_seg + 1)])
+        return seg[np.arange(self.k) // self.config.odometry_yaw_bias_segment_steps]
+
     def graph(self) -> gtsam.NonlinearFactorGraph:
         """Every factor added so far (for a batch solution of the same problem)."""
         self.flush(force=True)
@@ -231,7 +257,8 @@ class Isam2Slam:
         self._pending = self._prediction(u, dt)
         self.step += 1
 
-    def _prediction(self, u: np.ndarray, dt: float) -> tuple:
+    def _prediction(self, u_raw: np.ndarray, dt: float) -> tuple:
+        u = u_raw - np.array([0.0, 0.0, self._bias]) if self.bias_on else u_raw
         delta = u * dt
         pred, F1, G = motion(self._pose, u, dt)
         GQG = G @ self._Q @ G.T
@@ -243,7 +270,7 @@ class Isam2Slam:
         J[:2, :2] = rot2(-delta[2])
         cov = J @ (dt**2 * self._Q) @ J.T
         noise = gtsam.noiseModel.Gaussian.Covariance(cov)
-        return (gtsam.Pose2(*delta), noise, pred, F, Q_total, u, dt, GQG)
+        return (gtsam.Pose2(*delta), noise, pred, F, Q_total, u_raw, dt, GQG)
 
     def _refresh_pose(self) -> None:
         """Replace the dead-reckoned latest pose by iSAM2's estimate (a partial back-substitution); a queue of
@@ -252,6 +279,8 @@ class Isam2Slam:
             self._commit_queue()
             est = self.isam.calculateEstimatePose2(X(self.k))
             self._pose = np.array([est.x(), est.y(), est.theta()])
+            if self.bias_on and self._bias_seg >= 0:
+                self._bias = float(self.isam.calculateEstimateVector(B(self._bias_seg))[0])
             self._base_pose = self._pose.copy()
             self._pose_exact = True
             self._stale_steps = 0
@@ -498,7 +527,10 @@ class Isam2Slam:
         k1 = self.k + 1
         graph = self._queue_graph
         values = self._queue_values
-        graph.add(gtsam.BetweenFactorPose2(X(self.k), X(k1), delta, noise))
+        if self.bias_on:
+            self._add_biased_odometry(graph, values, delta, pred)
+        else:
+            graph.add(gtsam.BetweenFactorPose2(X(self.k), X(k1), delta, noise))
         values.insert(X(k1), gtsam.Pose2(*pred))
         obs_noise = self._obs_noise
         new_set = set(new_rows)
@@ -520,6 +552,59 @@ class Isam2Slam:
             return False
         self._commit_queue()
         return True
+
+    def _add_biased_odometry(self, graph, values, delta, pred) -> None:
+        """The odometry of one step with the bias state: a ``BetweenFactorPose2`` for the translation (its
+        heading left free) and, for the heading, the linear (hence exact) ``yaw_{k+1} - yaw_k + b_s dt =
+        yaw_rate dt`` as a ``LinearContainerFactor`` on ``(x_k, x_{k+1}, b_s)`` in their tangent coordinates
+        (a Pose2's tangent heading is exactly its heading change). A new segment adds ``b_s`` with a random-walk
+        factor from ``b_{s-1}``."""
+        cfg = self.config
+        k, k1 = self.k, self.k + 1
+        dt = float(self._pending[6])
+        seg = k // cfg.odometry_yaw_bias_segment_steps
+        if seg != self._bias_seg:
+            values.insert(B(seg), np.array([self._bias]))
+            if self._bias_seg < 0:
+                graph.add(
+                    gtsam.PriorFactorVector(
+                        B(seg),
+                        np.zeros(1),
+                        gtsam.noiseModel.Isotropic.Sigma(1, cfg.odometry_yaw_bias_sigma_rad_s),
+                    )
+                )
+            else:
+                sigma = cfg.odometry_yaw_bias_walk_rad_s_sqrt_s * np.sqrt(max(self._bias_t, 1e-9))
+                graph.add(
+                    gtsam.BetweenFactorVector(
+                        B(self._bias_seg), B(seg), np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, sigma)
+                    )
+                )
+            self._bias_seg = seg
+            self._bias_t = 0.0
+        self._bias_t += dt
+        cov = np.array(self._pending[1].covariance())
+        cov[2, :] = cov[:, 2] = 0.0
+        cov[2, 2] = 1.0  # 1 rad: the heading increment is the linear factor's
+        graph.add(gtsam.BetweenFactorPose2(X(k), X(k1), delta, gtsam.noiseModel.Gaussian.Covariance(cov)))
+        yaw_k = float(self._pose[2])
+        dyaw_raw = float(self._pending[5][2]) * dt
+        e0 = float(wrap_angle(pred[2] - yaw_k - dyaw_raw)) + self._bias * dt  # residual at the guess (~0)
+        lin = gtsam.Values()
+        lin.insert(X(k), gtsam.Pose2(*self._pose))
+        lin.insert(X(k1), gtsam.Pose2(*pred))
+        lin.insert(B(seg), np.array([self._bias]))
+        jf = gtsam.JacobianFactor(
+            X(k),
+            np.array([[0.0, 0.0, -1.0]]),
+            X(k1),
+            np.array([[0.0, 0.0, 1.0]]),
+            B(seg),
+            np.array([[dt]]),
+            np.array([-e0]),
+            gtsam.noiseModel.Diagonal.Sigmas(np.array([dt * float(np.sqrt(self._Q[2, 2]))])),
+        )
+        graph.add(gtsam.LinearContainerFactor(jf, lin))
 
     def _commit_queue(self) -> None:
         """Run one ``ISAM2.update`` on every queued factor and value."""

@@ -118,6 +118,13 @@ class SlamConfig:
             the other reading, a landmark not mapped yet, and when a loop closes with a pose uncertainty of
             metres the wide gate around an old landmark takes in new ones (on the ``long_loop`` regime, seed 1,
             a tree never seen before was paired with a mapped one 4.8 m away, and the map split 72 landmarks).
+        odometry_yaw_bias_walk_rad_s_sqrt_s: iSAM2 (smoothing mode) only: online self-calibration of a
+            yaw-rate bias in the odometry (a heading error that is not white: a steering offset, a tyre radius),
+            modelled as a random walk of this intensity (rad/s per sqrt(s)); 0 turns it off. The bias is a
+            state of the factor graph, one value per ``odometry_yaw_bias_segment_steps`` steps: each step's
+            heading increment is ``(yaw_rate - b) dt``, ``b`` the error of the measured rate (see :class:`~swarm.agents.slam.isam2.Isam2Slam`).
+        odometry_yaw_bias_segment_steps: Steps that share one bias value.
+        odometry_yaw_bias_sigma_rad_s: Prior standard deviation of the bias at step 0 (rad/s).
     """
 
     odometry_sigma: tuple[float, float, float] = (0.05, 0.05, 0.02)
@@ -133,6 +140,9 @@ class SlamConfig:
     initial_pose_sigma: tuple[float, float, float] = (1e-3, 1e-3, 1e-4)
     merge_duplicates: bool = True
     recover_unambiguous: bool = False
+    odometry_yaw_bias_walk_rad_s_sqrt_s: float = 0.0
+    odometry_yaw_bias_segment_steps: int = 10
+    odometry_yaw_bias_sigma_rad_s: float = 0.01
 
     def __post_init__(self) -> None:
         if self.association not in ASSOCIATIONS:
@@ -152,6 +162,14 @@ class SlamConfig:
             )
         if self.min_hits < 1:
             raise SwarmInputError("min_hits", f"must be >= 1, got {self.min_hits}")
+        for name in ("odometry_yaw_bias_walk_rad_s_sqrt_s", "odometry_yaw_bias_sigma_rad_s"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise SwarmInputError(name, f"must be a non-negative number, got {v}", "0 turns it off")
+        if self.odometry_yaw_bias_segment_steps < 1:
+            raise SwarmInputError(
+                "odometry_yaw_bias_segment_steps", f"must be >= 1, got {self.odometry_yaw_bias_segment_steps}"
+            )
 
     @property
     def R(self) -> np.ndarray:
