@@ -129,6 +129,10 @@ class Isam2Slam:
             params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(wildfire_threshold))
             params.setRelinearizeThreshold(relinearize_threshold)
             params.relinearizeSkip = relinearize_skip
+        if mode == "smoothing" and config.odometry_yaw_bias_walk_rad_s_sqrt_s > 0:
+            # With the bias state, Cholesky met an indeterminate pivot on Victoria Park (with the ids, step 4701);
+            # QR does not.
+            params.setFactorization("QR")
         self.isam = gtsam.ISAM2(params)
         pose0 = np.array(initial_pose, dtype=float).reshape(3)
         pose0[2] = wrap_angle(pose0[2])
