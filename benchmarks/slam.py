@@ -191,14 +191,20 @@ def heading_bias_diagnosis(ref_poses: np.ndarray, window: int = 21) -> dict:
     return out
 
 
+#: The odometry self-calibration's setting in the regime table's last columns (SlamConfig; off by default).
+REGIME_CALIBRATION = {"odometry_yaw_bias_walk_rad_s_sqrt_s": 0.005}
+
+
 def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
-    """JCBB against the true ids on the simulated regimes: EKF vs EKF with ids, iSAM2 vs batch LM with ids."""
-    from swarm.agents.slam.datasets import REGIMES, regime_dataset
+    """JCBB against the true ids on the simulated regimes: EKF vs EKF with ids, iSAM2 vs batch LM with ids, and
+    iSAM2 with the odometry yaw-bias self-calibration (``REGIME_CALIBRATION``) vs batch LM with ids; the last
+    regime, ``yaw_biased``, has a wandering yaw-rate bias in its odometry."""
+    from swarm.agents.slam.datasets import BIASED_REGIME, REGIMES, regime_dataset
     from swarm.agents.slam.isam2 import batch_with_ids
     from swarm.agents.slam.metrics import ate
 
     rows = []
-    for name in REGIMES:
+    for name in (*REGIMES, BIASED_REGIME):
         for seed in seeds:
             ds = regime_dataset(name, seed)
             if steps:
@@ -210,6 +216,13 @@ def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
             lm = batch_with_ids(ds, cfg)
             t0 = time.process_time()
             isam = run_slam(ds, make_estimator("isam2", cfg, ds.initial_pose, track_pose_cov=False))
+            isam_cpu = time.process_time() - t0
+            cal = run_slam(
+                ds,
+                make_estimator(
+                    "isam2", replace(cfg, **REGIME_CALIBRATION), ds.initial_pose, track_pose_cov=False
+                ),
+            )
             rows.append(
                 {
                     "regime": name,
@@ -222,7 +235,9 @@ def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
                     "batch_lm_known_ate_m": ate(lm, ds.true_poses),
                     "isam2_jcbb_ate_m": ate(isam.poses, ds.true_poses),
                     "isam2_jcbb_landmarks": len(isam.landmarks),
-                    "isam2_jcbb_cpu_seconds": time.process_time() - t0,
+                    "isam2_jcbb_cpu_seconds": isam_cpu,
+                    "isam2_calibrated_ate_m": ate(cal.poses, ds.true_poses),
+                    "isam2_calibrated_landmarks": len(cal.landmarks),
                     "ekf_diagnostics": ekf.diagnostics,
                     "isam2_diagnostics": isam.diagnostics,
                 }
@@ -231,7 +246,8 @@ def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
             print(
                 f"{name:<10}{seed:>5}{seen:>6}{r['ekf_jcbb_ate_m'] / r['ekf_known_ate_m']:>9.2f}"
                 f"{r['ekf_jcbb_landmarks']:>6}{r['isam2_jcbb_ate_m'] / r['batch_lm_known_ate_m']:>11.2f}"
-                f"{r['isam2_jcbb_landmarks']:>6}",
+                f"{r['isam2_jcbb_landmarks']:>6}"
+                f"{r['isam2_calibrated_ate_m'] / r['batch_lm_known_ate_m']:>9.2f}{r['isam2_calibrated_landmarks']:>6}",
                 flush=True,
             )
     return rows
@@ -274,7 +290,8 @@ def main() -> int:
     regimes = []
     if "regimes" in parts:
         print(
-            f"\n{'regime':<10}{'seed':>5}{'seen':>6}{'EKF x':>9}{'M':>6}{'iSAM2 x':>11}{'M':>6}   (ATE ratios)"
+            f"\n{'regime':<10}{'seed':>5}{'seen':>6}{'EKF x':>9}{'M':>6}{'iSAM2 x':>11}{'M':>6}{'cal. x':>9}{'M':>6}"
+            "   (ATE ratios; cal.: iSAM2 with the yaw-bias calibration)"
         )
         regimes = regime_rows([0] if args.quick else [0, 1, 2], 400 if args.quick else None)
 

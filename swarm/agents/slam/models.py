@@ -122,7 +122,11 @@ class SlamConfig:
             yaw-rate bias in the odometry (a heading error that is not white: a steering offset, a tyre radius),
             modelled as a random walk of this intensity (rad/s per sqrt(s)); 0 turns it off. The bias is a
             state of the factor graph, one value per ``odometry_yaw_bias_segment_steps`` steps: each step's
-            heading increment is ``(yaw_rate - b) dt``, ``b`` the error of the measured rate (see :class:`~swarm.agents.slam.isam2.Isam2Slam`).
+            heading increment is ``(yaw_rate - b) dt``, ``b`` the error of the measured rate (built-in GTSAM
+            factors only; see ``Isam2Slam._add_biased_odometry``), and iSAM2 then factorises by QR. Off by
+            default: on the ``yaw_biased`` regime (a 0.03 rad/s bias wandering at 0.005 rad/s/sqrt(s)) it takes
+            JCBB from 20x batch LM with the ids to 0.2x, but on Victoria Park without ids, where association
+            errors feed the bias, it made the whole run worse (309 landmarks for 151, against 193 without).
         odometry_yaw_bias_segment_steps: Steps that share one bias value.
         odometry_yaw_bias_sigma_rad_s: Prior standard deviation of the bias at step 0 (rad/s).
     """
