@@ -133,7 +133,7 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
         out["batch_lm_seconds"] = time.perf_counter() - t1
         poses = gtsam.utilities.extractPose2(lm)
         out["rms_vs_batch_lm_m"] = float(np.sqrt(np.mean(np.sum((poses[:, :2] - res.poses[:, :2]) ** 2, 1))))
-        out["graph_error_isam2"] = float(graph.error(est.isam.calculateEstimate()))
+        out["graph_error_isam2"] = float(graph.error(est.isam.calculateBestEstimate()))
         out["graph_error_batch_lm"] = float(graph.error(lm))
         out["batch_lm_poses"] = poses
         # The yardstick for a run without ids: this solution's own position uncertainty, the RMS over every
