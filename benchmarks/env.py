@@ -1,6 +1,6 @@
 """Speed of the delivery env next to its peers: real-time factor at 1-1000 drones, with a per-stage breakdown.
 
-Run: ``.venv/bin/python benchmarks/env.py`` (writes ``benchmarks/results/env.json``). Peers run side by side in
+Run: ``.venv/bin/python benchmarks/env.py`` (writes ``benchmarks/results/env.json``). Peers run size by size in
 the same invocation through ``benchmarks/peers.py`` (each in its own virtualenv, driven by a subprocess; see
 that file for the one command that installs them); a peer that is not installed is reported as such.
 
@@ -97,6 +97,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=RESULTS / "env.json")
     a = p.parse_args(argv)
     rows: list[dict[str, Any]] = []
+    peers: list[dict[str, Any]] = []
+    run_peers = None
+    if not a.no_peers:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        try:
+            from peers import run_peers  # benchmarks/peers.py
+        except ImportError as e:
+            print(f"peers: not available ({e})", file=sys.stderr)
+    # size by size, the swarm and then the peers at that size: the machine's speed drifts over minutes (it is
+    # shared), so each ratio compares runs taken back to back
     for n in a.drones:
         for physics in a.physics:
             if physics == "drake" and n > a.drake_max:
@@ -105,15 +115,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(r)
             print(f"swarm/{physics:5s} {n:5d} drones: {_fmt(r['rtf'])} real time, "
                   f"{r['us_per_drone_step']:.1f} us/drone-step", file=sys.stderr, flush=True)  # fmt: skip
-    peers: list[dict[str, Any]] = []
-    if not a.no_peers:
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
-        try:
-            from peers import run_peers  # benchmarks/peers.py
-        except ImportError as e:
-            print(f"peers: not available ({e})", file=sys.stderr)
-        else:
-            peers = run_peers(a.peer_drones, 10.0 * a.seconds_scale, wall_cap_s=a.peer_wall_cap)
+        if run_peers is not None and n in a.peer_drones:
+            peers += run_peers([n], 10.0 * a.seconds_scale, wall_cap_s=a.peer_wall_cap)
     # table: real-time factor per fleet size
     names = [f"swarm {ph}" for ph in a.physics] + sorted({q.get("peer", "?") for q in peers})
     print("\n| drones | " + " | ".join(names) + " |")
@@ -127,6 +130,11 @@ def main(argv: list[str] | None = None) -> int:
                 hit = [q for q in peers if q.get("peer") == name and q.get("drones") == n]
             cells.append(_fmt(hit[0].get("rtf")) if hit and hit[0].get("rtf") else "-")
         print(f"| {n} | " + " | ".join(cells) + " |")
+    gym = {q["drones"]: q["rtf"] for q in peers if q.get("peer") == "gym-pybullet-drones" and q.get("rtf")}
+    if gym:
+        print("\nagainst gym-pybullet-drones (measured back to back): " + "; ".join(
+            f"{n} drones: " + ", ".join(f"{r['physics']} {r['rtf'] / gym[n]:.1f}x" for r in rows if r["drones"] == n)
+            for n in a.drones if n in gym))  # fmt: skip
     print("\nper-stage share of env.step (swarm):")
     print("| physics | drones | us/drone-step | " + " | ".join(STAGES) + " |")
     print("|---" * (len(STAGES) + 3) + "|")
