@@ -12,6 +12,8 @@ Both physics paths are measured: ``drake`` (the default: one ``MultibodyPlant``)
 batched path, :mod:`swarm.world.fleet_physics`). Reported per case:
 
 * ``RTF``: simulated seconds per wall second of ``env.step`` (construction and ``reset`` apart, as ``build_s``);
+  with ``--repeats R`` every case (swarm and peers, size by size) runs R times and the fastest counts
+  (``rtf_all`` in the JSON has each), since on a shared machine noise only ever slows a run down;
 * ``us/drone-step``: wall time per drone per env step (0.1 s simulated);
 * the share of each pipeline stage (``env.stage_clock``: actions, controller, physics, sensors, energy,
   estimators, sites, safety, rewards, observations, plumbing; on the fast path the controller, physics and
@@ -72,6 +74,19 @@ def run_swarm(
     }  # fmt: skip
 
 
+def _best(rows: list[dict[str, Any]], key: tuple[str, ...]) -> list[dict[str, Any]]:
+    """One row per ``key``: the fastest of its repeats (a row without a real-time factor only if none has one),
+    with ``repeats`` (how many were run) and ``rtf_all`` (each repeat's figure) added."""
+    best: dict[tuple, dict[str, Any]] = {}
+    seen: dict[tuple, list] = {}
+    for r in rows:
+        k = tuple(r.get(f) for f in key)
+        seen.setdefault(k, []).append(r.get("rtf"))
+        if k not in best or (r.get("rtf") or 0.0) > (best[k].get("rtf") or 0.0):
+            best[k] = r
+    return [dict(best[k], repeats=len(seen[k]), rtf_all=seen[k]) for k in best]
+
+
 def _fmt(x: float | None) -> str:
     return "-" if x is None else (f"{x:.2f}x" if x < 10 else f"{x:.1f}x")
 
@@ -94,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
         help="fleet sizes for the peers (their 1000-drone builds take 7-10 min)",
     )
     p.add_argument("--peer-wall-cap", type=float, default=60.0, help="wall seconds per peer run")
+    p.add_argument(
+        "--repeats", type=int, default=1, help="runs of every case (size by size); the best counts"
+    )
     p.add_argument("--out", type=Path, default=RESULTS / "env.json")
     a = p.parse_args(argv)
     rows: list[dict[str, Any]] = []
@@ -108,15 +126,20 @@ def main(argv: list[str] | None = None) -> int:
     # size by size, the swarm and then the peers at that size: the machine's speed drifts over minutes (it is
     # shared), so each ratio compares runs taken back to back
     for n in a.drones:
-        for physics in a.physics:
-            if physics == "drake" and n > a.drake_max:
-                continue
-            r = run_swarm(n, SIM_SECONDS.get(n, 1.0) * a.seconds_scale, physics=physics, hover=a.hover)
-            rows.append(r)
-            print(f"swarm/{physics:5s} {n:5d} drones: {_fmt(r['rtf'])} real time, "
-                  f"{r['us_per_drone_step']:.1f} us/drone-step", file=sys.stderr, flush=True)  # fmt: skip
-        if run_peers is not None and n in a.peer_drones:
-            peers += run_peers([n], 10.0 * a.seconds_scale, wall_cap_s=a.peer_wall_cap)
+        for _ in range(
+            a.repeats
+        ):  # the best of the repeats counts (timeit's rule: noise only ever slows down)
+            for physics in a.physics:
+                if physics == "drake" and n > a.drake_max:
+                    continue
+                r = run_swarm(n, SIM_SECONDS.get(n, 1.0) * a.seconds_scale, physics=physics, hover=a.hover)
+                rows.append(r)
+                print(f"swarm/{physics:5s} {n:5d} drones: {_fmt(r['rtf'])} real time, "
+                      f"{r['us_per_drone_step']:.1f} us/drone-step", file=sys.stderr, flush=True)  # fmt: skip
+            if run_peers is not None and n in a.peer_drones:
+                peers += run_peers([n], 10.0 * a.seconds_scale, wall_cap_s=a.peer_wall_cap)
+    rows = _best(rows, ("physics", "drones"))
+    peers = _best(peers, ("peer", "drones"))
     # table: real-time factor per fleet size
     names = [f"swarm {ph}" for ph in a.physics] + sorted({q.get("peer", "?") for q in peers})
     print("\n| drones | " + " | ".join(names) + " |")
