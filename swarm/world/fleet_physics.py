@@ -20,8 +20,7 @@
   Crashes into buildings, obstacles and other drones are detected analytically by the env's safety rules,
   not by a contact solver;
 - sleep, as the env's Drake bridge does (:mod:`swarm.env.physics`): a drone whose command and rotor speeds
-  have been zero and whose speed has stayed under :data:`FAST_SLEEP_STICTION_FRACTION` of the stiction speed
-  (angular :data:`SLEEP_RATE_RAD_S`)
+  have been zero and whose speed has stayed under :data:`FAST_SLEEP_SPEED_M_S` (angular :data:`SLEEP_RATE_RAD_S`)
   for :data:`SLEEP_AFTER_S` keeps its pose at zero velocity without integrating its contacts (its gusts run
   on), and wakes in the first call whose command is non-zero, when its state is set, or when its mass
   changes (it then settles to the new load on its legs and sleeps again). The drones do not touch each
@@ -55,12 +54,11 @@ SLEEP_AFTER_S = 0.2
 #: "At rest": speed (m/s) and angular rate (rad/s) below these, every rotor below 1 rad/s.
 SLEEP_SPEED_M_S = 2e-3
 SLEEP_RATE_RAD_S = 2e-2
-#: The fast path's "at rest" speed, as a fraction of the contact's stiction speed ``v_s``. Its friction is
-#: regularised (force ``mu f_n v / v_s`` below ``v_s``, as the Drake world's penalty contact), so a parked drone
-#: in gusts creeps at ``v = v_s |f_t| / (mu f_n)`` (1-3 cm/s in the default scenario's gusts) where static
-#: friction (and Drake's SAP contact) holds it still: below ``0.1 v_s`` its tangential load is under a tenth of
-#: the friction limit, and asleep it is held still.
-FAST_SLEEP_STICTION_FRACTION = 0.1
+#: The fast path's speed for "at rest" (m/s). Its friction is regularised (force ``mu f_n v / v_s`` below the
+#: stiction speed ``v_s``, as the Drake world's penalty contact), so a parked drone in gusts creeps at
+#: ``v_s |f_t| / (mu f_n)``, about 1 cm/s in the default scenario's gusts, where static friction (and Drake's
+#: SAP contact) holds it still; asleep it is held still.
+FAST_SLEEP_SPEED_M_S = 2e-2
 
 
 @dataclass(frozen=True)
@@ -483,8 +481,7 @@ def drone_periods(
             p_leg, v_leg, cmd,
         )  # fmt: skip
     if not sleeping:
-        v_rest = FAST_SLEEP_STICTION_FRACTION * v_stiction
-        still = (vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2 < v_rest * v_rest) and (
+        still = (vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2 < FAST_SLEEP_SPEED_M_S**2) and (
             omega[i, 0] ** 2 + omega[i, 1] ** 2 + omega[i, 2] ** 2 < SLEEP_RATE_RAD_S**2
         )
         for r in range(4):
@@ -715,5 +712,5 @@ class FleetPhysics:
 
 __all__ = [
     "BROAD_PHASE_MARGIN_M", "Boxes", "FleetParams", "FleetPhysics", "GUST_BLOCK", "DEFAULT_SUBSTEP_S", "SLEEP_AFTER_S",
-    "SLEEP_RATE_RAD_S", "SLEEP_SPEED_M_S", "FAST_SLEEP_STICTION_FRACTION",
+    "SLEEP_RATE_RAD_S", "SLEEP_SPEED_M_S", "FAST_SLEEP_SPEED_M_S",
 ]  # fmt: skip
