@@ -26,9 +26,11 @@ import time
 
 import numpy as np
 
+from swarm.errors import SwarmInputError
+from swarm.world.actuation import FleetActuation
 from swarm.world.fleet_physics import SLEEP_AFTER_S, SLEEP_RATE_RAD_S, SLEEP_SPEED_M_S
-from swarm.world.plant import DEFAULT_STEP_S, make_simulator, make_swarm_diagram, unpack_states
-from swarm.world.plant_kernels import fleet_rows_from_plant
+from swarm.world.plant import DEFAULT_STEP_S, make_simulator, make_swarm_diagram
+from swarm.world.plant_kernels import fleet_rows_from_state, rest_after_step, wake_before_step
 
 #: A moving or commanded drone within this distance (m, centre to centre) wakes a sleeping one (two drones
 #: of the default airframe touch at about 0.6 m; at 10 m/s a drone covers 0.1 m per period).
@@ -41,7 +43,14 @@ START_AT_REST_M = 0.01
 class SwarmPhysics:
     """The Drake simulation of a world's fleet (built once; :meth:`reset` rewinds it)."""
 
-    def __init__(self, world) -> None:
+    def __init__(self, world, actuation: str = "auto") -> None:
+        """``actuation``: ``"external"`` (:mod:`swarm.world.actuation`: the plant alone, the motors, rotors and
+        aerodynamics stepped in compiled calls beside it), ``"systems"`` (as diagram systems) or ``"auto"``
+        (external where it applies: the wind sampled at the plant's step)."""
+        if actuation not in ("auto", "external", "systems"):
+            raise SwarmInputError(
+                "actuation", f"unknown {actuation!r}", "use 'auto', 'external' or 'systems'"
+            )
         self.world = world
         scenario = world.scenario
         self.airframes = world.airframes
@@ -57,27 +66,42 @@ class SwarmPhysics:
             self._scene = FleetCameraScene(self.airframes, world.buildings, self.camera)
         control_s = 1.0 / scenario.rates.control_hz
         self.time_step_s = control_s / math.ceil(control_s / DEFAULT_STEP_S - 1e-9)
+        wind = world.wind
+        if actuation == "auto":  # the external actuation where it applies (see swarm.world.actuation)
+            same_rate = wind is not None and abs(wind.sample_period_s - self.time_step_s) <= 1e-12
+            actuation = "external" if same_rate else "systems"
+        self.actuation_mode = actuation
         self.swarm = make_swarm_diagram(
-            self.airframes, [tuple(p) for p in world.start_poses], buildings=world.buildings, wind=world.wind,
-            command_ports="stacked", time_step=self.time_step_s,
+            self.airframes, [tuple(p) for p in world.start_poses], buildings=world.buildings, wind=wind,
+            command_ports="stacked", time_step=self.time_step_s, actuation=actuation,
         )  # fmt: skip
         self._frames: dict[int, tuple[float, np.ndarray]] = {}
         self.frames_rendered = 0  # since reset, and the wall time spent rendering them
         self.render_wall_s = 0.0
         self.simulator = make_simulator(self.swarm, initial_rotor_speeds="zero")
         self.context = self.simulator.get_mutable_context()
-        self._cmd_port = self.swarm.diagram.GetInputPort("rotor_speed_command")
-        self._state_port = self.swarm.diagram.GetOutputPort("state")
-        self._rotor_port = self.swarm.diagram.GetOutputPort("rotor_speed")
+        plant = self.swarm.plant
         self._plant_ctx = self.swarm.plant_context(self.context)
-        self._bodies = [self.swarm.plant.get_body(b) for b in self.swarm.body_indices]
+        self._bodies = [plant.get_body(b) for b in self.swarm.body_indices]
         self._base_mass = [af.mass_kg for af in self.airframes]
-        # the command's fixed value, written in place each period (half the cost of a new FixValue)
-        self._cmd_value = self._cmd_port.FixValue(self.context, np.zeros(4 * self.n))
+        self._nq = plant.num_positions()
+        self._q_starts = np.array([b.floating_positions_start() for b in self._bodies], dtype=np.int64)
+        self._v_starts = np.array([b.floating_velocities_start_in_v() for b in self._bodies], dtype=np.int64)
+        self.actuation = None
+        if actuation == "external":
+            self.actuation = FleetActuation(self.swarm.actuation)
+            self._input_port = self.swarm.diagram.GetInputPort("generalized_force")
+            self._input_value = self._input_port.FixValue(self.context, np.zeros(plant.num_velocities()))
+        else:
+            self._input_port = self.swarm.diagram.GetInputPort("rotor_speed_command")
+            self._input_value = self._input_port.FixValue(self.context, np.zeros(4 * self.n))
+            self._rotor_port = self.swarm.diagram.GetOutputPort("rotor_speed")
         self._cache_t = -1.0
-        self._cache_states: np.ndarray | None = None
+        self._x = np.zeros(self._nq + plant.num_velocities())
+        self._rows = np.zeros((self.n, 12))
         self.asleep = np.zeros(self.n, dtype=bool)
         self._rest_s = np.zeros(self.n)
+        self._wake = np.zeros(self.n, dtype=bool)
 
     def reset(self, seed: int) -> None:
         """Back to t = 0: drones at their start poses at rest, rotors stopped, gusts reseeded."""
@@ -95,11 +119,15 @@ class SwarmPhysics:
                 body_rates_rad_s=np.zeros(3),
             )  # fmt: skip
             self.set_payload_mass(i, 0.0)
-        self.swarm.set_rotor_speeds(ctx, np.zeros(4 * self.n))
-        aero = self.swarm.aero
-        if aero is not None:
-            aero.reseed(aero.GetMyMutableContextFromRoot(ctx), int(seed))
-        self._cmd_value = self._cmd_port.FixValue(ctx, np.zeros(4 * self.n))
+        if self.actuation is not None:
+            self.actuation.reset(int(seed))
+            self._input_value = self._input_port.FixValue(ctx, np.zeros(self.swarm.plant.num_velocities()))
+        else:
+            self.swarm.set_rotor_speeds(ctx, np.zeros(4 * self.n))
+            aero = self.swarm.aero
+            if aero is not None:
+                aero.reseed(aero.GetMyMutableContextFromRoot(ctx), int(seed))
+            self._input_value = self._input_port.FixValue(ctx, np.zeros(4 * self.n))
         self.simulator.Initialize()
         self._set_asleep(resting)  # at rest on the ground, rotors stopped: asleep from the start
         self._cache_t = -1.0
@@ -111,36 +139,34 @@ class SwarmPhysics:
         cmd = rotor_speed_command_rad_s
         if not (isinstance(cmd, np.ndarray) and cmd.dtype == np.float64 and cmd.shape == (self.n, 4)):
             cmd = np.asarray(cmd, dtype=float).reshape(self.n, 4)
-        commanded = cmd.any(axis=1)  # non-zero (NaN counts as commanded, as != 0 does)
-        if self.asleep.any():
-            wake = self.asleep & commanded
-            movers = ~self.asleep & (commanded | (self._rest_s == 0.0))
-            if movers.any():
-                pos = self.states()[:, :3]
-                d2 = ((pos[self.asleep, None, :] - pos[None, movers, :]) ** 2).sum(axis=2)
-                wake[self.asleep] |= (d2 < WAKE_RADIUS_M**2).any(axis=1)
-            if wake.any():
-                self._set_asleep(self.asleep & ~wake)
-                self._rest_s[wake] = 0.0
+        cmd = np.ascontiguousarray(cmd)
         t0 = self.time_s
-        self._cmd_value.GetMutableData().get_mutable_value().SetFromVector(cmd.reshape(-1))
-        self.simulator.AdvanceTo(t_end_s)
-        self._cache_t = -1.0
-        if commanded.all():  # every drone commanded: none at rest
-            self._rest_s[:] = 0.0
-            return
+        self._read_state(t0, fresh=True)  # the state may have been set since it was read
+        if wake_before_step(cmd, self.asleep, self._rest_s, self._rows, WAKE_RADIUS_M**2, self._wake):
+            self._set_asleep(self.asleep & ~self._wake)
+            self._rest_s[self._wake] = 0.0
+        flat = cmd.reshape(-1)
+        if self.actuation is None:
+            self._input_value.GetMutableData().get_mutable_value().SetFromVector(flat)
+            self.simulator.AdvanceTo(t_end_s)
+        else:  # one actuation step per plant step (the command held)
+            h = self.time_step_s
+            steps = max(1, int(round((t_end_s - t0) / h)))
+            value = self._input_value.GetMutableData().get_mutable_value()
+            for k in range(steps):
+                t = t0 + k * h
+                if k:
+                    self._read_state(t, fresh=True)
+                value.SetFromVector(self.actuation.forces(self._x))
+                self.simulator.AdvanceTo(t_end_s if k == steps - 1 else t + h)
+                self._read_state(self.time_s, fresh=True)
+                self.actuation.update(self._x, t, flat)
+        t1 = self.time_s
+        self._read_state(t1)
         # Who is at rest with the rotors stopped (and has been for SLEEP_AFTER_S) goes to sleep.
-        x = self.states()
-        still = (
-            ~commanded
-            & (np.abs(self.rotor_speeds()).max(axis=1) < 1.0)
-            & ((x[:, 6:9] ** 2).sum(axis=1) < SLEEP_SPEED_M_S**2)
-            & ((x[:, 9:12] ** 2).sum(axis=1) < SLEEP_RATE_RAD_S**2)
-        )
-        self._rest_s = np.where(still, self._rest_s + (self.time_s - t0), 0.0)
-        fall = ~self.asleep & (self._rest_s >= SLEEP_AFTER_S - 1e-9)
-        if fall.any():
-            self._set_asleep(self.asleep | fall)
+        if rest_after_step(cmd, self._rows, self._speeds_view(), self._rest_s, t1 - t0, SLEEP_SPEED_M_S**2,
+                           SLEEP_RATE_RAD_S**2, SLEEP_AFTER_S, self.asleep, self._wake):  # fmt: skip
+            self._set_asleep(self.asleep | self._wake)
 
     def _set_asleep(self, asleep: np.ndarray) -> None:
         for i in np.flatnonzero(asleep != self.asleep):
@@ -152,26 +178,30 @@ class SwarmPhysics:
     def time_s(self) -> float:
         return float(self.context.get_time())
 
+    def _read_state(self, t: float, fresh: bool = False) -> None:
+        """The plant's state vector and the fleet rows at the context's time ``t`` (cached per time, unless
+        ``fresh``; whatever sets the plant's state resets the cache)."""
+        if fresh or self._cache_t != t:
+            self._x[:] = self.swarm.plant.GetPositionsAndVelocities(self._plant_ctx)
+            fleet_rows_from_state(self._x, self._nq, self._q_starts, self._v_starts, self._rows)
+            self._cache_t = t
+
+    def _states_view(self) -> np.ndarray:
+        self._read_state(self.time_s)
+        return self._rows
+
+    def _speeds_view(self) -> np.ndarray:
+        if self.actuation is not None:
+            return self.actuation.speed.reshape(self.n, 4)
+        return np.asarray(self._rotor_port.Eval(self.context)).reshape(self.n, 4)
+
     def states(self) -> np.ndarray:
         """(N, 12): position (m), ZYX roll-pitch-yaw (rad), world velocity (m/s), body rates (rad/s)."""
-        t = self.time_s
-        if self._cache_t != t or self._cache_states is None:
-            raw = self._state_port.Eval(self.context).reshape(self.n, self.swarm.state_size)
-            if self.swarm.floating_joint == "quaternion":
-                out = np.empty((self.n, 12))
-                fleet_rows_from_plant(np.ascontiguousarray(raw), out)
-                self._cache_states = out
-            else:
-                k = unpack_states(raw, self.swarm.floating_joint)
-                self._cache_states = np.concatenate(
-                    [k.position_m, k.rpy_rad, k.velocity_m_s, k.body_rates_rad_s], axis=1
-                )
-            self._cache_t = t
-        return self._cache_states.copy()
+        return self._states_view().copy()
 
     def rotor_speeds(self) -> np.ndarray:
         """(N, 4) actual rotor speeds (rad/s)."""
-        return np.asarray(self._rotor_port.Eval(self.context)).reshape(self.n, 4)
+        return self._speeds_view().copy()
 
     def set_payload_mass(self, i: int, payload_kg: float) -> None:
         """Carry ``payload_kg`` (added to the body's mass; its inertia scales with it).

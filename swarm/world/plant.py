@@ -49,7 +49,9 @@
 Ports of the diagram (``N`` drones, ``nx = 13`` for free bodies, ``12`` with ``floating_joint="rpy"``):
 
 * inputs: ``drone_i.rotor_speed_command`` (4, rad/s) per drone, or one stacked ``rotor_speed_command`` (4N)
-  with ``command_ports="stacked"``;
+  with ``command_ports="stacked"``; with ``actuation="external"`` instead ``generalized_force`` (nv, the
+  plant's applied generalized force: the plant alone, its actuation stepped by
+  :class:`swarm.world.actuation.FleetActuation`; no ``rotor_speed`` or ``wind_velocity`` outputs then);
 * outputs: ``drone_i.state`` (nx) and ``state`` (N*nx, the per-drone blocks one after the other), in the
   plant's layout: free body ``[qw, qx, qy, qz, x, y, z, wx, wy, wz, vx, vy, vz]`` (angular velocity in the
   *world* frame; :func:`unpack_states` converts to body rates and roll-pitch-yaw), rpy joint
@@ -210,6 +212,8 @@ class SwarmDiagram:
     #: proxies or ground.
     rest_tip_height_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     rest_compliance_m_per_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: With ``actuation="external"``: the :class:`swarm.world.actuation.ActuationParams` of the fleet.
+    actuation: object | None = None
 
     @property
     def num_drones(self) -> int:
@@ -844,6 +848,7 @@ def make_swarm_diagram(
     time_step: float = DEFAULT_STEP_S,
     contact: ContactParams | None = None,
     aero_backend: str = "compiled",
+    actuation: str = "systems",
 ) -> SwarmDiagram:
     """Build the swarm's Drake diagram (see the module docstring for the model and the ports).
 
@@ -873,6 +878,11 @@ def make_swarm_diagram(
         time_step: Step of the discrete SAP plant (default 10 ms); 0 for a continuous plant (penalty contact,
             needs an integrator: see :func:`make_simulator`).
         contact: Contact parameters (defaults: :class:`ContactParams`).
+        actuation: ``"systems"`` (the motor bank, ``Propeller`` and aerodynamics as systems of the diagram)
+            or ``"external"``: the plant alone, with the input ``generalized_force`` (nv) that
+            :class:`swarm.world.actuation.FleetActuation` fills before each step with the same actuation
+            (``SwarmDiagram.actuation`` holds its parameters; see :mod:`swarm.world.actuation` for what it
+            needs).
 
     Returns:
         The :class:`SwarmDiagram`.
@@ -889,6 +899,13 @@ def make_swarm_diagram(
         raise SwarmInputError("floating_joint", f"unknown {floating_joint!r}", "use 'quaternion' or 'rpy'")
     if command_ports not in ("per_drone", "stacked"):
         raise SwarmInputError("command_ports", f"unknown {command_ports!r}", "use 'per_drone' or 'stacked'")
+    if actuation not in ("systems", "external"):
+        raise SwarmInputError("actuation", f"unknown {actuation!r}", "use 'systems' or 'external'")
+    if actuation == "external" and (floating_joint != "quaternion" or not motor_dynamics):
+        raise SwarmInputError(
+            "actuation", "'external' needs free bodies with motor dynamics",
+            "use floating_joint='quaternion' and motor_dynamics=True, or actuation='systems'",
+        )  # fmt: skip
     if collision not in COLLISION_MODES:
         raise SwarmInputError(
             "collision", f"unknown {collision!r}", f"use one of {', '.join(COLLISION_MODES)}"
@@ -972,90 +989,103 @@ def make_swarm_diagram(
         q_starts = [j.position_start() for j in joints]
         v_starts = [j.velocity_start() for j in joints]
 
-    # Rotors: one Propeller system for all 4N rotors, command = w^2.
-    infos = []
-    for airframe, body in zip(airframes, bodies, strict=True):
-        kf, km = airframe.propulsion.thrust_coefficient, airframe.propulsion.drag_torque_coefficient
-        for pos, spin in zip(airframe.rotor_positions_m, airframe.spin_directions, strict=True):
-            infos.append(PropellerInfo(body.index(), RigidTransform(pos), kf, -float(spin) * km))
-    propeller = builder.AddNamedSystem("propellers", Propeller(infos))
-    builder.Connect(plant.get_body_poses_output_port(), propeller.get_body_poses_input_port())
-    builder.Connect(propeller.get_spatial_forces_output_port(), plant.get_applied_spatial_force_input_port())
-
     hover_of: dict[int, np.ndarray] = {}
     for a in airframes:  # mass properties are recomputed on every access: once per distinct airframe
         if id(a) not in hover_of:
             hover_of[id(a)] = a.hover_rotor_speeds_rad_s()
     hover = np.concatenate([hover_of[id(a)] for a in airframes])
-    motor_bank = None
-    if motor_dynamics:
-        motor_bank = builder.AddNamedSystem(
-            "motors", MotorBank(airframes, motor_period_s, hover, compiled=aero_backend == "compiled")
-        )
-        builder.Connect(motor_bank.GetOutputPort("mean_square_speed"), propeller.get_command_input_port())
-        command_sink = motor_bank.get_input_port(0)
-        builder.ExportOutput(motor_bank.GetOutputPort("rotor_speed"), "rotor_speed")
-        rotor_speed = motor_bank.GetOutputPort("rotor_speed")
-    else:
-        square = builder.AddNamedSystem("rotor_square", Square(4 * n))
-        builder.Connect(square.get_output_port(0), propeller.get_command_input_port())
-        through = builder.AddNamedSystem("rotor_speed", PassThrough(4 * n))
-        builder.Connect(through.get_output_port(), square.get_input_port(0))
-        command_sink = through.get_input_port()
-        rotor_speed = through.get_output_port()
+    motor_bank = aero = params = None
+    cmd_names: tuple[str, ...] = ()
+    if actuation == "external":
+        from swarm.world.actuation import actuation_params
 
-    if command_ports == "stacked":
-        builder.ExportInput(command_sink, "rotor_speed_command")
-        cmd_names: tuple[str, ...] = ("rotor_speed_command",)
-    else:
-        mux = builder.AddNamedSystem("command_mux", Multiplexer([4] * n))
-        builder.Connect(mux.get_output_port(0), command_sink)
-        cmd_names = tuple(f"drone_{i}.rotor_speed_command" for i in range(n))
-        for i, name in enumerate(cmd_names):
-            builder.ExportInput(mux.get_input_port(i), name)
-
-    # Rotor gyroscopic torque (J_r s_i per rotor): sampled with the aerodynamics when they run, else continuous.
-    gyro_weights = np.concatenate(
-        [a.propulsion.rotor_inertia_kg_m2 * np.asarray(a.spin_directions, dtype=float) for a in airframes]
-    )
-    has_gyro = bool(np.any(gyro_weights != 0.0))
-    aero = None
-    any_drag = drag and any(max(a.linear_drag_n_s_per_m) > 0 for a in airframes)
-    if wind is not None or any_drag:
-        aero = builder.AddNamedSystem(
-            "aero",
-            AeroForces(
-                plant, airframes, q_starts, v_starts, floating_joint, wind or WindParams(), seed, drag,
-                rotor_weights=gyro_weights if has_gyro else None, backend=aero_backend,
-            ),
+        params = actuation_params(
+            airframes, nq=plant.num_positions(), nv=plant.num_velocities(), q_starts=q_starts,
+            v_starts=v_starts, time_step_s=time_step, wind=wind, drag=drag, motor_period_s=motor_period_s,
         )  # fmt: skip
-        builder.Connect(plant.get_state_output_port(), aero.get_input_port(0))
-        if has_gyro:
-            builder.Connect(rotor_speed, aero.GetInputPort("rotor_speed"))
-        builder.ExportOutput(aero.GetOutputPort("wind_velocity"), "wind_velocity")
-    gen_sources = [] if aero is None else [aero.GetOutputPort("generalized_force")]
-    if has_gyro and aero is None:  # no sampled aerodynamics: the continuous (scalar-convertible) system
-        gyro = builder.AddNamedSystem(
-            "rotor_gyroscopic",
-            GyroscopicTorque(
-                plant.num_positions(),
-                plant.num_velocities(),
-                q_starts,
-                v_starts,
-                floating_joint,
-                gyro_weights,
-            ),
+        builder.ExportInput(plant.get_applied_generalized_force_input_port(), "generalized_force")
+    else:
+        # Rotors: one Propeller system for all 4N rotors, command = w^2.
+        infos = []
+        for airframe, body in zip(airframes, bodies, strict=True):
+            kf, km = airframe.propulsion.thrust_coefficient, airframe.propulsion.drag_torque_coefficient
+            for pos, spin in zip(airframe.rotor_positions_m, airframe.spin_directions, strict=True):
+                infos.append(PropellerInfo(body.index(), RigidTransform(pos), kf, -float(spin) * km))
+        propeller = builder.AddNamedSystem("propellers", Propeller(infos))
+        builder.Connect(plant.get_body_poses_output_port(), propeller.get_body_poses_input_port())
+        builder.Connect(
+            propeller.get_spatial_forces_output_port(), plant.get_applied_spatial_force_input_port()
         )
-        builder.Connect(plant.get_state_output_port(), gyro.GetInputPort("state"))
-        builder.Connect(rotor_speed, gyro.GetInputPort("rotor_speed"))
-        gen_sources.append(gyro.GetOutputPort("generalized_force"))
-    if len(gen_sources) == 1:
-        builder.Connect(gen_sources[0], plant.get_applied_generalized_force_input_port())
-    elif gen_sources:
-        total = builder.AddNamedSystem("generalized_forces", Adder(len(gen_sources), plant.num_velocities()))
-        for k, port in enumerate(gen_sources):
-            builder.Connect(port, total.get_input_port(k))
-        builder.Connect(total.get_output_port(), plant.get_applied_generalized_force_input_port())
+
+        if motor_dynamics:
+            motor_bank = builder.AddNamedSystem(
+                "motors", MotorBank(airframes, motor_period_s, hover, compiled=aero_backend == "compiled")
+            )
+            builder.Connect(motor_bank.GetOutputPort("mean_square_speed"), propeller.get_command_input_port())
+            command_sink = motor_bank.get_input_port(0)
+            builder.ExportOutput(motor_bank.GetOutputPort("rotor_speed"), "rotor_speed")
+            rotor_speed = motor_bank.GetOutputPort("rotor_speed")
+        else:
+            square = builder.AddNamedSystem("rotor_square", Square(4 * n))
+            builder.Connect(square.get_output_port(0), propeller.get_command_input_port())
+            through = builder.AddNamedSystem("rotor_speed", PassThrough(4 * n))
+            builder.Connect(through.get_output_port(), square.get_input_port(0))
+            command_sink = through.get_input_port()
+            rotor_speed = through.get_output_port()
+
+        if command_ports == "stacked":
+            builder.ExportInput(command_sink, "rotor_speed_command")
+            cmd_names = ("rotor_speed_command",)
+        else:
+            mux = builder.AddNamedSystem("command_mux", Multiplexer([4] * n))
+            builder.Connect(mux.get_output_port(0), command_sink)
+            cmd_names = tuple(f"drone_{i}.rotor_speed_command" for i in range(n))
+            for i, name in enumerate(cmd_names):
+                builder.ExportInput(mux.get_input_port(i), name)
+
+        # Rotor gyroscopic torque (J_r s_i per rotor): sampled with the aerodynamics when they run, else continuous.
+        gyro_weights = np.concatenate(
+            [a.propulsion.rotor_inertia_kg_m2 * np.asarray(a.spin_directions, dtype=float) for a in airframes]
+        )
+        has_gyro = bool(np.any(gyro_weights != 0.0))
+        any_drag = drag and any(max(a.linear_drag_n_s_per_m) > 0 for a in airframes)
+        if wind is not None or any_drag:
+            aero = builder.AddNamedSystem(
+                "aero",
+                AeroForces(
+                    plant, airframes, q_starts, v_starts, floating_joint, wind or WindParams(), seed, drag,
+                    rotor_weights=gyro_weights if has_gyro else None, backend=aero_backend,
+                ),
+            )  # fmt: skip
+            builder.Connect(plant.get_state_output_port(), aero.get_input_port(0))
+            if has_gyro:
+                builder.Connect(rotor_speed, aero.GetInputPort("rotor_speed"))
+            builder.ExportOutput(aero.GetOutputPort("wind_velocity"), "wind_velocity")
+        gen_sources = [] if aero is None else [aero.GetOutputPort("generalized_force")]
+        if has_gyro and aero is None:  # no sampled aerodynamics: the continuous (scalar-convertible) system
+            gyro = builder.AddNamedSystem(
+                "rotor_gyroscopic",
+                GyroscopicTorque(
+                    plant.num_positions(),
+                    plant.num_velocities(),
+                    q_starts,
+                    v_starts,
+                    floating_joint,
+                    gyro_weights,
+                ),
+            )
+            builder.Connect(plant.get_state_output_port(), gyro.GetInputPort("state"))
+            builder.Connect(rotor_speed, gyro.GetInputPort("rotor_speed"))
+            gen_sources.append(gyro.GetOutputPort("generalized_force"))
+        if len(gen_sources) == 1:
+            builder.Connect(gen_sources[0], plant.get_applied_generalized_force_input_port())
+        elif gen_sources:
+            total = builder.AddNamedSystem(
+                "generalized_forces", Adder(len(gen_sources), plant.num_velocities())
+            )
+            for k, port in enumerate(gen_sources):
+                builder.Connect(port, total.get_input_port(k))
+            builder.Connect(total.get_output_port(), plant.get_applied_generalized_force_input_port())
 
     inspector = scene_graph.model_inspector()
     sleep_handles = []
@@ -1103,6 +1133,7 @@ def make_swarm_diagram(
         sleep_handles=tuple(sleep_handles),
         rest_tip_height_m=rest_tip,
         rest_compliance_m_per_n=rest_c,
+        actuation=params,
     )
 
 

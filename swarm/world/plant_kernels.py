@@ -95,6 +95,66 @@ def aero_update(
 
 
 @numba.njit(cache=True)
+def propeller_forces(x, q_starts, v_starts, rotor_pos, kf, yaw_per_w2, mean_sq, base, gen) -> None:
+    """Drake's ``Propeller`` for every rotor as generalized forces of free bodies, added to ``base`` into ``gen``.
+
+    Rotor ``r`` of drone ``i`` pushes ``k_f m`` along body z at its hub ``rotor_pos[i, r]`` (body frame) and
+    twists ``yaw_per_w2[i, r] m`` about body z, with ``m = mean_sq[4 i + r]`` ((rad/s)^2) and the body
+    rotation of ``x`` (the plant state); ``gen`` (nv) gets ``base`` plus the moment about the body origin
+    (angular rows, world) and the force (translational rows, world). Rows of other joints are copied.
+    """
+    for j in range(gen.shape[0]):
+        gen[j] = base[j]
+    n = q_starts.shape[0]
+    R = np.empty((3, 3))
+    for i in range(n):
+        _rotation(x, q_starts[i], R)
+        z0, z1, z2 = R[0, 2], R[1, 2], R[2, 2]
+        f = 0.0
+        m0 = 0.0
+        m1 = 0.0
+        m2 = 0.0
+        for r in range(4):
+            u = mean_sq[4 * i + r]
+            t = kf[i] * u
+            a, b, c = rotor_pos[i, r, 0], rotor_pos[i, r, 1], rotor_pos[i, r, 2]
+            p0 = R[0, 0] * a + R[0, 1] * b + R[0, 2] * c
+            p1 = R[1, 0] * a + R[1, 1] * b + R[1, 2] * c
+            p2 = R[2, 0] * a + R[2, 1] * b + R[2, 2] * c
+            tz = yaw_per_w2[i, r] * u
+            m0 += t * (p1 * z2 - p2 * z1) + tz * z0
+            m1 += t * (p2 * z0 - p0 * z2) + tz * z1
+            m2 += t * (p0 * z1 - p1 * z0) + tz * z2
+            f += t
+        vs = v_starts[i]
+        gen[vs] += m0
+        gen[vs + 1] += m1
+        gen[vs + 2] += m2
+        gen[vs + 3] += f * z0
+        gen[vs + 4] += f * z1
+        gen[vs + 5] += f * z2
+
+
+@numba.njit(cache=True)
+def fleet_rows_from_state(x, nq, q_starts, v_starts, out) -> None:
+    """The plant's state vector ``x`` (nq + nv) of free bodies to (N, 12) ``[p, rpy, v, body rates]`` rows."""
+    n = q_starts.shape[0]
+    R = np.empty((3, 3))
+    for i in range(n):
+        q0 = q_starts[i]
+        v0 = nq + v_starts[i]
+        _rotation(x, q0, R)
+        out[i, 0], out[i, 1], out[i, 2] = x[q0 + 4], x[q0 + 5], x[q0 + 6]
+        out[i, 3] = math.atan2(R[2, 1], R[2, 2])
+        out[i, 4] = math.asin(min(1.0, max(-1.0, -R[2, 0])))
+        out[i, 5] = math.atan2(R[1, 0], R[0, 0])
+        out[i, 6], out[i, 7], out[i, 8] = x[v0 + 3], x[v0 + 4], x[v0 + 5]
+        w0, w1, w2 = x[v0], x[v0 + 1], x[v0 + 2]
+        for k in range(3):  # body rates: R^T w_world
+            out[i, 9 + k] = R[0, k] * w0 + R[1, k] * w1 + R[2, k] * w2
+
+
+@numba.njit(cache=True)
 def fleet_rows_from_plant(raw: np.ndarray, out: np.ndarray) -> None:
     """(N, 13) free-body plant states ``[q (w,x,y,z), p, w_world, v]`` to (N, 12) ``[p, rpy, v, body rates]``."""
     n = raw.shape[0]
@@ -127,4 +187,70 @@ def motor_update(speed, held, command, lo, hi, e, a1, a2, mean_sq) -> None:
         mean_sq[j] = u * (u + a1[j] * d) + a2[j] * d * d
 
 
-__all__ = ["aero_update", "fleet_rows_from_plant", "motor_update"]
+@numba.njit(cache=True)
+def _commanded(cmd, i) -> bool:
+    """Drone ``i``'s command is non-zero (NaN counts as commanded, as ``!= 0`` does)."""
+    return cmd[i, 0] != 0.0 or cmd[i, 1] != 0.0 or cmd[i, 2] != 0.0 or cmd[i, 3] != 0.0
+
+
+@numba.njit(cache=True)
+def wake_before_step(cmd, asleep, rest_s, rows, radius2, wake) -> bool:
+    """Which sleeping drones wake before a period: a non-zero command (N, 4), or a mover within
+    ``sqrt(radius2)`` of it (centre to centre, ``rows`` (N, 12) the fleet's rows before the period). A mover is
+    awake and commanded or not at rest (``rest_s == 0``). Fills ``wake`` (N,); returns whether any wakes."""
+    n = cmd.shape[0]
+    sleeping = False
+    for i in range(n):
+        wake[i] = False
+        sleeping = sleeping or asleep[i]
+    if not sleeping:
+        return False
+    found = False
+    for i in range(n):
+        if asleep[i] and _commanded(cmd, i):
+            wake[i] = True
+            found = True
+    for j in range(n):
+        if asleep[j] or not (_commanded(cmd, j) or rest_s[j] == 0.0):
+            continue
+        for i in range(n):
+            if asleep[i] and not wake[i]:
+                d0 = rows[i, 0] - rows[j, 0]
+                d1 = rows[i, 1] - rows[j, 1]
+                d2 = rows[i, 2] - rows[j, 2]
+                if d0 * d0 + d1 * d1 + d2 * d2 < radius2:
+                    wake[i] = True
+                    found = True
+    return found
+
+
+@numba.njit(cache=True)
+def rest_after_step(cmd, rows, speeds, rest_s, dt_s, speed2, rate2, after_s, asleep, fall) -> bool:
+    """Time at rest after a period of ``dt_s``: a drone uncommanded, every rotor under 1 rad/s (``speeds``
+    (N, 4)), its speed squared under ``speed2`` and its body rate squared under ``rate2`` (``rows`` (N, 12))
+    adds ``dt_s`` to ``rest_s``, any other restarts it. Fills ``fall`` (N,) with the awake drones at rest
+    for ``after_s``; returns whether any falls asleep."""
+    n = cmd.shape[0]
+    found = False
+    for i in range(n):
+        still = not _commanded(cmd, i)
+        for r in range(4):
+            still = still and abs(speeds[i, r]) < 1.0
+        v2 = rows[i, 6] * rows[i, 6] + rows[i, 7] * rows[i, 7] + rows[i, 8] * rows[i, 8]
+        w2 = rows[i, 9] * rows[i, 9] + rows[i, 10] * rows[i, 10] + rows[i, 11] * rows[i, 11]
+        still = still and v2 < speed2 and w2 < rate2
+        rest_s[i] = rest_s[i] + dt_s if still else 0.0
+        fall[i] = (not asleep[i]) and rest_s[i] >= after_s - 1e-9
+        found = found or fall[i]
+    return found
+
+
+__all__ = [
+    "aero_update",
+    "fleet_rows_from_plant",
+    "fleet_rows_from_state",
+    "motor_update",
+    "propeller_forces",
+    "rest_after_step",
+    "wake_before_step",
+]
