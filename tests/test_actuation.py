@@ -74,21 +74,24 @@ def test_free_flight_in_gusts_equals_the_systems_path_to_rounding(world):
 
 def test_takeoff_landing_and_sleep_equal_the_systems_path(world):
     """From the pads: rest (asleep), climb, hover with collective and yaw changes, stop the rotors of two drones
-    in the air (they drop onto their legs), then they sleep again."""
+    in the air (they drop onto their legs) and they sleep again; the other two drop too, the whole fleet sleeps
+    (the external path then holds the plant without stepping it) and one takes off again."""
     ext, ref = _pair(world, seed=9)
     hover = ext.swarm.hover_rotor_speeds_rad_s.reshape(-1, 4)
     yaw = np.array([1.0, -1.0, 1.0, -1.0])  # rotors 1 and 3 against 2 and 4: yaw, no roll or pitch
     t, worst = 0.0, 0.0
     asleep_seen = set()
-    for k in range(600):
+    for k in range(1000):
         t = round(t + 0.01, 10)
         cmd = np.zeros((4, 4))
         if 30 <= k < 130:
             cmd[:] = 1.08 * hover  # climb
         elif 130 <= k < 230:
             cmd[:] = hover * (0.99 + 0.01 * np.sin(0.1 * k) + 0.01 * np.cos(0.13 * k) * yaw)
-        elif k >= 230:
+        elif 230 <= k < 600:
             cmd[2:] = hover[2:]  # 2 and 3 hover on; 0 and 1 drop
+        elif k >= 800:
+            cmd[3] = 1.08 * hover[3]  # after the whole fleet slept, drone 3 takes off again
         for ph in (ext, ref):
             ph.advance(t, cmd)
         np.testing.assert_array_equal(ext.asleep, ref.asleep)
@@ -96,9 +99,11 @@ def test_takeoff_landing_and_sleep_equal_the_systems_path(world):
         asleep_seen.add(tuple(ext.asleep))
         if k == 229:
             assert (ext.states()[:, 2] > 1.0).all()  # all four in the air
-    assert (True, True, True, True) in asleep_seen  # on the pads at the start
-    assert ext.asleep[:2].all() and not ext.asleep[2:].any()  # the dropped pair landed and sleeps
-    assert (np.abs(ext.states()[:2, 3:5]) < 0.1).all()  # on its legs
+        if k == 599:
+            assert ext.asleep[:2].all() and not ext.asleep[2:].any()  # the dropped pair landed and sleeps
+            assert (np.abs(ext.states()[:2, 3:5]) < 0.1).all()  # on its legs
+    assert (True, True, True, True) in asleep_seen  # on the pads at the start, and after the second drop
+    assert ext.asleep[:3].all() and not ext.asleep[3] and ext.states()[3, 2] > 1.0
     assert worst < 1e-8  # measured 3e-13; tumbling impacts reach 1e-6 (SAP's tolerance, amplified)
 
 

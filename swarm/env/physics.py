@@ -102,6 +102,7 @@ class SwarmPhysics:
         self.asleep = np.zeros(self.n, dtype=bool)
         self._rest_s = np.zeros(self.n)
         self._wake = np.zeros(self.n, dtype=bool)
+        self._thawed = True  # False after the clock moved past the simulator (a frozen fleet)
 
     def reset(self, seed: int) -> None:
         """Back to t = 0: drones at their start poses at rest, rotors stopped, gusts reseeded."""
@@ -131,6 +132,7 @@ class SwarmPhysics:
         self.simulator.Initialize()
         self._set_asleep(resting)  # at rest on the ground, rotors stopped: asleep from the start
         self._cache_t = -1.0
+        self._thawed = True
         self._frames = {}
         self.frames_rendered, self.render_wall_s = 0, 0.0
 
@@ -153,13 +155,25 @@ class SwarmPhysics:
             h = self.time_step_s
             steps = max(1, int(round((t_end_s - t0) / h)))
             value = self._input_value.GetMutableData().get_mutable_value()
+            # A fleet asleep to the last drone has every joint locked: the plant step would leave its state as
+            # it is (held exactly, tests/test_env_physics.py), so only the clock and the actuation move.
+            frozen = bool(self.asleep.all())
             for k in range(steps):
                 t = t0 + k * h
-                if k:
-                    self._read_state(t, fresh=True)
-                value.SetFromVector(self.actuation.forces(self._x))
-                self.simulator.AdvanceTo(t_end_s if k == steps - 1 else t + h)
-                self._read_state(self.time_s, fresh=True)
+                t_next = t_end_s if k == steps - 1 else t + h
+                if frozen:
+                    self.context.SetTime(t_next)
+                    self._cache_t = t_next
+                    self._thawed = False
+                else:
+                    if not self._thawed:  # the clock moved without the simulator: it re-reads its events
+                        self.simulator.Initialize()
+                        self._thawed = True
+                    if k:
+                        self._read_state(t, fresh=True)
+                    value.SetFromVector(self.actuation.forces(self._x))
+                    self.simulator.AdvanceTo(t_next)
+                    self._read_state(t_next, fresh=True)
                 self.actuation.update(self._x, t, flat)
         t1 = self.time_s
         self._read_state(t1)
