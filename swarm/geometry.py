@@ -11,6 +11,10 @@ from typing import Any
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
+#: Up to this many points, the env's neighbour and collision searches test every pair (a k-d tree costs more
+#: to build than it saves for a small fleet); above it they use a k-d tree. Both give the same result
+#: (tests/test_env_api.py holds them equal).
+BRUTE_FORCE_MAX = 128
 
 
 def _value(a: Any) -> float:

@@ -80,3 +80,34 @@ def test_solar_term_extends_endurance(seed):
     soc_dark = float(bt.soc_step(panel.battery, 0.5, 250.0, 60.0))
     soc_sun = float(bt.soc_step(panel.battery, 0.5, 250.0, 60.0, charge_power_w=p_sun))
     assert soc_sun > soc_dark
+
+
+def test_the_compiled_fleet_step_equals_the_numpy_model_drone_by_drone(seed):
+    """Two airframes (one with a solar panel), states of charge across the curve's knots, below zero and
+    above one, rotor speeds from stopped to saturated, chargers on and off, a pack with no resistance."""
+    import dataclasses
+
+    solar = dataclasses.replace(
+        seed, battery=dataclasses.replace(seed.battery, solar_panel_area_m2=0.05, solar_efficiency=0.2)
+    )
+    ideal = dataclasses.replace(seed, battery=dataclasses.replace(seed.battery, internal_resistance_ohm=0.0))
+    quad = Airframe.preset("quad_sim")
+    fleet = [seed, solar, quad, ideal] * 5
+    rng = np.random.default_rng(4)
+    n = len(fleet)
+    soc = np.concatenate([[-0.1, 0.0, 0.05, 0.2, 0.7, 1.0, 1.2], rng.uniform(0, 1, n - 7)])
+    hi = np.array([af.propulsion.max_rotor_speed_rad_s for af in fleet])
+    speeds = rng.uniform(0.0, 1.0, (10, n, 4)) * hi[None, :, None]
+    speeds[:, 3] = 0.0
+    charge = np.where(rng.random(n) < 0.4, rng.uniform(50.0, 300.0, n), 0.0)
+    dt, sun = 0.1, 800.0
+    got_soc, got_j = bt.FleetBattery.from_airframes(fleet).step(soc, speeds, dt, charge, sun)
+    for i, af in enumerate(fleet):
+        p = float(bt.electrical_power_w(af, speeds[:, i, :]).mean()) if soc[i] > 0.0 else 0.0
+        want = bt.soc_step(
+            af.battery, soc[i], p, dt, charge_power_w=charge[i] + bt.solar_power_w(af.battery, sun)
+        )
+        assert got_soc[i] == pytest.approx(float(want), rel=1e-12, abs=1e-15)
+        assert got_j[i] == pytest.approx(p * dt, rel=1e-12, abs=1e-15)
+    assert got_soc[0] == 0.0 and got_j[0] == 0.0  # an empty pack draws nothing
+    assert got_soc[6] == 1.0  # clipped at full

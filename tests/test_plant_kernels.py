@@ -125,3 +125,19 @@ def test_motor_bank_compiled_period_equals_numpy():
     hi = np.repeat([a.propulsion.max_rotor_speed_rad_s for a in afs], 4)
     held = out[True][-24:-12]
     assert np.all(held <= hi) and np.all(held >= 0.0) and np.any(held == hi)
+
+
+def test_compiled_roll_pitch_yaw_rotations_equal_numpy():
+    from swarm.world.plant import rpy_to_rotation, rotation_to_rpy
+
+    rng = np.random.default_rng(3)
+    rpy = np.column_stack(
+        [rng.uniform(-np.pi, np.pi, 50), rng.uniform(-1.5, 1.5, 50), rng.uniform(-np.pi, np.pi, 50)]
+    )
+    compiled = rpy_to_rotation(rpy)  # (N, 3): the compiled kernel
+    reference = rpy_to_rotation(rpy[None])[0]  # (1, N, 3): numpy
+    np.testing.assert_allclose(compiled, reference, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(rotation_to_rpy(compiled), rpy, atol=1e-12)
+    np.testing.assert_allclose(
+        np.einsum("nji,njk->nik", compiled, compiled), np.tile(np.eye(3), (50, 1, 1)), atol=1e-14
+    )

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from swarm.geometry import BRUTE_FORCE_MAX
+
 
 @dataclass(frozen=True)
 class NavView:
@@ -162,7 +164,13 @@ def neighbours(
     cand_rel = np.zeros((n, 0, 3))
     cand_vel = np.zeros((n, 0, 2))
     live = np.flatnonzero(alive)
-    if len(live):
+    if 0 < len(live) <= BRUTE_FORCE_MAX:  # every pair: cheaper than a tree for a small fleet, the same result
+        cand_rel = where[live][None, :, :] - me[:, None, :]
+        dist = np.sqrt((cand_rel**2).sum(axis=2))
+        ok = (dist < radius_m) & (live[None, :] != np.arange(n)[:, None])
+        cand_d = np.where(ok, dist, np.inf)
+        cand_vel = velocity[live][None, :, :2] + np.zeros((n, 1, 1))
+    elif len(live):
         tree = cKDTree(where[live])
         kq = min(k + 1, len(live))
         dist, j = tree.query(me, k=kq, distance_upper_bound=radius_m)

@@ -17,6 +17,7 @@ import numpy as np
 from swarm.env import safety, sites
 from swarm.env.energy import step_energy
 from swarm.env.rewards import RewardWeights, step_rewards
+from swarm.world.battery import FleetBattery
 from swarm.world.state import FleetState
 
 
@@ -30,6 +31,7 @@ class DeliveryRules:
         self.boxes = safety.BoxArrays.from_scenario(sc)
         self.rotor_failure_s = np.array([d.rotor_failure_s for d in sc.drones], dtype=float)
         self.progress = sites.GoalProgress(world.n)
+        self.battery = FleetBattery.from_airframes(world.airframes)
 
     def reset(self, status, board, states: FleetState) -> list[int]:
         """An episode starts: the drones standing at a station load their orders."""
@@ -62,7 +64,9 @@ class DeliveryRules:
         before = st.counters()
         at = np.maximum(st.at_station, 0)
         charge = np.where((st.at_station >= 0) & safety.landed(states), w.station_charge_w[at], 0.0)
-        soc, energy = step_energy(w, st.soc, rotor_speeds, self.dt_s, charge, sc.solar_irradiance_w_m2)
+        soc, energy = step_energy(
+            self.battery, st.soc, rotor_speeds, self.dt_s, charge, sc.solar_irradiance_w_m2
+        )
         st.energy_j += np.where(st.alive, energy, 0.0)
         st.battery_empty |= (st.soc > 0.0) & (soc <= 0.0)
         st.soc = soc

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from swarm.geometry import BRUTE_FORCE_MAX
 from swarm.world.state import FleetState
 
 COLLISION_RADIUS_M = 0.3  # horizontal: half the rotor-tip width of the seed (0.6 m)
@@ -117,7 +118,13 @@ def collisions(positions: np.ndarray, alive: np.ndarray) -> np.ndarray:
     if len(idx) < 2:
         return hit
     p = positions[idx]
-    pairs = cKDTree(p[:, :2]).query_pairs(2 * COLLISION_RADIUS_M, output_type="ndarray")
+    if (
+        len(idx) <= BRUTE_FORCE_MAX
+    ):  # every pair (i < j) within the cylinder's diameter, as the tree finds them
+        d2 = ((p[:, None, :2] - p[None, :, :2]) ** 2).sum(axis=2)
+        pairs = np.argwhere(np.triu(d2 <= (2 * COLLISION_RADIUS_M) ** 2, k=1))
+    else:
+        pairs = cKDTree(p[:, :2]).query_pairs(2 * COLLISION_RADIUS_M, output_type="ndarray")
     if len(pairs) == 0:
         return hit
     a, b = pairs[:, 0], pairs[:, 1]

@@ -150,3 +150,68 @@ class Battery:
     @property
     def empty(self) -> bool:
         return bool(is_empty(self.soc))
+
+
+@dataclass(frozen=True)
+class FleetBattery:
+    """Per-drone battery and power figures as arrays (built once by :meth:`from_airframes`), for the compiled
+    fleet step :meth:`step` (:func:`swarm.world.battery_kernels.energy_step`, held equal to :func:`soc_step`
+    over :func:`electrical_power_w`)."""
+
+    kf: np.ndarray
+    ideal_per_n15: np.ndarray
+    avionics_w: np.ndarray
+    cells: np.ndarray
+    cell_voc: np.ndarray  # (N, K) the cell's open-circuit curve over SOC_POINTS (cut-off first)
+    r_ohm: np.ndarray
+    capacity_ah: np.ndarray
+    panel_w_per_w_m2: np.ndarray  # solar panel area times efficiency
+
+    @classmethod
+    def from_airframes(cls, airframes) -> FleetBattery:
+        def col(f):
+            return np.array([f(a) for a in airframes], dtype=float)
+
+        return cls(
+            kf=col(lambda a: a.propulsion.thrust_coefficient),
+            ideal_per_n15=col(
+                lambda a: (
+                    1.0
+                    / (
+                        math.sqrt(2.0 * AIR_DENSITY_KG_M3 * a.propulsion.disc_area_m2)
+                        * a.propulsion.power_efficiency
+                    )
+                )
+            ),
+            avionics_w=col(lambda a: a.battery.avionics_power_w),
+            cells=col(lambda a: a.battery.cells_series),
+            cell_voc=np.array(
+                [np.concatenate([[a.battery.cell_cutoff_v], CELL_VOC_POINTS[1:]]) for a in airframes],
+                dtype=float,
+            ),
+            r_ohm=col(lambda a: a.battery.internal_resistance_ohm),
+            capacity_ah=col(lambda a: a.battery.capacity_ah),
+            panel_w_per_w_m2=col(lambda a: a.battery.solar_panel_area_m2 * a.battery.solar_efficiency),
+        )
+
+    def step(
+        self,
+        soc: np.ndarray,
+        rotor_speeds: np.ndarray,
+        dt_s: float,
+        charge_w: np.ndarray,
+        irradiance_w_m2: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(new state of charge (N,), energy drawn (N,) J) over ``dt_s`` with the (P, N, 4) rotor speeds of the
+        step's control periods (their powers averaged) and ``charge_w`` (N,) flowing in from chargers."""
+        from swarm.world.battery_kernels import energy_step
+
+        n = len(self.kf)
+        new_soc, energy = np.empty(n), np.empty(n)
+        energy_step(
+            np.ascontiguousarray(soc, dtype=float), np.ascontiguousarray(rotor_speeds, dtype=float), float(dt_s),
+            np.ascontiguousarray(charge_w, dtype=float), self.kf, self.ideal_per_n15, self.avionics_w, self.cells,
+            SOC_POINTS, self.cell_voc, self.r_ohm, self.capacity_ah,
+            max(float(irradiance_w_m2), 0.0) * self.panel_w_per_w_m2, new_soc, energy,
+        )  # fmt: skip
+        return new_soc, energy

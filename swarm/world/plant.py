@@ -361,8 +361,16 @@ def quaternion_to_rotation(quat_wxyz: np.ndarray) -> np.ndarray:
 
 
 def rpy_to_rotation(rpy: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) from (N, 3) roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll))."""
-    r, p, y = (np.asarray(rpy, dtype=float)[..., k] for k in range(3))
+    """(N, 3, 3) from (N, 3) roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll)); (N, 3) rows go through the
+    compiled :func:`swarm.world.plant_kernels.rpy_rotations` (the same products), other shapes numpy."""
+    a = np.asarray(rpy, dtype=float)
+    if a.ndim == 2 and a.shape[1] == 3 and a.shape[0] > 0:
+        from swarm.world.plant_kernels import rpy_rotations
+
+        out = np.empty((a.shape[0], 3, 3))
+        rpy_rotations(np.ascontiguousarray(a), out)
+        return out
+    r, p, y = (a[..., k] for k in range(3))
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
     return np.stack(
         [

@@ -188,6 +188,24 @@ def motor_update(speed, held, command, lo, hi, e, a1, a2, mean_sq) -> None:
 
 
 @numba.njit(cache=True)
+def rpy_rotations(rpy, out) -> None:
+    """(N, 3, 3) ``R = Rz(yaw) Ry(pitch) Rx(roll)`` of (N, 3) roll-pitch-yaw rows, into ``out``."""
+    for i in range(rpy.shape[0]):
+        cr, sr = math.cos(rpy[i, 0]), math.sin(rpy[i, 0])
+        cp, sp = math.cos(rpy[i, 1]), math.sin(rpy[i, 1])
+        cy, sy = math.cos(rpy[i, 2]), math.sin(rpy[i, 2])
+        out[i, 0, 0] = cy * cp
+        out[i, 0, 1] = cy * sp * sr - sy * cr
+        out[i, 0, 2] = cy * sp * cr + sy * sr
+        out[i, 1, 0] = sy * cp
+        out[i, 1, 1] = sy * sp * sr + cy * cr
+        out[i, 1, 2] = sy * sp * cr - cy * sr
+        out[i, 2, 0] = -sp
+        out[i, 2, 1] = cp * sr
+        out[i, 2, 2] = cp * cr
+
+
+@numba.njit(cache=True)
 def _commanded(cmd, i) -> bool:
     """Drone ``i``'s command is non-zero (NaN counts as commanded, as ``!= 0`` does)."""
     return cmd[i, 0] != 0.0 or cmd[i, 1] != 0.0 or cmd[i, 2] != 0.0 or cmd[i, 3] != 0.0
