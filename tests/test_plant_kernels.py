@@ -128,7 +128,7 @@ def test_motor_bank_compiled_period_equals_numpy():
 
 
 def test_compiled_roll_pitch_yaw_rotations_equal_numpy():
-    from swarm.world.plant import rpy_to_rotation, rotation_to_rpy
+    from swarm.world.plant import rotation_to_rpy, rpy_to_rotation
 
     rng = np.random.default_rng(3)
     rpy = np.column_stack(

@@ -2,7 +2,9 @@
 
 Every field comes from what a drone knows: its navigation solution and sensors (:class:`NavView`), its own
 battery and cargo, the request board, and what the other drones broadcast (their own estimates). Neighbours
-and moving obstacles are found with a k-d tree, requests by a distance sort: no per-drone Python loop.
+and moving obstacles are found with a k-d tree (every pair for a small fleet), requests by a distance sort: no
+per-drone Python loop. :func:`build_observations` is the numpy reference; the env builds the same vectors in one
+compiled pass (:func:`build_observations_compiled`, a neighbour grid instead of the tree).
 """
 
 from __future__ import annotations
@@ -124,8 +126,50 @@ def build_observations(
     )
 
 
+def build_observations_compiled(
+    layout,
+    nav: NavView,
+    soc: np.ndarray,
+    load_fraction: np.ndarray,
+    cargo_counts: np.ndarray,
+    can_serve: np.ndarray,
+    req: OpenRequests,
+    station_xy: np.ndarray,
+    broadcast_position: np.ndarray,
+    broadcast_velocity: np.ndarray,
+    alive: np.ndarray,
+    obstacles: np.ndarray,
+    obstacle_velocity: np.ndarray,
+    time_fraction: float,
+    communication_radius_m: float,
+    detector_range_m: float,
+) -> np.ndarray:
+    """:func:`build_observations` in one compiled pass (:func:`swarm.env.observation_kernels.fleet_vectors`;
+    the same arguments and result, held equal by ``tests/test_observations.py``)."""
+    from swarm.env.observation_kernels import fleet_vectors
+
+    def f(a, shape):
+        return np.ascontiguousarray(np.asarray(a, dtype=float).reshape(shape))
+
+    def b(a, shape):
+        return np.ascontiguousarray(np.asarray(a, dtype=np.bool_).reshape(shape))
+
+    n, r = len(soc), len(req.position_m)
+    out = np.empty((n, layout.size), dtype=np.float32)
+    fleet_vectors(
+        f(nav.pose, (n, 3)), f(nav.pose_std, (n, 3)), f(nav.altitude_m, (n,)), f(nav.velocity_m_s, (n, 3)),
+        f(nav.roll_pitch, (n, 2)), f(nav.gyro, (n, 3)), f(nav.accel, (n, 3)), b(nav.landed, (n,)), f(soc, (n,)),
+        f(load_fraction, (n,)), f(cargo_counts, (n, -1)), b(can_serve, (n, r)), f(req.position_m, (r, 2)),
+        f(req.deliver_kg, (r,)), f(req.pickup_kg, (r,)), f(station_xy, (-1, 2)), f(broadcast_position, (n, 3)),
+        f(broadcast_velocity, (n, 3)), b(alive, (n,)), f(obstacles, (-1, 3)), f(obstacle_velocity, (-1, 3)),
+        float(time_fraction), float(communication_radius_m), float(detector_range_m), int(layout.max_requests),
+        int(layout.max_neighbors), out,
+    )  # fmt: skip
+    return out
+
+
 def fleet_observations(layout, status, nav: NavView, board, world, broadcast_position, broadcast_velocity,
-                       time_s: float) -> np.ndarray:  # fmt: skip
+                       time_s: float, compiled: bool = True) -> np.ndarray:  # fmt: skip
     """(N, layout.size) observations of the fleet from its book-keeping (``FleetStatus``), each drone's own
     navigation view, the request board, the world and what the drones broadcast (see :func:`build_observations`)."""
     from swarm.env.sites import obstacle_arrays
@@ -134,7 +178,8 @@ def fleet_observations(layout, status, nav: NavView, board, world, broadcast_pos
     req = OpenRequests.from_board(board.open_requests(), world.items, weights)
     can = servable(st.cargo_counts, st.capacity_kg, req, weights)
     p_now, _, v_now = obstacle_arrays(sc, time_s)
-    return build_observations(
+    build = build_observations_compiled if compiled else build_observations
+    return build(
         layout, nav, st.soc, st.cargo_kg / np.maximum(st.capacity_kg, 1e-9), st.cargo_counts, can, req,
         world.station_xy, broadcast_position, broadcast_velocity, st.alive, p_now, v_now,
         time_s / sc.max_duration_s, sc.sensors.communication_radius_m, sc.sensors.detector_range_m,

@@ -1,0 +1,212 @@
+"""The fleet's observation vectors in one compiled pass (numba), held equal to the numpy reference.
+
+:func:`fleet_vectors` writes what :func:`swarm.env.observations.build_observations` builds (the own block,
+cargo counts, the nearest requests, the nearest neighbours and obstacles; layout
+:class:`swarm.env.spaces.ObservationLayout`) straight into the (N, size) float32 output. Neighbours are found
+on a uniform grid of cells one communication radius wide (exact: two drones within the radius sit in the same
+or adjacent cells), so the cost grows with the fleet, not its square. Ties in distance keep the reference's
+order (drones by index before obstacles by index; requests and stations by index). ``tests/test_observations.py``
+holds it equal to the numpy path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from swarm.jit import LEAF
+
+_OWN = 24  # len(ObservationLayout.OWN)
+_FMAX = np.finfo(np.float64).max
+
+
+@numba.njit(**LEAF)
+def _before(d_a, t_a, j_a, d_b, t_b, j_b) -> bool:
+    """Candidate a sorts before b: by distance (NaN last, as numpy sorts), then kind, then index."""
+    if math.isnan(d_a) or math.isnan(d_b):
+        if math.isnan(d_a) and math.isnan(d_b):
+            return t_a < t_b or (t_a == t_b and j_a < j_b)
+        return math.isnan(d_b)
+    if d_a != d_b:
+        return d_a < d_b
+    return t_a < t_b or (t_a == t_b and j_a < j_b)
+
+
+@numba.njit(**LEAF)
+def _insert(k, count, bd, bt, bj, d, t, j) -> int:
+    """Keep the ``k`` first candidates (sorted) in ``bd, bt, bj``; returns the new count."""
+    if count == k and not _before(d, t, j, bd[k - 1], bt[k - 1], bj[k - 1]):
+        return count
+    pos = count if count < k else k - 1
+    while pos > 0 and _before(d, t, j, bd[pos - 1], bt[pos - 1], bj[pos - 1]):
+        if pos < k:
+            bd[pos], bt[pos], bj[pos] = bd[pos - 1], bt[pos - 1], bj[pos - 1]
+        pos -= 1
+    bd[pos], bt[pos], bj[pos] = d, t, j
+    return count + 1 if count < k else count
+
+
+@numba.njit(cache=True)
+def fleet_vectors(
+    pose, pose_std, altitude, vel, roll_pitch, gyro, accel, landed, soc, load, cargo, can_serve, req_pos,
+    req_deliver, req_pickup, station_xy, bpos, bvel, alive, obs_pos, obs_vel, time_fraction, radius_m, sense_m,
+    m, k, out,
+):  # fmt: skip
+    """Every drone's observation vector into ``out`` (N, size) float32 (see the module docstring).
+
+    Per drone (N rows): ``pose`` (x, y, yaw), ``pose_std``, ``altitude``, ``vel`` (world), ``roll_pitch``,
+    ``gyro``, ``accel``, ``landed``, ``soc``, ``load`` (fraction), ``cargo`` (N, I) counts, ``can_serve``
+    (N, R); requests ``req_pos`` (R, 2), ``req_deliver``/``req_pickup`` (R,) kg; stations (S, 2); what the
+    drones broadcast ``bpos``/``bvel`` (N, 3) and ``alive``; obstacles (O, 3) with velocities; ``m`` request
+    and ``k`` neighbour slots within ``radius_m`` (drones, strictly closer) and ``sense_m`` (obstacles).
+    """
+    n = pose.shape[0]
+    n_items = cargo.shape[1]
+    n_req = req_pos.shape[0]
+    n_obs = obs_pos.shape[0]
+    base_req = _OWN + n_items
+    base_nb = base_req + 6 * m
+    out[:, :] = 0.0
+    for i in range(n):
+        x, y, yaw = pose[i, 0], pose[i, 1], pose[i, 2]
+        c, s = math.cos(yaw), math.sin(yaw)
+        row = out[i]
+        row[0], row[1], row[2] = x, y, yaw
+        for a in range(3):
+            v = pose_std[i, a]
+            row[3 + a] = (
+                0.0 if math.isnan(v) else (_FMAX if v == math.inf else (-_FMAX if v == -math.inf else v))
+            )
+        row[6] = altitude[i]
+        row[7] = c * vel[i, 0] + s * vel[i, 1]
+        row[8] = -s * vel[i, 0] + c * vel[i, 1]
+        row[9] = vel[i, 2]
+        row[10], row[11] = roll_pitch[i, 0], roll_pitch[i, 1]
+        for a in range(3):
+            row[12 + a] = gyro[i, a]
+            row[15 + a] = accel[i, a]
+        row[18], row[19], row[20] = soc[i], load[i], time_fraction
+        if station_xy.shape[0]:
+            best, kbest = 0.0, -1
+            for q in range(station_xy.shape[0]):
+                d = math.hypot(station_xy[q, 0] - x, station_xy[q, 1] - y)
+                if kbest < 0 or (math.isnan(d) and not math.isnan(best)) or d < best:
+                    if not (kbest >= 0 and math.isnan(best)):  # numpy's argmin stops at the first NaN
+                        best, kbest = d, q
+            row[21] = station_xy[kbest, 0] - x
+            row[22] = station_xy[kbest, 1] - y
+        row[23] = 1.0 if landed[i] else 0.0
+        for a in range(n_items):
+            row[_OWN + a] = cargo[i, a]
+    # requests: nearest first
+    if m and n_req:
+        kk = min(m, n_req)
+        bd, bt, bj = np.empty(kk), np.zeros(kk, dtype=np.int64), np.empty(kk, dtype=np.int64)
+        for i in range(n):
+            count = 0
+            for q in range(n_req):
+                d = math.hypot(req_pos[q, 0] - pose[i, 0], req_pos[q, 1] - pose[i, 1])
+                count = _insert(kk, count, bd, bt, bj, d, 0, q)
+            for slot in range(kk):
+                q = bj[slot]
+                col = base_req + 6 * slot
+                out[i, col] = req_pos[q, 0] - pose[i, 0]
+                out[i, col + 1] = req_pos[q, 1] - pose[i, 1]
+                out[i, col + 2] = req_deliver[q]
+                out[i, col + 3] = req_pickup[q]
+                out[i, col + 4] = 1.0 if can_serve[i, q] else 0.0
+                out[i, col + 5] = 1.0
+    if k == 0:
+        return
+    # neighbours: live drones on a grid of cells one radius wide, then obstacles
+    live = np.flatnonzero(alive)
+    grid = radius_m > 0.0 and live.shape[0] > 0
+    keys = np.empty(live.shape[0], dtype=np.int64)
+    order = np.arange(live.shape[0])
+    gx0, gy0, ny = 0, 0, 1
+    cell = radius_m if math.isfinite(radius_m) else 0.0
+    if grid:
+        lo_x, lo_y, hi_x, hi_y = math.inf, math.inf, -math.inf, -math.inf
+        for a in range(live.shape[0]):
+            j = live[a]
+            if math.isfinite(bpos[j, 0]) and math.isfinite(bpos[j, 1]):
+                lo_x, hi_x = min(lo_x, bpos[j, 0]), max(hi_x, bpos[j, 0])
+                lo_y, hi_y = min(lo_y, bpos[j, 1]), max(hi_y, bpos[j, 1])
+        if lo_x > hi_x:  # no finite broadcast
+            grid = False
+        elif (
+            cell == 0.0
+            or max(hi_x - lo_x, hi_y - lo_y) / cell > 1e6
+            or max(-lo_x, hi_x, -lo_y, hi_y) / cell > 1e15
+        ):
+            cell = 0.0  # one cell holds all (an unbounded radius, too many cells, or out of integer range)
+        if grid:
+            if cell > 0.0:
+                gx0, gy0 = int(math.floor(lo_x / cell)), int(math.floor(lo_y / cell))
+                ny = int(math.floor(hi_y / cell)) - gy0 + 1
+            for a in range(live.shape[0]):
+                j = live[a]
+                if not (math.isfinite(bpos[j, 0]) and math.isfinite(bpos[j, 1])):
+                    keys[a] = -1  # never within the radius
+                elif cell == 0.0:
+                    keys[a] = 0
+                else:
+                    gx = int(math.floor(bpos[j, 0] / cell)) - gx0
+                    gy = int(math.floor(bpos[j, 1] / cell)) - gy0
+                    keys[a] = gx * ny + gy
+            order = np.argsort(keys)
+            keys = keys[order]
+    bd, bt, bj = np.empty(k), np.zeros(k, dtype=np.int64), np.empty(k, dtype=np.int64)
+    for i in range(n):
+        count = 0
+        mx, my, mz = pose[i, 0], pose[i, 1], altitude[i]
+        if grid and math.isfinite(mx) and math.isfinite(my):
+            if cell == 0.0 or max(abs(mx), abs(my)) / cell > 1e15:  # one cell, or far out of every cell
+                qx, qy, reach = 0, 0, 0
+                if cell > 0.0:
+                    qx = -1  # no cell: far from every broadcast
+            else:
+                qx = int(math.floor(mx / cell)) - gx0
+                qy = int(math.floor(my / cell)) - gy0
+                reach = 1
+            for cx in range(qx - reach, qx + reach + 1):
+                for cy in range(qy - reach, qy + reach + 1):
+                    if cy < 0 or cy >= ny or cx < 0:
+                        continue
+                    key = cx * ny + cy
+                    a = np.searchsorted(keys, key)
+                    while a < keys.shape[0] and keys[a] == key:
+                        j = live[order[a]]
+                        a += 1
+                        if j == i:
+                            continue
+                        d = math.sqrt(
+                            (bpos[j, 0] - mx) ** 2 + (bpos[j, 1] - my) ** 2 + (bpos[j, 2] - mz) ** 2
+                        )
+                        if d < radius_m:
+                            count = _insert(k, count, bd, bt, bj, d, 0, j)
+        for o in range(n_obs):
+            d = math.sqrt((obs_pos[o, 0] - mx) ** 2 + (obs_pos[o, 1] - my) ** 2 + (obs_pos[o, 2] - mz) ** 2)
+            if d <= sense_m:
+                count = _insert(k, count, bd, bt, bj, d, 1, o)
+        for slot in range(min(count, k)):
+            j = bj[slot]
+            col = base_nb + 6 * slot
+            if bt[slot] == 0:
+                out[i, col] = bpos[j, 0] - mx
+                out[i, col + 1] = bpos[j, 1] - my
+                out[i, col + 2] = bpos[j, 2] - mz
+                out[i, col + 3] = bvel[j, 0]
+                out[i, col + 4] = bvel[j, 1]
+            else:
+                out[i, col] = obs_pos[j, 0] - mx
+                out[i, col + 1] = obs_pos[j, 1] - my
+                out[i, col + 2] = obs_pos[j, 2] - mz
+                out[i, col + 3] = obs_vel[j, 0]
+                out[i, col + 4] = obs_vel[j, 1]
+            out[i, col + 5] = 1.0
+
+
+__all__ = ["fleet_vectors"]
