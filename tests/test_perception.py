@@ -73,3 +73,25 @@ def test_observations_carry_the_estimate_not_the_truth(nominal):
     np.testing.assert_allclose(obs[[lay.index("x_est_m"), lay.index("y_est_m")]], est[:2], atol=1e-4)
     assert abs(obs[lay.index("x_est_m")] - truth[0]) > 1e-6
     assert obs[lay.index("altitude_m")] == pytest.approx(env.perception.ins.position_m[0, 2], abs=1e-4)
+
+
+def test_the_compiled_nav_view_equals_the_estimate_read_out_piece_by_piece():
+    """Drones on the pads and in the air: the view the observations are built from is the INS's pose, sigmas,
+    attitude and the landed belief, exactly."""
+    from swarm.agents.estimation import ins as nav
+
+    env = DeliveryEnv(None, num_drones=6, action_mode="velocity", physics="fast")
+    env.reset(seed=2)
+    up = {a: np.array([0.5, 0.0, 1.0, 0.2], dtype=np.float32) for a in env.agents[:4]}
+    for _ in range(15):
+        env.step(up)
+    per, states = env.perception, env.true_states().array
+    view = per.nav_view(states)
+    rpy = nav.euler_rpy(per.ins)
+    np.testing.assert_array_equal(view.pose, per.nav_pose)
+    np.testing.assert_array_equal(view.pose_std, per.pose_std_all())
+    np.testing.assert_array_equal(view.roll_pitch, rpy[:, :2])
+    np.testing.assert_array_equal(view.altitude_m, per.ins.position_m[:, 2])
+    np.testing.assert_array_equal(view.velocity_m_s, per.ins.velocity_m_s)
+    np.testing.assert_array_equal(view.landed, per.landed_estimate(states))
+    assert view.landed[4:].all() and not view.landed[:4].any()  # two parked, four flying

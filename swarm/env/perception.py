@@ -42,7 +42,12 @@ from swarm.agents.slam.batched import BatchedEkfSlam
 from swarm.agents.slam.models import SlamConfig
 from swarm.env.builder import ground_markers
 from swarm.env.observations import NavView
-from swarm.env.perception_kernels import contact_switches, nearest_detections, planar_odometry_cov
+from swarm.env.perception_kernels import (
+    contact_switches,
+    nav_view_rows,
+    nearest_detections,
+    planar_odometry_cov,
+)
 from swarm.geometry import wrap_angle
 from swarm.world.barometer import Barometer, BarometerConfig
 from swarm.world.camera import CameraConfig
@@ -66,6 +71,8 @@ LANDMARK_GATE_NIS = 4.0
 ZERO_VELOCITY_SIGMA_M_S = 0.02
 #: A contact switch in each leg closes below this height of the legs above the ground.
 CONTACT_HEIGHT_M = 0.01
+#: A drone with its contact switches closed believes it has landed below this estimated speed (m/s).
+LANDED_SPEED_M_S = 0.3
 
 
 class FleetPerception:
@@ -363,12 +370,19 @@ class FleetPerception:
 
     def landed_estimate(self, states: np.ndarray) -> np.ndarray:
         """(N,) the drone believes it rests: contact switches closed and its velocity estimate small."""
-        return self.contact(states) & (np.linalg.norm(self.ins.velocity_m_s, axis=1) < 0.3)
+        return self.contact(states) & (np.linalg.norm(self.ins.velocity_m_s, axis=1) < LANDED_SPEED_M_S)
 
     def nav_view(self, states: np.ndarray) -> NavView:
-        rpy = nav.euler_rpy(self.ins)
-        return NavView(self.nav_pose, self.pose_std_all(), self.ins.position_m[:, 2].copy(), self.ins.velocity_m_s.copy(),
-                       rpy[:, :2].copy(), self.gyro.copy(), self.accel.copy(), self.landed_estimate(states))  # fmt: skip
+        """What each drone believes about itself (one compiled pass; the same as :attr:`nav_pose`,
+        :meth:`pose_std_all` and :meth:`landed_estimate` give)."""
+        n, ins = self.n, self.ins
+        pose, std, vel, rp = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 2))
+        alt, landed = np.empty(n), np.empty(n, dtype=bool)
+        f = np.ascontiguousarray
+        nav_view_rows(f(ins.position_m, dtype=float), f(ins.velocity_m_s, dtype=float), f(ins.quat_wxyz, dtype=float),
+                      f(ins.cov, dtype=float), self.contact(states), LANDED_SPEED_M_S, pose, std, alt, vel, rp,
+                      landed)  # fmt: skip
+        return NavView(pose, std, alt, vel, rp, self.gyro.copy(), self.accel.copy(), landed)
 
     def truth_view(self, states: np.ndarray) -> NavView:
         v = states[:, 6:9]

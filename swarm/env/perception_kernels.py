@@ -13,6 +13,28 @@ import numpy as np
 
 
 @numba.njit(cache=True)
+def nav_view_rows(pos, vel, quat, cov, contact, landed_speed_m_s, pose, pose_std, altitude, velocity, roll_pitch,
+                  landed) -> None:  # fmt: skip
+    """A drone's view of itself from its INS, every drone at once (``FleetPerception.nav_view``): ``pose``
+    (x, y, yaw), ``pose_std`` (the one sigma of x, y and the yaw error), ``altitude``, ``velocity`` (copied),
+    ``roll_pitch`` and ``landed`` (contact switches closed and the speed estimate under ``landed_speed_m_s``).
+    The yaw, roll and pitch are ``ins.euler_rpy``'s, the sigmas ``ins.std``'s."""
+    for i in range(pos.shape[0]):
+        q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        roll_pitch[i, 0] = math.atan2(2 * (q2 * q3 + q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2))
+        roll_pitch[i, 1] = math.asin(min(1.0, max(-1.0, -2 * (q1 * q3 - q0 * q2))))
+        pose[i, 0], pose[i, 1] = pos[i, 0], pos[i, 1]
+        pose[i, 2] = math.atan2(2 * (q1 * q2 + q0 * q3), 1 - 2 * (q2 * q2 + q3 * q3))
+        pose_std[i, 0] = math.sqrt(max(cov[i, 0, 0], 0.0))
+        pose_std[i, 1] = math.sqrt(max(cov[i, 1, 1], 0.0))
+        pose_std[i, 2] = math.sqrt(max(cov[i, 8, 8], 0.0))
+        altitude[i] = pos[i, 2]
+        v0, v1, v2 = vel[i, 0], vel[i, 1], vel[i, 2]
+        velocity[i, 0], velocity[i, 1], velocity[i, 2] = v0, v1, v2
+        landed[i] = contact[i] and math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) < landed_speed_m_s
+
+
+@numba.njit(cache=True)
 def contact_switches(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_height_m, out):
     """``out`` (N,): some leg tip within ``contact_height_m`` of the ground, or of the roof of the first
     building (footprint centre, yaw cosine and sine, half extents, height) whose footprint holds the drone."""
