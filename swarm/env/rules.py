@@ -80,9 +80,8 @@ class DeliveryRules:
             set_payload(i)
         lap("sites")
         pos, rad, _ = sites.obstacle_arrays(sc, time_s)
-        reasons = safety.crash_reasons(states, self.boxes, sc.world.size_m, sc.world.ceiling_m, pos, rad,
-                                       st.rotor_failed, self.rotor_failure_s, time_s)  # fmt: skip
-        crashed, why = safety.first_reason(reasons, st.alive)
+        crashed, why = safety.first_crash(states, self.boxes, sc.world.size_m, sc.world.ceiling_m, pos, rad,
+                                          st.rotor_failed, self.rotor_failure_s, time_s, st.alive)  # fmt: skip
         for i in np.flatnonzero(crashed):
             st.reason[i] = why[i]
         st.alive &= ~crashed

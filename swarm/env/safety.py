@@ -18,7 +18,18 @@ AIRBORNE_Z_M = 0.35
 LANDED_SPEED_M_S = 0.3
 CRASH_IMPACT_SPEED_M_S = 2.5
 CRASH_TILT_RAD = math.radians(100.0)
+#: A drone low (below AIRBORNE_Z_M) and pitched beyond this lies on its side.
+CRASH_PITCH_LOW_RAD = math.radians(85.0)
 ROTOR_FAILURE_GRACE_S = 0.5
+#: The crash reasons in priority order (a drone takes the first that holds).
+CRASH_REASONS = (
+    "crash_building",
+    "crash_obstacle",
+    "out_of_bounds",
+    "crash_ground",
+    "crash_flipped",
+    "rotor_failure",
+)
 
 
 @dataclass(frozen=True)
@@ -92,10 +103,44 @@ def crash_reasons(
         ("crash_ground", low & (states.speed > CRASH_IMPACT_SPEED_M_S)),
         (
             "crash_flipped",
-            (np.abs(rpy[:, 0]) > CRASH_TILT_RAD) | ((np.abs(rpy[:, 1]) > math.radians(85)) & low),
+            (np.abs(rpy[:, 0]) > CRASH_TILT_RAD) | ((np.abs(rpy[:, 1]) > CRASH_PITCH_LOW_RAD) & low),
         ),
         ("rotor_failure", rotor_failed & low & (time_s > rotor_failure_s + ROTOR_FAILURE_GRACE_S)),
     ]
+
+
+def first_crash(
+    states: FleetState,
+    boxes: BoxArrays,
+    world_size_m: tuple[float, float],
+    ceiling_m: float,
+    obstacles: np.ndarray,
+    obstacle_radius_m: np.ndarray,
+    rotor_failed: np.ndarray,
+    rotor_failure_s: np.ndarray,
+    time_s: float,
+    alive: np.ndarray,
+) -> tuple[np.ndarray, list[str]]:
+    """``first_reason(crash_reasons(...), alive)`` in one compiled pass
+    (:func:`swarm.env.safety_kernels.crash_codes`): (crashed mask, reason per drone)."""
+    from swarm.env.safety_kernels import crash_codes
+
+    n = len(alive)
+    codes = np.empty(n, dtype=np.int64)
+    f = np.ascontiguousarray
+    crash_codes(
+        f(states.position, dtype=float), f(states.rpy, dtype=float), f(states.velocity, dtype=float), boxes.center,
+        boxes.half, boxes.height, boxes.cos, boxes.sin, float(world_size_m[0]), float(world_size_m[1]),
+        float(ceiling_m), f(np.asarray(obstacles, dtype=float).reshape(-1, 3)),
+        f(np.asarray(obstacle_radius_m, dtype=float).reshape(-1)), f(rotor_failed, dtype=np.bool_),
+        f(rotor_failure_s, dtype=float), float(time_s), f(alive, dtype=np.bool_), COLLISION_RADIUS_M, AIRBORNE_Z_M,
+        CRASH_IMPACT_SPEED_M_S, CRASH_TILT_RAD, CRASH_PITCH_LOW_RAD, ROTOR_FAILURE_GRACE_S, codes,
+    )  # fmt: skip
+    crashed = codes >= 0
+    out = [""] * n
+    for i in np.flatnonzero(crashed):
+        out[i] = CRASH_REASONS[codes[i]]
+    return crashed, out
 
 
 def first_reason(reasons: list[tuple[str, np.ndarray]], alive: np.ndarray) -> tuple[np.ndarray, list[str]]:
