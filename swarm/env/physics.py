@@ -100,6 +100,7 @@ class SwarmPhysics:
         self._x = np.zeros(self._nq + plant.num_velocities())
         self._rows = np.zeros((self.n, 12))
         self.asleep = np.zeros(self.n, dtype=bool)
+        self._all_asleep = False
         self._rest_s = np.zeros(self.n)
         self._wake = np.zeros(self.n, dtype=bool)
         self._thawed = True  # False after the clock moved past the simulator (a frozen fleet)
@@ -154,10 +155,10 @@ class SwarmPhysics:
         else:  # one actuation step per plant step (the command held)
             h = self.time_step_s
             steps = max(1, int(round((t_end_s - t0) / h)))
-            value = self._input_value.GetMutableData().get_mutable_value()
             # A fleet asleep to the last drone has every joint locked: the plant step would leave its state as
             # it is (held exactly, tests/test_env_physics.py), so only the clock and the actuation move.
-            frozen = bool(self.asleep.all())
+            frozen = self._all_asleep
+            value = None if frozen else self._input_value.GetMutableData().get_mutable_value()
             for k in range(steps):
                 t = t0 + k * h
                 t_next = t_end_s if k == steps - 1 else t + h
@@ -186,6 +187,7 @@ class SwarmPhysics:
         for i in np.flatnonzero(asleep != self.asleep):
             self.swarm.set_asleep(self.context, int(i), bool(asleep[i]))
         self.asleep = asleep.copy()
+        self._all_asleep = bool(asleep.all())
         self._cache_t = -1.0
 
     @property

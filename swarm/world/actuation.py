@@ -7,7 +7,7 @@ callbacks, and together they cost more than the plant's own step at small fleets
 10 ms step against 63 us for the plant alone). With ``actuation="external"`` the diagram holds the plant
 only, with one more input, ``generalized_force`` (nv), and :class:`FleetActuation` computes that input before
 each plant step from the same pure functions the systems wrap (:func:`~swarm.world.plant_kernels.aero_update`,
-:func:`~swarm.world.plant_kernels.motor_update`) plus :func:`~swarm.world.plant_kernels.propeller_forces`
+:func:`~swarm.world.plant_kernels.motor_update`, in one call: ``actuation_update``) plus :func:`~swarm.world.plant_kernels.propeller_forces`
 (Drake's ``Propeller`` as generalized forces).
 
 It keeps the systems path's discrete semantics exactly, as Drake 1.51 orders the events of one step
@@ -41,7 +41,7 @@ import numpy as np
 
 from swarm.errors import SwarmInputError
 from swarm.world.airframe import Airframe
-from swarm.world.plant_kernels import aero_update, motor_update, propeller_forces
+from swarm.world.plant_kernels import actuation_update, propeller_forces
 
 
 @dataclass(frozen=True)
@@ -200,13 +200,10 @@ class FleetActuation:
         p = self.params
         k = int(round(t_s / p.period_s)) + 1
         noise = gust_noise(self.seed, k, p.num_drones, self._noise_cache).reshape(-1)
-        aero_update(
+        actuation_update(
             x_next, p.nq, p.q_starts, p.v_starts, p.gust_phi, self.gust, p.gust_gain, noise, p.steady_wind_m_s,
-            self.wind, p.drag_n_s_per_m, p.com_m, p.rotor_gyro_weights, self.speed, self.held_force,
-        )  # fmt: skip
-        motor_update(
-            self.speed, self.held, command_rad_s, p.motor_lo_rad_s, p.motor_hi_rad_s, p.motor_e, p.motor_a1,
-            p.motor_a2, self.mean_sq,
+            self.wind, p.drag_n_s_per_m, p.com_m, p.rotor_gyro_weights, self.speed, self.held_force, self.held,
+            command_rad_s, p.motor_lo_rad_s, p.motor_hi_rad_s, p.motor_e, p.motor_a1, p.motor_a2, self.mean_sq,
         )  # fmt: skip
 
 

@@ -188,6 +188,18 @@ def motor_update(speed, held, command, lo, hi, e, a1, a2, mean_sq) -> None:
 
 
 @numba.njit(cache=True)
+def actuation_update(
+    x, nq, q_starts, v_starts, phi, gust, gust_gain, noise, steady, wind, drag, com, rotor_w, speed, held_force,
+    held, command, lo, hi, e, a1, a2, mean_sq,
+):  # fmt: skip
+    """:func:`aero_update` (into ``held_force``, with the rotor speeds before the motors' update) then
+    :func:`motor_update`: the updates of one step of :class:`swarm.world.actuation.FleetActuation`."""
+    aero_update(x, nq, q_starts, v_starts, phi, gust, gust_gain, noise, steady, wind, drag, com, rotor_w, speed,
+                held_force)  # fmt: skip
+    motor_update(speed, held, command, lo, hi, e, a1, a2, mean_sq)
+
+
+@numba.njit(cache=True)
 def rpy_rotations(rpy, out) -> None:
     """(N, 3, 3) ``R = Rz(yaw) Ry(pitch) Rx(roll)`` of (N, 3) roll-pitch-yaw rows, into ``out``."""
     for i in range(rpy.shape[0]):
