@@ -67,6 +67,25 @@ def _qnormalize(q0, q1, q2, q3):
 
 
 # ----- propagation -----------------------------------------------------------------------------------------
+@numba.njit(**LEAF)
+def _sparse_product(A, B, transpose_b, out):
+    """``out = A B`` (``A B^T`` with ``transpose_b``) of (DIM, DIM) matrices over ``A``'s non-zeros only, row
+    by row, columns ascending: the dense product's sums, whose other terms are exact zeros."""
+    for r in range(DIM):
+        for j in range(DIM):
+            out[r, j] = 0.0
+    for r in range(DIM):
+        for c in range(DIM):
+            a = A[r, c]
+            if a != 0.0:
+                if transpose_b:
+                    for j in range(DIM):
+                        out[r, j] += a * B[j, c]
+                else:
+                    for j in range(DIM):
+                        out[r, j] += a * B[c, j]
+
+
 @numba.njit(cache=True)
 def predict_fleet(
     pos, vel, quat, ba, bg, bb, cov, accel, gyro, dt, gravity, inv_tau, q_rates, baro_var, active
@@ -113,26 +132,13 @@ def predict_fleet(
         A[5, 6], A[5, 7] = a1 * h, -a0 * h
         A[15, 15] = -h * inv_tau
         P = cov[i]
-        M[:] = 0.0
-        for r in range(DIM):
-            for c in range(DIM):
-                a = A[r, c]
-                if a != 0.0:
-                    for j in range(DIM):
-                        M[r, j] += a * P[c, j]
+        _sparse_product(A, P, False, M)
         Po = cov_o[i]
         for r in range(DIM):
             for j in range(DIM):
                 Po[r, j] = P[r, j] + M[r, j] + M[j, r]
-        # + dt^2 F P F^T = A M^T, symmetrised. T = A M^T over A's non-zeros only (row by row, columns
-        # ascending: the same sums as the dense product, whose other terms are exact zeros).
-        T[:] = 0.0
-        for r in range(DIM):
-            for c in range(DIM):
-                a = A[r, c]
-                if a != 0.0:
-                    for j in range(DIM):
-                        T[r, j] += a * M[j, c]
+        # + dt^2 F P F^T = A M^T, symmetrised
+        _sparse_product(A, M, True, T)
         for r in range(DIM):
             for j in range(r, DIM):
                 t = 0.5 * (T[r, j] + T[j, r])
