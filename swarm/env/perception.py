@@ -47,8 +47,9 @@ from swarm.env.perception_kernels import (
     nav_view_rows,
     nearest_detections,
     planar_odometry_cov,
+    planar_pose,
+    slam_odometry,
 )
-from swarm.geometry import wrap_angle
 from swarm.world.barometer import Barometer, BarometerConfig
 from swarm.world.camera import CameraConfig
 from swarm.world.camera_landmarks import (
@@ -62,6 +63,12 @@ from swarm.world.imu_kinematics import imu_kinematics
 from swarm.world.magnetometer import Magnetometer, MagnetometerConfig
 from swarm.world.plant import lowest_point_m, rpy_to_rotation
 from swarm.world.sensors import ImuArray, ImuConfig
+
+
+def _c(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (the kernels' one signature)."""
+    return np.ascontiguousarray(a, dtype=float)
+
 
 #: The INS fuses the nearest this many camera detections per frame (bearing, elevation, depth).
 INS_LANDMARKS = 8
@@ -143,8 +150,9 @@ class FleetPerception:
         self.compiled = bool(compiled)
         self.slam_period_s = 1.0 / sc.rates.slam_hz
         self._slam_next_t = self.slam_period_s
-        self._slam_anchor = st[:, [0, 1, 5]].copy()  # INS pose at the previous SLAM update
+        self._slam_anchor = np.ascontiguousarray(st[:, [0, 1, 5]])  # INS pose at the previous SLAM update
         self._slam_odo_cov = np.zeros((n, 3, 3))
+        self._odometry_floor_var = np.asarray(self.slam_config.odometry_sigma, dtype=float) ** 2
         self._slam_t = 0.0
         self.slams = None
         self.isams = None
@@ -272,27 +280,20 @@ class FleetPerception:
         # the SLAM's odometry: the navigation solution's planar motion since the last SLAM update, in the frame
         # of the heading it started from (visual-inertial odometry, as the field feeds a SLAM back end), with
         # the velocity estimate's uncertainty plus the scenario's odometry floor as its noise
-        pose = self.nav_pose
-        d = pose[:, :2] - self._slam_anchor[:, :2]
-        c, sn = np.cos(self._slam_anchor[:, 2]), np.sin(self._slam_anchor[:, 2])
-        u = np.column_stack([c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1],
-                             wrap_angle(pose[:, 2] - self._slam_anchor[:, 2])]) / dt  # fmt: skip
-        floor = np.diag(np.asarray(self.slam_config.odometry_sigma, dtype=float) ** 2)
-        u_cov = self._slam_odo_cov / dt + floor
+        n, nom = self.n, self.ins
+        u, u_cov = np.empty((n, 3)), np.empty((n, 3, 3))
+        slam_odometry(_c(nom.position_m), _c(nom.quat_wxyz), self._slam_anchor, self._slam_odo_cov, float(dt),
+                      self._odometry_floor_var, u, u_cov)  # fmt: skip
         self._slam_odo_cov[:], self._slam_t = 0.0, 0.0
         if self.slam_kind == "none":
             return ins
         frame, (r, b, valid, ids) = self.observe(states, ins)
         if frame is not None:  # the INS: camera bearings and depth to the surveyed city landmarks
             k = min(INS_LANDMARKS, frame.ids.shape[1])
-            sel = np.argsort(np.where(frame.valid, np.nan_to_num(frame.range_m, nan=1e3), np.inf), axis=1)[
-                :, :k
-            ]
-            ok, pts, rng_m, az, el = nearest_detections(
-                np.ascontiguousarray(sel), frame.valid, frame.ids, frame.range_m, frame.azimuth_rad,
-                frame.elevation_rad, np.asarray(alive, dtype=bool), self._landmarks_3d_c,
+            ok, pts, rng_m, az, el, sig_r = nearest_detections(
+                frame.valid, frame.ids, frame.range_m, frame.azimuth_rad, frame.elevation_rad,
+                np.asarray(alive, dtype=bool), self._landmarks_3d_c, k, self.camera.depth_sigma_at_1m_m,
             )  # fmt: skip
-            sig_r = np.nan_to_num(self.camera.range_sigma_m(rng_m), nan=1.0)
             # nearest first, then the rest: the second pass relinearises about the first's correction (an
             # iterated update; a drone back in view after an outage can be metres off)
             for cols in (slice(0, 1), slice(1, k)):
@@ -314,7 +315,9 @@ class FleetPerception:
                     sl.predict(u[i], dt)
                     v = valid[i]
                     sl.update(r[i, v], b[i, v], ids[i, v] if self.association == "known" else None)
-        self._slam_anchor = np.column_stack([ins.position_m[:, :2], nav.euler_rpy(ins)[:, 2]])
+        anchor = np.empty((self.n, 3))
+        planar_pose(_c(ins.position_m), _c(ins.quat_wxyz), anchor)
+        self._slam_anchor = anchor
         return ins
 
     def observe(self, states: np.ndarray, ins) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -362,7 +365,9 @@ class FleetPerception:
     @property
     def nav_pose(self) -> np.ndarray:
         """(N, 3) estimated x, y, yaw."""
-        return np.column_stack([self.ins.position_m[:, :2], nav.euler_rpy(self.ins)[:, 2]])
+        out = np.empty((self.n, 3))
+        planar_pose(_c(self.ins.position_m), _c(self.ins.quat_wxyz), out)
+        return out
 
     def pose_std_all(self) -> np.ndarray:
         sd = nav.std(self.ins)

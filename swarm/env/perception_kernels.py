@@ -70,21 +70,68 @@ def planar_odometry_cov(quat, cov, yaw_rate_var, dt, acc):
 
 
 @numba.njit(cache=True)
-def nearest_detections(sel, valid, ids, range_m, az, el, alive, landmarks_3d):
-    """The columns ``sel`` (N, k) of a camera frame: fused mask, landmark points (N, k, 3), range, az, el."""
-    n, k = sel.shape
+def _yaw(quat, i) -> float:
+    """ZYX yaw of quaternion row ``i`` (``ins.euler_rpy``'s formula)."""
+    q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+    return math.atan2(2 * (q1 * q2 + q0 * q3), 1 - 2 * (q2 * q2 + q3 * q3))
+
+
+@numba.njit(cache=True)
+def slam_odometry(pos, quat, anchor, odo_cov, dt, floor_var, u, u_cov) -> None:
+    """The SLAM's odometry since its last update, every drone: the INS's planar motion from ``anchor`` (N, 3:
+    x, y, yaw at the last update) to its pose now (``pos``, ``quat``) in the anchor's heading frame, as
+    ``u = [vx, vy, yaw_rate]`` over ``dt``, and its covariance ``odo_cov / dt`` plus the floor ``diag(floor_var)``."""
+    two_pi = 2.0 * math.pi
+    for i in range(pos.shape[0]):
+        d0, d1 = pos[i, 0] - anchor[i, 0], pos[i, 1] - anchor[i, 1]
+        c, s = math.cos(anchor[i, 2]), math.sin(anchor[i, 2])
+        u[i, 0] = (c * d0 + s * d1) / dt
+        u[i, 1] = (-s * d0 + c * d1) / dt
+        u[i, 2] = (((_yaw(quat, i) - anchor[i, 2]) + math.pi) % two_pi - math.pi) / dt
+        for r in range(3):
+            for k in range(3):
+                u_cov[i, r, k] = odo_cov[i, r, k] / dt + (floor_var[r] if r == k else 0.0)
+
+
+@numba.njit(cache=True)
+def planar_pose(pos, quat, out) -> None:
+    """(N, 3) x, y and ZYX yaw of the INS (``FleetPerception.nav_pose``)."""
+    for i in range(pos.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = pos[i, 0], pos[i, 1], _yaw(quat, i)
+
+
+@numba.njit(cache=True)
+def nearest_detections(valid, ids, range_m, az, el, alive, landmarks_3d, k, depth_sigma_at_1m_m):
+    """The ``k`` nearest detections of each drone's camera frame (valid ones by range, a missing range counting
+    as 1 km, ties by column): fused mask (valid and the drone alive), landmark points (N, k, 3), range,
+    azimuth, elevation and the range's sigma (depth noise, ``depth_sigma_at_1m r^2``; 1 m without a range)."""
+    n, K = valid.shape
     ok = np.empty((n, k), dtype=np.bool_)
     pts = np.empty((n, k, 3))
-    rng, a, e = np.empty((n, k)), np.empty((n, k)), np.empty((n, k))
+    rng, a, e, sig = np.empty((n, k)), np.empty((n, k)), np.empty((n, k)), np.empty((n, k))
+    key = np.empty(K)
+    taken = np.zeros(K, dtype=np.bool_)
+    big = np.finfo(np.float64).max
     for i in range(n):
-        for j in range(k):
-            c = sel[i, j]
-            ok[i, j] = valid[i, c] and alive[i]
-            lm = max(ids[i, c], 0)
+        for c in range(K):
+            r = range_m[i, c]
+            key[c] = (1e3 if math.isnan(r) else min(max(r, -big), big)) if valid[i, c] else math.inf
+            taken[c] = False
+        for j in range(k):  # selection: the smallest key not yet taken, the lowest column on ties
+            best = -1
+            for c in range(K):
+                if not taken[c] and (best < 0 or key[c] < key[best]):
+                    best = c
+            taken[best] = True
+            ok[i, j] = valid[i, best] and alive[i]
+            lm = max(ids[i, best], 0)
             pts[i, j, 0], pts[i, j, 1], pts[i, j, 2] = (
                 landmarks_3d[lm, 0],
                 landmarks_3d[lm, 1],
                 landmarks_3d[lm, 2],
             )
-            rng[i, j], a[i, j], e[i, j] = range_m[i, c], az[i, c], el[i, c]
-    return ok, pts, rng, a, e
+            r = range_m[i, best]
+            rng[i, j], a[i, j], e[i, j] = r, az[i, best], el[i, best]
+            sg = depth_sigma_at_1m_m * r * r
+            sig[i, j] = 1.0 if math.isnan(sg) else min(max(sg, -big), big)  # numpy's nan_to_num
+    return ok, pts, rng, a, e, sig
