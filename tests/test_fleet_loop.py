@@ -93,7 +93,8 @@ def test_fused_loop_equals_the_python_loop(feedback, rates):
     assert z[3] > 9.9 or env_f.true_states().x[3] > 20.0  # drone d started on the tower's roof
     assert env_f.status.rotor_failed[2] and not env_f.status.rotor_failed[:2].any()
     assert landed_f[:8, 1].all() and not landed_f[12:18, 1].any()  # b rests (disarmed), then flies
-    assert landed_f[-1, 0]  # a is back on the ground
+    assert z[0] < 0.2 and env_f.true_states().speed[0] < 0.05  # a is back on the ground (truth: with truth
+    # feedback and the 40 Hz IMU its own estimate may not know it)
     if rates[1] < rates[0]:  # the slower IMU: some periods hold the last sample
         slots = env_f.perception.begin_periods([env_f.time_s + 0.02 * k for k in (1, 2, 3, 4, 5)], 0.0).slot
         assert (slots < 0).any() and (slots >= 0).any()

@@ -260,7 +260,7 @@ def _run_fast(loop, physics, perception, cs, sp, mass_kg, off, rotor_failed, ali
         Pp.rotor_positions_m, Pp.thrust_coefficient, Pp.yaw_moment_per_w2, Pp.spin, Pp.rotor_inertia_kg_m2,
         Pp.min_rotor_speed_rad_s, Pp.max_rotor_speed_rad_s, Pp.motor_time_constant_s, Pp.legs_m,
         Pp.contact_stiffness_n_per_m, Pp.drag_n_s_per_m, c.dissipation_s_per_m, c.friction.dynamic_friction(),
-        c.stiction_tolerance_m_s, physics._steady, physics.gust, physics._phi, physics._gust_gain, gust_draws,
+        physics.stiction_speed_m_s, physics._steady, physics.gust, physics._phi, physics._gust_gain, gust_draws,
         physics.wind_w, physics.drag_force_w, B.center_m, B.half_m, B.cos_yaw, B.sin_yaw, physics.reach_m,
         physics.accel_max_m_s2, last_velocity, imu.q_prev, imu.slot, imu.draws, imu.scales, imu.accel_bias,
         imu.gyro_bias, imu.accel, imu.gyro, ins.position_m, ins.velocity_m_s, ins.quat_wxyz,

@@ -14,7 +14,8 @@
   (:func:`swarm.world.plant.gust_noise`), sampled and held every ``wind.sample_period_s``;
 - contact: the four leg tips against the ground and the buildings' boxes, Hunt-Crossley normal force with
   the Drake world's stiffness (``m g / (4 static_sink)`` per leg) and dissipation, regularised Coulomb
-  friction with its stiction speed. A broad phase (:func:`box_candidates`, once per call) keeps, per drone,
+  friction with its stiction speed (:data:`FAST_STICTION_SPEED_M_S`, smaller than the scenario contact's: the
+  creep it allows is what static friction holds). A broad phase (:func:`box_candidates`, once per call) keeps, per drone,
   the boxes its contact points can reach in the call's horizon, so the substeps check O(1) boxes; a drone
   that moves farther than that bound falls back to every box (the result is the same as checking all).
   Crashes into buildings, obstacles and other drones are detected analytically by the env's safety rules,
@@ -39,6 +40,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from swarm.errors import SwarmInputError
 from swarm.jit import LEAF
 from swarm.world.airframe import GRAVITY_M_S2, Airframe
 from swarm.world.plant import GUST_BLOCK, BoxObstacle, ContactParams, WindParams, gust_noise, lowest_point_m
@@ -54,10 +56,15 @@ SLEEP_AFTER_S = 0.2
 #: "At rest": speed (m/s) and angular rate (rad/s) below these, every rotor below 1 rad/s.
 SLEEP_SPEED_M_S = 2e-3
 SLEEP_RATE_RAD_S = 2e-2
-#: The fast path's speed for "at rest" (m/s). Its friction is regularised (force ``mu f_n v / v_s`` below the
-#: stiction speed ``v_s``, as the Drake world's penalty contact), so a parked drone in gusts creeps at
-#: ``v_s |f_t| / (mu f_n)``, about 1 cm/s in the default scenario's gusts, where static friction (and Drake's
-#: SAP contact) holds it still; asleep it is held still.
+#: The fast path's stiction speed (m/s): its friction is regularised, force ``mu f_n v / v_s`` below ``v_s``, so a
+#: parked drone in gusts creeps at ``v_s |f_t| / (mu f_n)`` where static friction (and Drake's SAP contact)
+#: holds it still. At the scenario contact's 0.5 m/s that creep was 1-3 cm/s in the default gusts and a tenth
+#: of a parked fleet stayed awake; at 0.05 m/s it is a few mm/s and every parked drone sleeps within a second.
+#: The friction's damping stays well inside the 2 ms substep's stability limit (yaw, the stiffest mode: a
+#: quarter of it).
+FAST_STICTION_SPEED_M_S = 0.05
+#: The fast path's speed for "at rest" (m/s), above the regularised friction's creep; asleep a drone is held
+#: still.
 FAST_SLEEP_SPEED_M_S = 2e-2
 
 
@@ -560,7 +567,13 @@ class FleetPhysics:
         substep_s: float = DEFAULT_SUBSTEP_S,
         contact: ContactParams | None = None,
         gyroscopic: bool = True,
+        stiction_speed_m_s: float = FAST_STICTION_SPEED_M_S,
     ) -> None:
+        if not (math.isfinite(stiction_speed_m_s) and stiction_speed_m_s > 0.0):
+            raise SwarmInputError(
+                "stiction_speed_m_s", f"{stiction_speed_m_s} is not a positive speed", "give a value > 0 m/s"
+            )
+        self.stiction_speed_m_s = float(stiction_speed_m_s)
         self.airframes = tuple(airframes)
         self.n = len(self.airframes)
         self.wind = wind or WindParams()
@@ -661,7 +674,7 @@ class FleetPhysics:
             self._mass, P.com_m, P.unit_inertia_m2, P.unit_inertia_inv, P.rotor_positions_m, P.thrust_coefficient,
             P.yaw_moment_per_w2, P.spin, P.rotor_inertia_kg_m2, P.min_rotor_speed_rad_s,
             P.max_rotor_speed_rad_s, P.motor_time_constant_s, P.legs_m, P.contact_stiffness_n_per_m,
-            P.drag_n_s_per_m, c.dissipation_s_per_m, c.friction.dynamic_friction(), c.stiction_tolerance_m_s,
+            P.drag_n_s_per_m, c.dissipation_s_per_m, c.friction.dynamic_friction(), self.stiction_speed_m_s,
             self._steady, self.gust, self._phi, self._gust_gain, noise, self.wind_w, self.drag_force_w,
             B.center_m, B.half_m, B.cos_yaw, B.sin_yaw, GRAVITY_M_S2, self.reach_m, self.accel_max_m_s2, self.asleep,
             self.rest_s,
@@ -712,5 +725,5 @@ class FleetPhysics:
 
 __all__ = [
     "BROAD_PHASE_MARGIN_M", "Boxes", "FleetParams", "FleetPhysics", "GUST_BLOCK", "DEFAULT_SUBSTEP_S", "SLEEP_AFTER_S",
-    "SLEEP_RATE_RAD_S", "SLEEP_SPEED_M_S", "FAST_SLEEP_SPEED_M_S",
+    "SLEEP_RATE_RAD_S", "SLEEP_SPEED_M_S", "FAST_SLEEP_SPEED_M_S", "FAST_STICTION_SPEED_M_S",
 ]  # fmt: skip
