@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.stats import binom, chi2
 
 from swarm.geometry import wrap_angle
 
@@ -364,3 +364,177 @@ class AssociationLog:
             for sp, r, s in zip(self.spawned, rows, self.keys)
         ]
         return rows, spawned
+
+
+@dataclass(frozen=True)
+class ConstellationMatch:
+    """A rigid 2-D alignment of young landmarks onto old ones (:func:`match_constellation`).
+
+    Attributes:
+        pairs: ``(k, 2)`` rows ``(young index, old index)``, one-to-one.
+        rotation_rad: Rotation of the young landmarks (about their matched centroid) onto the old ones.
+        translation_m: ``(2,)`` shift of the matched young centroid onto the matched old centroid.
+        rms_m: RMS residual of the matched pairs after the alignment.
+        runner_up: Matches of the best hypothesis that pairs the young landmarks differently (0: none).
+        false_alarms: Expected number of motions, among those tried, that would pair as many landmarks by
+            chance (the a-contrario NFA; see :func:`match_constellation`).
+    """
+
+    pairs: np.ndarray
+    rotation_rad: float
+    translation_m: np.ndarray
+    rms_m: float
+    runner_up: int
+    false_alarms: float
+
+
+def _rigid_fit(a: np.ndarray, b: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Least-squares rotation ``theta`` and centroids ``(ca, cb)`` with ``b ~ R(theta)(a - ca) + cb`` (2-D
+    Procrustes without scale)."""
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    da, db = a - ca, b - cb
+    theta = float(np.arctan2(np.sum(da[:, 0] * db[:, 1] - da[:, 1] * db[:, 0]), np.sum(da * db)))
+    return theta, ca, cb
+
+
+def _apply(points: np.ndarray, theta: float, ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    d = points - ca
+    return np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]], axis=1) + cb
+
+
+def _inliers(moved: np.ndarray, old: np.ndarray, allowed: np.ndarray, tol_m: float) -> list[tuple[int, int]]:
+    """One-to-one pairs (young, old) within ``tol_m`` after the alignment, closest first."""
+    d = np.linalg.norm(moved[:, None, :] - old[None, :, :], axis=2)
+    d[~allowed] = np.inf
+    pairs: list[tuple[int, int]] = []
+    used_y: set[int] = set()
+    used_o: set[int] = set()
+    for flat in np.argsort(d, axis=None):
+        i, j = (int(v) for v in np.unravel_index(flat, d.shape))
+        if d[i, j] > tol_m:
+            break
+        if i not in used_y and j not in used_o:
+            pairs.append((i, j))
+            used_y.add(i)
+            used_o.add(j)
+    return pairs
+
+
+def match_constellation(
+    young: np.ndarray,
+    old: np.ndarray,
+    allowed: np.ndarray,
+    *,
+    tol_m: float,
+    max_rotation_rad: float,
+    max_shift_m: float,
+    min_matches: int,
+    min_baseline_m: float = 1.0,
+    max_hypotheses: int = 500,
+    density_radius_m: float = 10.0,
+    max_false_alarms: float = 0.03,
+) -> ConstellationMatch | None:
+    """Geometric loop closure: find a rigid motion that lays several young landmarks onto old ones.
+
+    The young landmarks (recently started, e.g. after a drift put revisited ones outside every gate) keep
+    their relative geometry even when their frame has drifted from the old map's. Every pair of young landmarks
+    at least ``min_baseline_m`` apart and every ordered pair of old ones of the same length (within
+    ``tol_m``) proposes a rigid motion (RANSAC's minimal sample, enumerated: the sets are small); motions that
+    turn by more than ``max_rotation_rad`` or move the pair's midpoint by more than ``max_shift_m`` are
+    discarded; each remaining one is scored by its one-to-one young-old pairs within ``tol_m`` (``allowed``
+    ``(ny, no)`` False where a pair is impossible, e.g. the two were seen in one scan), re-fitted by least
+    squares on them and re-scored. The best is returned if it pairs at least ``min_matches`` and no hypothesis
+    that pairs the young landmarks differently pairs as many (ambiguity, e.g. a regular planting, is refused);
+    else None. Only the ``max_hypotheses`` best-scored motions are re-fitted. The match must then be
+    significant: its expected number of false alarms (NFA: the motions tried times the chance that one pairs as
+    many young landmarks with old ones scattered at random at their density within ``density_radius_m``) must
+    not exceed ``max_false_alarms``.
+    """
+    young = np.asarray(young, dtype=float).reshape(-1, 2)
+    old = np.asarray(old, dtype=float).reshape(-1, 2)
+    ny, no = len(young), len(old)
+    if ny < max(min_matches, 2) or no < max(min_matches, 2):
+        return None
+    ia, ib = np.triu_indices(ny, 1)
+    vy = young[ib] - young[ia]
+    ly = np.hypot(vy[:, 0], vy[:, 1])
+    keep = ly >= min_baseline_m
+    ia, ib, vy, ly = ia[keep], ib[keep], vy[keep], ly[keep]
+    oc, od = np.nonzero(~np.eye(no, dtype=bool))
+    vo = old[od] - old[oc]
+    lo = np.hypot(vo[:, 0], vo[:, 1])
+    hy, ho = np.nonzero(np.abs(ly[:, None] - lo[None, :]) <= tol_m)
+    if len(hy) == 0:
+        return None
+    ok = allowed[ia[hy], oc[ho]] & allowed[ib[hy], od[ho]]
+    hy, ho = hy[ok], ho[ok]
+    theta = wrap_angle(np.arctan2(vo[ho, 1], vo[ho, 0]) - np.arctan2(vy[hy, 1], vy[hy, 0]))
+    my = 0.5 * (young[ia[hy]] + young[ib[hy]])
+    mo = 0.5 * (old[oc[ho]] + old[od[ho]])
+    ok = (np.abs(theta) <= max_rotation_rad) & (np.hypot(*(mo - my).T) <= max_shift_m)
+    hy, ho, theta, my, mo = hy[ok], ho[ok], theta[ok], my[ok], mo[ok]
+    if len(hy) == 0:
+        return None
+
+    # Score every hypothesis by the young landmarks that land within tol of an allowed old one.
+    def moved(h: np.ndarray) -> np.ndarray:
+        c, s = np.cos(theta[h])[:, None], np.sin(theta[h])[:, None]
+        d = young[None, :, :] - my[h, None, :]
+        return (
+            np.stack([c * d[..., 0] - s * d[..., 1], s * d[..., 0] + c * d[..., 1]], axis=2) + mo[h, None, :]
+        )
+
+    score = np.empty(len(theta), dtype=int)
+    chunk = max(1, 200_000 // (ny * no))
+    for lo_h in range(0, len(theta), chunk):
+        h = np.arange(lo_h, min(lo_h + chunk, len(theta)))
+        dist = np.linalg.norm(moved(h)[:, :, None, :] - old[None, None, :, :], axis=3)
+        dist[:, ~allowed] = np.inf
+        score[h] = np.sum(dist.min(axis=2) <= tol_m, axis=1)
+    found: dict[tuple, tuple] = {}  # distinct pairings -> (count, theta, ca, cb, rms)
+    for n_eval, h in enumerate(np.argsort(-score, kind="stable")):
+        if score[h] < min_matches or n_eval >= max_hypotheses:
+            break
+        pairs = _inliers(moved(np.array([h]))[0], old, allowed, tol_m)
+        if len(pairs) < min_matches:
+            continue
+        for _ in range(2):  # least-squares re-fit on the pairs, then re-pair
+            yi, oi = (np.array(v) for v in zip(*pairs))
+            th, ca, cb = _rigid_fit(young[yi], old[oi])
+            refit = _inliers(_apply(young, th, ca, cb), old, allowed, tol_m)
+            if len(refit) < len(pairs):
+                break
+            pairs = refit
+        yi, oi = (np.array(v) for v in zip(*pairs))
+        th, ca, cb = _rigid_fit(young[yi], old[oi])
+        res = _apply(young[yi], th, ca, cb) - old[oi]
+        rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+        if abs(th) > max_rotation_rad or np.hypot(*(cb - ca)) > max_shift_m + tol_m:
+            continue
+        key = tuple(sorted(pairs))
+        if key not in found or found[key][4] > rms:
+            found[key] = (len(pairs), th, ca, cb, rms)
+    if not found:
+        return None
+    ranked = sorted(found.items(), key=lambda kv: (-kv[1][0], kv[1][4]))
+    (best_pairs, (n, th, ca, cb, rms)) = ranked[0]
+    # A different pairing is a rival unless it is a subset of the best one (the same alignment, fewer pairs).
+    best_set = set(best_pairs)
+    rivals = [v[0] for k, v in ranked[1:] if not set(k) <= best_set]
+    runner_up = max(rivals, default=0)
+    if runner_up >= n:
+        return None
+    # A-contrario validation (the number of false alarms of Moisan and Stival's RANSAC): were the old
+    # landmarks scattered at random with their local density, each young landmark beyond the two that fixed a
+    # motion would fall within tol of one with probability p (the density within density_radius_m of where the
+    # motion puts it, times pi tol^2); NFA = (motions tried) * P[Binomial(ny - 2, p) >= n - 2].
+    moved_all = _apply(young, th, ca, cb)
+    dd = np.linalg.norm(moved_all[:, None, :] - old[None, :, :], axis=2)
+    dd[~allowed] = np.inf
+    counts = np.sum(dd <= density_radius_m, axis=1)
+    p = float(np.clip(np.mean(counts) * (tol_m / density_radius_m) ** 2, 1e-9, 1.0))
+    nfa = float(len(theta) * binom.sf(n - 3, ny - 2, p))
+    if nfa > max_false_alarms:
+        return None
+    return ConstellationMatch(np.array(best_pairs, dtype=int), th, cb - ca, rms, runner_up, nfa)

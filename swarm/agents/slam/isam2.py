@@ -30,6 +30,7 @@ from swarm.agents.slam.association import (
     associate,
     candidates_near,
     chi2_quantile,
+    match_constellation,
 )
 from swarm.agents.slam.models import SlamConfig, inverse_observe, motion, observe, rot2, wrap_angle
 from swarm.errors import SwarmInputError
@@ -162,6 +163,9 @@ class Isam2Slam:
         self._id_index: dict[int, int] = {}
         self._merged: set[int] = set()  # keys fused into another landmark (JCBB re-association)
         self._scans_by_key: list[set[int]] = []
+        self._born: list[int] = []  # step each landmark key was started at
+        # Geometric loop closures: (step, [(young key, old key)], ConstellationMatch) each.
+        self.loop_closures: list[tuple[int, list[tuple[int, int]], object]] = []
         self._lm_cache = np.zeros((0, 2))
         self.step = 0
         self.tentative = TentativeLandmarks(
@@ -373,6 +377,7 @@ class Isam2Slam:
             out[i] = first_new + n
             self._key_ids.append(lid)
             self._scans_by_key.append(set())
+            self._born.append(self.step)
             if lid >= 0:
                 self._id_index[lid] = first_new + n
         spawned = np.zeros(m, dtype=bool)
@@ -393,6 +398,8 @@ class Isam2Slam:
         self._seen_queued |= seen
         if committed and self.managed and cfg.merge_duplicates:
             self._merge_step(self._seen_queued)
+        if committed and self.managed and new_rows and cfg.loop_closure_min_matches:
+            self._loop_closure_step()
         if committed:
             self._seen_queued = set()
         if self._merged:
@@ -428,21 +435,80 @@ class Isam2Slam:
                 if d2 <= best_d2:
                     best, best_d2 = b, d2
             if best >= 0:
-                keep, gone = min(a, best), max(a, best)
-                graph.add(
-                    gtsam.BetweenFactorPoint2(
-                        L(keep), L(gone), gtsam.Point2(0.0, 0.0), gtsam.noiseModel.Isotropic.Sigma(2, 1e-3)
-                    )
-                )
-                self._merged.add(gone)
-                self._scans_by_key[keep] |= self._scans_by_key[gone]
-                self.log.merge(gone, keep)
-                self.n_merged += 1
+                self._fuse(graph, min(a, best), max(a, best))
         if graph.size():
             self.isam.update(graph, gtsam.Values())
             self.n_updates += 1
             self._lm_cache = None  # type: ignore[assignment]
             self._pose_exact = False
+
+    def _fuse(self, graph: gtsam.NonlinearFactorGraph, keep: int, gone: int) -> None:
+        """Fuse landmark ``gone`` into ``keep``: a 1 mm ``BetweenFactorPoint2`` (into ``graph``) and the books."""
+        graph.add(
+            gtsam.BetweenFactorPoint2(
+                L(keep), L(gone), gtsam.Point2(0.0, 0.0), gtsam.noiseModel.Isotropic.Sigma(2, 1e-3)
+            )
+        )
+        self._merged.add(gone)
+        self._scans_by_key[keep] |= self._scans_by_key[gone]
+        self.log.merge(gone, keep)
+        self.n_merged += 1
+
+    def _loop_closure_step(self) -> None:
+        """Geometric loop closure (``SlamConfig.loop_closure_min_matches``): match the young landmarks'
+        constellation against the older ones by a rigid motion within the widened pose marginal; fuse the pairs
+        of an unambiguous match and relinearise."""
+        cfg = self.config
+        live = np.array(self.keys, dtype=int)
+        born = np.array(self._born, dtype=int)[live]
+        young = live[born >= self.step - cfg.loop_closure_window_steps]
+        if len(young) < cfg.loop_closure_min_matches:
+            return
+        old = live[born < self.step - cfg.loop_closure_window_steps]
+        if len(old) < cfg.loop_closure_min_matches:
+            return
+        lms = self._landmark_estimates()
+        pose = self.pose
+        T = _tangent_to_world(pose[2])
+        C = T @ np.asarray(self.isam.marginalCovariance(X(self.k))) @ T.T
+        c = cfg.loop_closure_sigmas
+        max_rot = c * float(np.sqrt(C[2, 2]))
+        reach = float(np.max(np.hypot(*(lms[young] - pose[:2]).T)))
+        max_shift = c * float(np.sqrt(np.trace(C[:2, :2]))) + max_rot * reach
+        tol = cfg.loop_closure_tolerance_m
+        d = np.linalg.norm(lms[old][:, None, :] - lms[young][None, :, :], axis=2).min(axis=1)
+        old = old[d <= max_shift + tol]
+        if len(old) < cfg.loop_closure_min_matches:
+            return
+        allowed = np.array(
+            [[not (self._scans_by_key[a] & self._scans_by_key[b]) for b in old] for a in young]
+        )
+        match = match_constellation(
+            lms[young],
+            lms[old],
+            allowed,
+            tol_m=tol,
+            max_rotation_rad=min(max_rot, np.pi),
+            max_shift_m=max_shift,
+            min_matches=cfg.loop_closure_min_matches,
+            density_radius_m=cfg.candidate_radius_m,
+            max_false_alarms=cfg.loop_closure_false_alarms,
+        )
+        if match is None:
+            return
+        graph = gtsam.NonlinearFactorGraph()
+        for a, b in match.pairs:
+            self._fuse(graph, int(old[b]), int(young[a]))
+        params = gtsam.ISAM2UpdateParams()
+        params.force_relinearize = True
+        self.isam.update(graph, gtsam.Values(), params)
+        for _ in range(2):  # Gauss-Newton steps from the new linearisation point
+            self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), params)
+        self.n_updates += 3
+        self.loop_closures.append((self.step, [(int(young[a]), int(old[b])) for a, b in match.pairs], match))
+        self._lm_cache = None  # type: ignore[assignment]
+        self._jm_cache = None
+        self._pose_exact = False
 
     def _tentative_step(self, z: np.ndarray, rows: np.ndarray, pred: np.ndarray) -> list[int]:
         """Match unexplained detections to tentative landmarks; return the rows whose tentative is confirmed.

@@ -129,6 +129,22 @@ class SlamConfig:
             errors feed the bias, it made the whole run worse (309 landmarks for 151, against 193 without).
         odometry_yaw_bias_segment_steps: Steps that share one bias value.
         odometry_yaw_bias_sigma_rad_s: Prior standard deviation of the bias at step 0 (rad/s).
+        loop_closure_min_matches: iSAM2 with ``"jcbb"`` only: geometric loop closure (0 turns it off). When a
+            drift has put revisited landmarks outside every gate they start again as new ones; their
+            constellation keeps its shape. Whenever a scan starts a landmark, the landmarks started within the
+            last ``loop_closure_window_steps`` steps are matched against the older ones nearby by a rigid 2-D
+            motion (:func:`~swarm.agents.slam.association.match_constellation`: RANSAC over landmark pairs,
+            enumerated, least-squares re-fit), searched within ``loop_closure_sigmas`` times the newest pose's
+            marginal standard deviations (heading, and position plus heading times the distance to the young
+            landmarks); an unambiguous motion that lays at least this many young landmarks within
+            ``loop_closure_tolerance_m`` of old ones (never seen in one scan with them), and whose expected
+            number of false alarms (old landmarks scattered at random at their density within
+            ``candidate_radius_m``) is at most ``loop_closure_false_alarms``, fuses each pair, as
+            ``merge_duplicates`` does, and the smoother closes the loop (relinearising at once).
+        loop_closure_window_steps: Landmarks started within this many steps count as young.
+        loop_closure_sigmas: Width of the motion search in standard deviations of the pose marginal.
+        loop_closure_tolerance_m: Largest distance of a matched pair after the alignment (m).
+        loop_closure_false_alarms: Largest accepted expected number of false alarms (NFA) of a match.
     """
 
     odometry_sigma: tuple[float, float, float] = (0.05, 0.05, 0.02)
@@ -147,6 +163,11 @@ class SlamConfig:
     odometry_yaw_bias_walk_rad_s_sqrt_s: float = 0.0
     odometry_yaw_bias_segment_steps: int = 10
     odometry_yaw_bias_sigma_rad_s: float = 0.01
+    loop_closure_min_matches: int = 3
+    loop_closure_window_steps: int = 100
+    loop_closure_sigmas: float = 10.0
+    loop_closure_tolerance_m: float = 1.5
+    loop_closure_false_alarms: float = 0.03
 
     def __post_init__(self) -> None:
         if self.association not in ASSOCIATIONS:
@@ -170,6 +191,21 @@ class SlamConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise SwarmInputError(name, f"must be a non-negative number, got {v}", "0 turns it off")
+        if self.loop_closure_min_matches < 0 or self.loop_closure_min_matches == 1:
+            raise SwarmInputError(
+                "loop_closure_min_matches",
+                f"must be 0 (off) or >= 2, got {self.loop_closure_min_matches}",
+                "a rigid motion needs two pairs",
+            )
+        for name in (
+            "loop_closure_window_steps",
+            "loop_closure_sigmas",
+            "loop_closure_tolerance_m",
+            "loop_closure_false_alarms",
+        ):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise SwarmInputError(name, f"must be a positive number, got {v}")
         if self.odometry_yaw_bias_segment_steps < 1:
             raise SwarmInputError(
                 "odometry_yaw_bias_segment_steps", f"must be >= 1, got {self.odometry_yaw_bias_segment_steps}"
