@@ -27,8 +27,8 @@ from swarm.agents.slam.models import SlamConfig  # noqa: E402
 from swarm.agents.slam.runner import config_for, make_estimator, run_slam  # noqa: E402
 from swarm.commands.slam import (  # noqa: E402
     VICTORIA_PARK_ISAM2_OPTIONS,
-    VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE,
     VICTORIA_PARK_UNKNOWN_SETTINGS,
+    victoria_park_unknown_odometry_scale,
 )
 from swarm.geometry import wrap_angle  # noqa: E402
 from swarm.io import write_json  # noqa: E402
@@ -101,7 +101,7 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
     if association != "known":
         # The estimator never sees the ids (run_slam passes them only with "known"); they stay in the dataset
         # as the truth of the association diagnostics (mismatched, split landmarks).
-        ds = replace(ds, odometry_sigma=ds.odometry_sigma * VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE)
+        ds = replace(ds, odometry_sigma=ds.odometry_sigma * victoria_park_unknown_odometry_scale(method))
         base = replace(base, **VICTORIA_PARK_UNKNOWN_SETTINGS)
     kwargs = {"track_pose_cov": False, **VICTORIA_PARK_ISAM2_OPTIONS} if method == "isam2" else {}
     t0, c0 = time.perf_counter(), time.process_time()
@@ -119,6 +119,15 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
         "true_landmarks": truth,
         "diagnostics": res.diagnostics,
         "poses": res.poses,
+        "loop_closures": [
+            {
+                "step": step,
+                "pairs": len(pairs),
+                "false_alarms": m.false_alarms,
+                "rotation_rad": m.rotation_rad,
+            }
+            for step, pairs, m in getattr(est, "loop_closures", [])
+        ],
     }
     if known_poses is not None:
         # Reference: GTSAM batch Levenberg-Marquardt on the graph with the ids (iSAM2 with ids lies 1.4 mm from
@@ -168,7 +177,9 @@ def heading_bias_diagnosis(ref_poses: np.ndarray, window: int = 21) -> dict:
     }
     odo = ds.odometry.copy()
     odo[:, 2] += np.convolve(res, np.ones(window) / window, mode="same") / ds.dt
-    ds = replace(ds, odometry=odo, odometry_sigma=ds.odometry_sigma * VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE)
+    ds = replace(
+        ds, odometry=odo, odometry_sigma=ds.odometry_sigma * victoria_park_unknown_odometry_scale("isam2")
+    )
     base = replace(SlamConfig(), **VICTORIA_PARK_UNKNOWN_SETTINGS)
     c0 = time.process_time()
     est = make_estimator(
@@ -317,7 +328,10 @@ def main() -> int:
             d = r["diagnostics"]
             note = (
                 f"RMS vs the reference with ids {r['rms_vs_ids_m']:.2f} m (max {r['max_vs_ids_m']:.2f} m); "
-                f"mismatched {d.get('mismatched')}, split {d.get('split_landmarks')}"
+                f"mismatched {d.get('mismatched')}, split {d.get('split_landmarks')}; "
+                f"loop closures {len(r['loop_closures'])} ("
+                + ", ".join(f"step {c['step']}: {c['pairs']} pairs" for c in r["loop_closures"])
+                + ")"
             )
         name = f"{r['method']}/{r['association']}"
         print(

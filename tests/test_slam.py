@@ -214,7 +214,9 @@ def test_victoria_park_isam2_matches_batch_levenberg_marquardt(vp_prefix):
 def test_victoria_park_jcbb_without_ids_finds_the_landmark_count(vp_prefix):
     ds = vp_prefix.strip_ids()
     truth = len(set(vp_prefix.obs_landmark))
-    from swarm.commands.slam import VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE as scale
+    from swarm.commands.slam import victoria_park_unknown_odometry_scale
+
+    scale = victoria_park_unknown_odometry_scale("ekf")
     from swarm.commands.slam import VICTORIA_PARK_UNKNOWN_SETTINGS as settings
 
     ds = replace(ds, odometry_sigma=ds.odometry_sigma * scale)

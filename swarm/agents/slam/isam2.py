@@ -398,7 +398,13 @@ class Isam2Slam:
         self._seen_queued |= seen
         if committed and self.managed and cfg.merge_duplicates:
             self._merge_step(self._seen_queued)
-        if committed and self.managed and new_rows and cfg.loop_closure_min_matches:
+        if (
+            committed
+            and self.managed
+            and new_rows
+            and cfg.loop_closure_min_matches
+            and self.mode == "smoothing"
+        ):
             self._loop_closure_step()
         if committed:
             self._seen_queued = set()

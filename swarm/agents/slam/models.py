@@ -129,7 +129,8 @@ class SlamConfig:
             errors feed the bias, it made the whole run worse (309 landmarks for 151, against 193 without).
         odometry_yaw_bias_segment_steps: Steps that share one bias value.
         odometry_yaw_bias_sigma_rad_s: Prior standard deviation of the bias at step 0 (rad/s).
-        loop_closure_min_matches: iSAM2 with ``"jcbb"`` only: geometric loop closure (0 turns it off). When a
+        loop_closure_min_matches: iSAM2 (smoothing mode) with ``"jcbb"`` only: geometric loop closure (0 turns it
+            off; the EKF has none). When a
             drift has put revisited landmarks outside every gate they start again as new ones; their
             constellation keeps its shape. Whenever a scan starts a landmark, the landmarks started within the
             last ``loop_closure_window_steps`` steps are matched against the older ones nearby by a rigid 2-D
@@ -142,7 +143,10 @@ class SlamConfig:
             ``candidate_radius_m``) is at most ``loop_closure_false_alarms``, fuses each pair, as
             ``merge_duplicates`` does, and the smoother closes the loop (relinearising at once).
         loop_closure_window_steps: Landmarks started within this many steps count as young.
-        loop_closure_sigmas: Width of the motion search in standard deviations of the pose marginal.
+        loop_closure_sigmas: Width of the motion search in standard deviations of the pose marginal. Wide on
+            purpose: when the track is lost the marginal is overconfident (on Victoria Park the heading was 8
+            sigma off when the closure was needed; 7 missed it there, 10 and 15 found it), and the false-alarm
+            test counts every motion tried, so a wider search needs a stronger match.
         loop_closure_tolerance_m: Largest distance of a matched pair after the alignment (m).
         loop_closure_false_alarms: Largest accepted expected number of false alarms (NFA) of a match.
     """
