@@ -3,8 +3,9 @@
 :func:`fleet_vectors` writes what :func:`swarm.env.observations.build_observations` builds (the own block,
 cargo counts, the nearest requests, the nearest neighbours and obstacles; layout
 :class:`swarm.env.spaces.ObservationLayout`) straight into the (N, size) float32 output. Neighbours are found
-on a uniform grid of cells one communication radius wide (exact: two drones within the radius sit in the same
-or adjacent cells), so the cost grows with the fleet, not its square. Ties in distance keep the reference's
+by rings of cells of a uniform grid around each drone (cells sized to hold about ``k`` drones, no wider than the
+communication radius), stopping once the ``k`` nearest are nearer than the next ring can be: exact, and the
+cost grows with the fleet, not its square, however densely it is packed. Ties in distance keep the reference's
 order (drones by index before obstacles by index; requests and stations by index). ``tests/test_observations.py``
 holds it equal to the numpy path.
 """
@@ -46,6 +47,56 @@ def _insert(k, count, bd, bt, bj, d, t, j) -> int:
         pos -= 1
     bd[pos], bt[pos], bj[pos] = d, t, j
     return count + 1 if count < k else count
+
+
+@numba.njit(cache=True)
+def _visit(keys, order, live, bpos, key, i, mx, my, mz, radius_m, k, count, bd, bt, bj) -> int:
+    """Offer every live drone of grid cell ``key`` (but ``i``) within ``radius_m`` to the top ``k``."""
+    a = np.searchsorted(keys, key)
+    while a < keys.shape[0] and keys[a] == key:
+        j = live[order[a]]
+        a += 1
+        if j == i:
+            continue
+        d = math.sqrt((bpos[j, 0] - mx) ** 2 + (bpos[j, 1] - my) ** 2 + (bpos[j, 2] - mz) ** 2)
+        if d < radius_m:
+            count = _insert(k, count, bd, bt, bj, d, 0, j)
+    return count
+
+
+@numba.njit(cache=True)
+def _neighbour_grid(bpos, live, radius_m, k, keys):
+    """Cells for the neighbour search: about ``k`` live broadcasts per cell over their bounding box, no wider
+    than the radius. Fills ``keys`` (cell of each live drone, -1 for a non-finite broadcast); returns
+    ``(usable, cell size, x0, y0, nx, ny)``."""
+    nl = live.shape[0]
+    if not (radius_m > 0.0) or nl == 0:
+        return False, 1.0, 0, 0, 1, 1
+    lo_x, lo_y, hi_x, hi_y, m = math.inf, math.inf, -math.inf, -math.inf, 0
+    for a in range(nl):
+        j = live[a]
+        if math.isfinite(bpos[j, 0]) and math.isfinite(bpos[j, 1]):
+            lo_x, hi_x = min(lo_x, bpos[j, 0]), max(hi_x, bpos[j, 0])
+            lo_y, hi_y = min(lo_y, bpos[j, 1]), max(hi_y, bpos[j, 1])
+            m += 1
+    if m == 0:
+        return False, 1.0, 0, 0, 1, 1
+    w, hgt = hi_x - lo_x, hi_y - lo_y
+    h = math.sqrt(max(k, 1) * max(w, 1e-9) * max(hgt, 1e-9) / m)
+    h = min(max(h, max(w, hgt) / 4096.0, 1e-6), radius_m if math.isfinite(radius_m) else max(w, hgt, 1.0))
+    scale = max(-lo_x, hi_x, -lo_y, hi_y) / h
+    if not scale < 1e15:
+        return False, 1.0, 0, 0, 1, 1
+    gx0, gy0 = int(math.floor(lo_x / h)), int(math.floor(lo_y / h))
+    nx = int(math.floor(hi_x / h)) - gx0 + 1
+    ny = int(math.floor(hi_y / h)) - gy0 + 1
+    for a in range(nl):
+        j = live[a]
+        if math.isfinite(bpos[j, 0]) and math.isfinite(bpos[j, 1]):
+            keys[a] = (int(math.floor(bpos[j, 0] / h)) - gx0) * ny + (int(math.floor(bpos[j, 1] / h)) - gy0)
+        else:
+            keys[a] = -1
+    return True, h, gx0, gy0, nx, ny
 
 
 @numba.njit(cache=True)
@@ -120,73 +171,44 @@ def fleet_vectors(
                 out[i, col + 5] = 1.0
     if k == 0:
         return
-    # neighbours: live drones on a grid of cells one radius wide, then obstacles
+    # neighbours: the k nearest live drones by rings of grid cells around each drone, then obstacles
     live = np.flatnonzero(alive)
-    grid = radius_m > 0.0 and live.shape[0] > 0
-    keys = np.empty(live.shape[0], dtype=np.int64)
-    order = np.arange(live.shape[0])
-    gx0, gy0, ny = 0, 0, 1
-    cell = radius_m if math.isfinite(radius_m) else 0.0
+    nl = live.shape[0]
+    keys = np.empty(nl, dtype=np.int64)
+    order = np.arange(nl)
+    grid, h, gx0, gy0, nx, ny = _neighbour_grid(bpos, live, radius_m, k, keys)
     if grid:
-        lo_x, lo_y, hi_x, hi_y = math.inf, math.inf, -math.inf, -math.inf
-        for a in range(live.shape[0]):
-            j = live[a]
-            if math.isfinite(bpos[j, 0]) and math.isfinite(bpos[j, 1]):
-                lo_x, hi_x = min(lo_x, bpos[j, 0]), max(hi_x, bpos[j, 0])
-                lo_y, hi_y = min(lo_y, bpos[j, 1]), max(hi_y, bpos[j, 1])
-        if lo_x > hi_x:  # no finite broadcast
-            grid = False
-        elif (
-            cell == 0.0
-            or max(hi_x - lo_x, hi_y - lo_y) / cell > 1e6
-            or max(-lo_x, hi_x, -lo_y, hi_y) / cell > 1e15
-        ):
-            cell = 0.0  # one cell holds all (an unbounded radius, too many cells, or out of integer range)
-        if grid:
-            if cell > 0.0:
-                gx0, gy0 = int(math.floor(lo_x / cell)), int(math.floor(lo_y / cell))
-                ny = int(math.floor(hi_y / cell)) - gy0 + 1
-            for a in range(live.shape[0]):
-                j = live[a]
-                if not (math.isfinite(bpos[j, 0]) and math.isfinite(bpos[j, 1])):
-                    keys[a] = -1  # never within the radius
-                elif cell == 0.0:
-                    keys[a] = 0
-                else:
-                    gx = int(math.floor(bpos[j, 0] / cell)) - gx0
-                    gy = int(math.floor(bpos[j, 1] / cell)) - gy0
-                    keys[a] = gx * ny + gy
-            order = np.argsort(keys)
-            keys = keys[order]
+        order = np.argsort(keys)
+        keys = keys[order]
     bd, bt, bj = np.empty(k), np.zeros(k, dtype=np.int64), np.empty(k, dtype=np.int64)
     for i in range(n):
         count = 0
         mx, my, mz = pose[i, 0], pose[i, 1], altitude[i]
-        if grid and math.isfinite(mx) and math.isfinite(my):
-            if cell == 0.0 or max(abs(mx), abs(my)) / cell > 1e15:  # one cell, or far out of every cell
-                qx, qy, reach = 0, 0, 0
-                if cell > 0.0:
-                    qx = -1  # no cell: far from every broadcast
-            else:
-                qx = int(math.floor(mx / cell)) - gx0
-                qy = int(math.floor(my / cell)) - gy0
-                reach = 1
-            for cx in range(qx - reach, qx + reach + 1):
-                for cy in range(qy - reach, qy + reach + 1):
-                    if cy < 0 or cy >= ny or cx < 0:
-                        continue
-                    key = cx * ny + cy
-                    a = np.searchsorted(keys, key)
-                    while a < keys.shape[0] and keys[a] == key:
-                        j = live[order[a]]
-                        a += 1
-                        if j == i:
-                            continue
-                        d = math.sqrt(
-                            (bpos[j, 0] - mx) ** 2 + (bpos[j, 1] - my) ** 2 + (bpos[j, 2] - mz) ** 2
-                        )
-                        if d < radius_m:
-                            count = _insert(k, count, bd, bt, bj, d, 0, j)
+        if grid and math.isfinite(mx) and math.isfinite(my) and max(abs(mx), abs(my)) / h < 1e15:
+            qx = int(math.floor(mx / h)) - gx0
+            qy = int(math.floor(my / h)) - gy0
+            # rings nearer than the grid's rectangle hold no cell: start at the first that meets it
+            ring = max(0, -qx, qx - (nx - 1), -qy, qy - (ny - 1))
+            while True:
+                for cx in range(max(qx - ring, 0), min(qx + ring, nx - 1) + 1):
+                    if cx == qx - ring or cx == qx + ring:  # a side column of the ring: all of it
+                        for cy in range(max(qy - ring, 0), min(qy + ring, ny - 1) + 1):
+                            count = _visit(keys, order, live, bpos, cx * ny + cy, i, mx, my, mz, radius_m, k,
+                                           count, bd, bt, bj)  # fmt: skip
+                    else:  # the top and bottom cells
+                        if 0 <= qy - ring < ny:
+                            count = _visit(keys, order, live, bpos, cx * ny + qy - ring, i, mx, my, mz, radius_m,
+                                           k, count, bd, bt, bj)  # fmt: skip
+                        if ring > 0 and 0 <= qy + ring < ny:
+                            count = _visit(keys, order, live, bpos, cx * ny + qy + ring, i, mx, my, mz, radius_m,
+                                           k, count, bd, bt, bj)  # fmt: skip
+                # every drone not yet seen lies at least ring * h away (in the next ring's cells)
+                reach = ring * h
+                if reach >= radius_m or (count == k and bd[k - 1] < reach):
+                    break
+                if qx - ring <= 0 and qx + ring >= nx - 1 and qy - ring <= 0 and qy + ring >= ny - 1:
+                    break  # the rings cover every occupied cell
+                ring += 1
         for o in range(n_obs):
             d = math.sqrt((obs_pos[o, 0] - mx) ** 2 + (obs_pos[o, 1] - my) ** 2 + (obs_pos[o, 2] - mz) ** 2)
             if d <= sense_m:
