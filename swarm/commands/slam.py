@@ -27,17 +27,12 @@ from swarm.commands import _checks
 #: to predict loop closures; with ids it is not needed). See the README section on SLAM.
 VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE = 3.0
 
-#: The same for iSAM2 in smoothing mode, whose geometric loop closure (``SlamConfig.loop_closure_min_matches``)
-#: recovers a track the gates lost, so it needs less inflation; and the inflation has a price: the run with ids
-#: at x3 lies 2.64 m RMS from the run with ids at x1 (x2: 1.64 m). Without ids (whole run): x2 142 landmarks,
-#: 2.48 m; x2.5 151, 2.88 m; x3 149, 3.97 m; x1.5 iSAM2 met an indeterminate system; x1 406 landmarks.
-VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE_ISAM2 = 2.0
-
 
 def victoria_park_unknown_odometry_scale(method: str, mode: str = "smoothing") -> float:
-    """The odometry noise inflation for Victoria Park without ids (iSAM2 smoothing: the loop closure's)."""
-    if method == "isam2" and mode == "smoothing":
-        return VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE_ISAM2
+    """The odometry noise inflation for Victoria Park without ids: :data:`VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE`
+    for every method. (With iSAM2's loop closure a smaller inflation scores better on this file, x2: 142
+    landmarks and 2.48 m against x3's 149 and 3.97 m; it is not adopted, since it was picked by looking at this
+    file's result.)"""
     return VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE
 
 
@@ -90,7 +85,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=_checks.float_range(0.0, 1e6, "a scale", lo_open=True),
         default=None,
         help=f"inflate the odometry noise (default 1; on Victoria Park without ids "
-        f"{VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE_ISAM2:g} for iSAM2 smoothing, else "
         f"{VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE:g})",
     )
     parser.add_argument("--out", required=True, help="output .npz file")
