@@ -7,7 +7,9 @@ that file for the one command that installs them); a peer that is not installed 
 Each swarm case is the embedded default scenario (80 m city block, 2 stations) resized with ``num_drones``,
 the env in ``velocity`` mode with zero actions (every drone holds its spot: on the ground it is disarmed, the
 full pipeline still runs), its defaults otherwise: per-drone sensors and EKF-SLAM, 100 Hz control, 0.1 s env
-steps, camera off. ``--hover`` gives each drone a climb command for the first second so the fleet flies.
+steps, camera off. With zero actions the fleet stays parked on its pads and sleeps on both paths (the Drake
+bridge does not step a plant whose every drone sleeps); ``--hover`` gives each drone a climb command for the
+first second so the fleet flies (the peers always hover).
 Both physics paths are measured: ``drake`` (the default: one ``MultibodyPlant``) and ``fast`` (the compiled
 batched path, :mod:`swarm.world.fleet_physics`). Reported per case:
 
