@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm.env.observations import NavView, OpenRequests, build_observations, build_observations_compiled
+from swarm.env.observations import NavView, OpenRequests, build_observations
 from swarm.env.spaces import ObservationLayout
 
 
@@ -52,8 +52,8 @@ def _inputs(n: int, seed: int, *, n_req: int = 7, n_obs: int = 3, n_stations: in
 def test_compiled_observations_equal_the_numpy_reference(n, kw):
     args = _inputs(n, n + 3, **kw)
     with np.errstate(over="ignore"):  # the infinite standard deviation: float32's inf, in both
-        ref = build_observations(*args)
-    got = build_observations_compiled(*args)
+        ref = build_observations(*args, compiled=False)
+    got = build_observations(*args)
     assert got.dtype == np.float32 and got.shape == ref.shape == (n, args[0].size)
     np.testing.assert_array_equal(got, ref)
     if n >= 12 and kw.get("radius_m", 9.0) > 0 and kw.get("n_req", 7):

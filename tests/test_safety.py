@@ -45,7 +45,7 @@ def test_compiled_crash_rules_equal_the_numpy_rules(with_boxes, with_obstacles):
     fail_s = np.where(failed, rng.uniform(0, 20, n), -1.0)
     alive = rng.random(n) < 0.9
     args = (states, boxes, (50.0, 50.0), 40.0, obstacles, radius, failed, fail_s, 12.0)
-    want_mask, want_why = safety.first_reason(safety.crash_reasons(*args), alive)
+    want_mask, want_why = safety.first_crash(*args, alive, compiled=False)
     got_mask, got_why = safety.first_crash(*args, alive)
     np.testing.assert_array_equal(got_mask, want_mask)
     assert got_why == want_why

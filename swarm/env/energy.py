@@ -11,21 +11,21 @@ from swarm.world import battery as bt
 
 def step_energy(
     battery: bt.FleetBattery,
-    soc: np.ndarray,
+    status,
+    landed: np.ndarray,
+    station_charge_w: np.ndarray,
     rotor_speeds: np.ndarray,
     dt_s: float,
-    charge_w: np.ndarray,
     irradiance_w_m2: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(new state of charge (N,), electrical energy drawn (N,) J) over one env step.
 
-    Args:
-        battery: The fleet's :class:`~swarm.world.battery.FleetBattery` (one compiled pass over the drones,
-            held equal to :func:`swarm.world.battery.soc_step` over :func:`swarm.world.battery.electrical_power_w`).
-        soc: (N,) state of charge at the start of the step.
-        rotor_speeds: (P, N, 4) actual rotor speeds at the end of each of the step's P control periods.
-        dt_s: The step's duration.
-        charge_w: (N,) charger power flowing in (0 unless landed at a station).
-        irradiance_w_m2: Sunlight on the solar panel, if the airframe has one.
+    A drone landed (``landed`` (N,), the truth) at a station (``status.at_station``) charges at that station's
+    power (``station_charge_w`` (S,)); every pack draws its rotors' and avionics' power over the step's control
+    periods (``rotor_speeds`` (P, N, 4)) and takes the sun (``irradiance_w_m2``) on its panel, if it has one:
+    :meth:`swarm.world.battery.FleetBattery.step`, one compiled pass held equal to
+    :func:`swarm.world.battery.soc_step` over :func:`swarm.world.battery.electrical_power_w`.
     """
-    return battery.step(soc, rotor_speeds, dt_s, charge_w, irradiance_w_m2)
+    at = np.maximum(status.at_station, 0)
+    charge = np.where((status.at_station >= 0) & landed, station_charge_w[at], 0.0)
+    return battery.step(status.soc, rotor_speeds, dt_s, charge, irradiance_w_m2)

@@ -3,8 +3,8 @@
 Every field comes from what a drone knows: its navigation solution and sensors (:class:`NavView`), its own
 battery and cargo, the request board, and what the other drones broadcast (their own estimates). Neighbours
 and moving obstacles are found with a k-d tree (every pair for a small fleet), requests by a distance sort: no
-per-drone Python loop. :func:`build_observations` is the numpy reference; the env builds the same vectors in one
-compiled pass (:func:`build_observations_compiled`, a neighbour grid instead of the tree).
+per-drone Python loop. :func:`build_observations` builds them in one compiled pass (a neighbour grid instead of
+the tree), or with ``compiled=False`` in numpy, the reference.
 """
 
 from __future__ import annotations
@@ -86,8 +86,18 @@ def build_observations(
     time_fraction: float,
     communication_radius_m: float,
     detector_range_m: float,
+    *,
+    compiled: bool = True,
 ) -> np.ndarray:
-    """(N, layout.size) float32 observations of every drone."""
+    """(N, layout.size) float32 observations of every drone: one compiled pass
+    (:func:`swarm.env.observation_kernels.fleet_vectors`), or with ``compiled=False`` numpy (the reference it is
+    held equal to by ``tests/test_observations.py``)."""
+    if compiled:
+        return _compiled_observations(
+            layout, nav, soc, load_fraction, cargo_counts, can_serve, req, station_xy, broadcast_position,
+            broadcast_velocity, alive, obstacles, obstacle_velocity, time_fraction, communication_radius_m,
+            detector_range_m,
+        )  # fmt: skip
     n = len(soc)
     x, y, yaw = nav.pose[:, 0], nav.pose[:, 1], nav.pose[:, 2]
     c, s = np.cos(yaw), np.sin(yaw)
@@ -126,26 +136,9 @@ def build_observations(
     )
 
 
-def build_observations_compiled(
-    layout,
-    nav: NavView,
-    soc: np.ndarray,
-    load_fraction: np.ndarray,
-    cargo_counts: np.ndarray,
-    can_serve: np.ndarray,
-    req: OpenRequests,
-    station_xy: np.ndarray,
-    broadcast_position: np.ndarray,
-    broadcast_velocity: np.ndarray,
-    alive: np.ndarray,
-    obstacles: np.ndarray,
-    obstacle_velocity: np.ndarray,
-    time_fraction: float,
-    communication_radius_m: float,
-    detector_range_m: float,
-) -> np.ndarray:
-    """:func:`build_observations` in one compiled pass (:func:`swarm.env.observation_kernels.fleet_vectors`;
-    the same arguments and result, held equal by ``tests/test_observations.py``)."""
+def _compiled_observations(layout, nav, soc, load_fraction, cargo_counts, can_serve, req, station_xy,
+                           broadcast_position, broadcast_velocity, alive, obstacles, obstacle_velocity, time_fraction,
+                           communication_radius_m, detector_range_m) -> np.ndarray:  # fmt: skip
     from swarm.env.observation_kernels import fleet_vectors
 
     def f(a, shape):
@@ -178,11 +171,11 @@ def fleet_observations(layout, status, nav: NavView, board, world, broadcast_pos
     req = OpenRequests.from_board(board.open_requests(), world.items, weights)
     can = servable(st.cargo_counts, st.capacity_kg, req, weights)
     p_now, _, v_now = obstacle_arrays(sc, time_s)
-    build = build_observations_compiled if compiled else build_observations
-    return build(
+    return build_observations(
         layout, nav, st.soc, st.cargo_kg / np.maximum(st.capacity_kg, 1e-9), st.cargo_counts, can, req,
         world.station_xy, broadcast_position, broadcast_velocity, st.alive, p_now, v_now,
         time_s / sc.max_duration_s, sc.sensors.communication_radius_m, sc.sensors.detector_range_m,
+        compiled=compiled,
     )  # fmt: skip
 
 

@@ -62,11 +62,8 @@ class DeliveryRules:
         """
         st, w, sc = status, self.world, self.world.scenario
         before = st.counters()
-        at = np.maximum(st.at_station, 0)
-        charge = np.where((st.at_station >= 0) & safety.landed(states), w.station_charge_w[at], 0.0)
-        soc, energy = step_energy(
-            self.battery, st.soc, rotor_speeds, self.dt_s, charge, sc.solar_irradiance_w_m2
-        )
+        soc, energy = step_energy(self.battery, st, safety.landed(states), w.station_charge_w, rotor_speeds,
+                                  self.dt_s, sc.solar_irradiance_w_m2)  # fmt: skip
         st.energy_j += np.where(st.alive, energy, 0.0)
         st.battery_empty |= (st.soc > 0.0) & (soc <= 0.0)
         st.soc = soc

@@ -74,41 +74,6 @@ def landed(states: FleetState) -> np.ndarray:
     return (states.z < AIRBORNE_Z_M) & (states.speed < LANDED_SPEED_M_S)
 
 
-def crash_reasons(
-    states: FleetState,
-    boxes: BoxArrays,
-    world_size_m: tuple[float, float],
-    ceiling_m: float,
-    obstacles: np.ndarray,
-    obstacle_radius_m: np.ndarray,
-    rotor_failed: np.ndarray,
-    rotor_failure_s: np.ndarray,
-    time_s: float,
-) -> list[tuple[str, np.ndarray]]:
-    """(reason, (N,) mask) pairs in priority order; a drone takes the first reason that holds."""
-    pos = states.position
-    x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
-    if len(obstacles):
-        dist = np.linalg.norm(pos[:, None, :] - obstacles[None], axis=2)
-        hit_obstacle = (dist < obstacle_radius_m + COLLISION_RADIUS_M).any(axis=1)
-    else:
-        hit_obstacle = np.zeros(len(pos), dtype=bool)
-    sx, sy = world_size_m
-    low = z < AIRBORNE_Z_M
-    rpy = states.rpy
-    return [
-        ("crash_building", boxes.inside(pos, COLLISION_RADIUS_M)),
-        ("crash_obstacle", hit_obstacle),
-        ("out_of_bounds", (x < -1.0) | (x > sx + 1.0) | (y < -1.0) | (y > sy + 1.0) | (z > ceiling_m)),
-        ("crash_ground", low & (states.speed > CRASH_IMPACT_SPEED_M_S)),
-        (
-            "crash_flipped",
-            (np.abs(rpy[:, 0]) > CRASH_TILT_RAD) | ((np.abs(rpy[:, 1]) > CRASH_PITCH_LOW_RAD) & low),
-        ),
-        ("rotor_failure", rotor_failed & low & (time_s > rotor_failure_s + ROTOR_FAILURE_GRACE_S)),
-    ]
-
-
 def first_crash(
     states: FleetState,
     boxes: BoxArrays,
@@ -120,9 +85,32 @@ def first_crash(
     rotor_failure_s: np.ndarray,
     time_s: float,
     alive: np.ndarray,
+    *,
+    compiled: bool = True,
 ) -> tuple[np.ndarray, list[str]]:
-    """``first_reason(crash_reasons(...), alive)`` in one compiled pass
-    (:func:`swarm.env.safety_kernels.crash_codes`): (crashed mask, reason per drone)."""
+    """(crashed mask, reason per drone): each live drone's first crash reason of :data:`CRASH_REASONS` that
+    holds, in one compiled pass (:func:`swarm.env.safety_kernels.crash_codes`), or with ``compiled=False`` by
+    the numpy rules (the reference, held equal by ``tests/test_safety.py``)."""
+    if not compiled:
+        pos = states.position
+        x, y, z = pos[:, 0], pos[:, 1], pos[:, 2]
+        if len(obstacles):
+            dist = np.linalg.norm(pos[:, None, :] - obstacles[None], axis=2)
+            hit_obstacle = (dist < obstacle_radius_m + COLLISION_RADIUS_M).any(axis=1)
+        else:
+            hit_obstacle = np.zeros(len(pos), dtype=bool)
+        sx, sy = world_size_m
+        low = z < AIRBORNE_Z_M
+        rpy = states.rpy
+        masks = (
+            boxes.inside(pos, COLLISION_RADIUS_M),
+            hit_obstacle,
+            (x < -1.0) | (x > sx + 1.0) | (y < -1.0) | (y > sy + 1.0) | (z > ceiling_m),
+            low & (states.speed > CRASH_IMPACT_SPEED_M_S),
+            (np.abs(rpy[:, 0]) > CRASH_TILT_RAD) | ((np.abs(rpy[:, 1]) > CRASH_PITCH_LOW_RAD) & low),
+            rotor_failed & low & (time_s > rotor_failure_s + ROTOR_FAILURE_GRACE_S),
+        )
+        return first_reason(list(zip(CRASH_REASONS, masks, strict=True)), alive)
     from swarm.env.safety_kernels import crash_codes
 
     n = len(alive)

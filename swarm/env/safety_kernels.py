@@ -1,9 +1,9 @@
-"""The crash rules compiled (numba): :func:`swarm.env.safety.crash_reasons` and ``first_reason`` in one pass.
+"""The crash rules compiled (numba): :func:`swarm.env.safety.first_crash` in one pass.
 
 :func:`crash_codes` gives each live drone the index of the first crash reason that holds for it, in the order
 of :data:`swarm.env.safety.CRASH_REASONS` (``-1`` for none), from its true position, attitude and velocity,
 the buildings' boxes, the moving obstacles, the world's bounds and ceiling, and the scheduled rotor failures.
-``tests/test_safety.py`` holds it equal to the numpy rules.
+``tests/test_safety.py`` holds it equal to the numpy rules (``first_crash(..., compiled=False)``).
 """
 
 from __future__ import annotations
