@@ -16,7 +16,14 @@ which its command turns non-zero or a moving drone comes within :data:`WAKE_RADI
 starts on the ground (within :data:`START_AT_REST_M` of its resting height) is placed at that height, the
 static equilibrium of its leg contacts, and starts asleep: a fleet on its pads costs no contact solving from
 the first step (400 resting leg contacts cost about 28 ms per period at 100 drones: Drake builds each
-contact's dense Jacobian over the whole fleet's velocities).
+contact's dense Jacobian over the whole fleet's velocities). A fleet asleep to the last drone is not stepped: its
+locked joints would hold the state exactly, so only the clock and the gusts move.
+
+The plant is built with ``actuation="external"`` (:mod:`swarm.world.actuation`) where the wind is sampled at the
+plant's step (the default): the diagram holds the plant alone, and the motors, rotors, drag, gusts and rotor
+gyroscopics are computed beside it in compiled calls once per step, in the order Drake runs the systems' events
+(``tests/test_actuation.py`` holds the two equal); ``SwarmPhysics(world, actuation="systems")`` keeps them as
+diagram systems.
 """
 
 from __future__ import annotations
