@@ -225,3 +225,28 @@ def test_advance_must_cover_whole_wind_periods():
     fast = FleetPhysics([af], [(0.0, 0.0, 1.0, 0.0)])
     with pytest.raises(ValueError, match="whole number of wind periods"):
         fast.advance(0.015, np.zeros((1, 4)))
+
+
+def test_a_smaller_stiction_speed_stops_the_parked_creep_and_bad_values_are_refused():
+    """Regularised friction lets a drone parked in gusts creep at ``v_s |f_t| / (mu f_n)``: a tenth of the
+    stiction speed gives a tenth of the creep, and the whole parked fleet falls asleep."""
+    from swarm.errors import SwarmInputError
+    from swarm.world.plant import WindParams
+
+    af = Airframe.preset("seed")
+    poses = [(3.0 * i, 0.0, 0.4, 0.3 * i) for i in range(12)]
+    wind = WindParams(steady_m_s=(2.0, 1.0, 0.0), gust_std_m_s=(0.8, 0.8, 0.2))
+    worlds = {v: FleetPhysics([af] * 12, poses, wind=wind, stiction_speed_m_s=v) for v in (0.5, 0.05)}
+    peak = {}
+    for v, fast in worlds.items():
+        t, top = 0.0, 0.0
+        for k in range(150):
+            t = round(t + 0.01, 10)
+            fast.advance(t, np.zeros((12, 4)))
+            if k >= 60:  # settled on the legs: what is left is the creep (sleepers hold zero velocity)
+                top = max(top, float(np.linalg.norm(fast.states()[:, 6:8], axis=1).max()))
+        peak[v] = top
+    assert worlds[0.05].asleep.all() and not worlds[0.5].asleep.all()  # measured: all, and a third
+    assert peak[0.05] < 0.2 * peak[0.5]  # measured: 5 mm/s against 48 mm/s
+    with pytest.raises(SwarmInputError, match="stiction_speed_m_s"):
+        FleetPhysics([af], poses[:1], stiction_speed_m_s=0.0)

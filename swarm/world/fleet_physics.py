@@ -14,8 +14,7 @@
   (:func:`swarm.world.plant.gust_noise`), sampled and held every ``wind.sample_period_s``;
 - contact: the four leg tips against the ground and the buildings' boxes, Hunt-Crossley normal force with
   the Drake world's stiffness (``m g / (4 static_sink)`` per leg) and dissipation, regularised Coulomb
-  friction with its stiction speed (:data:`FAST_STICTION_SPEED_M_S`, smaller than the scenario contact's: the
-  creep it allows is what static friction holds). A broad phase (:func:`box_candidates`, once per call) keeps, per drone,
+  friction with its stiction speed (``stiction_speed_m_s``, by default the scenario contact's). A broad phase (:func:`box_candidates`, once per call) keeps, per drone,
   the boxes its contact points can reach in the call's horizon, so the substeps check O(1) boxes; a drone
   that moves farther than that bound falls back to every box (the result is the same as checking all).
   Crashes into buildings, obstacles and other drones are detected analytically by the env's safety rules,
@@ -56,15 +55,13 @@ SLEEP_AFTER_S = 0.2
 #: "At rest": speed (m/s) and angular rate (rad/s) below these, every rotor below 1 rad/s.
 SLEEP_SPEED_M_S = 2e-3
 SLEEP_RATE_RAD_S = 2e-2
-#: The fast path's stiction speed (m/s): its friction is regularised, force ``mu f_n v / v_s`` below ``v_s``, so a
-#: parked drone in gusts creeps at ``v_s |f_t| / (mu f_n)`` where static friction (and Drake's SAP contact)
-#: holds it still. At the scenario contact's 0.5 m/s that creep was 1-3 cm/s in the default gusts and a tenth
-#: of a parked fleet stayed awake; at 0.05 m/s it is a few mm/s and every parked drone sleeps within a second.
-#: The friction's damping stays well inside the 2 ms substep's stability limit (yaw, the stiffest mode: a
-#: quarter of it).
-FAST_STICTION_SPEED_M_S = 0.05
-#: The fast path's speed for "at rest" (m/s), above the regularised friction's creep; asleep a drone is held
-#: still.
+#: The fast path's speed for "at rest" (m/s). Its friction is regularised (force ``mu f_n v / v_s`` below the
+#: stiction speed ``v_s``, by default the scenario contact's 0.5 m/s), so a parked drone in gusts creeps at
+#: ``v_s |f_t| / (mu f_n)``, 1-3 cm/s in the default scenario's gusts, where static friction (and Drake's SAP
+#: contact) holds it still; asleep it is held still. (``FleetPhysics(stiction_speed_m_s=0.05)`` cuts the creep
+#: to a few mm/s and every parked drone sleeps within a second, inside the 2 ms substep's stability limit; it
+#: is not the default yet: on the 100-drone city, seed 1, it turns the scripted swarm's one out-of-bounds drone
+#: into a collision pair, a deconfliction the ground station gets wrong at a lift-off.)
 FAST_SLEEP_SPEED_M_S = 2e-2
 
 
@@ -567,8 +564,11 @@ class FleetPhysics:
         substep_s: float = DEFAULT_SUBSTEP_S,
         contact: ContactParams | None = None,
         gyroscopic: bool = True,
-        stiction_speed_m_s: float = FAST_STICTION_SPEED_M_S,
+        stiction_speed_m_s: float | None = None,
     ) -> None:
+        self.contact = contact or ContactParams()
+        if stiction_speed_m_s is None:  # the scenario contact's regularisation
+            stiction_speed_m_s = self.contact.stiction_tolerance_m_s
         if not (math.isfinite(stiction_speed_m_s) and stiction_speed_m_s > 0.0):
             raise SwarmInputError(
                 "stiction_speed_m_s", f"{stiction_speed_m_s} is not a positive speed", "give a value > 0 m/s"
@@ -577,7 +577,6 @@ class FleetPhysics:
         self.airframes = tuple(airframes)
         self.n = len(self.airframes)
         self.wind = wind or WindParams()
-        self.contact = contact or ContactParams()
         self.params = FleetParams.from_airframes(self.airframes, self.contact, gyroscopic=gyroscopic)
         self.boxes = Boxes.from_obstacles(list(buildings))
         period = self.wind.sample_period_s
@@ -725,5 +724,5 @@ class FleetPhysics:
 
 __all__ = [
     "BROAD_PHASE_MARGIN_M", "Boxes", "FleetParams", "FleetPhysics", "GUST_BLOCK", "DEFAULT_SUBSTEP_S", "SLEEP_AFTER_S",
-    "SLEEP_RATE_RAD_S", "SLEEP_SPEED_M_S", "FAST_SLEEP_SPEED_M_S", "FAST_STICTION_SPEED_M_S",
+    "SLEEP_RATE_RAD_S", "SLEEP_SPEED_M_S", "FAST_SLEEP_SPEED_M_S",
 ]  # fmt: skip
