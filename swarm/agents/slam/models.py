@@ -149,6 +149,12 @@ class SlamConfig:
             test counts every motion tried, so a wider search needs a stronger match.
         loop_closure_tolerance_m: Largest distance of a matched pair after the alignment (m).
         loop_closure_false_alarms: Largest accepted expected number of false alarms (NFA) of a match.
+        odometry_scale_steps: Without ids, the odometry noise a dataset states is estimated rather than trusted
+            (:func:`~swarm.agents.slam.calibration.estimate_odometry_scale`: variance component estimation on the
+            graph iSAM2 with JCBB builds over this many first steps; ``swarm slam`` and the benchmark apply it
+            unless a scale is given); 0 turns it off.
+        odometry_scale_passes: Association passes of the estimate (each re-runs the prefix with the last scale).
+        odometry_scale_iterations: Largest number of variance component iterations per pass.
     """
 
     odometry_sigma: tuple[float, float, float] = (0.05, 0.05, 0.02)
@@ -172,6 +178,9 @@ class SlamConfig:
     loop_closure_sigmas: float = 10.0
     loop_closure_tolerance_m: float = 1.5
     loop_closure_false_alarms: float = 0.03
+    odometry_scale_steps: int = 1000
+    odometry_scale_passes: int = 2
+    odometry_scale_iterations: int = 20
 
     def __post_init__(self) -> None:
         if self.association not in ASSOCIATIONS:
@@ -210,6 +219,15 @@ class SlamConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise SwarmInputError(name, f"must be a positive number, got {v}")
+        if self.odometry_scale_steps < 0:
+            raise SwarmInputError(
+                "odometry_scale_steps",
+                f"must be >= 0, got {self.odometry_scale_steps}",
+                "0 turns the estimate off",
+            )
+        for name in ("odometry_scale_passes", "odometry_scale_iterations"):
+            if getattr(self, name) < 1:
+                raise SwarmInputError(name, f"must be >= 1, got {getattr(self, name)}")
         if self.odometry_yaw_bias_segment_steps < 1:
             raise SwarmInputError(
                 "odometry_yaw_bias_segment_steps", f"must be >= 1, got {self.odometry_yaw_bias_segment_steps}"
