@@ -22,6 +22,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from swarm.agents.slam.calibration import estimate_odometry_scale  # noqa: E402
 from swarm.agents.slam.datasets import victoria_park  # noqa: E402
 from swarm.agents.slam.models import SlamConfig  # noqa: E402
 from swarm.agents.slam.runner import config_for, make_estimator, run_slam  # noqa: E402
@@ -85,12 +86,16 @@ def time_per_update(
     }
 
 
-def victoria_park_run(method: str, association: str, steps: int | None, known_poses=None) -> dict:
+def victoria_park_run(
+    method: str, association: str, steps: int | None, known_poses=None, odometry_scale: float | None = None
+) -> dict:
     """One whole (or prefix) Victoria Park run; with ids, compare iSAM2 to batch Levenberg-Marquardt.
 
     Without ids the trajectory is compared with ``known_poses`` (the same method's run with ids): the RMS of
     the position difference over every pose. Wall and process CPU time are both reported (the CPU time is
-    what a quiet machine's wall time would be; this 2-core machine is shared)."""
+    what a quiet machine's wall time would be; this 2-core machine is shared). Without ids the odometry noise is
+    multiplied by ``odometry_scale`` or, when it is None, by the scale variance component estimation finds
+    (:func:`~swarm.agents.slam.calibration.estimate_odometry_scale`, its CPU time counted in the run's)."""
     import gtsam
 
     ds = victoria_park()
@@ -98,13 +103,18 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
         ds = ds.prefix(steps)
     truth = len(set(ds.obs_landmark))
     base = SlamConfig()
+    t0, c0 = time.perf_counter(), time.process_time()
+    found = None
     if association != "known":
         # The estimator never sees the ids (run_slam passes them only with "known"); they stay in the dataset
         # as the truth of the association diagnostics (mismatched, split landmarks).
-        ds = replace(ds, odometry_sigma=ds.odometry_sigma * victoria_park_unknown_odometry_scale(method))
         base = replace(base, **VICTORIA_PARK_UNKNOWN_SETTINGS)
+        if odometry_scale is None:
+            found = estimate_odometry_scale(ds, config_for(ds, "jcbb", base))
+            odometry_scale = found.scale
+        ds = replace(ds, odometry_sigma=ds.odometry_sigma * odometry_scale)
+    calibration_cpu = time.process_time() - c0
     kwargs = {"track_pose_cov": False, **VICTORIA_PARK_ISAM2_OPTIONS} if method == "isam2" else {}
-    t0, c0 = time.perf_counter(), time.process_time()
     est = make_estimator(method, config_for(ds, association, base), ds.initial_pose, **kwargs)
     res = run_slam(ds, est, use_ids=association == "known")
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -118,6 +128,10 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
         "landmarks": len(res.landmarks),
         "true_landmarks": truth,
         "diagnostics": res.diagnostics,
+        "odometry_scale": odometry_scale if association != "known" else 1.0,
+        "odometry_scale_estimated": found is not None,
+        "odometry_scale_passes": list(found.passes) if found is not None else [],
+        "odometry_scale_cpu_seconds": calibration_cpu,
         "poses": res.poses,
         "loop_closures": [
             {
@@ -135,6 +149,14 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
         d = res.poses[:, :2] - known_poses[:, :2]
         out["rms_vs_ids_m"] = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
         out["max_vs_ids_m"] = float(np.max(np.hypot(d[:, 0], d[:, 1])))
+        if method == "isam2" and odometry_scale != 1.0:
+            # A second yardstick: batch LM with the ids on the same inflated odometry noise (what the run would
+            # be with a perfect association; the first one also counts the change of weights).
+            from swarm.agents.slam.isam2 import batch_with_ids
+
+            same = batch_with_ids(ds, config_for(ds, "known", base))
+            d = res.poses[:, :2] - same[:, :2]
+            out["rms_vs_ids_same_scale_m"] = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
     if method == "isam2" and association == "known":
         graph = est.graph()
         t1 = time.perf_counter()
@@ -279,6 +301,13 @@ def main() -> int:
         help="with victoria-park and isam2: also the heading-bias diagnosis (a counterfactual run)",
     )
     parser.add_argument(
+        "--vp-odometry-scale",
+        type=float,
+        default=None,
+        help="Victoria Park without ids: inflate the odometry noise by this factor (default: estimated by "
+        "variance component estimation; 3 reproduces the hand-picked runs of earlier sessions)",
+    )
+    parser.add_argument(
         "--vp-methods",
         default="isam2,ekf",
         help="Victoria Park estimators, comma-separated (default isam2,ekf)",
@@ -311,7 +340,11 @@ def main() -> int:
         known = victoria_park_run(method, "known", vp_steps)
         runs.append(known)
         ref = known.get("batch_lm_poses", known["poses"])
-        runs.append(victoria_park_run(method, "jcbb", vp_steps, known_poses=ref))
+        runs.append(
+            victoria_park_run(
+                method, "jcbb", vp_steps, known_poses=ref, odometry_scale=args.vp_odometry_scale
+            )
+        )
     if runs:
         print()
         print(
@@ -329,7 +362,20 @@ def main() -> int:
             note = (
                 f"RMS vs the reference with ids {r['rms_vs_ids_m']:.2f} m (max {r['max_vs_ids_m']:.2f} m); "
                 f"mismatched {d.get('mismatched')}, split {d.get('split_landmarks')}; "
-                f"loop closures {len(r['loop_closures'])} ("
+                + (
+                    f"vs batch LM with ids at the same scale {r['rms_vs_ids_same_scale_m']:.2f} m; "
+                    if "rms_vs_ids_same_scale_m" in r
+                    else ""
+                )
+                + f"odometry x{r['odometry_scale']:.2f} "
+                + (
+                    f"(estimated in {r['odometry_scale_cpu_seconds']:.1f} s CPU, passes "
+                    + "/".join(f"{v:.2f}" for v in r["odometry_scale_passes"])
+                    + "); "
+                    if r["odometry_scale_estimated"]
+                    else "(given); "
+                )
+                + f"loop closures {len(r['loop_closures'])} ("
                 + ", ".join(f"step {c['step']}: {c['pairs']} pairs" for c in r["loop_closures"])
                 + ")"
             )

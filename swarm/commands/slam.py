@@ -23,21 +23,17 @@ from pathlib import Path
 
 from swarm.commands import _checks
 
-#: Odometry noise inflation used on Victoria Park without ids (the file's odometry covariance is too optimistic
-#: to predict loop closures; with ids it is not needed). See the README section on SLAM.
+#: The odometry noise inflation earlier sessions chose by hand for Victoria Park without ids (the file's odometry
+#: covariance is too optimistic to predict loop closures). No longer a default: without ids the scale is estimated
+#: from the data (:func:`swarm.agents.slam.calibration.estimate_odometry_scale`); give it with
+#: ``--odometry-sigma-scale 3`` to reproduce those runs. Measured without ids with iSAM2 (whole run): x2 142
+#: landmarks, 2.48 m; x2.5 151, 2.88 m; x3 149, 3.97 m; x1.5 iSAM2 met an indeterminate system; x1 406 landmarks.
 VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE = 3.0
-
-#: The same for iSAM2 in smoothing mode, whose geometric loop closure (``SlamConfig.loop_closure_min_matches``)
-#: recovers a track the gates lost, so it needs less inflation; and the inflation has a price: the run with ids
-#: at x3 lies 2.64 m RMS from the run with ids at x1 (x2: 1.64 m). Without ids (whole run): x2 142 landmarks,
-#: 2.48 m; x2.5 151, 2.88 m; x3 149, 3.97 m; x1.5 iSAM2 met an indeterminate system; x1 406 landmarks.
-VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE_ISAM2 = 2.0
 
 
 def victoria_park_unknown_odometry_scale(method: str, mode: str = "smoothing") -> float:
-    """The odometry noise inflation for Victoria Park without ids (iSAM2 smoothing: the loop closure's)."""
-    if method == "isam2" and mode == "smoothing":
-        return VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE_ISAM2
+    """The hand-picked odometry noise inflation for Victoria Park without ids
+    (:data:`VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE`; an explicit override, the default is the estimate)."""
     return VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE
 
 
@@ -89,9 +85,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--odometry-sigma-scale",
         type=_checks.float_range(0.0, 1e6, "a scale", lo_open=True),
         default=None,
-        help=f"inflate the odometry noise (default 1; on Victoria Park without ids "
-        f"{VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE_ISAM2:g} for iSAM2 smoothing, else "
-        f"{VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE:g})",
+        help="inflate the odometry noise by this factor (default: 1 with ids; without ids estimated from the data "
+        "by variance component estimation, see --odometry-scale-steps)",
+    )
+    parser.add_argument(
+        "--odometry-scale-steps",
+        type=_checks.int_range(0, 10**9, "a step count"),
+        default=None,
+        help="without ids: estimate the odometry noise scale over this many first steps (default "
+        "SlamConfig.odometry_scale_steps; 0: trust the dataset's odometry noise)",
     )
     parser.add_argument("--out", required=True, help="output .npz file")
 
@@ -133,21 +135,31 @@ def run(args: argparse.Namespace) -> int:
                               "give a dataset with observations (SLAM has nothing to map)")  # fmt: skip
     if args.association == "known" and ds.obs_step.size and np.all(ds.obs_landmark < 0):
         raise SwarmInputError("--association", "'known' but every obs_landmark is -1", "use nn or jcbb")
-    scale = args.odometry_sigma_scale
-    if scale is None:
-        scale = (
-            victoria_park_unknown_odometry_scale(args.method, args.mode)
-            if args.victoria_park and args.association != "known"
-            else 1.0
-        )
-    if not scale > 0:
-        raise SwarmInputError("--odometry-sigma-scale", f"must be positive, got {scale}")
-    ds = replace(ds, odometry_sigma=ds.odometry_sigma * scale)
     base = SlamConfig(gate_prob=args.gate_prob, new_landmark_prob=max(0.9999, args.gate_prob))
     if args.min_hits is not None:
         base = replace(base, min_hits=args.min_hits)
     elif args.victoria_park:
         base = replace(base, **VICTORIA_PARK_UNKNOWN_SETTINGS)
+    if args.odometry_scale_steps is not None:
+        base = replace(base, odometry_scale_steps=args.odometry_scale_steps)
+    scale = args.odometry_sigma_scale
+    if scale is None and args.association != "known" and base.odometry_scale_steps > 0:
+        from swarm.agents.slam.calibration import estimate_odometry_scale
+
+        t0 = time.perf_counter()
+        found = estimate_odometry_scale(ds, config_for(ds, "jcbb", base))
+        scale = found.scale
+        print(
+            f"odometry noise scale x{scale:.3f}, estimated over the first {found.steps} steps by variance "
+            f"component estimation in {time.perf_counter() - t0:.2f} s (passes "
+            + ", ".join(f"x{v:.3f}" for v in found.passes)
+            + ")"
+        )
+    if scale is None:
+        scale = 1.0
+    if not scale > 0:
+        raise SwarmInputError("--odometry-sigma-scale", f"must be positive, got {scale}")
+    ds = replace(ds, odometry_sigma=ds.odometry_sigma * scale)
     cfg = config_for(ds, args.association, base)
     kwargs = {"mode": args.mode} if args.method == "isam2" else {}
     if args.method == "isam2" and args.victoria_park and args.mode == "smoothing":
