@@ -150,11 +150,11 @@ def victoria_park_run(
         out["rms_vs_ids_m"] = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
         out["max_vs_ids_m"] = float(np.max(np.hypot(d[:, 0], d[:, 1])))
         if method == "isam2" and odometry_scale != 1.0:
-            # A second yardstick: batch LM with the ids on the same inflated odometry noise (what the run would
-            # be with a perfect association; the first one also counts the change of weights).
-            from swarm.agents.slam.isam2 import batch_with_ids
-
-            same = batch_with_ids(ds, config_for(ds, "known", base))
+            # A second yardstick: iSAM2 with the ids on the same inflated odometry noise (what the run would be
+            # with a perfect association; the first one also counts the change of weights). Not batch LM: from
+            # dead reckoning with the inflated noise it ended 115 m away at x5.35.
+            same_est = make_estimator(method, config_for(ds, "known", base), ds.initial_pose, **kwargs)
+            same = run_slam(ds, same_est, use_ids=True).poses
             d = res.poses[:, :2] - same[:, :2]
             out["rms_vs_ids_same_scale_m"] = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
     if method == "isam2" and association == "known":
@@ -363,7 +363,7 @@ def main() -> int:
                 f"RMS vs the reference with ids {r['rms_vs_ids_m']:.2f} m (max {r['max_vs_ids_m']:.2f} m); "
                 f"mismatched {d.get('mismatched')}, split {d.get('split_landmarks')}; "
                 + (
-                    f"vs batch LM with ids at the same scale {r['rms_vs_ids_same_scale_m']:.2f} m; "
+                    f"vs iSAM2 with ids at the same scale {r['rms_vs_ids_same_scale_m']:.2f} m; "
                     if "rms_vs_ids_same_scale_m" in r
                     else ""
                 )
