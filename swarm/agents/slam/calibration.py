@@ -15,6 +15,17 @@ Without ids the graph itself comes from an association, which depends on the odo
 :func:`estimate_odometry_scale` alternates: run iSAM2 with JCBB over a prefix of the data with the current
 scale, estimate the variance components on the graph it built, repeat with the new scale
 (``SlamConfig.odometry_scale_passes`` times).
+
+One component, not one per odometry axis: on Victoria Park with the ids (first 2000 steps) a factor per axis
+sends the x and y factors towards 0 with a redundancy towards 0 (they are not estimable: the translation of a
+step is hardly checked by anything else) and puts the heading at 5.1x; and inflating only the heading (5.14x,
+translation as stated) made iSAM2 without ids meet an indeterminate system at step 1259.
+
+Measured on Victoria Park (the method does not depend on it; these are what it finds): with the ids, one
+odometry component on the first 1000 / 2000 / all steps gives 5.44 / 4.61 / 4.21 (both components: odometry
+6.67 / 5.08 / 8.15, not converged on all steps, and observations 0.31 / 0.24 / 0.22: the file's landmark noise is
+pessimistic); without ids, 1000 steps, pass 1 4.34, pass 2 5.35 (2000 steps: 3.90, 4.58). On the seeded regimes,
+whose stated noise is the true one, it finds 0.82 to 1.01.
 """
 
 from __future__ import annotations
@@ -138,7 +149,8 @@ def variance_components(
                 "odometry_scale_steps",
                 f"the graph has too little redundancy to estimate the noise (odometry {r_odo:.1f}, "
                 f"observations {r_obs:.1f})",
-                "use a longer prefix, one where landmarks are seen more than once",
+                "use a longer prefix where landmarks are seen more than once, or give the scale "
+                "(swarm slam --odometry-sigma-scale; --odometry-scale-steps 0 trusts the stated noise)",
             )
         omega_odo = 2.0 * sum(f.error(values) for f in odo)
         omega_obs = 2.0 * float(g.error(values)) - omega_odo - 2.0 * sum(f.error(values) for f in prior)
