@@ -229,8 +229,9 @@ REGIME_CALIBRATION = {"odometry_yaw_bias_walk_rad_s_sqrt_s": 0.005}
 
 
 def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
-    """JCBB against the true ids on the simulated regimes: EKF vs EKF with ids, iSAM2 vs batch LM with ids, and
-    iSAM2 with the odometry yaw-bias self-calibration (``REGIME_CALIBRATION``) vs batch LM with ids; the last
+    """JCBB against the true ids on the simulated regimes: EKF vs EKF with ids, iSAM2 vs batch LM with ids,
+    iSAM2 with the odometry yaw-bias self-calibration (``REGIME_CALIBRATION``) vs batch LM with ids, and iSAM2
+    with the odometry noise scale estimated from the data (:func:`estimate_odometry_scale`) vs the same; the last
     regime, ``yaw_biased``, has a wandering yaw-rate bias in its odometry."""
     from swarm.agents.slam.datasets import BIASED_REGIME, REGIMES, regime_dataset
     from swarm.agents.slam.isam2 import batch_with_ids
@@ -256,6 +257,13 @@ def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
                     "isam2", replace(cfg, **REGIME_CALIBRATION), ds.initial_pose, track_pose_cov=False
                 ),
             )
+            # iSAM2 with the odometry noise scale variance component estimation finds without ids
+            found = estimate_odometry_scale(ds.strip_ids(), cfg)
+            ds_est = replace(ds, odometry_sigma=ds.odometry_sigma * found.scale)
+            est_run = run_slam(
+                ds_est,
+                make_estimator("isam2", config_for(ds_est, "jcbb"), ds.initial_pose, track_pose_cov=False),
+            )
             rows.append(
                 {
                     "regime": name,
@@ -271,6 +279,9 @@ def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
                     "isam2_jcbb_cpu_seconds": isam_cpu,
                     "isam2_calibrated_ate_m": ate(cal.poses, ds.true_poses),
                     "isam2_calibrated_landmarks": len(cal.landmarks),
+                    "estimated_odometry_scale": found.scale,
+                    "isam2_estimated_scale_ate_m": ate(est_run.poses, ds.true_poses),
+                    "isam2_estimated_scale_landmarks": len(est_run.landmarks),
                     "ekf_diagnostics": ekf.diagnostics,
                     "isam2_diagnostics": isam.diagnostics,
                 }
@@ -280,7 +291,10 @@ def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
                 f"{name:<10}{seed:>5}{seen:>6}{r['ekf_jcbb_ate_m'] / r['ekf_known_ate_m']:>9.2f}"
                 f"{r['ekf_jcbb_landmarks']:>6}{r['isam2_jcbb_ate_m'] / r['batch_lm_known_ate_m']:>11.2f}"
                 f"{r['isam2_jcbb_landmarks']:>6}"
-                f"{r['isam2_calibrated_ate_m'] / r['batch_lm_known_ate_m']:>9.2f}{r['isam2_calibrated_landmarks']:>6}",
+                f"{r['isam2_calibrated_ate_m'] / r['batch_lm_known_ate_m']:>9.2f}{r['isam2_calibrated_landmarks']:>6}"
+                f"{r['estimated_odometry_scale']:>8.2f}"
+                f"{r['isam2_estimated_scale_ate_m'] / r['batch_lm_known_ate_m']:>9.2f}"
+                f"{r['isam2_estimated_scale_landmarks']:>6}",
                 flush=True,
             )
     return rows
@@ -331,7 +345,9 @@ def main() -> int:
     if "regimes" in parts:
         print(
             f"\n{'regime':<10}{'seed':>5}{'seen':>6}{'EKF x':>9}{'M':>6}{'iSAM2 x':>11}{'M':>6}{'cal. x':>9}{'M':>6}"
-            "   (ATE ratios; cal.: iSAM2 with the yaw-bias calibration)"
+            f"{'scale':>8}{'est. x':>9}{'M':>6}"
+            "   (ATE ratios; cal.: iSAM2 with the yaw-bias calibration; scale: the odometry noise scale variance "
+            "component estimation finds without ids, est.: iSAM2 with it)"
         )
         regimes = regime_rows([0] if args.quick else [0, 1, 2], 400 if args.quick else None)
 
