@@ -24,8 +24,10 @@ translation as stated) made iSAM2 without ids meet an indeterminate system at st
 Measured on Victoria Park (the method does not depend on it; these are what it finds): with the ids, one
 odometry component on the first 1000 / 2000 / all steps gives 5.44 / 4.61 / 4.21 (both components: odometry
 6.67 / 5.08 / 8.15, not converged on all steps, and observations 0.31 / 0.24 / 0.22: the file's landmark noise is
-pessimistic); without ids, 1000 steps, pass 1 4.34, pass 2 5.35 (2000 steps: 3.90, 4.58). On the seeded regimes,
-whose stated noise is the true one, it finds 0.82 to 1.01.
+pessimistic); without ids, 1000 steps, pass 1 4.34, pass 2 5.35 (2000 steps: 3.90, 4.58). On the seeded regimes
+(whole runs, seeds 0-2) whose stated noise is the true one it finds 0.82 to 1.01, except long_loop seed 0: 3.73,
+where JCBB's association breaks and its errors are read as odometry noise (the estimate cannot tell them apart);
+on yaw_biased, whose wandering yaw-rate bias the stated noise leaves out, 1.59 to 3.40.
 """
 
 from __future__ import annotations
