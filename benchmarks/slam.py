@@ -22,11 +22,13 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from swarm.agents.slam.calibration import estimate_odometry_scale  # noqa: E402
 from swarm.agents.slam.datasets import victoria_park  # noqa: E402
 from swarm.agents.slam.models import SlamConfig  # noqa: E402
 from swarm.agents.slam.runner import config_for, make_estimator, run_slam  # noqa: E402
 from swarm.commands.slam import (  # noqa: E402
     VICTORIA_PARK_ISAM2_OPTIONS,
+    VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE,
     VICTORIA_PARK_UNKNOWN_SETTINGS,
     victoria_park_unknown_odometry_scale,
 )
@@ -85,12 +87,16 @@ def time_per_update(
     }
 
 
-def victoria_park_run(method: str, association: str, steps: int | None, known_poses=None) -> dict:
+def victoria_park_run(
+    method: str, association: str, steps: int | None, known_poses=None, odometry_scale: float | None = None
+) -> dict:
     """One whole (or prefix) Victoria Park run; with ids, compare iSAM2 to batch Levenberg-Marquardt.
 
     Without ids the trajectory is compared with ``known_poses`` (the same method's run with ids): the RMS of
     the position difference over every pose. Wall and process CPU time are both reported (the CPU time is
-    what a quiet machine's wall time would be; this 2-core machine is shared)."""
+    what a quiet machine's wall time would be; this 2-core machine is shared). Without ids the odometry noise is
+    multiplied by ``odometry_scale`` or, when it is None, by the scale variance component estimation finds
+    (:func:`~swarm.agents.slam.calibration.estimate_odometry_scale`, its CPU time counted in the run's)."""
     import gtsam
 
     ds = victoria_park()
@@ -98,13 +104,18 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
         ds = ds.prefix(steps)
     truth = len(set(ds.obs_landmark))
     base = SlamConfig()
+    t0, c0 = time.perf_counter(), time.process_time()
+    found = None
     if association != "known":
         # The estimator never sees the ids (run_slam passes them only with "known"); they stay in the dataset
         # as the truth of the association diagnostics (mismatched, split landmarks).
-        ds = replace(ds, odometry_sigma=ds.odometry_sigma * victoria_park_unknown_odometry_scale(method))
         base = replace(base, **VICTORIA_PARK_UNKNOWN_SETTINGS)
+        if odometry_scale is None:
+            found = estimate_odometry_scale(ds, config_for(ds, "jcbb", base))
+            odometry_scale = found.scale
+        ds = replace(ds, odometry_sigma=ds.odometry_sigma * odometry_scale)
+    calibration_cpu = time.process_time() - c0
     kwargs = {"track_pose_cov": False, **VICTORIA_PARK_ISAM2_OPTIONS} if method == "isam2" else {}
-    t0, c0 = time.perf_counter(), time.process_time()
     est = make_estimator(method, config_for(ds, association, base), ds.initial_pose, **kwargs)
     res = run_slam(ds, est, use_ids=association == "known")
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -118,6 +129,10 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
         "landmarks": len(res.landmarks),
         "true_landmarks": truth,
         "diagnostics": res.diagnostics,
+        "odometry_scale": odometry_scale if association != "known" else 1.0,
+        "odometry_scale_estimated": found is not None,
+        "odometry_scale_passes": list(found.passes) if found is not None else [],
+        "odometry_scale_cpu_seconds": calibration_cpu,
         "poses": res.poses,
         "loop_closures": [
             {
@@ -135,6 +150,14 @@ def victoria_park_run(method: str, association: str, steps: int | None, known_po
         d = res.poses[:, :2] - known_poses[:, :2]
         out["rms_vs_ids_m"] = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
         out["max_vs_ids_m"] = float(np.max(np.hypot(d[:, 0], d[:, 1])))
+        if method == "isam2" and odometry_scale != 1.0:
+            # A second yardstick: iSAM2 with the ids on the same inflated odometry noise (what the run would be
+            # with a perfect association; the first one also counts the change of weights). Not batch LM: from
+            # dead reckoning with the inflated noise it ended 115 m away at x5.35.
+            same_est = make_estimator(method, config_for(ds, "known", base), ds.initial_pose, **kwargs)
+            same = run_slam(ds, same_est, use_ids=True).poses
+            d = res.poses[:, :2] - same[:, :2]
+            out["rms_vs_ids_same_scale_m"] = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
     if method == "isam2" and association == "known":
         graph = est.graph()
         t1 = time.perf_counter()
@@ -207,8 +230,9 @@ REGIME_CALIBRATION = {"odometry_yaw_bias_walk_rad_s_sqrt_s": 0.005}
 
 
 def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
-    """JCBB against the true ids on the simulated regimes: EKF vs EKF with ids, iSAM2 vs batch LM with ids, and
-    iSAM2 with the odometry yaw-bias self-calibration (``REGIME_CALIBRATION``) vs batch LM with ids; the last
+    """JCBB against the true ids on the simulated regimes: EKF vs EKF with ids, iSAM2 vs batch LM with ids,
+    iSAM2 with the odometry yaw-bias self-calibration (``REGIME_CALIBRATION``) vs batch LM with ids, and iSAM2
+    with the odometry noise scale estimated from the data (:func:`estimate_odometry_scale`) vs the same; the last
     regime, ``yaw_biased``, has a wandering yaw-rate bias in its odometry."""
     from swarm.agents.slam.datasets import BIASED_REGIME, REGIMES, regime_dataset
     from swarm.agents.slam.isam2 import batch_with_ids
@@ -234,6 +258,13 @@ def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
                     "isam2", replace(cfg, **REGIME_CALIBRATION), ds.initial_pose, track_pose_cov=False
                 ),
             )
+            # iSAM2 with the odometry noise scale variance component estimation finds without ids
+            found = estimate_odometry_scale(ds.strip_ids(), cfg)
+            ds_est = replace(ds, odometry_sigma=ds.odometry_sigma * found.scale)
+            est_run = run_slam(
+                ds_est,
+                make_estimator("isam2", config_for(ds_est, "jcbb"), ds.initial_pose, track_pose_cov=False),
+            )
             rows.append(
                 {
                     "regime": name,
@@ -249,6 +280,9 @@ def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
                     "isam2_jcbb_cpu_seconds": isam_cpu,
                     "isam2_calibrated_ate_m": ate(cal.poses, ds.true_poses),
                     "isam2_calibrated_landmarks": len(cal.landmarks),
+                    "estimated_odometry_scale": found.scale,
+                    "isam2_estimated_scale_ate_m": ate(est_run.poses, ds.true_poses),
+                    "isam2_estimated_scale_landmarks": len(est_run.landmarks),
                     "ekf_diagnostics": ekf.diagnostics,
                     "isam2_diagnostics": isam.diagnostics,
                 }
@@ -258,7 +292,10 @@ def regime_rows(seeds: list[int], steps: int | None) -> list[dict]:
                 f"{name:<10}{seed:>5}{seen:>6}{r['ekf_jcbb_ate_m'] / r['ekf_known_ate_m']:>9.2f}"
                 f"{r['ekf_jcbb_landmarks']:>6}{r['isam2_jcbb_ate_m'] / r['batch_lm_known_ate_m']:>11.2f}"
                 f"{r['isam2_jcbb_landmarks']:>6}"
-                f"{r['isam2_calibrated_ate_m'] / r['batch_lm_known_ate_m']:>9.2f}{r['isam2_calibrated_landmarks']:>6}",
+                f"{r['isam2_calibrated_ate_m'] / r['batch_lm_known_ate_m']:>9.2f}{r['isam2_calibrated_landmarks']:>6}"
+                f"{r['estimated_odometry_scale']:>8.2f}"
+                f"{r['isam2_estimated_scale_ate_m'] / r['batch_lm_known_ate_m']:>9.2f}"
+                f"{r['isam2_estimated_scale_landmarks']:>6}",
                 flush=True,
             )
     return rows
@@ -277,6 +314,13 @@ def main() -> int:
         "--vp-heading-diagnosis",
         action="store_true",
         help="with victoria-park and isam2: also the heading-bias diagnosis (a counterfactual run)",
+    )
+    parser.add_argument(
+        "--vp-odometry-scale",
+        default=str(VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE),
+        help="Victoria Park without ids: inflate the odometry noise by this factor (default: the hand-picked "
+        f"{VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE:g}), or 'estimate' (variance component estimation, "
+        "swarm.agents.slam.calibration, its CPU counted in the run's)",
     )
     parser.add_argument(
         "--vp-methods",
@@ -302,7 +346,9 @@ def main() -> int:
     if "regimes" in parts:
         print(
             f"\n{'regime':<10}{'seed':>5}{'seen':>6}{'EKF x':>9}{'M':>6}{'iSAM2 x':>11}{'M':>6}{'cal. x':>9}{'M':>6}"
-            "   (ATE ratios; cal.: iSAM2 with the yaw-bias calibration)"
+            f"{'scale':>8}{'est. x':>9}{'M':>6}"
+            "   (ATE ratios; cal.: iSAM2 with the yaw-bias calibration; scale: the odometry noise scale variance "
+            "component estimation finds without ids, est.: iSAM2 with it)"
         )
         regimes = regime_rows([0] if args.quick else [0, 1, 2], 400 if args.quick else None)
 
@@ -311,7 +357,17 @@ def main() -> int:
         known = victoria_park_run(method, "known", vp_steps)
         runs.append(known)
         ref = known.get("batch_lm_poses", known["poses"])
-        runs.append(victoria_park_run(method, "jcbb", vp_steps, known_poses=ref))
+        runs.append(
+            victoria_park_run(
+                method,
+                "jcbb",
+                vp_steps,
+                known_poses=ref,
+                odometry_scale=None
+                if args.vp_odometry_scale == "estimate"
+                else float(args.vp_odometry_scale),
+            )  # fmt: skip
+        )
     if runs:
         print()
         print(
@@ -329,7 +385,20 @@ def main() -> int:
             note = (
                 f"RMS vs the reference with ids {r['rms_vs_ids_m']:.2f} m (max {r['max_vs_ids_m']:.2f} m); "
                 f"mismatched {d.get('mismatched')}, split {d.get('split_landmarks')}; "
-                f"loop closures {len(r['loop_closures'])} ("
+                + (
+                    f"vs iSAM2 with ids at the same scale {r['rms_vs_ids_same_scale_m']:.2f} m; "
+                    if "rms_vs_ids_same_scale_m" in r
+                    else ""
+                )
+                + f"odometry x{r['odometry_scale']:.2f} "
+                + (
+                    f"(estimated in {r['odometry_scale_cpu_seconds']:.1f} s CPU, passes "
+                    + "/".join(f"{v:.2f}" for v in r["odometry_scale_passes"])
+                    + "); "
+                    if r["odometry_scale_estimated"]
+                    else "(given); "
+                )
+                + f"loop closures {len(r['loop_closures'])} ("
                 + ", ".join(f"step {c['step']}: {c['pairs']} pairs" for c in r["loop_closures"])
                 + ")"
             )

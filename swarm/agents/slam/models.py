@@ -149,6 +149,14 @@ class SlamConfig:
             test counts every motion tried, so a wider search needs a stronger match.
         loop_closure_tolerance_m: Largest distance of a matched pair after the alignment (m).
         loop_closure_false_alarms: Largest accepted expected number of false alarms (NFA) of a match.
+        odometry_scale_steps: Without ids, estimate the odometry noise a dataset states rather than trust it
+            (:func:`~swarm.agents.slam.calibration.estimate_odometry_scale`: variance component estimation on the
+            graph iSAM2 with JCBB builds over this many first steps; ``swarm slam`` applies it unless a scale is
+            given). 0 (the default) trusts the stated noise: the estimate cannot tell association errors from
+            odometry noise (long_loop seed 0 reads 3.7 where the truth is 1), and on Victoria Park the x5.35 it
+            finds (4.2-5.4 on the graph with the ids) loses the track without ids.
+        odometry_scale_passes: Association passes of the estimate (each re-runs the prefix with the last scale).
+        odometry_scale_iterations: Largest number of variance component iterations per pass.
     """
 
     odometry_sigma: tuple[float, float, float] = (0.05, 0.05, 0.02)
@@ -172,6 +180,9 @@ class SlamConfig:
     loop_closure_sigmas: float = 10.0
     loop_closure_tolerance_m: float = 1.5
     loop_closure_false_alarms: float = 0.03
+    odometry_scale_steps: int = 0
+    odometry_scale_passes: int = 2
+    odometry_scale_iterations: int = 20
 
     def __post_init__(self) -> None:
         if self.association not in ASSOCIATIONS:
@@ -210,6 +221,15 @@ class SlamConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise SwarmInputError(name, f"must be a positive number, got {v}")
+        if self.odometry_scale_steps < 0:
+            raise SwarmInputError(
+                "odometry_scale_steps",
+                f"must be >= 0, got {self.odometry_scale_steps}",
+                "0 turns the estimate off",
+            )
+        for name in ("odometry_scale_passes", "odometry_scale_iterations"):
+            if getattr(self, name) < 1:
+                raise SwarmInputError(name, f"must be >= 1, got {getattr(self, name)}")
         if self.odometry_yaw_bias_segment_steps < 1:
             raise SwarmInputError(
                 "odometry_yaw_bias_segment_steps", f"must be >= 1, got {self.odometry_yaw_bias_segment_steps}"
