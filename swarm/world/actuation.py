@@ -4,7 +4,7 @@
 (:class:`~swarm.world.plant.MotorBank`), Drake's ``Propeller`` and the aerodynamics
 (:class:`~swarm.world.plant.AeroForces`: gusts, drag, rotor gyroscopic torque). Two of them are Python
 callbacks, and together they cost more than the plant's own step at small fleets (10 drones flying: 142 us per
-10 ms step against 63 us for the plant alone). With ``actuation="external"`` the diagram holds the plant
+10 ms step, where a bare plant of 10 bodies with sphere proxies takes 63 us; 110 us with this module). With ``actuation="external"`` the diagram holds the plant
 only, with one more input, ``generalized_force`` (nv), and :class:`FleetActuation` computes that input before
 each plant step from the same pure functions the systems wrap (:func:`~swarm.world.plant_kernels.aero_update`,
 :func:`~swarm.world.plant_kernels.motor_update`, in one call: ``actuation_update``) plus :func:`~swarm.world.plant_kernels.propeller_forces`
