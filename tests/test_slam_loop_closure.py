@@ -36,7 +36,6 @@ def test_a_drifted_constellation_is_laid_back_onto_the_landmarks_it_revisits(see
     m = match_constellation(
         young, old, allowed, tol_m=1.0, max_rotation_rad=0.6, max_shift_m=20.0, min_matches=3
     )
-    assert m is not None
     # Every revisited landmark is paired with the one it is, and nothing else is paired.
     assert {tuple(p) for p in m.pairs} == {(k, int(j)) for k, j in enumerate(idx)}
     assert m.rotation_rad == pytest.approx(-0.35, abs=0.05)
@@ -84,8 +83,11 @@ def test_pairs_never_allowed_are_never_made():
         min_matches=3,
         max_false_alarms=1.0,
     )
-    assert m is not None
-    assert (0, int(idx[0])) not in {tuple(p) for p in m.pairs}
+    # The forbidden pair is left out; the other five revisited landmarks are still paired with what they are,
+    # and the motion is still the drift's
+    truth = {(k, int(j)) for k, j in enumerate(idx)}
+    assert {tuple(p) for p in m.pairs} == truth - {(0, int(idx[0]))}
+    assert m.rotation_rad == pytest.approx(-0.35, abs=0.05)
 
 
 @pytest.mark.parametrize(
