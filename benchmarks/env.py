@@ -9,7 +9,9 @@ the env in ``velocity`` mode with zero actions (every drone holds its spot: on t
 full pipeline still runs), its defaults otherwise: per-drone sensors and EKF-SLAM, 100 Hz control, 0.1 s env
 steps, camera off. With zero actions the fleet stays parked on its pads and sleeps on both paths (the Drake
 bridge does not step a plant whose every drone sleeps); ``--hover`` gives each drone a climb command for the
-first second so the fleet flies (the peers always hover).
+first second so the fleet flies (the peers always hover); ``--random`` sends uniform random actions every step
+(seeded), as an RL agent exploring does: most drones skid on their legs, armed, and the Drake plant then solves
+every leg contact.
 Both physics paths are measured: ``drake`` (the default: one ``MultibodyPlant``) and ``fast`` (the compiled
 batched path, :mod:`swarm.world.fleet_physics`). Reported per case:
 
@@ -41,7 +43,14 @@ STAGES = ("actions", "controller", "physics", "sensors", "control_loop", "energy
 
 
 def run_swarm(
-    n: int, sim_s: float, *, physics: str, hover: bool = False, seed: int = 0, **env_kwargs
+    n: int,
+    sim_s: float,
+    *,
+    physics: str,
+    hover: bool = False,
+    random: bool = False,
+    seed: int = 0,
+    **env_kwargs,
 ) -> dict[str, Any]:
     """``sim_s`` simulated seconds of the env with ``n`` drones in velocity mode; ``env.step`` timed apart."""
     from swarm.env.delivery import DeliveryEnv
@@ -56,9 +65,15 @@ def run_swarm(
     env.stage_clock.reset()
     steps, wall = 0, 0.0
     t0 = env.time_s
+    rng = np.random.default_rng(seed)
+    space = env.action_space(env.agents[0])
     while env.agents and env.time_s - t0 < sim_s - 1e-9:
-        act = climb if hover and env.time_s - t0 < 1.0 else zero
-        actions = {a: act for a in env.agents}
+        if random:  # uniform over the action space, drawn outside the timing
+            draws = rng.uniform(space.low, space.high, (len(env.agents), space.shape[0])).astype(np.float32)
+            actions = dict(zip(env.agents, draws, strict=True))
+        else:
+            act = climb if hover and env.time_s - t0 < 1.0 else zero
+            actions = {a: act for a in env.agents}
         w = time.perf_counter()
         env.step(actions)
         wall += time.perf_counter() - w
@@ -102,6 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--drake-max", type=int, default=100, help="largest fleet run on the Drake path")
     p.add_argument("--seconds-scale", type=float, default=1.0)
     p.add_argument("--hover", action="store_true", help="climb for the first second: the fleet flies")
+    p.add_argument(
+        "--random", action="store_true", help="uniform random actions every step (an RL agent's exploration)"
+    )
     p.add_argument("--no-peers", action="store_true")
     p.add_argument(
         "--peer-drones",
@@ -134,7 +152,13 @@ def main(argv: list[str] | None = None) -> int:
             for physics in a.physics:
                 if physics == "drake" and n > a.drake_max:
                     continue
-                r = run_swarm(n, SIM_SECONDS.get(n, 1.0) * a.seconds_scale, physics=physics, hover=a.hover)
+                r = run_swarm(
+                    n,
+                    SIM_SECONDS.get(n, 1.0) * a.seconds_scale,
+                    physics=physics,
+                    hover=a.hover,
+                    random=a.random,
+                )
                 rows.append(r)
                 print(f"swarm/{physics:5s} {n:5d} drones: {_fmt(r['rtf'])} real time, "
                       f"{r['us_per_drone_step']:.1f} us/drone-step", file=sys.stderr, flush=True)  # fmt: skip
