@@ -8,7 +8,7 @@ from pydrake.systems.analysis import Simulator
 
 from swarm.world.airframe import Airframe
 from swarm.world.plant import WindParams, make_swarm_diagram, unpack_states
-from swarm.world.plant_kernels import fleet_rows_from_plant
+from swarm.world.plant_kernels import fleet_rows_from_state
 
 WIND = WindParams(steady_m_s=(3.0, -1.0, 0.2), gust_std_m_s=(0.8, 0.6, 0.3), gust_time_constant_s=0.7)
 
@@ -26,7 +26,9 @@ def test_fleet_rows_equal_unpack_states_for_any_quaternion():
     raw[0, 0:4] = [0.0, 0.0, 1.0, 0.0]  # pitch 180 deg: gimbal-lock neighbourhood of the rpy conversion
     raw[1, 0:4] = [np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]  # pitch exactly +90 deg
     out = np.empty((64, 12))
-    fleet_rows_from_plant(raw, out)
+    # the plant's state vector: every body's positions, then every body's velocities
+    x = np.concatenate([raw[:, :7].reshape(-1), raw[:, 7:].reshape(-1)])
+    fleet_rows_from_state(x, 7 * 64, 7 * np.arange(64), 6 * np.arange(64), out)
     k = unpack_states(raw)
     ref = np.concatenate([k.position_m, k.rpy_rad, k.velocity_m_s, k.body_rates_rad_s], axis=1)
     np.testing.assert_allclose(out[:, [0, 1, 2, 6, 7, 8, 9, 10, 11]], ref[:, [0, 1, 2, 6, 7, 8, 9, 10, 11]],

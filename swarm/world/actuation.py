@@ -33,7 +33,6 @@ bridge, :class:`swarm.env.physics.SwarmPhysics`).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -91,7 +90,7 @@ def actuation_params(
     motor_period_s: float,
 ) -> ActuationParams:
     """The external actuation of ``airframes`` (see the module docstring); raises when it does not apply."""
-    from swarm.world.plant import WindParams
+    from swarm.world.plant import WindParams, motor_period_coefficients
 
     if time_step_s <= 0.0:
         raise SwarmInputError("actuation", "'external' needs the discrete plant", "give time_step > 0")
@@ -108,11 +107,8 @@ def actuation_params(
                 "make it equal to time_step or use actuation='systems'",
             )  # fmt: skip
     n = len(airframes)
-    phi = math.exp(-wind.sample_period_s / wind.gust_time_constant_s)
-    sigma = np.asarray(wind.gust_std_m_s, dtype=float)
     tau = np.repeat([a.propulsion.motor_time_constant_s for a in airframes], 4).astype(float)
-    e = np.exp(-time_step_s / tau)
-    r = tau / time_step_s
+    e, a1, a2 = motor_period_coefficients(tau, float(time_step_s))
     gyro = np.array(
         [a.propulsion.rotor_inertia_kg_m2 * np.asarray(a.spin_directions, dtype=float) for a in airframes]
     ).reshape(n, 4)
@@ -133,11 +129,11 @@ def actuation_params(
         motor_lo_rad_s=np.repeat([a.propulsion.min_rotor_speed_rad_s for a in airframes], 4).astype(float),
         motor_hi_rad_s=np.repeat([a.propulsion.max_rotor_speed_rad_s for a in airframes], 4).astype(float),
         motor_e=e,
-        motor_a1=2.0 * r * (1.0 - e),
-        motor_a2=0.5 * r * (1.0 - e * e),
-        gust_phi=phi,
-        gust_gain=np.tile(sigma * math.sqrt(1.0 - phi**2), n),
-        gust_std_m_s=sigma,
+        motor_a1=a1,
+        motor_a2=a2,
+        gust_phi=wind.gust_phi,
+        gust_gain=np.tile(wind.gust_innovation_m_s, n),
+        gust_std_m_s=np.asarray(wind.gust_std_m_s, dtype=float),
         steady_wind_m_s=np.asarray(wind.steady_m_s, dtype=float),
         drag_n_s_per_m=np.array(
             [a.linear_drag_n_s_per_m if drag else (0.0, 0.0, 0.0) for a in airframes], dtype=float

@@ -583,8 +583,8 @@ class FleetPhysics:
         self.n_sub = max(1, int(round(period / substep_s)))
         self.substep_s = period / self.n_sub
         self._poses = np.array([tuple(p) for p in start_poses], dtype=float).reshape(self.n, 4)
-        self._phi = math.exp(-period / self.wind.gust_time_constant_s)
-        self._gust_gain = np.asarray(self.wind.gust_std_m_s, dtype=float) * math.sqrt(1.0 - self._phi**2)
+        self._phi = self.wind.gust_phi
+        self._gust_gain = self.wind.gust_innovation_m_s
         self._steady = np.asarray(self.wind.steady_m_s, dtype=float)
         self._sigma = np.asarray(self.wind.gust_std_m_s, dtype=float)
         self._mass = self.params.base_mass_kg.copy()

@@ -153,6 +153,16 @@ class WindParams:
         if min(self.gust_std_m_s) < 0.0:
             raise SwarmInputError("wind.gust_std_m_s", "must not be negative", "give values >= 0")
 
+    @property
+    def gust_phi(self) -> float:
+        """The gusts' per-sample correlation ``phi = exp(-sample_period / time_constant)``."""
+        return math.exp(-self.sample_period_s / self.gust_time_constant_s)
+
+    @property
+    def gust_innovation_m_s(self) -> np.ndarray:
+        """(3,) the standard deviation of a sample's new gust, ``sigma sqrt(1 - phi^2)`` (stationary process)."""
+        return np.asarray(self.gust_std_m_s, dtype=float) * math.sqrt(1.0 - self.gust_phi**2)
+
 
 @dataclass(frozen=True)
 class ContactParams:
@@ -327,6 +337,16 @@ def motor_step(
     return end, mean_sq
 
 
+def motor_period_coefficients(time_constant_s: np.ndarray, period_s: float) -> tuple[np.ndarray, ...]:
+    """``(e, a1, a2)`` of the exact motor period (:func:`swarm.world.plant_kernels.motor_update`): the decay
+    ``e = exp(-h / tau)`` and the mean-square terms ``a1 = 2 r (1 - e)``, ``a2 = r (1 - e^2) / 2`` with
+    ``r = tau / h``, so the mean of ``w^2`` over the period is ``u (u + a1 d) + a2 d^2`` (``d = w - u``)."""
+    tau = np.asarray(time_constant_s, dtype=float)
+    e = np.exp(-period_s / tau)
+    r = tau / period_s
+    return e, 2.0 * r * (1.0 - e), 0.5 * r * (1.0 - e * e)
+
+
 def _quaternion_tensor() -> np.ndarray:
     """(9, 16) matrix T with ``vec(R) = T @ vec(q q^T)`` for a unit quaternion q = (w, x, y, z)."""
     t = np.zeros((3, 3, 4, 4))
@@ -494,9 +514,7 @@ class MotorBank(LeafSystem):
         self._lo = np.repeat([a.propulsion.min_rotor_speed_rad_s for a in airframes], 4)
         self._hi = np.repeat([a.propulsion.max_rotor_speed_rad_s for a in airframes], 4)
         w0 = np.asarray(initial_speed_rad_s, dtype=float)
-        e = np.exp(-self._period / self._tau)
-        r = self._tau / self._period
-        self._e, self._a1, self._a2 = e, 2.0 * r * (1.0 - e), 0.5 * r * (1.0 - e * e)
+        self._e, self._a1, self._a2 = motor_period_coefficients(self._tau, self._period)
         self._cmd = self.DeclareVectorInputPort("rotor_speed_command", n)
         self._speed = self.DeclareDiscreteState(w0)
         self._held = self.DeclareDiscreteState(w0)
@@ -673,7 +691,7 @@ class AeroForces(LeafSystem):
         self._joint = floating_joint
         self._wind = wind
         self._seed = int(seed)
-        self._phi = math.exp(-wind.sample_period_s / wind.gust_time_constant_s)
+        self._phi = wind.gust_phi
         self._sigma = np.asarray(wind.gust_std_m_s, dtype=float)
         self._steady = np.asarray(wind.steady_m_s, dtype=float)
         c = np.array([a.linear_drag_n_s_per_m for a in airframes], dtype=float)
@@ -687,7 +705,7 @@ class AeroForces(LeafSystem):
         self._noise_cache: dict = {}
         self._q_rows = self._q0[:, None] + np.arange(4 if floating_joint == "quaternion" else 3)
         self._v_rows = self._v0[:, None] + np.arange(3, 6)
-        self._gust_gain = np.tile(self._sigma * math.sqrt(1.0 - self._phi**2), n)
+        self._gust_gain = np.tile(wind.gust_innovation_m_s, n)
         self._steady_flat = np.tile(self._steady, n)
         self._rows_w = (self._v0[:, None] + np.arange(3)).reshape(-1)
         self._rows_v = (self._v0[:, None] + np.arange(3, 6)).reshape(-1)
@@ -1211,6 +1229,7 @@ __all__ = [
     "lowest_point_m",
     "make_simulator",
     "make_swarm_diagram",
+    "motor_period_coefficients",
     "motor_step",
     "leg_contact_compliance_m_per_n",
     "quaternion_to_rotation",

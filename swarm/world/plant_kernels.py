@@ -1,6 +1,7 @@
 """Compiled per-period arithmetic of the Drake world's Python systems (numba), held equal to the numpy reference.
 
-The Drake world (:mod:`swarm.world.plant`) keeps two Python callbacks per period, the aerodynamics
+The Drake world (:mod:`swarm.world.plant`) built with its actuation as systems keeps two Python callbacks per
+period, the aerodynamics
 (:class:`swarm.world.plant.AeroForces`: gust recurrence, linear drag, rotor gyroscopic torque) and the motor
 bank (:class:`swarm.world.plant.MotorBank`), and the env's
 bridge (:class:`swarm.env.physics.SwarmPhysics`) converts the plant's quaternion states to the fleet layout
@@ -9,10 +10,14 @@ array operations per call); the kernels here do the same arithmetic in one pass 
 
 * :func:`aero_update`: the same formulas as ``AeroForces._update_numpy`` (:func:`swarm.world.plant.drag_forces`
   plus the gyroscopic term), for free bodies (quaternion floating joints);
-* :func:`fleet_rows_from_plant`: :func:`swarm.world.plant.unpack_states` followed by the env's
+* :func:`fleet_rows_from_state`: :func:`swarm.world.plant.unpack_states` followed by the env's
   ``[position, roll-pitch-yaw, world velocity, body rates]`` rows (:data:`swarm.world.state.STATE`);
 * :func:`motor_update`: the motor bank's period (:class:`swarm.world.plant.MotorBank`, numpy kept as the
-  reference with ``compiled=False``).
+  reference with ``compiled=False``);
+* :func:`propeller_forces` and :func:`actuation_update`: Drake's ``Propeller`` as generalized forces, and the
+  aerodynamics then the motors in one call, for the actuation stepped beside the plant
+  (:mod:`swarm.world.actuation`, held equal to the systems by ``tests/test_actuation.py``);
+* :func:`wake_before_step`, :func:`rest_after_step`: the env bridge's sleep bookkeeping; :func:`rpy_rotations`.
 
 ``tests/test_plant_kernels.py`` holds both equal to the numpy paths (1e-12) and a flight with either backend
 equal to the other.
@@ -155,23 +160,6 @@ def fleet_rows_from_state(x, nq, q_starts, v_starts, out) -> None:
 
 
 @numba.njit(cache=True)
-def fleet_rows_from_plant(raw: np.ndarray, out: np.ndarray) -> None:
-    """(N, 13) free-body plant states ``[q (w,x,y,z), p, w_world, v]`` to (N, 12) ``[p, rpy, v, body rates]``."""
-    n = raw.shape[0]
-    R = np.empty((3, 3))
-    for i in range(n):
-        _rotation(raw[i], 0, R)
-        out[i, 0], out[i, 1], out[i, 2] = raw[i, 4], raw[i, 5], raw[i, 6]
-        out[i, 3] = math.atan2(R[2, 1], R[2, 2])
-        out[i, 4] = math.asin(min(1.0, max(-1.0, -R[2, 0])))
-        out[i, 5] = math.atan2(R[1, 0], R[0, 0])
-        out[i, 6], out[i, 7], out[i, 8] = raw[i, 10], raw[i, 11], raw[i, 12]
-        w0, w1, w2 = raw[i, 7], raw[i, 8], raw[i, 9]
-        for k in range(3):  # body rates: R^T w_world
-            out[i, 9 + k] = R[0, k] * w0 + R[1, k] * w1 + R[2, k] * w2
-
-
-@numba.njit(cache=True)
 def motor_update(speed, held, command, lo, hi, e, a1, a2, mean_sq) -> None:
     """One motor period for every rotor (4N,), in place: ``MotorBank``'s numpy arithmetic in one pass.
 
@@ -277,7 +265,6 @@ def rest_after_step(cmd, rows, speeds, rest_s, dt_s, speed2, rate2, after_s, asl
 
 __all__ = [
     "aero_update",
-    "fleet_rows_from_plant",
     "fleet_rows_from_state",
     "motor_update",
     "propeller_forces",
