@@ -23,8 +23,7 @@ def nav_view_rows(pos, vel, quat, cov, contact, landed_speed_m_s, pose, pose_std
         q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
         roll_pitch[i, 0] = math.atan2(2 * (q2 * q3 + q0 * q1), 1 - 2 * (q1 * q1 + q2 * q2))
         roll_pitch[i, 1] = math.asin(min(1.0, max(-1.0, -2 * (q1 * q3 - q0 * q2))))
-        pose[i, 0], pose[i, 1] = pos[i, 0], pos[i, 1]
-        pose[i, 2] = math.atan2(2 * (q1 * q2 + q0 * q3), 1 - 2 * (q2 * q2 + q3 * q3))
+        pose[i, 0], pose[i, 1], pose[i, 2] = pos[i, 0], pos[i, 1], _yaw(quat, i)
         pose_std[i, 0] = math.sqrt(max(cov[i, 0, 0], 0.0))
         pose_std[i, 1] = math.sqrt(max(cov[i, 1, 1], 0.0))
         pose_std[i, 2] = math.sqrt(max(cov[i, 8, 8], 0.0))
