@@ -160,12 +160,9 @@ class DeliveryEnv(ParallelEnv):
         clock = self.stage_clock
         clock.start()
         st = self.status
-        n_live = len(self.agents)  # agents is a subset of possible_agents
-        live = (
-            np.ones(n_live, dtype=bool)
-            if n_live == len(self.possible_agents)
-            else np.isin(self.possible_agents, self.agents)
-        )
+        live = np.ones(len(self.possible_agents), dtype=bool)  # usually every agent is still in the episode
+        if len(self.agents) < len(self.possible_agents):
+            live = np.isin(self.possible_agents, self.agents)
         acts, clipped, given = check_actions(
             actions, self.agents, self.possible_agents, self._act_low, self._act_high
         )
