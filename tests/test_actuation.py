@@ -28,7 +28,8 @@ def world():
 
 
 def _pair(world, seed: int = 5):
-    ext, ref = SwarmPhysics(world, "external"), SwarmPhysics(world, "systems")
+    # armed sleep (external only) off: both sleep exactly when the rotors stop
+    ext, ref = SwarmPhysics(world, "external", armed_sleep=False), SwarmPhysics(world, "systems")
     assert ext.actuation_mode == "external" and ref.actuation_mode == "systems"
     for ph in (ext, ref):
         ph.reset(seed=seed)

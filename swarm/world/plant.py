@@ -224,6 +224,8 @@ class SwarmDiagram:
     rest_compliance_m_per_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: With ``actuation="external"``: the :class:`swarm.world.actuation.ActuationParams` of the fleet.
     actuation: object | None = None
+    #: The contact parameters the plant was built with.
+    contact: ContactParams | None = None
 
     @property
     def num_drones(self) -> int:
@@ -284,7 +286,7 @@ class SwarmDiagram:
         joint, _ = self.sleep_handles[i]
         return bool(joint.is_locked(self.plant_context(root_context)))
 
-    def set_asleep(self, root_context, i: int, asleep: bool) -> None:
+    def set_asleep(self, root_context, i: int, asleep: bool, *, keep_geometry: bool = False) -> None:
         """Put drone ``i`` to sleep (its floating joint locked, its collision geometry out of contact) or wake it.
 
         A drone at rest on a support with its rotors stopped stays where it is until its rotors spin or
@@ -292,12 +294,21 @@ class SwarmDiagram:
         nothing (its four leg contacts are the bulk of a resting fleet's step). The caller decides when (see
         :class:`swarm.env.physics.SwarmPhysics`); waking restores the contact geometry, so the next step
         solves the same contact as before it slept. Needs the discrete plant (joint locking is discrete only).
+
+        ``keep_geometry=True`` only locks (or unlocks) the joint and leaves the collision geometry as it is: the
+        caller must hold the locked drone clear of every contact (a locked body in contact crashes Drake 1.51's
+        SAP solver: a segmentation fault, measured). Taking the geometry out and back costs SceneGraph's
+        collision filter work over every other geometry (2.2 ms per wake at 100 drones, against 0.03 ms for the
+        joint alone), so a short sleep is cheaper with its geometry kept.
         """
         if self.plant.time_step() <= 0.0:
             raise SwarmInputError("set_asleep", "needs the discrete plant", "build with time_step > 0")
         joint, geometries = self.sleep_handles[i]
         ctx = self.plant_context(root_context)
         if bool(joint.is_locked(ctx)) == bool(asleep):
+            return
+        if keep_geometry:
+            joint.Lock(ctx) if asleep else joint.Unlock(ctx)
             return
         sg_ctx = self.scene_graph.GetMyMutableContextFromRoot(root_context)
         source = self.plant.get_source_id()
@@ -830,6 +841,16 @@ def leg_contact_compliance_m_per_n(
     return (1.0 / k_leg + 1.0 / ground_stiffness_n_per_m) / 4.0
 
 
+def proxy_bounding_radius_m(airframe: Airframe) -> float:
+    """Radius of the sphere about the body origin that holds every proxy shape of ``airframe`` (see
+    :func:`_register_proxy_collision`: the leg spheres and the crossed arm boxes)."""
+    half_span = airframe.arm_length_m + 0.5 * airframe.propulsion.prop_diameter_m
+    half_width = 0.5 * airframe.propulsion.prop_diameter_m
+    z_extent = max(-lowest_point_m(airframe), max(airframe.rotor_height_m, 0.0) + 0.01)
+    legs = max(float(np.hypot(p[0], p[1])) for p in airframe.rotor_positions_m) + 0.006
+    return float(np.sqrt(max(half_span**2 + half_width**2, legs**2) + z_extent**2))
+
+
 def _register_proxy_collision(
     plant: MultibodyPlant, body, airframe: Airframe, contact: ContactParams
 ) -> None:
@@ -1163,6 +1184,7 @@ def make_swarm_diagram(
         rest_tip_height_m=rest_tip,
         rest_compliance_m_per_n=rest_c,
         actuation=params,
+        contact=contact,
     )
 
 

@@ -17,7 +17,8 @@ array operations per call); the kernels here do the same arithmetic in one pass 
 * :func:`propeller_forces` and :func:`actuation_update`: Drake's ``Propeller`` as generalized forces, and the
   aerodynamics then the motors in one call, for the actuation stepped beside the plant
   (:mod:`swarm.world.actuation`, held equal to the systems by ``tests/test_actuation.py``);
-* :func:`wake_before_step`, :func:`rest_after_step`: the env bridge's sleep bookkeeping; :func:`rpy_rotations`.
+* :func:`wake_before_step`, :func:`rest_after_step`, :func:`legs_hold`: the env bridge's sleep bookkeeping
+  (a drone its legs hold through the coming step may sleep with its rotors turning); :func:`rpy_rotations`.
 
 ``tests/test_plant_kernels.py`` holds both equal to the numpy paths (1e-12) and a flight with either backend
 equal to the other.
@@ -212,10 +213,78 @@ def _commanded(cmd, i) -> bool:
 
 
 @numba.njit(cache=True)
-def wake_before_step(cmd, asleep, rest_s, rows, radius2, wake) -> bool:
-    """Which sleeping drones wake before a period: a non-zero command (N, 4), or a mover within
-    ``sqrt(radius2)`` of it (centre to centre, ``rows`` (N, 12) the fleet's rows before the period). A mover is
-    awake and commanded or not at rest (``rest_s == 0``). Fills ``wake`` (N,); returns whether any wakes."""
+def legs_hold(rows, mean_sq, force, v_starts, thrust_coefficient, yaw_moment_per_w2, rotor_positions_m, com_m,
+              mass_kg, tip_z_m, leg_pinv, leg_null, leg_r_min_m, leg_r_max_m, gravity, friction, load_margin,
+              friction_margin, tilt_rad, holds) -> None:  # fmt: skip
+    """Whether each drone, level and at rest on its four legs (under its rotors, tips at body height
+    ``tip_z_m``), stays there through the coming step: the statics of a rigid body on four supports.
+
+    The step applies the rotors' held mean square speeds ``mean_sq`` (4N; thrust ``k_f w^2`` at each rotor,
+    reaction torque ``yaw_moment_per_w2 w^2``) and the held generalized force ``force`` (nv; the drag and
+    gusts, world frame, at each body's ``v_starts``), with gravity at the centre of mass ``com_m``. The legs'
+    normal forces ``f`` must balance the vertical force and the roll and pitch moments: of the solutions
+    ``f = leg_pinv b + t leg_null`` (``leg_pinv`` (N, 4, 3) the pseudo-inverse of the supports' ``[1; x; y]``,
+    ``leg_null`` (N, 4) its null vector) one must keep every leg at ``load_margin`` of its share of the weight
+    or more. Friction must hold the horizontal force and the yaw torque within ``friction_margin`` of the
+    Coulomb limit (``|F| / W + |tau_z| r_max / (W r_min^2) <= friction_margin mu``, a sufficient condition for
+    four legs between ``leg_r_min_m`` and ``leg_r_max_m`` of the body's axis). A drone tilted more than
+    ``tilt_rad`` does not hold (its legs are not its support). Fills ``holds`` (N,)."""
+    n = rows.shape[0]
+    for i in range(n):
+        holds[i] = False
+        if abs(rows[i, 3]) > tilt_rad or abs(rows[i, 4]) > tilt_rad:
+            continue
+        c, s = math.cos(rows[i, 5]), math.sin(rows[i, 5])
+        v0 = v_starts[i]
+        tx, ty, tz = force[v0], force[v0 + 1], force[v0 + 2]
+        fx, fy, fz = force[v0 + 3], force[v0 + 4], force[v0 + 5]
+        # World to body (level: the yaw alone).
+        tbx, tby = c * tx + s * ty, -s * tx + c * ty
+        fbx, fby = c * fx + s * fy, -s * fx + c * fy
+        weight = mass_kg[i] * gravity
+        thrust, mx, my, yaw = 0.0, 0.0, 0.0, tz
+        for k in range(4):
+            w2 = mean_sq[4 * i + k]
+            t_k = thrust_coefficient[i] * w2
+            thrust += t_k
+            mx += rotor_positions_m[i, k, 0] * t_k
+            my += rotor_positions_m[i, k, 1] * t_k
+            yaw += yaw_moment_per_w2[i, k] * w2
+        load = weight - thrust - fz
+        if load <= 0.0:
+            continue
+        zl = tip_z_m[i]
+        b0 = load
+        b1 = weight * com_m[i, 0] - mx + tby - zl * fbx  # sum_k x_k f_k
+        b2 = weight * com_m[i, 1] - my - tbx - zl * fby  # sum_k y_k f_k
+        least = load_margin * weight / 4.0
+        lo, hi = -1e300, 1e300
+        ok = True
+        for k in range(4):
+            f0 = leg_pinv[i, k, 0] * b0 + leg_pinv[i, k, 1] * b1 + leg_pinv[i, k, 2] * b2
+            nk = leg_null[i, k]
+            if abs(nk) < 1e-12:
+                ok = ok and f0 >= least
+            elif nk > 0.0:
+                lo = max(lo, (least - f0) / nk)
+            else:
+                hi = min(hi, (least - f0) / nk)
+        if not ok or lo > hi:
+            continue
+        horizontal = math.sqrt(fbx * fbx + fby * fby)
+        r_min = leg_r_min_m[i]
+        holds[i] = (
+            horizontal / load + abs(yaw) * leg_r_max_m[i] / (load * r_min * r_min)
+            <= friction_margin * friction
+        )
+
+
+@numba.njit(cache=True)
+def wake_before_step(cmd, asleep, rest_s, rows, radius2, wake, holds) -> bool:
+    """Which sleeping drones wake before a period: a non-zero command (N, 4) its legs do not hold through the
+    coming step (``holds``, :func:`legs_hold`), or a mover within ``sqrt(radius2)`` of it (centre to centre,
+    ``rows`` (N, 12) the fleet's rows before the period). A mover is awake and commanded or not at rest
+    (``rest_s == 0``). Fills ``wake`` (N,); returns whether any wakes."""
     n = cmd.shape[0]
     sleeping = False
     for i in range(n):
@@ -225,7 +294,7 @@ def wake_before_step(cmd, asleep, rest_s, rows, radius2, wake) -> bool:
         return False
     found = False
     for i in range(n):
-        if asleep[i] and _commanded(cmd, i):
+        if asleep[i] and _commanded(cmd, i) and not holds[i]:
             wake[i] = True
             found = True
     for j in range(n):
@@ -243,17 +312,19 @@ def wake_before_step(cmd, asleep, rest_s, rows, radius2, wake) -> bool:
 
 
 @numba.njit(cache=True)
-def rest_after_step(cmd, rows, speeds, rest_s, dt_s, speed2, rate2, after_s, asleep, fall) -> bool:
-    """Time at rest after a period of ``dt_s``: a drone uncommanded, every rotor under 1 rad/s (``speeds``
-    (N, 4)), its speed squared under ``speed2`` and its body rate squared under ``rate2`` (``rows`` (N, 12))
-    adds ``dt_s`` to ``rest_s``, any other restarts it. Fills ``fall`` (N,) with the awake drones at rest
-    for ``after_s``; returns whether any falls asleep."""
+def rest_after_step(cmd, rows, speeds, rest_s, dt_s, speed2, rate2, after_s, asleep, fall, holds) -> bool:
+    """Time at rest after a period of ``dt_s``: a drone uncommanded with every rotor under 1 rad/s
+    (``speeds`` (N, 4)), or one its legs hold (``holds``, :func:`legs_hold`), with its speed squared under
+    ``speed2`` and its body rate squared under ``rate2`` (``rows`` (N, 12)) adds ``dt_s`` to ``rest_s``, any
+    other restarts it. Fills ``fall`` (N,) with the awake drones at rest for ``after_s``; returns whether any
+    falls asleep."""
     n = cmd.shape[0]
     found = False
     for i in range(n):
         still = not _commanded(cmd, i)
         for r in range(4):
             still = still and abs(speeds[i, r]) < 1.0
+        still = still or holds[i]
         v2 = rows[i, 6] * rows[i, 6] + rows[i, 7] * rows[i, 7] + rows[i, 8] * rows[i, 8]
         w2 = rows[i, 9] * rows[i, 9] + rows[i, 10] * rows[i, 10] + rows[i, 11] * rows[i, 11]
         still = still and v2 < speed2 and w2 < rate2
@@ -266,6 +337,7 @@ def rest_after_step(cmd, rows, speeds, rest_s, dt_s, speed2, rate2, after_s, asl
 __all__ = [
     "aero_update",
     "fleet_rows_from_state",
+    "legs_hold",
     "motor_update",
     "propeller_forces",
     "rest_after_step",
