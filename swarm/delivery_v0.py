@@ -59,7 +59,9 @@ Actions (``action_mode``)
 ``attitude``  collective thrust 0..1 of the maximum, roll and pitch -0.5..0.5 rad, yaw rate -2..2 rad/s
 ``velocity``  vx, vy -5..5 m/s, vz -2..2 m/s, yaw rate -1.5..1.5 rad/s (``velocity_frame`` ``world`` or
               ``body``), tracked by the cascaded controller
-``waypoint``  x, y (m, inside the world), z 0..ceiling (m), yaw -pi..pi (rad): a position setpoint
+``waypoint``  x, y (m, inside the world), z 0..ceiling (m), yaw -pi..pi (rad): a position setpoint; one at
+              0.2 m or lower is a landing: a drone that believes it has arrived (within 0.1 m) keeps
+              descending until its legs touch, then stops its motors
 ============  ============================================================================================
 
 Finite out-of-range actions are clipped (``info["clipped_actions"]`` counts the clipped entries); an action of

@@ -10,7 +10,8 @@ mode          shape  meaning and bounds
                      -2..2 rad/s (integrated once per env step into the yaw setpoint)
 ``velocity``  (4,)   vx, vy -5..5 m/s, vz -2..2 m/s, yaw rate -1.5..1.5 rad/s (world frame, or the body
                      heading frame with ``velocity_frame="body"``)
-``waypoint``  (4,)   x, y within the world, z 0..ceiling m, yaw -pi..pi rad (a position setpoint)
+``waypoint``  (4,)   x, y within the world, z 0..ceiling m, yaw -pi..pi rad (a position setpoint; at
+                     ``DISARM_SETPOINT_Z_M`` or lower a landing: it descends until touch-down, then disarms)
 ============  =====  ==========================================================================================
 """
 
@@ -31,8 +32,17 @@ MAX_YAW_RATE_ATTITUDE = 2.0
 MAX_XY_SPEED = 5.0
 MAX_Z_SPEED = 2.0
 MAX_YAW_RATE_VELOCITY = 1.5
-#: Waypoint mode: a landed drone with a setpoint this low stops its motors.
+#: Waypoint mode: a landed drone with a setpoint this low stops its motors (within float32 rounding: actions
+#: often arrive as float32, and float32(0.2) > 0.2).
 DISARM_SETPOINT_Z_M = 0.2
+_AT_MOST_DISARM_Z = DISARM_SETPOINT_Z_M + 1e-6
+#: Waypoint mode: a drone with a setpoint that low (a landing) that believes it has arrived (within LAND_FINAL_M
+#: above it and LAND_OVER_M beside it) but has not touched down keeps descending until its legs touch, its height
+#: setpoint held LAND_STEP_M below its own height estimate (as PX4's land mode descends until its land detector
+#: fires): a height estimate that reads low cannot leave it hovering just above the ground.
+LAND_FINAL_M = 0.1
+LAND_OVER_M = 0.2
+LAND_STEP_M = 0.3
 
 
 @dataclass
@@ -47,6 +57,8 @@ class ActionContext:
         max_thrust_n: (N,) maximum collective thrust.
         speed_for_throttle: Callable mapping (N, 4) throttle fractions to (N, 4) rotor speeds.
         dt_s: The env step.
+        position_m: (N, 3) the position each drone's controller flies on (its estimate, or the truth), set by the
+            env every step.
     """
 
     hold: np.ndarray
@@ -56,6 +68,7 @@ class ActionContext:
     max_thrust_n: np.ndarray
     speed_for_throttle: object
     dt_s: float
+    position_m: np.ndarray
 
     @classmethod
     def start(cls, position: np.ndarray, yaw: np.ndarray, speed_for_throttle, dt_s: float) -> ActionContext:
@@ -63,7 +76,8 @@ class ActionContext:
         n = len(yaw)
         return cls(hold=np.column_stack([position, yaw]), yaw_setpoint=np.array(yaw, dtype=float),
                    hover_throttle=np.zeros(n), hover_thrust_fraction=np.zeros(n), max_thrust_n=np.zeros(n),
-                   speed_for_throttle=speed_for_throttle, dt_s=float(dt_s))  # fmt: skip
+                   speed_for_throttle=speed_for_throttle, dt_s=float(dt_s),
+                   position_m=np.array(position, dtype=float).copy())  # fmt: skip
 
     def set_cargo(self, i: int, airframe, payload_kg: float) -> None:
         """Drone ``i``'s hover throttle and thrust fraction with ``payload_kg`` aboard (two modes' defaults)."""
@@ -158,11 +172,20 @@ class WaypointMode:
         return ctx.hold.copy()
 
     def setpoints(self, actions, ctx):
-        return Setpoint.position(actions[:, :3], actions[:, 3])
+        """Position setpoints; a landing (a setpoint at or under :data:`DISARM_SETPOINT_Z_M`) that the drone
+        believes within :data:`LAND_FINAL_M` over and :data:`LAND_OVER_M` beside descends until touch-down
+        (:data:`LAND_STEP_M`)."""
+        target, at = actions[:, :3], ctx.position_m
+        final = (target[:, 2] <= _AT_MOST_DISARM_Z) & (at[:, 2] - target[:, 2] < LAND_FINAL_M)
+        final &= np.hypot(at[:, 0] - target[:, 0], at[:, 1] - target[:, 1]) < LAND_OVER_M
+        if final.any():
+            target = target.copy()
+            target[final, 2] = np.minimum(target[final, 2], at[final, 2] - LAND_STEP_M)
+        return Setpoint.position(target, actions[:, 3])
 
     def disarm(self, actions, landed):
         """Landed with a setpoint at the ground: motors off."""
-        return landed & (actions[:, 2] <= DISARM_SETPOINT_Z_M)
+        return landed & (actions[:, 2] <= _AT_MOST_DISARM_Z)
 
 
 ACTION_MODES = ("rotor", "attitude", "velocity", "waypoint")

@@ -70,6 +70,10 @@ class FleetControl:
                                   self.last_velocity, times, self.dt_s, self.truth_feedback, clock)  # fmt: skip
         return speeds, times[-1]
 
+    def position(self, states: np.ndarray, perception) -> np.ndarray:
+        """(N, 3) the position the controllers fly on: the INS's estimate, or the true ``states`` (N, 12)."""
+        return states[:, :3].copy() if self.truth_feedback else perception.ins.position_m.copy()
+
     def period(
         self, physics, perception, sp_groups, mass_kg, off, rotor_failed, alive, t_end_s, clock
     ) -> np.ndarray:

@@ -171,9 +171,9 @@ class DeliveryEnv(ParallelEnv):
         if self.facade.active:  # drones closing on a facade fly on their camera
             acts = self.facade.steer(acts, states, self.perception.feedback(states.array), st.alive, self.time_s,
                                      self._physics.camera_image)  # fmt: skip
+        self._ctx.position_m = self.control.position(states.array, self.perception)  # the controllers' own
         sp = self.mode.setpoints(acts, self._ctx)  # once per env step
-        # landed (as the drone itself knows: contact switches, velocity estimate) and asked to stay down: disarm
-        disarm = self.mode.disarm(acts, self.perception.landed_estimate(states.array))
+        disarm = self.mode.disarm(acts, self.perception.landed_estimate(states.array))  # as the drone knows
         self.control.disarm(disarm)
         off = disarm | ~st.alive | (st.soc <= 0.0)
         self.rules.rotor_failures(st, self.time_s)
