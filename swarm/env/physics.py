@@ -159,6 +159,8 @@ class SwarmPhysics:
         self._radius_m = np.array([proxy_bounding_radius_m(a) for a in self.airframes])
         self._tip_m = np.array([lowest_point_m(a) for a in self.airframes])
         self._holds = np.zeros(self.n, dtype=bool)
+        self._no_holds = np.zeros(self.n, dtype=bool)
+        self._any_asleep, self._any_slow = False, True
         self._sleep_load_n = np.zeros(self.n)  # the legs' load at the pose a sleeper is locked in
         self.armed_sleep = bool(armed_sleep) and self.actuation is not None
         if self.armed_sleep:  # the legs' statics (legs_hold): supports under the rotors
@@ -215,8 +217,10 @@ class SwarmPhysics:
         cmd = np.ascontiguousarray(cmd)
         t0 = self.time_s
         self._read_state(t0)  # whatever sets the state resets the cache
-        holds = self._legs_hold()
-        if wake_before_step(cmd, self.asleep, self._rest_s, self._rows, WAKE_RADIUS_M**2, self._wake, holds):
+        holds = self._legs_hold() if self._any_asleep or self._any_slow else self._no_holds
+        if self._any_asleep and wake_before_step(
+            cmd, self.asleep, self._rest_s, self._rows, WAKE_RADIUS_M**2, self._wake, holds
+        ):
             self._set_asleep(self.asleep & ~self._wake)
             self._rest_s[self._wake] = 0.0
         frozen = self.actuation is not None and self._all_asleep  # see below
@@ -250,8 +254,10 @@ class SwarmPhysics:
         t1 = self.time_s
         self._read_state(t1)
         # Who is at rest with the rotors stopped (and has been for SLEEP_AFTER_S) goes to sleep.
-        if rest_after_step(cmd, self._rows, self._speeds_view(), self._rest_s, t1 - t0, SLEEP_SPEED_M_S**2,
-                           SLEEP_RATE_RAD_S**2, SLEEP_AFTER_S, self.asleep, self._wake, holds):  # fmt: skip
+        rest = rest_after_step(cmd, self._rows, self._speeds_view(), self._rest_s, t1 - t0, SLEEP_SPEED_M_S**2,
+                               SLEEP_RATE_RAD_S**2, SLEEP_AFTER_S, self.asleep, self._wake, holds)  # fmt: skip
+        self._any_slow = bool(rest & 2)
+        if rest & 1:
             fall = self._wake
             armed = fall & np.any(cmd != 0.0, axis=1)
             if armed.any():  # at rest with its rotors turning: only standing on its legs
@@ -312,15 +318,15 @@ class SwarmPhysics:
             self._lifted_changed()
         self.asleep = asleep.copy()
         self._all_asleep = bool(asleep.all())
+        self._any_asleep = bool(asleep.any())
         self._cache_t = -1.0
 
     def _legs_hold(self) -> np.ndarray:
         """(N,) whose legs hold them through the coming step (:func:`~swarm.world.plant_kernels.legs_hold`,
         with the rotor speeds and aerodynamic forces the step applies); none without the external actuation."""
-        act = self.actuation
         if not self.armed_sleep:
             return self._holds
-        p = self.swarm.actuation
+        act, p = self.actuation, self.swarm.actuation
         legs_hold(self._rows, act.mean_sq, act.held_force, p.v_starts, p.thrust_coefficient, p.yaw_moment_per_w2,
                   p.rotor_positions_m, p.com_m, self._mass_kg, self._tip_m, self._leg_pinv, self._leg_null,
                   self._leg_r_min, self._leg_r_max, GRAVITY_M_S2, self._friction, LEG_LOAD_MARGIN, FRICTION_MARGIN,

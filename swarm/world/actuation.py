@@ -40,6 +40,7 @@ import numpy as np
 
 from swarm.errors import SwarmInputError
 from swarm.world.airframe import Airframe
+from swarm.world.plant import gust_noise
 from swarm.world.plant_kernels import actuation_update, propeller_forces
 
 
@@ -161,8 +162,6 @@ class FleetActuation:
 
     def reset(self, seed: int, rotor_speed_rad_s: np.ndarray | None = None) -> None:
         """Gusts restarted from ``seed`` (sample 0), the held force cleared, rotor speeds set (default zero)."""
-        from swarm.world.plant import gust_noise
-
         p = self.params
         self.seed = int(seed)
         self.gust[:] = (p.gust_std_m_s * gust_noise(self.seed, 0, p.num_drones)).reshape(-1)
@@ -191,8 +190,6 @@ class FleetActuation:
         """The updates of the step that started at ``t_s``: the aerodynamics sampled from the stepped state
         ``x_next`` (gust sample ``t_s / h + 1``, the rotor speeds before the motors' update), then the motors
         with the (4N) command."""
-        from swarm.world.plant import gust_noise
-
         p = self.params
         k = int(round(t_s / p.period_s)) + 1
         noise = gust_noise(self.seed, k, p.num_drones, self._noise_cache).reshape(-1)

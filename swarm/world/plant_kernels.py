@@ -312,14 +312,14 @@ def wake_before_step(cmd, asleep, rest_s, rows, radius2, wake, holds) -> bool:
 
 
 @numba.njit(cache=True)
-def rest_after_step(cmd, rows, speeds, rest_s, dt_s, speed2, rate2, after_s, asleep, fall, holds) -> bool:
+def rest_after_step(cmd, rows, speeds, rest_s, dt_s, speed2, rate2, after_s, asleep, fall, holds) -> int:
     """Time at rest after a period of ``dt_s``: a drone uncommanded with every rotor under 1 rad/s
     (``speeds`` (N, 4)), or one its legs hold (``holds``, :func:`legs_hold`), with its speed squared under
     ``speed2`` and its body rate squared under ``rate2`` (``rows`` (N, 12)) adds ``dt_s`` to ``rest_s``, any
-    other restarts it. Fills ``fall`` (N,) with the awake drones at rest for ``after_s``; returns whether any
-    falls asleep."""
+    other restarts it. Fills ``fall`` (N,) with the awake drones at rest for ``after_s``. Returns 1 if any falls
+    asleep, plus 2 if some awake drone is that slow (its legs' statics are then worth checking)."""
     n = cmd.shape[0]
-    found = False
+    found, slow = False, False
     for i in range(n):
         still = not _commanded(cmd, i)
         for r in range(4):
@@ -327,11 +327,13 @@ def rest_after_step(cmd, rows, speeds, rest_s, dt_s, speed2, rate2, after_s, asl
         still = still or holds[i]
         v2 = rows[i, 6] * rows[i, 6] + rows[i, 7] * rows[i, 7] + rows[i, 8] * rows[i, 8]
         w2 = rows[i, 9] * rows[i, 9] + rows[i, 10] * rows[i, 10] + rows[i, 11] * rows[i, 11]
-        still = still and v2 < speed2 and w2 < rate2
+        quiet = v2 < speed2 and w2 < rate2
+        slow = slow or (quiet and not asleep[i])
+        still = still and quiet
         rest_s[i] = rest_s[i] + dt_s if still else 0.0
         fall[i] = (not asleep[i]) and rest_s[i] >= after_s - 1e-9
         found = found or fall[i]
-    return found
+    return (1 if found else 0) + (2 if slow else 0)
 
 
 __all__ = [
