@@ -204,6 +204,7 @@ class SwarmPhysics:
             self._input_value = self._input_port.FixValue(ctx, np.zeros(4 * self.n))
         self.simulator.Initialize()
         self._set_asleep(resting)  # at rest on the ground, rotors stopped: asleep from the start
+        self._any_slow = True  # the legs' statics are checked in the first period
         self._cache_t = -1.0
         self._thawed = True
         self._frames = {}
