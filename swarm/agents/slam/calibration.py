@@ -8,8 +8,8 @@ is the group's redundancy, ``r_g = n_g - tr(W_g A_g Sigma_x A_g^T)`` (``n_g`` it
 ``Sigma_x`` the covariance of the solution): the share of the group in the ``rows - unknowns`` degrees of
 freedom. So ``sigma_g^2 <- sigma_g^2 Omega_g / r_g``, re-weight, re-solve, until the factors settle. Odometry
 redundancy comes from the joint marginal of each odometry factor's two poses; the observations' is the rest
-of the total ``rows - unknowns`` (the prior on the first pose and the 1 mm factors fusing merged landmarks keep
-their stated noise and have their own redundancy, close to 0).
+of the total ``rows - unknowns`` (the prior on the first pose keeps its stated noise and has its own redundancy,
+close to 0; a merged landmark's sightings are factors on the landmark it was merged into).
 
 Without ids the graph itself comes from an association, which depends on the odometry noise (its gates), so
 :func:`estimate_odometry_scale` alternates: run iSAM2 with JCBB over a prefix of the data with the current

@@ -162,6 +162,7 @@ class Isam2Slam:
         self._key_ids: list[int] = []  # external id of every landmark key ever made (-1 unknown)
         self._id_index: dict[int, int] = {}
         self._merged: set[int] = set()  # keys fused into another landmark (JCBB re-association)
+        self._into: dict[int, int] = {}  # fused key -> the key it was fused into
         self._scans_by_key: list[set[int]] = []
         self._born: list[int] = []  # step each landmark key was started at
         # Geometric loop closures: (step, [(young key, old key)], ConstellationMatch) each.
@@ -417,13 +418,13 @@ class Isam2Slam:
         """Re-association: fuse each landmark seen now with one within the gate of it never seen with it.
 
         The test is the chi-square ``gate_prob`` on ``l_a - l_b`` with iSAM2's joint marginal of the two; the
-        fusion is a ``BetweenFactorPoint2(l_a, l_b, 0)`` of 1 mm (the smoother then moves both, and everything
-        correlated with them); the younger key leaves the map."""
+        younger key's sightings are moved onto the older one (:meth:`_fuse`) and it leaves the map and the
+        graph."""
         cfg = self.config
         lms = self._landmark_estimates()
         live = np.array(self.keys, dtype=int)
         gate = chi2_quantile(cfg.gate_prob, 2)
-        graph = gtsam.NonlinearFactorGraph()
+        fused: list[int] = []
         for a in sorted(seen):
             if a in self._merged:
                 continue
@@ -441,24 +442,53 @@ class Isam2Slam:
                 if d2 <= best_d2:
                     best, best_d2 = b, d2
             if best >= 0:
-                self._fuse(graph, min(a, best), max(a, best))
-        if graph.size():
-            self.isam.update(graph, gtsam.Values())
+                self._book_fusion(min(a, best), max(a, best))
+                fused.append(max(a, best))
+        if fused:
+            self._fuse(fused)
             self.n_updates += 1
             self._lm_cache = None  # type: ignore[assignment]
             self._pose_exact = False
 
-    def _fuse(self, graph: gtsam.NonlinearFactorGraph, keep: int, gone: int) -> None:
-        """Fuse landmark ``gone`` into ``keep``: a 1 mm ``BetweenFactorPoint2`` (into ``graph``) and the books."""
-        graph.add(
-            gtsam.BetweenFactorPoint2(
-                L(keep), L(gone), gtsam.Point2(0.0, 0.0), gtsam.noiseModel.Isotropic.Sigma(2, 1e-3)
-            )
-        )
+    def _book_fusion(self, keep: int, gone: int) -> None:
+        """The books of fusing landmark ``gone`` into ``keep`` (the graph follows in :meth:`_fuse`)."""
         self._merged.add(gone)
+        self._into[gone] = keep
         self._scans_by_key[keep] |= self._scans_by_key[gone]
         self.log.merge(gone, keep)
         self.n_merged += 1
+
+    def _final_key(self, key: int) -> int:
+        while key in self._into:
+            key = self._into[key]
+        return key
+
+    def _fuse(self, gone: list[int], params: gtsam.ISAM2UpdateParams | None = None) -> None:
+        """Fuse each landmark in ``gone`` (booked by :meth:`_book_fusion`) into the one it was booked into, in
+        one ``ISAM2.update``: every factor on ``l_gone`` is removed and added again on the kept key, so the graph
+        is exactly the one a right association would have built, and iSAM2 drops ``l_gone`` (a variable left
+        without factors). (A stiff tie instead, a 1 mm ``BetweenFactorPoint2``, made the information matrix span
+        1e6/m^2 against the weak directions of a drifted trajectory, and iSAM2's Cholesky met an indeterminate
+        pivot: Victoria Park at x1.5, step 5093.)"""
+        factors = self.isam.getFactorsUnsafe()
+        index = self.isam.getVariableIndex()
+        remove: set[int] = set()
+        graph = gtsam.NonlinearFactorGraph()
+        rename = {L(g): L(self._final_key(g)) for g in gone}
+        for g in gone:
+            for i in index.at(L(g)):
+                i = int(i)
+                if i not in remove:
+                    remove.add(i)
+                    f = factors.at(i)
+                    graph.add(f.rekey([rename.get(int(k), int(k)) for k in f.keys()]))
+        if params is None:
+            params = gtsam.ISAM2UpdateParams()
+        params.removeFactorIndices = sorted(remove)
+        self.isam.update(graph, gtsam.Values(), params)
+        for g in gone:
+            if self.initial.exists(L(g)):
+                self.initial.erase(L(g))
 
     def _loop_closure_step(self) -> None:
         """Geometric loop closure (``SlamConfig.loop_closure_min_matches``): match the young landmarks'
@@ -502,12 +532,13 @@ class Isam2Slam:
         )
         if match is None:
             return
-        graph = gtsam.NonlinearFactorGraph()
         for a, b in match.pairs:
-            self._fuse(graph, int(old[b]), int(young[a]))
+            self._book_fusion(int(old[b]), int(young[a]))
         params = gtsam.ISAM2UpdateParams()
         params.force_relinearize = True
-        self.isam.update(graph, gtsam.Values(), params)
+        self._fuse([int(young[a]) for a, _ in match.pairs], params)
+        params = gtsam.ISAM2UpdateParams()
+        params.force_relinearize = True
         for _ in range(2):  # Gauss-Newton steps from the new linearisation point
             self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), params)
         self.n_updates += 3
@@ -712,8 +743,12 @@ class Isam2Slam:
 
     def _landmark_estimates(self) -> np.ndarray:
         if self._lm_cache is None or len(self._lm_cache) != len(self._key_ids):
+            # A fused key has left the graph: it reads the estimate of the one it was fused into.
             self._lm_cache = np.array(
-                [np.asarray(self.isam.calculateEstimatePoint2(L(j))) for j in range(len(self._key_ids))]
+                [
+                    np.asarray(self.isam.calculateEstimatePoint2(L(self._final_key(j))))
+                    for j in range(len(self._key_ids))
+                ]
             ).reshape(-1, 2)
         return self._lm_cache
 
