@@ -148,3 +148,64 @@ def test_long_loop_whose_truth_left_every_gate_is_closed_by_the_constellation():
     assert all(owner[a] == owner[b] for a, b in pairs)
     assert abs(len(res.landmarks) - 120) <= 12
     assert ate(res.poses, ds.true_poses) < 0.8 * ate(off.poses, ds.true_poses)
+
+
+def _in_centimetres(ds, s: float = 100.0):
+    """The same dataset with every length times ``s`` (metres to centimetres); angles unchanged."""
+    from dataclasses import replace
+
+    def xy(a: np.ndarray) -> np.ndarray:
+        a = np.array(a, dtype=float)
+        a[..., :2] *= s
+        return a
+
+    return replace(
+        ds,
+        odometry=xy(ds.odometry),
+        odometry_sigma=xy(ds.odometry_sigma),
+        obs_range=ds.obs_range * s,
+        range_sigma=ds.range_sigma * s,
+        initial_pose=xy(ds.initial_pose),
+        true_poses=xy(ds.true_poses),
+        true_landmarks=ds.true_landmarks * s,
+    )
+
+
+def test_a_loop_closure_holds_whatever_the_unit_of_length():
+    """The fusion of a closure's pairs must keep the linear system well posed: fusing by a stiff tie (a 1 mm
+    ``BetweenFactorPoint2``) made iSAM2's Cholesky meet an indeterminate pivot at the closure of ``long_loop``
+    seed 0 once lengths were in centimetres (the tie 1e4 times stiffer against the data; in metres, Victoria Park
+    at odometry x1.5). The same run in centimetres must close the loop with the right pairs, end with the
+    truth's landmark count, and leave no factor joining two landmarks (a fused key leaves the graph)."""
+    from dataclasses import replace
+
+    from swarm.agents.slam.datasets import regime_dataset
+    from swarm.agents.slam.isam2 import L
+    from swarm.agents.slam.runner import config_for, make_estimator, run_slam
+
+    s = 100.0
+    ds = _in_centimetres(regime_dataset("long_loop", 0).prefix(670), s)
+    cfg = config_for(ds, "jcbb")
+    lengths = ("candidate_radius_m", "loop_closure_tolerance_m", "tentative_radius_m")
+    sig = cfg.initial_pose_sigma
+    cfg = replace(
+        cfg,
+        **{k: getattr(cfg, k) * s for k in lengths},
+        initial_pose_sigma=(sig[0] * s, sig[1] * s, sig[2]),
+    )
+    est = make_estimator("isam2", cfg, ds.initial_pose, track_pose_cov=False)
+    res = run_slam(ds, est)
+    assert est.loop_closures, "no loop closure"
+    owner = _owners(est, ds)
+    pairs = [p for _, ps, _ in est.loop_closures for p in ps]
+    assert len(pairs) >= 5 and all(owner[a] == owner[b] for a, b in pairs)
+    seen = len(set(ds.obs_landmark[ds.obs_landmark >= 0]))
+    assert abs(len(res.landmarks) - seen) <= 0.1 * seen
+    graph = est.graph()
+    landmark_keys = {L(j) for j in range(len(est._key_ids))}
+    for i in range(graph.size()):
+        f = graph.at(i)
+        if f is not None:
+            assert len(landmark_keys & set(f.keys())) <= 1, type(f).__name__
+    gone = {a for a, _ in pairs}
+    assert not any(est.isam.valueExists(L(a)) for a in gone)
