@@ -255,6 +255,37 @@ def associate(
     return nearest_neighbour(z, z_hat, Hx, Hl, P, R, gate_prob=gate_prob, new_landmark_prob=new_landmark_prob)
 
 
+def less_likely_than_new(
+    z: np.ndarray,
+    Hx: np.ndarray,
+    Hl: np.ndarray,
+    P: np.ndarray,
+    R: np.ndarray,
+    assignment: np.ndarray,
+    d2: np.ndarray,
+    density_per_m2: np.ndarray,
+) -> np.ndarray:
+    """Which pairings are less likely than a landmark not in the map (the new-feature likelihood test of
+    FastSLAM's maximum-likelihood association and of MHT's new-target density).
+
+    A pairing of detection ``i`` with landmark ``j`` has the likelihood ``N(nu; 0, S)`` (``S`` the innovation
+    covariance of the pair); a landmark not yet mapped, at the density ``density_per_m2[i]`` around where the
+    detection projects, has the density ``density_per_m2[i] * range_i`` in ``[range, bearing]`` (the area
+    element is ``r dr db``). A chi-square gate scales with ``S``: once the pose is metres off, a detection of an
+    unmapped landmark falls in the gate of a mapped one metres away; this test does not widen with ``S``.
+    Returns ``(m,)`` True where ``assignment[i] >= 0`` fails it."""
+    out = np.zeros(len(z), dtype=bool)
+    for i in np.flatnonzero(assignment >= 0):
+        j = int(assignment[i])
+        H = np.zeros((2, P.shape[0]))
+        H[:, :3] = Hx[j]
+        H[:, 3 + 2 * j : 5 + 2 * j] = Hl[j]
+        S = H @ P @ H.T + R
+        likelihood = np.exp(-0.5 * d2[i, j]) / (2.0 * np.pi * np.sqrt(np.linalg.det(S)))
+        out[i] = likelihood < density_per_m2[i] * z[i, 0]
+    return out
+
+
 def candidates_near(points: np.ndarray, landmarks: np.ndarray, radius_m: float) -> np.ndarray:
     """Indices of landmarks within ``radius_m`` of any of ``points`` (a pre-filter before gating)."""
     if len(points) == 0 or len(landmarks) == 0:

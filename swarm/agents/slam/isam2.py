@@ -30,6 +30,7 @@ from swarm.agents.slam.association import (
     associate,
     candidates_near,
     chi2_quantile,
+    less_likely_than_new,
     match_constellation,
 )
 from swarm.agents.slam.models import SlamConfig, inverse_observe, motion, observe, rot2, wrap_angle
@@ -360,8 +361,16 @@ class Isam2Slam:
                     new_landmark_prob=cfg.new_landmark_prob,
                     recover=cfg.recover_unambiguous,
                 )
-                out[res.assignment >= 0] = cand[res.assignment[res.assignment >= 0]]
-                unexplained = res.unexplained
+                assign, unexplained = res.assignment.copy(), res.unexplained.copy()
+                if cfg.new_landmark_likelihood_test:
+                    # The density of landmarks around each detection, from the map (candidate_radius_m).
+                    near = np.linalg.norm(lms[live][None, :, :] - pts[:, None, :], axis=2)
+                    rc = cfg.candidate_radius_m
+                    density = np.sum(near <= rc, axis=1) / (np.pi * rc**2)
+                    unlikely = less_likely_than_new(z, Hx, Hl, P, cfg.R, assign, res.d2, density)
+                    assign[unlikely] = -1
+                    unexplained |= unlikely
+                out[assign >= 0] = cand[assign[assign >= 0]]
             if np.any(unexplained):
                 rows = np.flatnonzero(unexplained)
                 if self.managed:

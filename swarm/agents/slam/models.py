@@ -155,6 +155,14 @@ class SlamConfig:
             given). 0 (the default) trusts the stated noise: the estimate cannot tell association errors from
             odometry noise (long_loop seed 0 reads 3.7 where the truth is 1), and on Victoria Park the x5.35 it
             finds (4.2-5.4 on the graph with the ids) loses the track without ids.
+        new_landmark_likelihood_test: iSAM2 with ``"nn"``/``"jcbb"``: a pairing the gates accept is undone, and
+            its detection may start a landmark, when its likelihood ``N(nu; 0, S)`` is below the density of a
+            landmark not in the map at that spot (the map's own density within ``candidate_radius_m`` of the
+            detection, times its range: :func:`~swarm.agents.slam.association.less_likely_than_new`; the
+            new-feature test of FastSLAM's maximum-likelihood association). The chi-square gates widen with the
+            pose uncertainty and, once the heading has drifted, pair an unmapped tree with a mapped one metres
+            away (Victoria Park at x3: every wrong pairing around the lost track at step 4908 had exactly one
+            landmark in its gate, the right one outside every gate).
         odometry_scale_passes: Association passes of the estimate (each re-runs the prefix with the last scale).
         odometry_scale_iterations: Largest number of variance component iterations per pass.
     """
@@ -181,6 +189,7 @@ class SlamConfig:
     loop_closure_tolerance_m: float = 1.5
     loop_closure_false_alarms: float = 0.03
     odometry_scale_steps: int = 0
+    new_landmark_likelihood_test: bool = True
     odometry_scale_passes: int = 2
     odometry_scale_iterations: int = 20
 
