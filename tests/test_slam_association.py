@@ -211,3 +211,38 @@ def test_long_loop_closes_without_pairing_new_landmarks_with_old_ones():
     assert ratio <= 1.25, f"long loop: EKF JCBB ATE {ratio:.2f}x the EKF with ids"
     assert abs(len(res.landmarks) - seen(ds)) <= 0.1 * seen(ds)
     assert res.diagnostics["split_landmarks"] <= 2
+
+
+def test_a_gated_pairing_less_likely_than_an_unmapped_landmark_is_undone():
+    """The new-landmark likelihood test: with the pose metres off (a drifted heading), the chi-square gate of a
+    mapped tree takes in a detection 3.7 m away; at a density of one tree per 300 m^2 an unmapped tree there is
+    more likely, so the pairing is undone; with no landmark around (density 0) nothing is undone. With a
+    well-known pose an exact re-observation passes, and the detection 3.7 m off is far outside the gate."""
+    from swarm.agents.slam.association import individual_d2, less_likely_than_new
+
+    pose = np.array([0.0, 0.0, 0.0])
+    landmark = np.array([[20.0, 0.0]])
+    z_hat, Hx, Hl = observe(pose, landmark)
+    R = np.diag([0.1**2, 0.01**2])
+    other = np.array([[np.hypot(20.0, 3.7), np.arctan2(3.7, 20.0)]])  # a tree 3.7 m from the mapped one
+    density = np.array([1.0 / 300.0])
+    assign = np.array([0])
+
+    def P_with(pos_sigma_m: float, yaw_sigma_rad: float) -> np.ndarray:
+        P = np.zeros((5, 5))
+        P[:3, :3] = np.diag([pos_sigma_m**2, pos_sigma_m**2, yaw_sigma_rad**2])
+        P[3:, 3:] = np.eye(2) * 0.05**2
+        return P
+
+    lost = P_with(10.0, 0.15)
+    d2 = individual_d2(other, z_hat, Hx, Hl, lost, R)
+    assert d2[0, 0] < 9.21  # inside the 99 % gate
+    assert less_likely_than_new(other, Hx, Hl, lost, R, assign, d2, density)[0]
+    assert not less_likely_than_new(other, Hx, Hl, lost, R, assign, d2, np.zeros(1))[0]
+    assert not less_likely_than_new(other, Hx, Hl, lost, R, np.array([-1]), d2, density)[0]
+    known = P_with(0.1, 0.005)
+    same = z_hat.copy()
+    d2k = individual_d2(same, z_hat, Hx, Hl, known, R)
+    assert not less_likely_than_new(same, Hx, Hl, known, R, assign, d2k, density)[0]
+    d2o = individual_d2(other, z_hat, Hx, Hl, known, R)
+    assert d2o[0, 0] > 18.42  # outside even the 99.99 % gate with a well-known pose
