@@ -26,16 +26,16 @@ from swarm.commands import _checks
 #: Odometry noise inflation used on Victoria Park without ids (the file's odometry covariance is too optimistic
 #: to predict loop closures; chosen by hand in earlier sessions). ``--odometry-scale-steps N`` estimates the scale
 #: from the data instead (:func:`swarm.agents.slam.calibration.estimate_odometry_scale`: x5.35 on this file).
-#: Measured without ids with iSAM2 (whole run): x2 142 landmarks, 2.48 m; x2.5 151, 2.88 m; x3 149, 3.97 m; x1.5
-#: iSAM2 met an indeterminate system; x1 406 landmarks; x5.35 146 landmarks, 46 m.
+#: Measured without ids with iSAM2 (whole run, RMS from batch LM with the ids), with the new-landmark likelihood
+#: test: x1.5 147 landmarks, 1.00 m; x2 148, 1.30 m; x2.5 143, 2.38 m; x3 142, 2.87 m; x5.35 140, 3.84 m; x1 427
+#: landmarks, 221 m (before it: x2 142, 2.48 m; x3 149, 3.97 m; x5.35 146, 46 m).
 VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE = 3.0
 
 
 def victoria_park_unknown_odometry_scale(method: str, mode: str = "smoothing") -> float:
     """The odometry noise inflation for Victoria Park without ids: :data:`VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE`
-    for every method. (With iSAM2's loop closure a smaller inflation scores better on this file, x2: 142
-    landmarks and 2.48 m against x3's 149 and 3.97 m; it is not adopted, since it was picked by looking at this
-    file's result.)"""
+    for every method. (With iSAM2 a smaller inflation scores better on this file, x2: 148 landmarks and 1.30 m
+    against x3's 142 and 2.87 m; it is not adopted, since it was picked by looking at this file's result.)"""
     return VICTORIA_PARK_UNKNOWN_ODOMETRY_SCALE
 
 
