@@ -77,7 +77,7 @@ class ActionContext:
         return cls(hold=np.column_stack([position, yaw]), yaw_setpoint=np.array(yaw, dtype=float),
                    hover_throttle=np.zeros(n), hover_thrust_fraction=np.zeros(n), max_thrust_n=np.zeros(n),
                    speed_for_throttle=speed_for_throttle, dt_s=float(dt_s),
-                   position_m=np.array(position, dtype=float).copy())  # fmt: skip
+                   position_m=np.array(position, dtype=float))  # fmt: skip
 
     def set_cargo(self, i: int, airframe, payload_kg: float) -> None:
         """Drone ``i``'s hover throttle and thrust fraction with ``payload_kg`` aboard (two modes' defaults)."""

@@ -383,10 +383,8 @@ class FleetPerception:
         n, ins = self.n, self.ins
         pose, std, vel, rp = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 2))
         alt, landed = np.empty(n), np.empty(n, dtype=bool)
-        f = np.ascontiguousarray
-        nav_view_rows(f(ins.position_m, dtype=float), f(ins.velocity_m_s, dtype=float), f(ins.quat_wxyz, dtype=float),
-                      f(ins.cov, dtype=float), self.contact(states), LANDED_SPEED_M_S, pose, std, alt, vel, rp,
-                      landed)  # fmt: skip
+        nav_view_rows(_c(ins.position_m), _c(ins.velocity_m_s), _c(ins.quat_wxyz), _c(ins.cov), self.contact(states),
+                      LANDED_SPEED_M_S, pose, std, alt, vel, rp, landed)  # fmt: skip
         return NavView(pose, std, alt, vel, rp, self.gyro.copy(), self.accel.copy(), landed)
 
     def truth_view(self, states: np.ndarray) -> NavView:

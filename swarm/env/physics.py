@@ -48,6 +48,7 @@ import time
 
 import numpy as np
 
+from swarm.env.perception_kernels import contact_switches
 from swarm.errors import SwarmInputError
 from swarm.world.actuation import FleetActuation
 from swarm.world.airframe import GRAVITY_M_S2
@@ -156,6 +157,11 @@ class SwarmPhysics:
         self._lift_vals = np.zeros(0)
         self._slept_s = np.zeros(self.n)
         self._boxes = Boxes.from_obstacles(list(world.buildings))
+        b = self._boxes
+        self._box_top = b.center_m[:, 2] + b.half_m[:, 2]
+        # The buildings as the legs' contact switches read them (perception_kernels.contact_switches).
+        self._switch_boxes = tuple(np.ascontiguousarray(a, dtype=float) for a in (
+            b.center_m[:, :2], b.cos_yaw, b.sin_yaw, b.half_m[:, :2], self._box_top))  # fmt: skip
         self._radius_m = np.array([proxy_bounding_radius_m(a) for a in self.airframes])
         self._tip_m = np.array([lowest_point_m(a) for a in self.airframes])
         self._holds = np.zeros(self.n, dtype=bool)
@@ -309,9 +315,7 @@ class SwarmPhysics:
                     q0 = self._q_starts[i]
                     self._rest_q[i] = self._x[q0 : q0 + 7]
                     self.swarm.set_asleep(self.context, i, True, keep_geometry=True)  # velocities zeroed
-                    lifted_q = self._rest_q[i].copy()
-                    lifted_q[6] += LIGHT_SLEEP_LIFT_M
-                    self._put_q(i, lifted_q)
+                    self._hold_lifted(i)
                     self.lifted[i] = True
                 else:
                     self.swarm.set_asleep(self.context, i, True)
@@ -343,15 +347,12 @@ class SwarmPhysics:
         return self._mass_kg[i] * GRAVITY_M_S2 - self.swarm.actuation.thrust_coefficient[i] * w2
 
     def _on_support(self, idx: np.ndarray) -> np.ndarray:
-        """Which drones ``idx`` stand with their leg tips on a support: the ground, or a roof under them."""
-        rows = self._rows[idx]
-        tips = rows[:, 2] + self._tip_m[idx]
-        support = np.zeros(len(idx))
-        if len(self._boxes.center_m):
-            top = self._boxes.center_m[:, 2] + self._boxes.half_m[:, 2]
-            roofs = self._boxes.under(rows) & (top[None] <= tips[:, None] + SUPPORT_TOLERANCE_M)
-            support = np.maximum(support, np.where(roofs, top[None], -np.inf).max(axis=1))
-        return np.abs(tips - support) <= SUPPORT_TOLERANCE_M
+        """Which drones ``idx`` stand with their leg tips on a support, the ground or a roof under them: their
+        legs' contact switches (:func:`swarm.env.perception_kernels.contact_switches`) at
+        :data:`SUPPORT_TOLERANCE_M`."""
+        out = np.empty(len(idx), dtype=bool)
+        contact_switches(self._rows[idx], self._tip_m[idx], *self._switch_boxes, SUPPORT_TOLERANCE_M, out)
+        return out
 
     def _light_sleep_ok(self, idx: np.ndarray) -> np.ndarray:
         """Which drones ``idx`` may sleep light: level, their proxies' bounding sphere (lifted) clear of every
@@ -361,8 +362,7 @@ class SwarmPhysics:
         centre = rows[:, :3] + [0.0, 0.0, LIGHT_SLEEP_LIFT_M]
         r = self._radius_m[idx]
         if len(self._boxes.center_m):
-            top = self._boxes.center_m[:, 2] + self._boxes.half_m[:, 2]
-            below = (rows[:, 2] + self._tip_m[idx])[:, None] >= top[None] - 0.005
+            below = (rows[:, 2] + self._tip_m[idx])[:, None] >= self._box_top[None] - SUPPORT_TOLERANCE_M
             far = self._boxes.distance_m(centre) > (r + LIGHT_SLEEP_CLEARANCE_M)[:, None]
             ok &= np.all(below | far, axis=1)
         d = np.linalg.norm(self._rows[None, :, :3] - rows[:, None, :3], axis=2)
@@ -382,6 +382,12 @@ class SwarmPhysics:
 
     def _put_q(self, i: int, q: np.ndarray) -> None:
         self.swarm.plant.SetPositions(self._plant_ctx, self.swarm.model_instances[i], q)
+
+    def _hold_lifted(self, i: int) -> None:
+        """Light sleeper ``i``'s locked body at :data:`LIGHT_SLEEP_LIFT_M` above its resting pose."""
+        q = self._rest_q[i].copy()
+        q[6] += LIGHT_SLEEP_LIFT_M
+        self._put_q(i, q)
 
     def _lifted_changed(self) -> None:
         """The plant state's entries the light sleepers' resting poses replace when it is read."""
@@ -437,9 +443,7 @@ class SwarmPhysics:
                 self._sleep_load_n[i] = new_kg * GRAVITY_M_S2  # the equilibrium of the whole weight
                 if self.lifted[i]:  # the resting pose moves; the locked body stays lifted above it
                     self._rest_q[i, 6] = z
-                    lifted_q = self._rest_q[i].copy()
-                    lifted_q[6] += LIGHT_SLEEP_LIFT_M
-                    self._put_q(i, lifted_q)
+                    self._hold_lifted(i)
                     self._lifted_changed()
                 else:
                     self.swarm.set_drone_state(self.context, i, position_m=(p[0], p[1], z))

@@ -156,13 +156,6 @@ class Boxes:
             np.sin([b.yaw_rad for b in boxes]),
         )
 
-    def under(self, points_m: np.ndarray) -> np.ndarray:
-        """(P, B) whether each point (P, 2 or 3) lies over each box's footprint (edges included)."""
-        d = np.asarray(points_m, dtype=float)[:, None, :2] - self.center_m[None, :, :2]
-        lx = self.cos_yaw * d[..., 0] + self.sin_yaw * d[..., 1]
-        ly = -self.sin_yaw * d[..., 0] + self.cos_yaw * d[..., 1]
-        return (np.abs(lx) <= self.half_m[:, 0]) & (np.abs(ly) <= self.half_m[:, 1])
-
     def distance_m(self, points_m: np.ndarray) -> np.ndarray:
         """(P, B) Euclidean distance from each point (P, 3) to each box (0 inside it)."""
         d = np.asarray(points_m, dtype=float)[:, None, :] - self.center_m[None]
