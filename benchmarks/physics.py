@@ -147,11 +147,12 @@ def _run_external(n: int, sim_seconds: float, airframe, poses, time_step: float,
     def run(t_end: float) -> None:
         t = ctx.get_time()
         x = plant.GetPositionsAndVelocities(pctx)
+        act.forces(x)  # after that each update gives the next step's force
         while t < t_end - 1e-9:
             accel = 4.0 * (2.0 - x[q0 + 6]) - 3.0 * x[v0 + 5]
             scale = np.sqrt(np.clip(1.0 + accel / GRAVITY_M_S2, 0.0, 2.0))
             cmd = (hover.reshape(n, 4) * scale[:, None]).reshape(-1)
-            mutable.SetFromVector(act.forces(x))
+            mutable.SetFromVector(act.force)
             simulator.AdvanceTo(t + time_step)
             x = plant.GetPositionsAndVelocities(pctx)
             act.update(x, t, cmd)

@@ -280,15 +280,15 @@ def _run_external(loop, physics, perception, cs, sp, mass_kg, off, rotor_failed,
     fb, cmd = np.empty((n, 12)), np.empty((n, 4))
     f_true, w_true = np.empty((n, 3)), np.empty((n, 3))
     speeds = np.empty((k, n, 4))
-    states = physics.states()
+    states = physics.state_rows_view()  # read in place each period (the bridge's buffer, updated by advance)
     clock.lap("physics")
     for j, t_s in enumerate(times_s):
         command_fleet(truth_feedback, loop.G, loop.P, cs, states, sp, mass_kg, off, rotor_failed, ins.position_m,
                       ins.velocity_m_s, ins.quat_wxyz, imu.gyro, ins_gb, fb, cmd)  # fmt: skip
         clock.lap("controller")
         physics.advance(t_s, cmd)
-        states = physics.states()
-        speeds[j] = physics.rotor_speeds()
+        states = physics.state_rows_view()
+        speeds[j] = physics.rotor_speeds_view()
         clock.lap("physics")
         sense_fleet(states, dt_s, GRAVITY_M_S2, last_velocity, imu.q_prev, int(imu.slot[j]), imu.draws, imu.scales,
                     imu.accel_bias, imu.gyro_bias, imu.accel, imu.gyro, ins.position_m, ins.velocity_m_s,

@@ -136,8 +136,10 @@ class SwarmPhysics:
         self._q_starts = np.array([b.floating_positions_start() for b in self._bodies], dtype=np.int64)
         self._v_starts = np.array([b.floating_velocities_start_in_v() for b in self._bodies], dtype=np.int64)
         self.actuation = None
+        self._speed_view = None
         if actuation == "external":
             self.actuation = FleetActuation(self.swarm.actuation)
+            self._speed_view = self.actuation.speed.reshape(self.n, 4)  # updated in place by the actuation
             self._input_port = self.swarm.diagram.GetInputPort("generalized_force")
             self._input_value = self._input_port.FixValue(self.context, np.zeros(plant.num_velocities()))
         else:
@@ -145,6 +147,7 @@ class SwarmPhysics:
             self._input_value = self._input_port.FixValue(self.context, np.zeros(4 * self.n))
             self._rotor_port = self.swarm.diagram.GetOutputPort("rotor_speed")
         self._cache_t = -1.0
+        self._force_t = -1.0  # the time of the state the actuation's force was computed from
         self._x = np.zeros(self._nq + plant.num_velocities())
         self._rows = np.zeros((self.n, 12))
         self.asleep = np.zeros(self.n, dtype=bool)
@@ -219,20 +222,22 @@ class SwarmPhysics:
     def advance(self, t_end_s: float, rotor_speed_command_rad_s: np.ndarray) -> None:
         """Hold the (N, 4) rotor speed commands and integrate to ``t_end_s``."""
         cmd = rotor_speed_command_rad_s
-        if not (isinstance(cmd, np.ndarray) and cmd.dtype == np.float64 and cmd.shape == (self.n, 4)):
-            cmd = np.asarray(cmd, dtype=float).reshape(self.n, 4)
-        cmd = np.ascontiguousarray(cmd)
+        if not (isinstance(cmd, np.ndarray) and cmd.dtype == np.float64 and cmd.shape == (self.n, 4)
+                and cmd.flags.c_contiguous):  # fmt: skip
+            cmd = np.ascontiguousarray(np.asarray(cmd, dtype=float).reshape(self.n, 4))
         t0 = self.time_s
-        self._read_state(t0)  # whatever sets the state resets the cache
+        if self._cache_t != t0:  # whatever sets the state resets the cache
+            self._read_state(t0)
         holds = self._legs_hold() if self._any_asleep or self._any_slow else self._no_holds
         if self._any_asleep and wake_before_step(
             cmd, self.asleep, self._rest_s, self._rows, WAKE_RADIUS_M**2, self._wake, holds
         ):
             self._set_asleep(self.asleep & ~self._wake)
             self._rest_s[self._wake] = 0.0
-        frozen = self.actuation is not None and self._all_asleep  # see below
         flat = cmd.reshape(-1)
-        if self.actuation is None:
+        act = self.actuation
+        frozen = act is not None and self._all_asleep  # see below
+        if act is None:
             self._input_value.GetMutableData().get_mutable_value().SetFromVector(flat)
             self.simulator.AdvanceTo(t_end_s)
         else:  # one actuation step per plant step (the command held)
@@ -252,16 +257,20 @@ class SwarmPhysics:
                     if not self._thawed:  # the clock moved without the simulator: it re-reads its events
                         self.simulator.Initialize()
                         self._thawed = True
-                    if k:
-                        self._read_state(t, fresh=True)
-                    value.SetFromVector(self.actuation.forces(self._x))
+                    if self._cache_t != t:  # the state was set (a wake): read again, the force with it
+                        self._read_state(t)
+                    if self._force_t != t:  # the last update's force is for another state: recomputed
+                        act.forces(self._x)
+                    value.SetFromVector(act.force)
                     self.simulator.AdvanceTo(t_next)
                     self._read_state(t_next, fresh=True)
-                self.actuation.update(self._x, t, flat)
-        t1 = self.time_s
-        self._read_state(t1)
+                act.update(self._x, t, flat)  # and the next step's force, from the stepped state
+                self._force_t = t_next
+        t1 = t_end_s  # the context's time now (AdvanceTo and SetTime stop exactly there)
+        if self._cache_t != t1:
+            self._read_state(t1)
         # Who is at rest with the rotors stopped (and has been for SLEEP_AFTER_S) goes to sleep.
-        rest = rest_after_step(cmd, self._rows, self._speeds_view(), self._rest_s, t1 - t0, SLEEP_SPEED_M_S**2,
+        rest = rest_after_step(cmd, self._rows, self._speed_rows, self._rest_s, t1 - t0, SLEEP_SPEED_M_S**2,
                                SLEEP_RATE_RAD_S**2, SLEEP_AFTER_S, self.asleep, self._wake, holds)  # fmt: skip
         self._any_slow = bool(rest & 2)
         if rest & 1:
@@ -272,7 +281,7 @@ class SwarmPhysics:
                 fall[idx[~self._on_support(idx)]] = False
             if fall.any():
                 self._set_asleep(self.asleep | fall)
-        if not frozen and self.lifted.any():  # long light sleeps go deep
+        if not frozen and self._lift_cols.size:  # long light sleeps go deep (someone sleeps light)
             self._slept_s[self.lifted] += t1 - t0
             deep = np.flatnonzero(self.lifted & (self._slept_s >= DEEP_SLEEP_AFTER_S - 1e-9))
             if deep.size:
@@ -408,23 +417,35 @@ class SwarmPhysics:
                 self._x[self._lift_cols] = self._lift_vals
             fleet_rows_from_state(self._x, self._nq, self._q_starts, self._v_starts, self._rows)
             self._cache_t = t
+            self._force_t = -1.0  # the actuation's force was for the state before this read
 
     def _states_view(self) -> np.ndarray:
         self._read_state(self.time_s)
         return self._rows
 
-    def _speeds_view(self) -> np.ndarray:
-        if self.actuation is not None:
-            return self.actuation.speed.reshape(self.n, 4)
+    @property
+    def _speed_rows(self) -> np.ndarray:
+        """(N, 4) actual rotor speeds: a view of the external actuation's, or the systems' output port."""
+        if self._speed_view is not None:
+            return self._speed_view
         return np.asarray(self._rotor_port.Eval(self.context)).reshape(self.n, 4)
 
     def states(self) -> np.ndarray:
         """(N, 12): position (m), ZYX roll-pitch-yaw (rad), world velocity (m/s), body rates (rad/s)."""
         return self._states_view().copy()
 
+    def state_rows_view(self) -> np.ndarray:
+        """:meth:`states` without the copy: the bridge's own (N, 12) buffer, to read before the next
+        :meth:`advance` or state change (the fused control loop's per-period read)."""
+        return self._states_view()
+
+    def rotor_speeds_view(self) -> np.ndarray:
+        """:meth:`rotor_speeds` without the copy (read it before the next :meth:`advance`)."""
+        return self._speed_rows
+
     def rotor_speeds(self) -> np.ndarray:
         """(N, 4) actual rotor speeds (rad/s)."""
-        return self._speeds_view().copy()
+        return self._speed_rows.copy()
 
     def set_payload_mass(self, i: int, payload_kg: float) -> None:
         """Carry ``payload_kg`` (added to the body's mass; its inertia scales with it).

@@ -189,7 +189,8 @@ class FleetActuation:
     def update(self, x_next: np.ndarray, t_s: float, command_rad_s: np.ndarray) -> None:
         """The updates of the step that started at ``t_s``: the aerodynamics sampled from the stepped state
         ``x_next`` (gust sample ``t_s / h + 1``, the rotor speeds before the motors' update), then the motors
-        with the (4N) command."""
+        with the (4N) command. :attr:`force` then holds the next step's input from ``x_next`` (what
+        :meth:`forces` gives there, in the same compiled call)."""
         p = self.params
         k = int(round(t_s / p.period_s)) + 1
         noise = gust_noise(self.seed, k, p.num_drones, self._noise_cache).reshape(-1)
@@ -197,6 +198,7 @@ class FleetActuation:
             x_next, p.nq, p.q_starts, p.v_starts, p.gust_phi, self.gust, p.gust_gain, noise, p.steady_wind_m_s,
             self.wind, p.drag_n_s_per_m, p.com_m, p.rotor_gyro_weights, self.speed, self.held_force, self.held,
             command_rad_s, p.motor_lo_rad_s, p.motor_hi_rad_s, p.motor_e, p.motor_a1, p.motor_a2, self.mean_sq,
+            p.rotor_positions_m, p.thrust_coefficient, p.yaw_moment_per_w2, self.force,
         )  # fmt: skip
 
 

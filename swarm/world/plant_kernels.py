@@ -179,13 +179,16 @@ def motor_update(speed, held, command, lo, hi, e, a1, a2, mean_sq) -> None:
 @numba.njit(cache=True)
 def actuation_update(
     x, nq, q_starts, v_starts, phi, gust, gust_gain, noise, steady, wind, drag, com, rotor_w, speed, held_force,
-    held, command, lo, hi, e, a1, a2, mean_sq,
+    held, command, lo, hi, e, a1, a2, mean_sq, rotor_pos, kf, yaw_per_w2, force,
 ):  # fmt: skip
     """:func:`aero_update` (into ``held_force``, with the rotor speeds before the motors' update) then
-    :func:`motor_update`: the updates of one step of :class:`swarm.world.actuation.FleetActuation`."""
+    :func:`motor_update`: the updates of one step of :class:`swarm.world.actuation.FleetActuation`; then
+    :func:`propeller_forces` at ``x`` (the stepped state) into ``force``: the next step's input, as long as
+    nothing sets the state in between."""
     aero_update(x, nq, q_starts, v_starts, phi, gust, gust_gain, noise, steady, wind, drag, com, rotor_w, speed,
                 held_force)  # fmt: skip
     motor_update(speed, held, command, lo, hi, e, a1, a2, mean_sq)
+    propeller_forces(x, q_starts, v_starts, rotor_pos, kf, yaw_per_w2, mean_sq, held_force, force)
 
 
 @numba.njit(cache=True)
