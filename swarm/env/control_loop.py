@@ -19,6 +19,7 @@ import numpy as np
 from swarm.env.actions import take
 from swarm.env.builder import WorldModel, make_controllers
 from swarm.env.fleet_loop import FusedControlLoop
+from swarm.world.state import STATE
 
 
 class FleetControl:
@@ -72,7 +73,7 @@ class FleetControl:
 
     def position(self, states: np.ndarray, perception) -> np.ndarray:
         """(N, 3) the position the controllers fly on: the INS's estimate, or the true ``states`` (N, 12)."""
-        return states[:, :3].copy() if self.truth_feedback else perception.ins.position_m.copy()
+        return states[:, STATE.position].copy() if self.truth_feedback else perception.ins.position_m.copy()
 
     def period(
         self, physics, perception, sp_groups, mass_kg, off, rotor_failed, alive, t_end_s, clock
@@ -93,8 +94,8 @@ class FleetControl:
         new = physics.states()
         speeds = physics.rotor_speeds()
         clock.lap("physics")
-        accel = (new[:, 6:9] - self.last_velocity) / self.dt_s
-        self.last_velocity = np.ascontiguousarray(new[:, 6:9], dtype=float).copy()
+        accel = (new[:, STATE.velocity] - self.last_velocity) / self.dt_s
+        self.last_velocity = np.ascontiguousarray(new[:, STATE.velocity], dtype=float).copy()
         perception.integrate(new, accel, self.dt_s, t_end_s, alive)
         clock.lap("sensors")
         return speeds

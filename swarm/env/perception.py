@@ -40,6 +40,7 @@ from swarm.agents.estimation.rotations import (
 from swarm.agents.estimation.strapdown import nav_feedback, strapdown_fleet
 from swarm.agents.slam.batched import BatchedEkfSlam
 from swarm.agents.slam.models import SlamConfig
+from swarm.env import safety
 from swarm.env.builder import ground_markers
 from swarm.env.observations import NavView
 from swarm.env.perception_kernels import (
@@ -63,6 +64,7 @@ from swarm.world.imu_kinematics import imu_kinematics
 from swarm.world.magnetometer import Magnetometer, MagnetometerConfig
 from swarm.world.plant import lowest_point_m, rpy_to_rotation
 from swarm.world.sensors import ImuArray, ImuConfig
+from swarm.world.state import STATE, FleetState
 
 
 def _c(a) -> np.ndarray:
@@ -78,8 +80,9 @@ LANDMARK_GATE_NIS = 4.0
 ZERO_VELOCITY_SIGMA_M_S = 0.02
 #: A contact switch in each leg closes below this height of the legs above the ground.
 CONTACT_HEIGHT_M = 0.01
-#: A drone with its contact switches closed believes it has landed below this estimated speed (m/s).
-LANDED_SPEED_M_S = 0.3
+#: A drone with its contact switches closed believes it has landed below this estimated speed (m/s): the
+#: speed below which the safety rules call the truth landed.
+LANDED_SPEED_M_S = safety.LANDED_SPEED_M_S
 
 
 class FleetPerception:
@@ -117,12 +120,12 @@ class FleetPerception:
             tilt_sigma_rad=max(self.imu_part.accel_bias_sigma / 9.80665, 1e-4),
         )  # fmt: skip
         st = np.asarray(start_states, dtype=float)
-        ins0 = nav.ins_init(st[:, 0:3].copy(), st[:, 5].copy(), self.config)
+        ins0 = nav.ins_init(st[:, STATE.position].copy(), st[:, STATE.yaw].copy(), self.config)
         self.ins = dataclasses.replace(ins0, position_m=np.ascontiguousarray(ins0.position_m, dtype=float).copy(),
                                        velocity_m_s=np.ascontiguousarray(ins0.velocity_m_s, dtype=float).copy(),
                                        quat_wxyz=np.ascontiguousarray(ins0.quat_wxyz, dtype=float).copy())  # fmt: skip
         self.gyro = np.zeros((n, 3))
-        self._q_prev = rpy_to_quat(st[:, 3:6])
+        self._q_prev = rpy_to_quat(st[:, STATE.rpy])
         self.accel = np.tile([0.0, 0.0, self.config.gravity_m_s2], (n, 1))
         self._imu_next_t = 0.0
         self._sum_f, self._sum_w, self._sum_t = np.zeros((n, 3)), np.zeros((n, 3)), 0.0
@@ -182,7 +185,7 @@ class FleetPerception:
         f_true, w_true, q_new = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))
         # the IMU outputs the period's mean (its delta-angle and delta-velocity): the rotation over the period
         # and the mean acceleration at the mid attitude
-        imu_kinematics(self._q_prev, np.ascontiguousarray(states[:, 3:6]), np.ascontiguousarray(accel_world),
+        imu_kinematics(self._q_prev, np.ascontiguousarray(states[:, STATE.rpy]), np.ascontiguousarray(accel_world),
                        float(dt_s), self.config.gravity_m_s2, f_true, w_true, q_new)  # fmt: skip
         self._q_prev = q_new
         if t_s + 1e-12 >= self._imu_next_t:
@@ -223,8 +226,8 @@ class FleetPerception:
         f_mean, w_mean = self._sum_f / dt, self._sum_w / dt
         self._sum_f[:], self._sum_w[:], self._sum_t = 0.0, 0.0, 0.0
         rng = self.rng_aid
-        z_baro = self.baro.measure(states[:, 2], rng, dt_s=dt)
-        yaw_mag = self.mag.measure(states[:, 5], rng)
+        z_baro = self.baro.measure(states[:, STATE.z], rng, dt_s=dt)
+        yaw_mag = self.mag.measure(states[:, STATE.yaw], rng)
         contact = self.contact(states)
         # at rest: the specific force is gravity alone and the gyro is still (not at take-off or touch-down)
         quiet = (np.abs(np.linalg.norm(f_mean, axis=1) - self.config.gravity_m_s2) < 0.3) & (
@@ -328,8 +331,8 @@ class FleetPerception:
         if not self.landmarks_on or len(self.landmarks_3d) == 0:
             z = np.zeros((n, 1))
             return None, (z, z, np.zeros((n, 1), dtype=bool), np.full((n, 1), -1))
-        frame = observe_landmarks(cfg, self.landmarks_3d, self.boxes, states[:, 0:3],
-                                  rpy_to_rotation(states[:, 3:6]), rng, compiled=self.compiled)  # fmt: skip
+        frame = observe_landmarks(cfg, self.landmarks_3d, self.boxes, states[:, STATE.position],
+                                  rpy_to_rotation(states[:, STATE.rpy]), rng, compiled=self.compiled)  # fmt: skip
         K = frame.valid.shape[1]
         missed = rng.random(frame.valid.shape) < s.miss_probability
         # one scan: the frame's detections (levelled with the drone's own attitude estimate; the camera's own
@@ -388,10 +391,9 @@ class FleetPerception:
         return NavView(pose, std, alt, vel, rp, self.gyro.copy(), self.accel.copy(), landed)
 
     def truth_view(self, states: np.ndarray) -> NavView:
-        v = states[:, 6:9]
-        landed = (states[:, 2] < 0.35) & (np.linalg.norm(v, axis=1) < 0.3)
-        return NavView(states[:, [0, 1, 5]].copy(), self.pose_std_all(), states[:, 2].copy(), v.copy(),
-                       states[:, 3:5].copy(), self.gyro.copy(), self.accel.copy(), landed)  # fmt: skip
+        s = FleetState(states)
+        return NavView(s.pose2d, self.pose_std_all(), s.z.copy(), s.velocity.copy(), s.roll_pitch.copy(),
+                       self.gyro.copy(), self.accel.copy(), safety.landed(s))  # fmt: skip
 
     def slam_pose(self) -> np.ndarray:
         """(N, 3) the SLAM's own pose estimates (NaN without SLAM)."""
@@ -434,7 +436,8 @@ class EstimationLog:
         self.series: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (errors (N, 9), 3-sigma (N, 9))
 
     def record(self, states: np.ndarray, ins, alive: np.ndarray) -> None:
-        err, nees, sd = nav.navigation_errors(ins, states[:, 0:3], states[:, 6:9], states[:, 3:6])
+        s = FleetState(states)
+        err, nees, sd = nav.navigation_errors(ins, s.position, s.velocity, s.rpy)
         m = alive.astype(float)
         sq = np.einsum("nkj,nkj->nk", err.reshape(-1, 3, 3), err.reshape(-1, 3, 3))  # (N, 3): pos, vel, att
         self.sq_pos += m * sq[:, 0]

@@ -61,6 +61,7 @@ from swarm.world.plant import (
     proxy_bounding_radius_m,
 )
 from swarm.world.plant_kernels import fleet_rows_from_state, legs_hold, rest_after_step, wake_before_step
+from swarm.world.state import STATE
 
 #: A moving or commanded drone within this distance (m, centre to centre) wakes a sleeping one (two drones
 #: of the default airframe touch at about 0.6 m; at 10 m/s a drone covers 0.1 m per period).
@@ -367,14 +368,16 @@ class SwarmPhysics:
         """Which drones ``idx`` may sleep light: level, their proxies' bounding sphere (lifted) clear of every
         other drone's and of every building but one they stand on (leg tips at or above its top)."""
         rows = self._rows[idx]
-        ok = (np.abs(rows[:, 3]) <= LIGHT_SLEEP_TILT_RAD) & (np.abs(rows[:, 4]) <= LIGHT_SLEEP_TILT_RAD)
-        centre = rows[:, :3] + [0.0, 0.0, LIGHT_SLEEP_LIFT_M]
+        ok = np.all(np.abs(rows[:, STATE.roll_pitch]) <= LIGHT_SLEEP_TILT_RAD, axis=1)
+        centre = rows[:, STATE.position] + [0.0, 0.0, LIGHT_SLEEP_LIFT_M]
         r = self._radius_m[idx]
         if len(self._boxes.center_m):
-            below = (rows[:, 2] + self._tip_m[idx])[:, None] >= self._box_top[None] - SUPPORT_TOLERANCE_M
+            below = (rows[:, STATE.z] + self._tip_m[idx])[:, None] >= self._box_top[
+                None
+            ] - SUPPORT_TOLERANCE_M
             far = self._boxes.distance_m(centre) > (r + LIGHT_SLEEP_CLEARANCE_M)[:, None]
             ok &= np.all(below | far, axis=1)
-        d = np.linalg.norm(self._rows[None, :, :3] - rows[:, None, :3], axis=2)
+        d = np.linalg.norm(self._rows[None, :, STATE.position] - rows[:, None, STATE.position], axis=2)
         d[np.arange(len(idx)), idx] = np.inf
         ok &= np.all(d > (r[:, None] + self._radius_m[None] + LIGHT_SLEEP_CLEARANCE_M), axis=1)
         return ok

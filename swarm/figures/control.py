@@ -22,6 +22,7 @@ from swarm.agents import control as law
 from swarm.agents.step_metrics import StepMetrics, metrics_markdown, step_metrics
 from swarm.io import save_figure, write_json, write_text
 from swarm.world.airframe import Airframe
+from swarm.world.state import STATE
 
 AC_INITIAL_RPY_DEG = (15.0, -10.0, 20.0)
 AC_ALTITUDE_M = 2.0
@@ -99,10 +100,10 @@ def _state_figure(run: dict, title: str):
     t, s = run["time_s"], run["drone_states"]
     fig, axes = plt.subplots(2, 2, figsize=(12, 7), sharex=True)
     panels = (
-        (axes[0, 0], s[:, 0:3], ("x", "y", "z"), "position (m)"),
-        (axes[0, 1], s[:, 6:9], ("vx", "vy", "vz"), "velocity, world (m/s)"),
-        (axes[1, 0], np.degrees(s[:, 3:6]), ("roll", "pitch", "yaw"), "Euler angles (deg)"),
-        (axes[1, 1], np.degrees(s[:, 9:12]), ("p", "q", "r"), "body rates (deg/s)"),
+        (axes[0, 0], s[:, STATE.position], ("x", "y", "z"), "position (m)"),
+        (axes[0, 1], s[:, STATE.velocity], ("vx", "vy", "vz"), "velocity, world (m/s)"),
+        (axes[1, 0], np.degrees(s[:, STATE.rpy]), ("roll", "pitch", "yaw"), "Euler angles (deg)"),
+        (axes[1, 1], np.degrees(s[:, STATE.body_rates]), ("p", "q", "r"), "body rates (deg/s)"),
     )
     for ax, data, names, label in panels:
         for k, n in enumerate(names):
@@ -150,7 +151,9 @@ def attitude_scenario(airframe: Airframe, gains: law.ControlGains) -> tuple[dict
     run = simulate_drake(airframe, gains, state, [(0.0, sp)], AC_DURATION_S)
     t, s = run["time_s"], run["drone_states"]
     rows = [
-        step_metrics(t, np.degrees(s[:, 3 + k]), 0.0, signal=name, unit="deg", initial=AC_INITIAL_RPY_DEG[k])
+        step_metrics(
+            t, np.degrees(s[:, STATE.roll + k]), 0.0, signal=name, unit="deg", initial=AC_INITIAL_RPY_DEG[k]
+        )
         for k, name in enumerate(("roll", "pitch", "yaw"))
     ]
     return run, rows

@@ -8,7 +8,7 @@ gyroscopic torque ``-sum_i s_i J_r w_i (Omega x e_z)`` (body axes; ``J_r`` the r
 ``Omega`` the body rates), linear drag ``-D (R^T v_com)`` applied at the centre of
 mass in body axes, gravity, and first-order motors ``w_dot = (clip(w_cmd, 0, w_max) - w) / tau_m``.
 
-State layout per drone (the controller's measurement, see :data:`STATE_SIZE`): body-origin position (world,
+State layout per drone (the controller's measurement, :data:`swarm.world.state.STATE`): body-origin position (world,
 m), ZYX roll-pitch-yaw (rad; ``R = Rz(yaw) Ry(pitch) Rx(roll)``, as Drake's ``RollPitchYaw``), body-origin
 velocity (world, m/s), body angular rates (body axes, rad/s). Rotor speeds (rad/s) are a separate (N, 4) array.
 
@@ -24,12 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.world.airframe import GRAVITY_M_S2, Airframe
+from swarm.world.state import STATE
 
-STATE_SIZE = 12
-POS = slice(0, 3)
-RPY = slice(3, 6)
-VEL = slice(6, 9)
-RATES = slice(9, 12)
+#: Length of one drone's state (the layout: :data:`swarm.world.state.STATE`).
+STATE_SIZE = STATE.size
 
 
 @dataclass(frozen=True)
@@ -176,7 +174,7 @@ def state_derivative(params: RigidBodyParams, state: np.ndarray, rotor_speed_rad
     """(N, 12) time derivative of the rigid-body state for actual rotor speeds (N, 4)."""
     state = np.asarray(state)
     w2 = rotor_speed_rad_s * rotor_speed_rad_s
-    rpy, vel, omega = state[:, RPY], state[:, VEL], state[:, RATES]
+    rpy, vel, omega = state[:, STATE.rpy], state[:, STATE.velocity], state[:, STATE.body_rates]
     rot = rotation_matrix(rpy)
     com, inertia, inv_inertia, drag, thrust_row, torque_rows, gravity, _ = _constants(params)
     com = np.broadcast_to(com, omega.shape)
@@ -205,8 +203,8 @@ def hover_state(n: int, position_m: np.ndarray | None = None, yaw_rad: float = 0
     """(N, 12) states at rest at ``position_m`` (default the origin) with the given yaw."""
     state = np.zeros((n, STATE_SIZE))
     if position_m is not None:
-        state[:, POS] = position_m
-    state[:, 5] = yaw_rad
+        state[:, STATE.position] = position_m
+    state[:, STATE.yaw] = yaw_rad
     return state
 
 

@@ -15,6 +15,7 @@ class StateLayout:
     """Slices and indices of the per-drone state vector, by name (constants)."""
 
     position = slice(0, 3)
+    xy = slice(0, 2)
     x, y, z = 0, 1, 2
     rpy = slice(3, 6)
     roll_pitch = slice(3, 5)
@@ -49,7 +50,7 @@ class FleetState:
         return self.array.shape[0]
 
     position = property(lambda self: self.array[:, STATE.position])
-    xy = property(lambda self: self.array[:, 0:2])
+    xy = property(lambda self: self.array[:, STATE.xy])
     z = property(lambda self: self.array[:, STATE.z])
     rpy = property(lambda self: self.array[:, STATE.rpy])
     roll_pitch = property(lambda self: self.array[:, STATE.roll_pitch])

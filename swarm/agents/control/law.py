@@ -15,12 +15,12 @@ from swarm.agents.control.setpoint import Mode, Setpoint
 from swarm.agents.control.state import ControllerState
 from swarm.geometry import wrap_angle
 from swarm.world.airframe import GRAVITY_M_S2
-from swarm.world.rigid_body import RPY
+from swarm.world.state import STATE
 
 
 def measured_loops(states: np.ndarray) -> np.ndarray:
     """(N, 4) the inner loops' measurements: z, roll, pitch, yaw."""
-    return np.concatenate([states[:, 2:3], states[:, RPY]], axis=1)
+    return np.concatenate([states[:, STATE.z, None], states[:, STATE.rpy]], axis=1)
 
 
 def loop_errors(
@@ -236,7 +236,7 @@ def evaluate(
     m_now = params.mass_kg if mass_kg is None else mass_kg
     tilt_rate = attitude_command_rate(gains, params, states, ref_rate, reference.accel, att, sp, m_now)
     if ff.enabled:  # the jerk's tilt rate, like the feedback's, only while the command is inside the limit
-        j = heading_frame(states[:, 5], reference.jerk) / GRAVITY_M_S2
+        j = heading_frame(states[:, STATE.yaw], reference.jerk) / GRAVITY_M_S2
         inside = np.abs(att) < gains.max_tilt_rad - 1e-9
         jerk_rate = np.stack([-j[:, 1], j[:, 0]], axis=1)
         tilt_rate = tilt_rate + np.where(inside, jerk_rate, 0.0 * jerk_rate)
@@ -245,7 +245,7 @@ def evaluate(
     if ff.enabled:
         flying = ((sp.mode == int(Mode.POSITION)) | (sp.mode == int(Mode.VELOCITY))).astype(float)
         v_alt = v[:, 0] + flying * accel[:, 2] / params.altitude_authority_m_s2_per_pct
-        tilt = np.maximum(np.cos(states[:, 3]) * np.cos(states[:, 4]), 0.5)
+        tilt = np.maximum(np.cos(states[:, STATE.roll]) * np.cos(states[:, STATE.pitch]), 0.5)
         v = np.concatenate([(v_alt / tilt)[:, None], v[:, 1:]], axis=1)
         mix_mass = (params.mass_kg if mass_kg is None else mass_kg) / tilt
     if mass_kg is not None:

@@ -8,7 +8,8 @@ from swarm.agents.control.gains import ControlGains
 from swarm.agents.control.params import ControlParams
 from swarm.agents.control.setpoint import Mode, Setpoint
 from swarm.world.airframe import GRAVITY_M_S2
-from swarm.world.rigid_body import RPY, VEL, rotation_matrix
+from swarm.world.rigid_body import rotation_matrix
+from swarm.world.state import STATE
 
 
 def heading_frame(yaw: np.ndarray, vec: np.ndarray) -> np.ndarray:
@@ -19,8 +20,8 @@ def heading_frame(yaw: np.ndarray, vec: np.ndarray) -> np.ndarray:
 
 def body_velocity(states: np.ndarray) -> np.ndarray:
     """(N, 2) body-axis x and y components ``U, V`` of the velocity (``R^T v``, full roll-pitch-yaw)."""
-    rot = rotation_matrix(states[:, RPY])
-    v = states[:, VEL]
+    rot = rotation_matrix(states[:, STATE.rpy])
+    v = states[:, STATE.velocity]
     return np.stack([sum(rot[:, j, k] * v[:, j] for j in range(3)) for k in range(2)], axis=1)
 
 
@@ -35,10 +36,10 @@ def body_acceleration(
     reference [7]'s position controller, evaluated exactly instead of by differencing, so the loop needs no
     filter state.
     """
-    rot = rotation_matrix(states[:, RPY])
-    v = states[:, VEL]
+    rot = rotation_matrix(states[:, STATE.rpy])
+    v = states[:, STATE.velocity]
     vb = [sum(rot[:, j, k] * v[:, j] for j in range(3)) for k in range(3)]
-    wx, wy, wz = states[:, 9], states[:, 10], states[:, 11]
+    wx, wy, wz = states[:, STATE.body_rates].T
     du = -GRAVITY_M_S2 * rot[:, 2, 0] - (wy * vb[2] - wz * vb[1])
     dv = -GRAVITY_M_S2 * rot[:, 2, 1] - (wz * vb[0] - wx * vb[2])
     if params is not None:
@@ -76,8 +77,8 @@ def attitude_command(
     Both are limited to ``+-max_tilt_rad``. ``accel_ff`` (N, 3): world acceleration to feed forward as tilt
     (``a_h / (g + a_z)`` in the heading frame). See :func:`attitude_command_rate` for the commands' rate.
     """
-    yaw = states[:, 5]
-    err = heading_frame(yaw, np.concatenate([ref[:, :2] - states[:, 0:2], np.zeros((sp.n, 1))], axis=1))
+    yaw = states[:, STATE.yaw]
+    err = heading_frame(yaw, np.concatenate([ref[:, :2] - states[:, STATE.xy], np.zeros((sp.n, 1))], axis=1))
     lim = gains.max_tilt_rad
     kp, kd = gains.position_kp, gains.position_kd
     if gains.outer_structure == "reference_7":
@@ -87,7 +88,7 @@ def attitude_command(
         pitch = kp * (v_des[:, 0] - vb[:, 0]) - kd * ab[:, 0]
         roll = -(kp * (v_des[:, 1] - vb[:, 1]) - kd * ab[:, 1])
     else:
-        verr = heading_frame(yaw, ref_rate[:, :3] - states[:, VEL])
+        verr = heading_frame(yaw, ref_rate[:, :3] - states[:, STATE.velocity])
         pitch = kp * err[:, 0] + kd * verr[:, 0]
         roll = -(kp * err[:, 1] + kd * verr[:, 1])
     if accel_ff is not None:  # tilt for a horizontal acceleration while the thrust also carries g + a_z
@@ -119,17 +120,17 @@ def attitude_command_rate(
     if not w or gains.outer_structure != "pd":
         return np.zeros((sp.n, 2))
     drag = np.array(params.linear_drag_n_s_per_m)
-    v_h = heading_frame(states[:, 5], states[:, VEL])
+    v_h = heading_frame(states[:, STATE.yaw], states[:, STATE.velocity])
     m = np.asarray(mass_kg) * np.ones(sp.n)
     a_meas = np.stack(
         [
-            GRAVITY_M_S2 * states[:, 4] - drag[0] * v_h[:, 0] / m,
-            -GRAVITY_M_S2 * states[:, 3] - drag[1] * v_h[:, 1] / m,
+            GRAVITY_M_S2 * states[:, STATE.pitch] - drag[0] * v_h[:, 0] / m,
+            -GRAVITY_M_S2 * states[:, STATE.roll] - drag[1] * v_h[:, 1] / m,
         ],
         axis=1,
     )
-    verr = heading_frame(states[:, 5], ref_rate[:, :3] - states[:, VEL])
-    aerr = heading_frame(states[:, 5], ref_accel) - a_meas
+    verr = heading_frame(states[:, STATE.yaw], ref_rate[:, :3] - states[:, STATE.velocity])
+    aerr = heading_frame(states[:, STATE.yaw], ref_accel) - a_meas
     pitch_rate = gains.position_kp * verr[:, 0] + gains.position_kd * aerr[:, 0]
     roll_rate = -(gains.position_kp * verr[:, 1] + gains.position_kd * aerr[:, 1])
     lim = gains.max_tilt_rad

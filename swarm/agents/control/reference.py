@@ -11,7 +11,7 @@ from swarm.agents.control.gains import ControlGains, FeedForward
 from swarm.agents.control.setpoint import Mode, Setpoint
 from swarm.agents.control.state import ControllerState
 from swarm.geometry import wrap_angle
-from swarm.world.rigid_body import POS, VEL
+from swarm.world.state import STATE
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,7 @@ def references(gains: ControlGains, cstate: ControllerState, states: np.ndarray,
     n = sp.n
     dt = gains.period_s
     mode = sp.mode
-    yaw_meas = states[:, 5]
+    yaw_meas = states[:, STATE.yaw]
     vel_sp = sp.velocity_m_s
     ff = gains.feedforward
     # a body-frame velocity turns with the yaw rate: with shaping, lead it by the generator's lag
@@ -97,10 +97,10 @@ def references(gains: ControlGains, cstate: ControllerState, states: np.ndarray,
     is_vel = (mode == int(Mode.VELOCITY))[:, None]
     is_pos = (mode == int(Mode.POSITION))[:, None]
     fresh = ((cstate.mode != mode) | ~cstate.initialised)[:, None]
-    seeded = np.concatenate([states[:, POS], yaw_meas[:, None]], axis=1)
+    seeded = np.concatenate([states[:, STATE.position], yaw_meas[:, None]], axis=1)
     moving = np.where(fresh, seeded, cstate.reference)
     fixed = np.concatenate([sp.position_m, sp.yaw_rad[:, None]], axis=1)
-    att_alt = np.concatenate([states[:, 0:2], sp.position_m[:, 2:3], sp.attitude_rad[:, 2:3]], axis=1)
+    att_alt = np.concatenate([states[:, STATE.xy], sp.position_m[:, 2:3], sp.attitude_rad[:, 2:3]], axis=1)
     is_att = ((mode == int(Mode.ATTITUDE_ALTITUDE)) | (mode == int(Mode.ATTITUDE_THRUST)))[:, None]
     yaw_rate = np.where(mode == int(Mode.VELOCITY), sp.yaw_rate_rad_s, 0.0 * sp.yaw_rate_rad_s)
     if not ff.enabled:
@@ -113,7 +113,7 @@ def references(gains: ControlGains, cstate: ControllerState, states: np.ndarray,
         return Reference(ref, rate, np.zeros((n, 3)), nxt, rate)
 
     # shaped reference: a third-order generator per drone
-    meas_rate = np.concatenate([states[:, VEL], np.zeros((n, 1))], axis=1)
+    meas_rate = np.concatenate([states[:, STATE.velocity], np.zeros((n, 1))], axis=1)
     r = moving
     rv = np.where(fresh, meas_rate, cstate.reference_velocity)
 
@@ -133,8 +133,8 @@ def references(gains: ControlGains, cstate: ControllerState, states: np.ndarray,
     acc = np.where(shaped, acc, np.zeros((n, 3)))
     jerk = np.where(shaped, jerk, np.zeros((n, 3)))
     next_xyz = r[:, :3] + dt * rv[:, :3] + (dt * dt / 2.0) * acc + (dt**3 / 6.0) * jerk
-    lead = _limit_xy_z(next_xyz - states[:, POS], ff.leash_m, ff.leash_m)
-    next_xyz = np.where(is_vel, states[:, POS] + lead, next_xyz)
+    lead = _limit_xy_z(next_xyz - states[:, STATE.position], ff.leash_m, ff.leash_m)
+    next_xyz = np.where(is_vel, states[:, STATE.position] + lead, next_xyz)
     next_yaw = wrap_angle(ref[:, 3] + dt * yaw_rate)
     nxt = np.concatenate([next_xyz, next_yaw[:, None]], axis=1)
     nxt = np.where(shaped, nxt, ref)
