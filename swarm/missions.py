@@ -283,11 +283,11 @@ def _camera_summary(env) -> dict[str, Any] | None:
     """Frames rendered and their cost (None with the camera off)."""
     if not env.scenario.camera.enabled:
         return None
-    phys, fac = env._physics, env.facade
-    n = phys.frames_rendered
+    fac = env.facade
+    n, render_wall_s = env.camera_frames()
     estimates = len(fac.frames)
     return {"rate_hz": env.scenario.rates.camera_hz, "in_observations": env.scenario.camera.in_observations,
-            "frames_rendered": n, "render_wall_s_per_frame": phys.render_wall_s / n if n else None,
+            "frames_rendered": n, "render_wall_s_per_frame": render_wall_s / n if n else None,
             "wall_estimates": estimates, "canny_wall_s_per_estimate": fac.canny_wall_s / estimates if estimates else None}  # fmt: skip
 
 

@@ -120,7 +120,7 @@ def flight():
     hover = np.array([*p.approach_point(2.0), p.yaw_rad], dtype=np.float32)  # 1 m beyond the standoff
     for _ in range(30):  # take off to the box's height, 2 m out
         obs, *_ = env.step({"drone_0": hover})
-    rendered_before = env._physics.frames_rendered
+    rendered_before = env.camera_frames()[0]
     env.approach_facade("drone_0", "box")
     steps = 0
     while env.facade.active and steps < 120:
@@ -157,7 +157,7 @@ def test_flight_measured_distance_against_the_truth(flight):
 def test_camera_renders_only_while_approaching(flight):
     env, obs, rendered_before = flight
     assert rendered_before == 0  # off the approach no frame is rendered
-    assert env._physics.frames_rendered == len(env.facade.frames) > 8  # one per behaviour frame, at 5 Hz
+    assert env.camera_frames()[0] == len(env.facade.frames) > 8  # one per behaviour frame, at 5 Hz
     t = np.array([f[0] for f in env.facade.frames])
     assert np.diff(t) == pytest.approx(0.2)
     assert isinstance(obs["drone_0"], np.ndarray)  # in_observations = false: the vector only, no frame

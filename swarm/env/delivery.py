@@ -91,11 +91,7 @@ class DeliveryEnv(ParallelEnv):
         )
         self.items = self.world.items
         self.layout = ObservationLayout(self.items, max_visible_requests, max_neighbors)
-        cam = (
-            (sc.camera.height_px, sc.camera.width_px)
-            if sc.camera.enabled and sc.camera.in_observations
-            else None
-        )
+        cam = (sc.camera.height_px, sc.camera.width_px) if sc.camera.enabled and sc.camera.in_observations else None  # fmt: skip
         self._obs_space = observation_space(self.layout, cam)
         self._act_space = action_space(self.mode, sc)
         self._act_low, self._act_high = self._act_space.low.astype(float), self._act_space.high.astype(float)
@@ -263,6 +259,10 @@ class DeliveryEnv(ParallelEnv):
     def renderer(self):
         """The live view / recorder (``None`` until rendering starts)."""
         return self._renderer
+
+    def camera_frames(self) -> tuple[int, float]:
+        """Camera frames the physics rendered since reset, and the wall time they took (s)."""
+        return self._physics.frames_rendered, self._physics.render_wall_s
 
     def rotor_speeds(self) -> np.ndarray:
         """(N, 4) actual rotor speeds (rad/s) of the physics."""
