@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,3 +66,30 @@ def test_the_check_finds_a_forbidden_import(tmp_path, monkeypatch):
     )
     monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
     assert _offenders("swarm/world", ("swarm.env",)) == ["swarm/world/bad.py imports swarm.env.delivery"]
+
+
+#: A fleet state array indexed by a bare number (``states[:, 6:9]``, ``state[:, 5]``): the layout has one home.
+_RAW_STATE_INDEX = re.compile(r"\b(?:states|state|truth_states)\[:, *\d")
+
+
+def _raw_state_indexing(folder: str) -> list[str]:
+    hits = []
+    for path in sorted((ROOT / folder).rglob("*.py")):
+        if path.name == "state.py" and path.parent.name == "world":
+            continue  # the layout itself
+        for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if _RAW_STATE_INDEX.search(line):
+                hits.append(f"{path.relative_to(ROOT)}:{k}: {line.strip()}")
+    return hits
+
+
+def test_state_is_read_through_the_named_layout():
+    """Every room reads the (N, 12) state through ``swarm.world.state.STATE`` / ``FleetState``, never by number."""
+    assert _raw_state_indexing("swarm") == []
+
+
+def test_the_layout_check_finds_a_raw_slice(tmp_path, monkeypatch):
+    (tmp_path / "swarm").mkdir()
+    (tmp_path / "swarm" / "bad.py").write_text("v = states[:, 6:9]\nok = states[:, STATE.velocity]\n")
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
+    assert _raw_state_indexing("swarm") == ["swarm/bad.py:1: v = states[:, 6:9]"]
