@@ -8,17 +8,16 @@ import numpy as np
 import pytest
 
 from swarm.env import safety
+from swarm.world.camera_landmarks import Boxes
 from swarm.world.state import FleetState
 
 
-def _boxes() -> safety.BoxArrays:
-    yaw = np.radians([0.0, 30.0, -75.0])
-    return safety.BoxArrays(
-        center=np.array([[10.0, 10.0], [30.0, 12.0], [20.0, 35.0]]),
-        half=np.array([[4.0, 3.0], [2.0, 6.0], [5.0, 1.5]]),
-        height=np.array([12.0, 25.0, 6.0]),
-        cos=np.cos(yaw),
-        sin=np.sin(yaw),
+def _boxes() -> Boxes:
+    return Boxes(
+        center_m=np.array([[10.0, 10.0], [30.0, 12.0], [20.0, 35.0]]),
+        half_size_m=np.array([[4.0, 3.0], [2.0, 6.0], [5.0, 1.5]]),
+        height_m=np.array([12.0, 25.0, 6.0]),
+        yaw_rad=np.radians([0.0, 30.0, -75.0]),
     )
 
 
@@ -34,11 +33,7 @@ def test_compiled_crash_rules_equal_the_numpy_rules(with_boxes, with_obstacles):
     x[:, 5] = rng.uniform(-math.pi, math.pi, n)
     x[:, 6:9] = rng.normal(0, 2.0, (n, 3))  # some hit the ground hard
     states = FleetState(x)
-    boxes = (
-        _boxes()
-        if with_boxes
-        else safety.BoxArrays(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0))
-    )
+    boxes = _boxes() if with_boxes else Boxes.from_buildings([])
     obstacles = rng.uniform(0, 50, (12, 3)) if with_obstacles else np.zeros((0, 3))
     radius = rng.uniform(2.0, 6.0, len(obstacles))
     failed = rng.random(n) < 0.3

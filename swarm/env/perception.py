@@ -172,7 +172,6 @@ class FleetPerception:
             self.isams = [Isam2Slam(self.slam_config, p) for p in st[:, [0, 1, 5]]]
         self.legs_z_m = np.array([lowest_point_m(af) for af in world.airframes], dtype=float)
         # the building footprints as the contact kernel reads them (built on first use)
-        self._boxes_arrays = None
         self._landmarks_3d_c = np.ascontiguousarray(self.landmarks_3d, dtype=float).reshape(-1, 3)
         self.errors = EstimationLog(n)
 
@@ -253,16 +252,16 @@ class FleetPerception:
 
     def contact(self, states: np.ndarray) -> np.ndarray:
         """(N,) the legs' contact switches: some leg tip within :data:`CONTACT_HEIGHT_M` of the ground or a roof."""
-        b = self.boxes
-        if self._boxes_arrays is None:
-            self._boxes_arrays = tuple(np.ascontiguousarray(a, dtype=float) for a in (
-                b.center_m.reshape(-1, 2), np.cos(b.yaw_rad).reshape(-1), np.sin(b.yaw_rad).reshape(-1),
-                b.half_size_m.reshape(-1, 2), b.height_m.reshape(-1)))  # fmt: skip
+        b = self.boxes.columns
         out = np.empty(self.n, dtype=bool)
         contact_switches(
             np.ascontiguousarray(states, dtype=float),
             self.legs_z_m,
-            *self._boxes_arrays,
+            b.center,
+            b.cos_yaw,
+            b.sin_yaw,
+            b.half,
+            b.height,
             CONTACT_HEIGHT_M,
             out,
         )

@@ -18,6 +18,7 @@ from swarm.env import safety, sites
 from swarm.env.energy import step_energy
 from swarm.env.rewards import RewardWeights, step_rewards
 from swarm.world.battery import FleetBattery
+from swarm.world.camera_landmarks import Boxes
 from swarm.world.state import FleetState
 
 
@@ -28,7 +29,7 @@ class DeliveryRules:
         sc = world.scenario
         self.world, self.weights, self.dt_s = world, reward_weights, float(dt_s)
         self.item_weights = {k: world.item_weight(k) for k in world.items}
-        self.boxes = safety.BoxArrays.from_scenario(sc)
+        self.boxes = Boxes.from_buildings(sc.buildings)
         self.rotor_failure_s = np.array([d.rotor_failure_s for d in sc.drones], dtype=float)
         self.progress = sites.GoalProgress(world.n)
         self.battery = FleetBattery.from_airframes(world.airframes)

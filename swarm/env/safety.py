@@ -4,12 +4,12 @@ failures and drone-drone collisions, all checked analytically on the true states
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from swarm.geometry import BRUTE_FORCE_MAX
+from swarm.world.camera_landmarks import Boxes
 from swarm.world.state import FleetState
 
 COLLISION_RADIUS_M = 0.3  # horizontal: half the rotor-tip width of the seed (0.6 m)
@@ -32,43 +32,6 @@ CRASH_REASONS = (
 )
 
 
-@dataclass(frozen=True)
-class BoxArrays:
-    """Buildings as arrays: footprint centre (B, 2), half sizes (B, 2), height (B,), yaw cos/sin (B,)."""
-
-    center: np.ndarray
-    half: np.ndarray
-    height: np.ndarray
-    cos: np.ndarray
-    sin: np.ndarray
-
-    @classmethod
-    def from_scenario(cls, scenario) -> BoxArrays:
-        b = scenario.buildings
-        yaw = np.radians([x.yaw_deg for x in b]) if b else np.zeros(0)
-        return cls(
-            np.array([x.center_m for x in b], dtype=float).reshape(-1, 2),
-            0.5 * np.array([x.size_m[:2] for x in b], dtype=float).reshape(-1, 2),
-            np.array([x.size_m[2] for x in b], dtype=float),
-            np.cos(yaw),
-            np.sin(yaw),
-        )
-
-    def inside(self, points: np.ndarray, margin_m: float) -> np.ndarray:
-        """(N,) whether each (N, 3) point is inside some box grown by ``margin_m``."""
-        if len(self.height) == 0:
-            return np.zeros(len(points), dtype=bool)
-        d = points[:, None, :2] - self.center[None]
-        lx = self.cos * d[..., 0] + self.sin * d[..., 1]
-        ly = -self.sin * d[..., 0] + self.cos * d[..., 1]
-        hit = (
-            (np.abs(lx) <= self.half[:, 0] + margin_m)
-            & (np.abs(ly) <= self.half[:, 1] + margin_m)
-            & (points[:, None, 2] <= self.height + margin_m)
-        )
-        return hit.any(axis=1)
-
-
 def landed(states: FleetState) -> np.ndarray:
     """(N,) resting low and slow (the truth; the drones' own belief comes from the estimator)."""
     return (states.z < AIRBORNE_Z_M) & (states.speed < LANDED_SPEED_M_S)
@@ -76,7 +39,7 @@ def landed(states: FleetState) -> np.ndarray:
 
 def first_crash(
     states: FleetState,
-    boxes: BoxArrays,
+    boxes: Boxes,
     world_size_m: tuple[float, float],
     ceiling_m: float,
     obstacles: np.ndarray,
@@ -115,10 +78,10 @@ def first_crash(
 
     n = len(alive)
     codes = np.empty(n, dtype=np.int64)
-    f = np.ascontiguousarray
+    f, b = np.ascontiguousarray, boxes.columns
     crash_codes(
-        f(states.position, dtype=float), f(states.rpy, dtype=float), f(states.velocity, dtype=float), boxes.center,
-        boxes.half, boxes.height, boxes.cos, boxes.sin, float(world_size_m[0]), float(world_size_m[1]),
+        f(states.position, dtype=float), f(states.rpy, dtype=float), f(states.velocity, dtype=float), b.center,
+        b.half, b.height, b.cos_yaw, b.sin_yaw, float(world_size_m[0]), float(world_size_m[1]),
         float(ceiling_m), f(np.asarray(obstacles, dtype=float).reshape(-1, 3)),
         f(np.asarray(obstacle_radius_m, dtype=float).reshape(-1)), f(rotor_failed, dtype=np.bool_),
         f(rotor_failure_s, dtype=float), float(time_s), f(alive, dtype=np.bool_), COLLISION_RADIUS_M, AIRBORNE_Z_M,

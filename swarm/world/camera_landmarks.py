@@ -30,7 +30,7 @@ import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -47,9 +47,26 @@ class BoxLike(Protocol):
     yaw_deg: float
 
 
+class BoxColumns(NamedTuple):
+    """:class:`Boxes` as the compiled kernels take it: (B, 2) centre and half sizes, their columns, heights,
+    yaw cosine and sine (B,)."""
+
+    center: np.ndarray
+    half: np.ndarray
+    cx: np.ndarray
+    cy: np.ndarray
+    hx: np.ndarray
+    hy: np.ndarray
+    height: np.ndarray
+    cos_yaw: np.ndarray
+    sin_yaw: np.ndarray
+
+
 @dataclass(frozen=True)
 class Boxes:
-    """Building boxes standing on the ground (z from 0 to ``height_m``), as arrays.
+    """Building boxes standing on the ground (z from 0 to ``height_m``), as arrays: the one footprint form the
+    camera, the legs' contact switches and the crash rules share (the physics keeps general 3-D boxes,
+    :class:`swarm.world.fleet_physics.Boxes`, since a :class:`~swarm.world.plant.BoxObstacle` may float).
 
     Attributes:
         center_m: (B, 2) footprint centres.
@@ -76,6 +93,40 @@ class Boxes:
 
     def __len__(self) -> int:
         return len(self.height_m)
+
+    @functools.cached_property
+    def cos_yaw(self) -> np.ndarray:
+        return np.ascontiguousarray(np.cos(self.yaw_rad), dtype=float)
+
+    @functools.cached_property
+    def sin_yaw(self) -> np.ndarray:
+        return np.ascontiguousarray(np.sin(self.yaw_rad), dtype=float)
+
+    @functools.cached_property
+    def columns(self) -> BoxColumns:
+        """The arrays the compiled kernels take, contiguous and computed once."""
+        c = np.ascontiguousarray
+        center, half = (
+            c(self.center_m.reshape(-1, 2), dtype=float),
+            c(self.half_size_m.reshape(-1, 2), dtype=float),
+        )
+        return BoxColumns(center, half, c(center[:, 0]), c(center[:, 1]), c(half[:, 0]), c(half[:, 1]),
+                          c(self.height_m.reshape(-1), dtype=float), self.cos_yaw, self.sin_yaw)  # fmt: skip
+
+    def inside(self, points_m: np.ndarray, margin_m: float) -> np.ndarray:
+        """(N,) whether each (N, 3) point is inside some box grown by ``margin_m`` (up to its roof plus the margin)."""
+        points_m = np.asarray(points_m, dtype=float)
+        if len(self) == 0:
+            return np.zeros(len(points_m), dtype=bool)
+        d = points_m[:, None, :2] - self.center_m[None]
+        lx = self.cos_yaw * d[..., 0] + self.sin_yaw * d[..., 1]
+        ly = -self.sin_yaw * d[..., 0] + self.cos_yaw * d[..., 1]
+        hit = (
+            (np.abs(lx) <= self.half_size_m[:, 0] + margin_m)
+            & (np.abs(ly) <= self.half_size_m[:, 1] + margin_m)
+            & (points_m[:, None, 2] <= self.height_m + margin_m)
+        )
+        return hit.any(axis=1)
 
     def corners(self) -> np.ndarray:
         """(8 B, 3): each box's four footprint corners at ground level, then the same four at roof level."""
@@ -266,7 +317,7 @@ def segments_blocked(start: np.ndarray, end: np.ndarray, boxes: Boxes, margin_m:
     pi, bi = np.concatenate(seg_i), np.concatenate(box_i)
     if len(pi) == 0:
         return out
-    c, s = np.cos(boxes.yaw_rad[bi]), np.sin(boxes.yaw_rad[bi])
+    c, s = boxes.cos_yaw[bi], boxes.sin_yaw[bi]
     o = start[pi]
     d = end[pi] - o
     ox, oy = o[:, 0] - boxes.center_m[bi, 0], o[:, 1] - boxes.center_m[bi, 1]
@@ -385,13 +436,11 @@ def _observe_compiled(config, L, boxes, centre, R_wc, R_BC, n, rng) -> CameraLan
     f = float(cam.focal_px)
     cx, cy = (float(c) for c in cam.center_px)
     mg = float(config.occlusion_margin_m)
-    yaw = boxes.yaw_rad
+    b = boxes.columns
     di, li, vals = kernels.candidates(
         np.ascontiguousarray(L), np.ascontiguousarray(centre), np.ascontiguousarray(R_wc),
         config.min_range_m**2, config.max_range_m**2, f, cx, cy, float(cam.near_m), float(cam.width),
-        float(cam.height), np.ascontiguousarray(boxes.center_m[:, 0]), np.ascontiguousarray(boxes.center_m[:, 1]),
-        np.ascontiguousarray(boxes.half_size_m[:, 0]), np.ascontiguousarray(boxes.half_size_m[:, 1]),
-        np.ascontiguousarray(boxes.height_m, dtype=float), np.cos(yaw), np.sin(yaw), mg,
+        float(cam.height), b.cx, b.cy, b.hx, b.hy, b.height, b.cos_yaw, b.sin_yaw, mg,
     )  # fmt: skip
     m = len(di)
     noise = np.empty((3, m))  # as the numpy path: u, then v, then the depth
