@@ -388,7 +388,7 @@ def test_pure_dynamics_equal_drakes_multibody_plant(name):
     plant_ctx = handles.diagram.GetSubsystemContext(handles.plant, ctx)
     xdot = handles.plant.EvalTimeDerivatives(plant_ctx).CopyToVector()
     mine = rb.state_derivative(rb.RigidBodyParams.from_airframe(af), states, w)[0]
-    rot = rb.rotation_matrix(states[:, 3:6])[0]
+    rot = rb.rpy_to_rotation(states[:, 3:6])[0]
     np.testing.assert_allclose(xdot[9:12], mine[6:9], rtol=1e-6, atol=1e-6)  # origin acceleration
     np.testing.assert_allclose(xdot[6:9], rot @ mine[9:12], rtol=1e-6, atol=1e-6)  # angular acceleration
     np.testing.assert_allclose(xdot[0:3], mine[3:6], rtol=1e-9, atol=1e-12)  # Euler rates

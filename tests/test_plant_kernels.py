@@ -143,3 +143,20 @@ def test_compiled_roll_pitch_yaw_rotations_equal_numpy():
     np.testing.assert_allclose(
         np.einsum("nji,njk->nik", compiled, compiled), np.tile(np.eye(3), (50, 1, 1)), atol=1e-14
     )
+
+
+def test_the_one_rotation_carries_drake_autodiff_and_equals_drake():
+    """``rpy_to_rotation`` is the project's one roll-pitch-yaw conversion: Drake's ``RollPitchYaw`` gives the same
+    matrix, and AutoDiffXd rows (the linearisation's scalar) come back as AutoDiffXd with the same values."""
+    from pydrake.autodiffutils import AutoDiffXd, ExtractValue
+    from pydrake.math import RollPitchYaw
+
+    from swarm.world.rigid_body import rpy_to_rotation
+
+    rpy = np.array([[0.3, -0.4, 2.0], [-1.2, 0.7, -2.9]])
+    want = np.stack([RollPitchYaw(r).ToRotationMatrix().matrix() for r in rpy])
+    np.testing.assert_allclose(rpy_to_rotation(rpy), want, atol=1e-15)
+    ad = np.array([[AutoDiffXd(x, np.eye(3)[k]) for k, x in enumerate(r)] for r in rpy], dtype=object)
+    out = rpy_to_rotation(ad)
+    assert out.dtype == object and out.shape == (2, 3, 3)
+    np.testing.assert_allclose(ExtractValue(out.reshape(-1)).reshape(2, 3, 3), want, atol=1e-15)

@@ -36,8 +36,8 @@ from swarm.world.rigid_body import (
     STATE_SIZE,
     RigidBodyParams,
     _cross,
-    rotation_matrix,
     rotor_gyroscopic_torque,
+    rpy_to_rotation,
 )
 from swarm.world.sdf import airframe_to_sdf
 
@@ -59,7 +59,7 @@ class PlantHandles:
         """Plant state vector [q; v] for (N, 12) drone states (see :mod:`swarm.world.rigid_body`)."""
         nq, nv = self.plant.num_positions(), self.plant.num_velocities()
         x = np.zeros(nq + nv)
-        rot = rotation_matrix(states[:, 3:6])
+        rot = rpy_to_rotation(states[:, 3:6])
         for i, (qs, vs) in enumerate(zip(self.q_starts, self.v_starts)):
             x[qs : qs + 3] = states[i, 3:6]
             x[qs + 3 : qs + 6] = states[i, 0:3]
@@ -129,7 +129,7 @@ def PlantAdapter_(T):  # noqa: N802 (Drake's template naming)
             pos = np.stack([x[qs + 3 + k] for k in range(3)], axis=1)
             w_world = np.stack([x[vs + k] for k in range(3)], axis=1)
             v_origin = np.stack([x[vs + 3 + k] for k in range(3)], axis=1)
-            return rpy, pos, w_world, v_origin, rotation_matrix(rpy)
+            return rpy, pos, w_world, v_origin, rpy_to_rotation(rpy)
 
         def _states(self, context, output):
             rpy, pos, w_world, v_origin, rot = self._split(context)

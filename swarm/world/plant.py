@@ -93,6 +93,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 from swarm.errors import SwarmInputError
 from swarm.world.airframe import GRAVITY_M_S2, Airframe
+from swarm.world.rigid_body import rpy_to_rotation
 from swarm.world.sdf import airframe_to_sdf
 
 COLLISION_MODES = ("proxy", "components", "none")
@@ -389,28 +390,6 @@ def quaternion_to_rotation(quat_wxyz: np.ndarray) -> np.ndarray:
     outer = (q[:, :, None] * q[:, None, :]).reshape(-1, 16)
     norm2 = outer[:, ::5].sum(axis=1)
     return (outer @ _QUAT_TENSOR_T / norm2[:, None]).reshape(-1, 3, 3)
-
-
-def rpy_to_rotation(rpy: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) from (N, 3) roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll)); (N, 3) rows go through the
-    compiled :func:`swarm.world.plant_kernels.rpy_rotations` (the same products), other shapes numpy."""
-    a = np.asarray(rpy, dtype=float)
-    if a.ndim == 2 and a.shape[1] == 3 and a.shape[0] > 0:
-        from swarm.world.plant_kernels import rpy_rotations
-
-        out = np.empty((a.shape[0], 3, 3))
-        rpy_rotations(np.ascontiguousarray(a), out)
-        return out
-    r, p, y = (a[..., k] for k in range(3))
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.stack(
-        [
-            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
-            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
-            np.stack([-sp, cp * sr, cp * cr], axis=-1),
-        ],
-        axis=-2,
-    )
 
 
 def rotation_to_rpy(rot: np.ndarray) -> np.ndarray:

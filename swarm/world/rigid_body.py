@@ -100,22 +100,30 @@ class RigidBodyParams:
         return np.sqrt(w2)
 
 
-def rotation_matrix(rpy: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) ``R_WB = Rz(yaw) Ry(pitch) Rx(roll)`` from (N, 3) roll-pitch-yaw."""
-    rpy = np.asarray(rpy)
-    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    rows = [
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ]
-    out = np.empty((rpy.shape[0], 3, 3), dtype=rpy.dtype)
-    for i in range(3):
-        for j in range(3):
-            out[:, i, j] = rows[i][j]
-    return out
+def rpy_to_rotation(rpy: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) ``R_WB = Rz(yaw) Ry(pitch) Rx(roll)`` from (..., 3) roll-pitch-yaw: the project's one
+    conversion. Float (N, 3) rows go through the compiled :func:`swarm.world.plant_kernels.rpy_rotations` (the
+    same products); other shapes and Drake's scalar types (``AutoDiffXd``, ``Expression``: the linearisation)
+    through numpy, keeping their dtype."""
+    a = np.asarray(rpy)
+    if a.dtype != object:
+        a = a.astype(float, copy=False)
+        if a.ndim == 2 and a.shape[1] == 3 and a.shape[0] > 0:
+            from swarm.world.plant_kernels import rpy_rotations
+
+            out = np.empty((a.shape[0], 3, 3))
+            rpy_rotations(np.ascontiguousarray(a), out)
+            return out
+    r, p, y = (a[..., k] for k in range(3))
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
+            np.stack([-sp, cp * sr, cp * cr], axis=-1),
+        ],
+        axis=-2,
+    )
 
 
 def euler_rates(rpy: np.ndarray, rates_body: np.ndarray) -> np.ndarray:
@@ -175,7 +183,7 @@ def state_derivative(params: RigidBodyParams, state: np.ndarray, rotor_speed_rad
     state = np.asarray(state)
     w2 = rotor_speed_rad_s * rotor_speed_rad_s
     rpy, vel, omega = state[:, STATE.rpy], state[:, STATE.velocity], state[:, STATE.body_rates]
-    rot = rotation_matrix(rpy)
+    rot = rpy_to_rotation(rpy)
     com, inertia, inv_inertia, drag, thrust_row, torque_rows, gravity, _ = _constants(params)
     com = np.broadcast_to(com, omega.shape)
     # centre-of-mass velocity in world, then body

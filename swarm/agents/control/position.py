@@ -8,7 +8,7 @@ from swarm.agents.control.gains import ControlGains
 from swarm.agents.control.params import ControlParams
 from swarm.agents.control.setpoint import Mode, Setpoint
 from swarm.world.airframe import GRAVITY_M_S2
-from swarm.world.rigid_body import rotation_matrix
+from swarm.world.rigid_body import rpy_to_rotation
 from swarm.world.state import STATE
 
 
@@ -20,7 +20,7 @@ def heading_frame(yaw: np.ndarray, vec: np.ndarray) -> np.ndarray:
 
 def body_velocity(states: np.ndarray) -> np.ndarray:
     """(N, 2) body-axis x and y components ``U, V`` of the velocity (``R^T v``, full roll-pitch-yaw)."""
-    rot = rotation_matrix(states[:, STATE.rpy])
+    rot = rpy_to_rotation(states[:, STATE.rpy])
     v = states[:, STATE.velocity]
     return np.stack([sum(rot[:, j, k] * v[:, j] for j in range(3)) for k in range(2)], axis=1)
 
@@ -36,7 +36,7 @@ def body_acceleration(
     reference [7]'s position controller, evaluated exactly instead of by differencing, so the loop needs no
     filter state.
     """
-    rot = rotation_matrix(states[:, STATE.rpy])
+    rot = rpy_to_rotation(states[:, STATE.rpy])
     v = states[:, STATE.velocity]
     vb = [sum(rot[:, j, k] * v[:, j] for j in range(3)) for k in range(3)]
     wx, wy, wz = states[:, STATE.body_rates].T
