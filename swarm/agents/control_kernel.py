@@ -52,6 +52,7 @@ from swarm.agents.control import (
 )
 from swarm.agents.control.law import DESATURATION_EPS, YAW_HEADROOM
 from swarm.errors import SwarmInputError
+from swarm.geometry_kernels import wrap_angle_scalar
 from swarm.jit import LEAF
 from swarm.world.airframe import GRAVITY_M_S2
 
@@ -246,7 +247,6 @@ MODE_ATTITUDE_THRUST = int(Mode.ATTITUDE_THRUST)
 MODE_ATTITUDE_ALTITUDE = int(Mode.ATTITUDE_ALTITUDE)
 MODE_ROTOR_SPEEDS = int(Mode.ROTOR_SPEEDS)
 GRAVITY = float(GRAVITY_M_S2)
-TWO_PI = 2.0 * math.pi
 BRAKING = float(BRAKING_SHARE)
 DESAT_EPS = float(DESATURATION_EPS)
 YAW_HEAD = float(YAW_HEADROOM)
@@ -419,10 +419,7 @@ def named_view(packed: np.ndarray, layout: tuple[tuple[str, int], ...]) -> dict[
 # ------------------------------------------------------------------------------------------------------
 # the kernels
 # ------------------------------------------------------------------------------------------------------
-@njit(**LEAF)
-def _wrap(a):
-    """``swarm.geometry.wrap_angle``: ``[-pi, pi)`` as ``(a + pi) mod 2 pi - pi`` (Python's floored modulo)."""
-    return (a + math.pi) % TWO_PI - math.pi
+_wrap = wrap_angle_scalar  # swarm.geometry.wrap_angle, compiled
 
 
 @njit(**LEAF)

@@ -25,6 +25,7 @@ from typing import Protocol
 import numpy as np
 
 from swarm.agents.control import Setpoint
+from swarm.geometry import wrap_angle
 from swarm.scenario import Scenario
 
 MAX_TILT_RAD = 0.5
@@ -131,7 +132,7 @@ class AttitudeMode:
 
     def setpoints(self, actions, ctx):
         yaw = ctx.yaw_setpoint + actions[:, 3] * ctx.dt_s
-        ctx.yaw_setpoint[:] = np.arctan2(np.sin(yaw), np.cos(yaw))
+        ctx.yaw_setpoint[:] = wrap_angle(yaw)
         att = np.column_stack([actions[:, 1], actions[:, 2], ctx.yaw_setpoint])
         return Setpoint.attitude(att, thrust_n=actions[:, 0] * ctx.max_thrust_n)
 

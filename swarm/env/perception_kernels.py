@@ -11,6 +11,8 @@ import math
 import numba
 import numpy as np
 
+from swarm.geometry_kernels import wrap_angle_scalar
+
 
 @numba.njit(cache=True)
 def nav_view_rows(pos, vel, quat, cov, contact, landed_speed_m_s, pose, pose_std, altitude, velocity, roll_pitch,
@@ -80,13 +82,12 @@ def slam_odometry(pos, quat, anchor, odo_cov, dt, floor_var, u, u_cov) -> None:
     """The SLAM's odometry since its last update, every drone: the INS's planar motion from ``anchor`` (N, 3:
     x, y, yaw at the last update) to its pose now (``pos``, ``quat``) in the anchor's heading frame, as
     ``u = [vx, vy, yaw_rate]`` over ``dt``, and its covariance ``odo_cov / dt`` plus the floor ``diag(floor_var)``."""
-    two_pi = 2.0 * math.pi
     for i in range(pos.shape[0]):
         d0, d1 = pos[i, 0] - anchor[i, 0], pos[i, 1] - anchor[i, 1]
         c, s = math.cos(anchor[i, 2]), math.sin(anchor[i, 2])
         u[i, 0] = (c * d0 + s * d1) / dt
         u[i, 1] = (-s * d0 + c * d1) / dt
-        u[i, 2] = (((_yaw(quat, i) - anchor[i, 2]) + math.pi) % two_pi - math.pi) / dt
+        u[i, 2] = wrap_angle_scalar(_yaw(quat, i) - anchor[i, 2]) / dt
         for r in range(3):
             for k in range(3):
                 u_cov[i, r, k] = odo_cov[i, r, k] / dt + (floor_var[r] if r == k else 0.0)

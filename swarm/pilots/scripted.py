@@ -458,7 +458,7 @@ class ScriptedSwarm:
             return off < 0.5  # served: back at the approach point, go on
         if pilot.wait_s > WALL_STOP_TIMEOUT_S:
             return True
-        yaw_err = abs((bc.yaw_rad[i] - w.yaw_rad + math.pi) % (2 * math.pi) - math.pi)
+        yaw_err = abs(wrap_angle(bc.yaw_rad[i] - w.yaw_rad))
         if (off < HANDOVER_XY_M and abs(pos[2] - approach[2]) < HANDOVER_Z_M and yaw_err < HANDOVER_YAW_RAD
                 and np.linalg.norm(bc.velocity_m_s[i]) < HANDOVER_SPEED_M_S):  # fmt: skip
             self.facade_commands[bc.agents[i]] = site  # (again after an aborted or missed approach: a retry)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.errors import SwarmInputError
+from swarm.geometry import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -74,4 +75,4 @@ class Magnetometer:
         """(n,) heading readings (rad, wrapped to [-pi, pi)) of the true ZYX yaw."""
         yaw = np.asarray(yaw_rad, dtype=float)
         h = yaw + self.offset_rad + self.config.heading_sigma_rad * rng.standard_normal(yaw.shape)
-        return (h + np.pi) % (2.0 * np.pi) - np.pi
+        return wrap_angle(h)

@@ -24,16 +24,13 @@ import numpy as np
 from swarm.agents.estimation.linalg import cholesky as _cholesky
 from swarm.agents.estimation.linalg import whitened_norm2 as _whitened_norm2
 from swarm.agents.estimation.strapdown import _qmul
+from swarm.geometry_kernels import wrap_angle_scalar
 from swarm.jit import LEAF
 
 DIM = 17
-_TWO_PI = 2.0 * math.pi
 
 
-@numba.njit(**LEAF)
-def _wrap(a):
-    """``(a + pi) mod 2 pi - pi`` as :func:`swarm.geometry.wrap_angle` (floor modulo)."""
-    return (a + math.pi) % _TWO_PI - math.pi
+_wrap = wrap_angle_scalar  # swarm.geometry.wrap_angle, compiled
 
 
 @numba.njit(**LEAF)

@@ -25,14 +25,10 @@ import numba
 import numpy as np
 
 from swarm.agents.estimation.linalg import cholesky
+from swarm.geometry_kernels import wrap_angle_scalar
 from swarm.world.camera_landmark_kernels import stable_order
 
-TWO_PI = 2.0 * math.pi
-
-
-@numba.njit(cache=True)
-def _wrap(a):
-    return (a + math.pi) % TWO_PI - math.pi
+_wrap = wrap_angle_scalar
 
 
 @numba.njit(cache=True)
