@@ -93,3 +93,34 @@ def test_the_layout_check_finds_a_raw_slice(tmp_path, monkeypatch):
     (tmp_path / "swarm" / "bad.py").write_text("v = states[:, 6:9]\nok = states[:, STATE.velocity]\n")
     monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
     assert _raw_state_indexing("swarm") == ["swarm/bad.py:1: v = states[:, 6:9]"]
+
+
+#: An angle wrapped by hand (``(a + pi) % (2 * pi) - pi``, ``arctan2(sin a, cos a)``) instead of the one wrap_angle.
+_HAND_WRAP = re.compile(
+    r"%\s*\(?(2(\.0)?\s*\*\s*(math|np)\.pi|_?TWO_PI|two_pi)|arctan2\(np\.sin|atan2\(math\.sin"
+)
+
+
+def _hand_wraps(folder: str) -> list[str]:
+    hits = []
+    for path in sorted((ROOT / folder).rglob("*.py")):
+        if path.parent.name == "swarm" and path.name in ("geometry.py", "geometry_kernels.py"):
+            continue  # the one wrap and its compiled twin
+        for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if _HAND_WRAP.search(line):
+                hits.append(f"{path.relative_to(ROOT)}:{k}")
+    return hits
+
+
+def test_angles_are_wrapped_in_one_place():
+    """One range, [-pi, pi): every room calls swarm.geometry.wrap_angle or its compiled twin."""
+    assert _hand_wraps("swarm") == [] and _hand_wraps("verification") == []
+
+
+def test_the_wrap_check_finds_a_hand_wrap(tmp_path, monkeypatch):
+    (tmp_path / "swarm").mkdir()
+    (tmp_path / "swarm" / "bad.py").write_text(
+        "y = (a + math.pi) % (2 * math.pi) - math.pi\nz = wrap_angle(a)\n"
+    )
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
+    assert _hand_wraps("swarm") == ["swarm/bad.py:1"]
