@@ -147,7 +147,7 @@ class EkfSlam:
                     cfg.R,
                     gate_prob=cfg.gate_prob,
                     new_landmark_prob=cfg.new_landmark_prob,
-                    recover=cfg.recover_unambiguous,
+                    recover=cfg.recover_unambiguous is True,  # None: off in the EKF
                 )
                 out[res.assignment >= 0] = cand[res.assignment[res.assignment >= 0]]
                 unexplained = res.unexplained

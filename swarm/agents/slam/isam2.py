@@ -359,7 +359,7 @@ class Isam2Slam:
                     cfg.R,
                     gate_prob=cfg.gate_prob,
                     new_landmark_prob=cfg.new_landmark_prob,
-                    recover=cfg.recover_unambiguous,
+                    recover=cfg.recover_unambiguous is not False,  # None: on in iSAM2
                 )
                 assign, unexplained = res.assignment.copy(), res.unexplained.copy()
                 if cfg.new_landmark_likelihood_test:
@@ -438,6 +438,9 @@ class Isam2Slam:
             if a in self._merged:
                 continue
             d = np.linalg.norm(lms[live] - lms[a], axis=1)
+            # Density of distinct landmarks around l_a (the map's own, l_a left out), for the likelihood test.
+            rc = cfg.candidate_radius_m
+            density = (np.sum(d <= rc) - 1) / (np.pi * rc**2)
             best, best_d2 = -1, gate
             for b in live[(d <= cfg.candidate_radius_m)]:
                 b = int(b)
@@ -448,8 +451,13 @@ class Isam2Slam:
                 S = Paa + Pbb - Pab - Pab.T
                 diff = lms[a] - lms[b]
                 d2 = float(diff @ np.linalg.solve(S, diff))
-                if d2 <= best_d2:
-                    best, best_d2 = b, d2
+                if d2 > best_d2:
+                    continue
+                if cfg.merge_likelihood_test:
+                    likelihood = np.exp(-0.5 * d2) / (2.0 * np.pi * np.sqrt(np.linalg.det(S)))
+                    if likelihood < density:
+                        continue
+                best, best_d2 = b, d2
             if best >= 0:
                 self._book_fusion(min(a, best), max(a, best))
                 fused.append(max(a, best))
@@ -559,9 +567,12 @@ class Isam2Slam:
     def _tentative_step(self, z: np.ndarray, rows: np.ndarray, pred: np.ndarray) -> list[int]:
         """Match unexplained detections to tentative landmarks; return the rows whose tentative is confirmed.
 
-        The gate is the chi-square ``new_landmark_prob`` on the difference of the two projected points, with the
-        covariance of both measurements plus the odometry noise accumulated since the tentative was last seen
-        (the pose drift they share cancels)."""
+        The difference of the detection's projected point and the tentative's position is gated with the
+        covariance of both plus the odometry noise accumulated since the tentative was last seen (the pose drift
+        they share cancels); one detection per tentative (mutual exclusion, closest first). With
+        ``SlamConfig.tentative_fusion`` the tentative's position is the Kalman fusion of its sightings and the
+        gate is ``gate_prob``, as the EKF's tentative landmarks (in its state) are gated; without it, the
+        position is the last sighting and the gate ``new_landmark_prob``."""
         cfg = self.config
         k1 = self.k + 1
         kept = [t for t in self._tentative if self.step - t["born"] < cfg.tentative_window_steps]
@@ -573,11 +584,14 @@ class Isam2Slam:
         pts, Gx, Gz = inverse_observe(pred, z[rows])
         GQG = self._pending[7]  # one step's odometry noise
         Cz = Gz @ cfg.R @ Gz.transpose(0, 2, 1)
-        gate = chi2_quantile(cfg.new_landmark_prob, 2)  # only detections no landmark explains come here
+        fuse = cfg.tentative_fusion
+        gate = chi2_quantile(cfg.gate_prob if fuse else cfg.new_landmark_prob, 2)
         d2 = np.full((len(rows), len(self._tentative)), np.inf)
+        prior = np.zeros((len(rows), len(self._tentative), 2, 2))
         for n, t in enumerate(self._tentative):
             steps = max(k1 - t["last_k"], 1)
-            S = Cz + t["cov"] + steps * (Gx @ GQG @ Gx.transpose(0, 2, 1))
+            prior[:, n] = t["cov"] + steps * (Gx @ GQG @ Gx.transpose(0, 2, 1))
+            S = Cz + prior[:, n]
             d = pts - t["point"]
             d2[:, n] = np.einsum("mi,mij,mj->m", d, np.linalg.inv(S), d)
         match: dict[int, int] = {}  # detection -> tentative
@@ -595,8 +609,15 @@ class Isam2Slam:
             if a in match:
                 t = self._tentative[match[a]]
                 t["sightings"].append((k1, scan, row, z[row].copy()))
-                t["point"] = pts[a]
-                t["cov"] = Cz[a]
+                if fuse:
+                    # Kalman update of the tentative's position (relative to the current pose) by the sighting.
+                    Pp = prior[a, match[a]]
+                    K = Pp @ np.linalg.inv(Pp + Cz[a])
+                    t["point"] = t["point"] + K @ (pts[a] - t["point"])
+                    t["cov"] = Pp - K @ Pp
+                else:
+                    t["point"] = pts[a]
+                    t["cov"] = Cz[a]
                 t["last_k"] = k1
                 if len(t["sightings"]) >= cfg.min_hits:
                     new_rows.append(row)

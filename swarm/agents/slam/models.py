@@ -114,10 +114,14 @@ class SlamConfig:
         recover_unambiguous: ``"jcbb"`` only: after the search, a detection left out by the ``gate_prob`` gate
             whose only candidate within the ``new_landmark_prob`` gate is a landmark no other detection took is
             paired with it if the hypothesis stays jointly compatible at ``new_landmark_prob`` (the 1 % of true
-            pairings a 99 % gate rejects are not lost). Off by default: "only candidate" says nothing against
-            the other reading, a landmark not mapped yet, and when a loop closes with a pose uncertainty of
-            metres the wide gate around an old landmark takes in new ones (on the ``long_loop`` regime, seed 1,
-            a tree never seen before was paired with a mapped one 4.8 m away, and the map split 72 landmarks).
+            pairings a 99 % gate rejects are not lost: they are the largest innovations, the ones that correct
+            the estimate, and on the ``cluttered`` regime, seed 2, restoring a single one rejected at step 5
+            takes iSAM2 from 1.52x batch LM with the ids to 1.07x). ``None`` (the default): on in iSAM2, off in
+            the EKF. In iSAM2 a recovered pairing still passes ``new_landmark_likelihood_test`` and the merges
+            ``merge_likelihood_test``; in the EKF, without them, "only candidate" says nothing against the other
+            reading, a landmark not mapped yet: when a loop closes with a pose uncertainty of metres the wide gate
+            around an old landmark takes in new ones (on the ``long_loop`` regime, seed 1, a tree never seen
+            before was paired with a mapped one 4.8 m away, and the map split 72 landmarks).
         odometry_yaw_bias_walk_rad_s_sqrt_s: iSAM2 (smoothing mode) only: online self-calibration of a
             yaw-rate bias in the odometry (a heading error that is not white: a steering offset, a tyre radius),
             modelled as a random walk of this intensity (rad/s per sqrt(s)); 0 turns it off. The bias is a
@@ -163,6 +167,19 @@ class SlamConfig:
             pose uncertainty and, once the heading has drifted, pair an unmapped tree with a mapped one metres
             away (Victoria Park at x3: every wrong pairing around the lost track at step 4908 had exactly one
             landmark in its gate, the right one outside every gate).
+        tentative_fusion: iSAM2 with ``"jcbb"`` (``min_hits`` > 1): a tentative landmark's position is the
+            Kalman fusion of its sightings (each projected from the pose it was seen from, the odometry noise
+            since the last one added), and a detection re-observes it within the ``gate_prob`` gate, as the
+            EKF's tentative landmarks, in its state, are associated. False: the last sighting's position and the
+            ``new_landmark_prob`` gate (before): on the ``cluttered`` regime (seeds 0/1/2) clutter then confirmed
+            4-7 landmarks (54/57/54 for 50, against 50/51/51), and a clutter detection near a tree being
+            started entered its tentative, its sighting a factor for good.
+        merge_likelihood_test: iSAM2 ``merge_duplicates``: two landmarks within the gate are fused only if the
+            likelihood ``N(l_a - l_b; 0, S)`` of one landmark exceeds the density of distinct ones at that spot
+            (the map's own within ``candidate_radius_m`` of ``l_a``), the test ``new_landmark_likelihood_test``
+            makes of a pairing. A chi-square gate widens with ``S``: when a loop closes with the pose uncertain
+            by metres, a tree just started lies within the gate of an old one 4.4 m away (``long_loop`` seed 2,
+            step 609, with recovery on: fused, 70x batch LM with the ids; with this test, 1.03x).
         odometry_scale_passes: Association passes of the estimate (each re-runs the prefix with the last scale).
         odometry_scale_iterations: Largest number of variance component iterations per pass.
     """
@@ -179,7 +196,7 @@ class SlamConfig:
     candidate_radius_m: float = 5.0
     initial_pose_sigma: tuple[float, float, float] = (1e-3, 1e-3, 1e-4)
     merge_duplicates: bool = True
-    recover_unambiguous: bool = False
+    recover_unambiguous: bool | None = None
     odometry_yaw_bias_walk_rad_s_sqrt_s: float = 0.0
     odometry_yaw_bias_segment_steps: int = 10
     odometry_yaw_bias_sigma_rad_s: float = 0.01
@@ -190,6 +207,8 @@ class SlamConfig:
     loop_closure_false_alarms: float = 0.03
     odometry_scale_steps: int = 0
     new_landmark_likelihood_test: bool = True
+    tentative_fusion: bool = True
+    merge_likelihood_test: bool = True
     odometry_scale_passes: int = 2
     odometry_scale_iterations: int = 20
 
