@@ -182,6 +182,8 @@ class Isam2Slam:
         self.log = AssociationLog()
         self.n_deleted = 0
         self.n_merged = 0
+        self.n_dropped_sightings = 0  # sightings removed after a loop closure (loop_closure_recheck)
+        self.n_split = 0  # landmarks split after a loop closure (loop_closure_recheck)
         # Odometry self-calibration (smoothing mode): a yaw-rate bias per segment of steps, a random walk.
         self.bias_on = mode == "smoothing" and config.odometry_yaw_bias_walk_rad_s_sqrt_s > 0
         self._bias_seg = -1  # newest bias segment in the graph (or queue)
@@ -560,9 +562,92 @@ class Isam2Slam:
             self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), params)
         self.n_updates += 3
         self.loop_closures.append((self.step, [(int(young[a]), int(old[b])) for a, b in match.pairs], match))
+        if cfg.loop_closure_recheck:
+            self._recheck_after_closure()
         self._lm_cache = None  # type: ignore[assignment]
         self._jm_cache = None
         self._pose_exact = False
+
+    def _recheck_after_closure(self) -> None:
+        """After a loop closure (``SlamConfig.loop_closure_recheck``): re-association of what the drift paired.
+
+        At the closed estimate, a sighting whose residual lies outside the ``new_landmark_prob`` gate (chi-square,
+        2 dof) is inconsistent. The landmark with the largest excess is split: the sightings of its latest visit
+        (after a gap of more than ``loop_closure_window_steps`` steps) move onto a new landmark, since they are
+        the pairing made with the most drifted pose (a tree first seen while the truth lay outside the gates,
+        paired with its mapped neighbour); a landmark seen in one visit only loses its inconsistent sightings.
+        The smoother relinearises and the check repeats (at most ``loop_closure_window_steps`` times) until no
+        sighting is inconsistent; the landmarks split then pass the duplicate merge (``merge_duplicates``)."""
+        cfg = self.config
+        gate = chi2_quantile(cfg.new_landmark_prob, 2)
+        gap = cfg.loop_closure_window_steps
+        affected: set[int] = set()
+        for _ in range(int(gap)):
+            est = self.isam.calculateEstimate()
+            factors = self.isam.getFactorsUnsafe()
+            by_landmark: dict[int, list[tuple[int, int, float]]] = {}
+            for i in range(factors.size()):
+                f = factors.at(i)
+                if f is None or f.size() != 2:
+                    continue
+                keys = [int(k) for k in f.keys()]
+                sx, sl = gtsam.Symbol(keys[0]), gtsam.Symbol(keys[1])
+                if chr(sx.chr()) != "x" or chr(sl.chr()) != "l":
+                    continue
+                by_landmark.setdefault(int(sl.index()), []).append((i, int(sx.index()), 2.0 * f.error(est)))
+            excess = {j: sum(e - gate for _, _, e in fs if e > gate) for j, fs in by_landmark.items()}
+            worst = max(excess, key=excess.get, default=None)
+            if worst is None or excess[worst] <= 0:
+                break
+            fs = sorted(by_landmark[worst], key=lambda x: x[1])
+            ks = [k for _, k, _ in fs]
+            cuts = [n for n in range(1, len(ks)) if ks[n] - ks[n - 1] > gap]
+            params = gtsam.ISAM2UpdateParams()
+            params.force_relinearize = True
+            graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+            if cuts:
+                moved = fs[cuts[-1] :]
+                new = len(self._key_ids)
+                self._key_ids.append(-1)
+                self._born.append(moved[0][1])
+                self._scans_by_key.append({k for _, k, _ in moved})
+                self._scans_by_key[worst] -= {k for _, k, _ in moved}
+                values.insert(L(new), est.atPoint2(L(worst)))
+                for i, _, _ in moved:
+                    f = factors.at(i)
+                    graph.add(f.rekey([L(new) if int(k) == L(worst) else int(k) for k in f.keys()]))
+                self._relabel_sightings(worst, [k for _, k, _ in moved], new)
+                affected |= {worst, new}
+                self.n_split += 1
+            else:
+                moved = [x for x in fs if x[2] > gate]
+                if len(moved) == len(fs):  # keep the best-fitting sighting
+                    moved = [x for x in moved if x is not min(fs, key=lambda y: y[2])]
+                self._scans_by_key[worst] -= {k for _, k, _ in moved}
+                self._relabel_sightings(worst, [k for _, k, _ in moved], -1)
+                self.n_dropped_sightings += len(moved)
+            params.removeFactorIndices = sorted(i for i, _, _ in moved)
+            self.isam.update(graph, values, params)
+            if not values.empty():
+                self.initial.insert(values)
+            params = gtsam.ISAM2UpdateParams()
+            params.force_relinearize = True
+            self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), params)
+            self.n_updates += 2
+        self._lm_cache = None  # type: ignore[assignment]
+        self._jm_cache = None
+        if affected and cfg.merge_duplicates:
+            self._merge_step(affected)
+
+    def _relabel_sightings(self, key: int, poses: list[int], new: int) -> None:
+        """In the log, the sightings of landmark ``key`` from pose indices ``poses`` become landmark ``new``
+        (-1: unassociated); the first one of a new landmark started it."""
+        for n, k in enumerate(sorted(poses)):
+            scan = self.log.keys[k - 1]  # pose k is the one the scan of step k was seen from
+            for d, kk in enumerate(scan):
+                if kk >= 0 and self.log._final(int(kk)) == key:
+                    scan[d] = new
+                    self.log.spawned[k - 1][d] = new >= 0 and n == 0
 
     def _tentative_step(self, z: np.ndarray, rows: np.ndarray, pred: np.ndarray) -> list[int]:
         """Match unexplained detections to tentative landmarks; return the rows whose tentative is confirmed.

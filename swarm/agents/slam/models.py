@@ -153,6 +153,15 @@ class SlamConfig:
             test counts every motion tried, so a wider search needs a stronger match.
         loop_closure_tolerance_m: Largest distance of a matched pair after the alignment (m).
         loop_closure_false_alarms: Largest accepted expected number of false alarms (NFA) of a match.
+        loop_closure_recheck: After a loop closure, re-associate what the drift paired wrongly
+            (:meth:`~swarm.agents.slam.isam2.Isam2Slam._recheck_after_closure`): at the closed estimate, the
+            landmark whose sightings lie furthest outside the ``new_landmark_prob`` gate is split, the sightings of
+            its latest visit (after a gap of more than ``loop_closure_window_steps``) moved onto a new landmark,
+            and the smoother relinearises, until every sighting is consistent; the landmarks split then pass the
+            duplicate merge. On ``long_loop`` seed 0 the pose was 3 m off (1.3 m sigma) when the loop closed:
+            two trees seen for the first time had been paired with the neighbours mapped at the start; the
+            closure laid the loop back but kept those pairings (5.9x batch LM with the ids); with the recheck,
+            2 splits and 2 merges, 0.92x.
         odometry_scale_steps: Without ids, estimate the odometry noise a dataset states rather than trust it
             (:func:`~swarm.agents.slam.calibration.estimate_odometry_scale`: variance component estimation on the
             graph iSAM2 with JCBB builds over this many first steps; ``swarm slam`` applies it unless a scale is
@@ -205,6 +214,7 @@ class SlamConfig:
     loop_closure_sigmas: float = 10.0
     loop_closure_tolerance_m: float = 1.5
     loop_closure_false_alarms: float = 0.03
+    loop_closure_recheck: bool = True
     odometry_scale_steps: int = 0
     new_landmark_likelihood_test: bool = True
     tentative_fusion: bool = True
