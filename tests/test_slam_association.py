@@ -246,3 +246,43 @@ def test_a_gated_pairing_less_likely_than_an_unmapped_landmark_is_undone():
     assert not less_likely_than_new(same, Hx, Hl, known, R, assign, d2k, density)[0]
     d2o = individual_d2(other, z_hat, Hx, Hl, known, R)
     assert d2o[0, 0] > 18.42  # outside even the 99.99 % gate with a well-known pose
+
+
+@pytest.mark.parametrize(("name", "seed"), [("cluttered", 1), ("cluttered", 2), ("noisy", 2), ("long_loop", 2)])
+def test_isam2_jcbb_whole_runs_within_the_aims(name, seed):
+    """Whole runs where iSAM2 with JCBB missed the aims (1.2x batch LM with the ids, the landmark count within
+    10 % of the landmarks seen): clutter confirmed tentative landmarks (cluttered seed 1: 57 for 50), and the
+    99 % gate dropped the true pairings with the largest innovations, the ones that correct the estimate
+    (cluttered seed 2: 1.62x, noisy seed 2: 1.21x). Tentative landmarks are now fused and gated like mapped
+    ones (``tentative_fusion``), unambiguous pairings up to the 99.99 % gate are recovered, and merges pass a
+    likelihood test (``merge_likelihood_test``: without it the recovery fused a new tree with an old one 4.4 m
+    away when the long loop closed)."""
+    ds = regime_dataset(name, seed)
+    cfg = config_for(ds, "jcbb")
+    lm = batch_with_ids(ds, cfg)
+    res = run_slam(ds, make_estimator("isam2", cfg, ds.initial_pose, track_pose_cov=False))
+    ratio = ate(res.poses, ds.true_poses) / ate(lm, ds.true_poses)
+    assert ratio <= 1.2, f"{name} seed {seed}: iSAM2 JCBB ATE {ratio:.2f}x batch LM with ids"
+    assert abs(len(res.landmarks) - seen(ds)) <= 0.1 * seen(ds)
+    d = res.diagnostics
+    assert d["mismatched"] == 0 and d["duplicates"] == 0
+    if name == "cluttered":
+        assert d["matched_clutter"] <= 0.02 * d["clutter"]
+
+
+def test_isam2_tentative_landmarks_fused_keep_clutter_out_of_the_map():
+    """``tentative_fusion``: a tentative landmark's position fuses its sightings and a detection re-observes it
+    within the 99 % gate; with the last sighting and the 99.99 % gate (before), clutter was confirmed as
+    landmarks that are never seen again (cluttered seed 1, 400 steps: more clutter paired, more landmarks)."""
+    from dataclasses import replace
+
+    ds = regime_dataset("cluttered", 1).prefix(STEPS)
+    cfg = config_for(ds, "jcbb")
+    runs = {
+        fused: run_slam(ds, make_estimator("isam2", replace(cfg, tentative_fusion=fused), ds.initial_pose))
+        for fused in (True, False)
+    }
+    on, off = runs[True].diagnostics, runs[False].diagnostics
+    assert on["matched_clutter"] < off["matched_clutter"]
+    assert on["landmarks"] < off["landmarks"]
+    assert abs(on["landmarks"] - on["landmarks_seen"]) <= 0.05 * on["landmarks_seen"]

@@ -123,7 +123,9 @@ def test_long_loop_whose_truth_left_every_gate_is_closed_by_the_constellation():
     """``long_loop`` seed 0 (120 landmarks around a 250 m loop): when the loop closes the pose error is 3 m
     against a 1.3 m sigma, the revisited trees fall outside every gate and start again (without the closure:
     169 landmarks, 54 split). The constellation match must pair only landmarks that are one, and the map must
-    end within 10 % of the truth's count."""
+    end within 10 % of the truth's count. Before the closure, two trees seen for the first time were paired
+    with the neighbours mapped at the start; the recheck after the closure (``loop_closure_recheck``) splits
+    them off, and the run ends within the aim of 1.2x batch LM with the ids (5.9x without the recheck)."""
     from dataclasses import replace
 
     from swarm.agents.slam.datasets import regime_dataset
@@ -148,6 +150,10 @@ def test_long_loop_whose_truth_left_every_gate_is_closed_by_the_constellation():
     assert all(owner[a] == owner[b] for a, b in pairs)
     assert abs(len(res.landmarks) - 120) <= 12
     assert ate(res.poses, ds.true_poses) < 0.8 * ate(off.poses, ds.true_poses)
+    assert est.n_split >= 1 and res.diagnostics["mismatched"] == 0
+    from swarm.agents.slam.isam2 import batch_with_ids
+
+    assert ate(res.poses, ds.true_poses) <= 1.2 * ate(batch_with_ids(ds, cfg), ds.true_poses)
 
 
 def _in_centimetres(ds, s: float = 100.0):
