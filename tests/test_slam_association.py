@@ -248,7 +248,9 @@ def test_a_gated_pairing_less_likely_than_an_unmapped_landmark_is_undone():
     assert d2o[0, 0] > 18.42  # outside even the 99.99 % gate with a well-known pose
 
 
-@pytest.mark.parametrize(("name", "seed"), [("cluttered", 1), ("cluttered", 2), ("noisy", 2), ("long_loop", 2)])
+@pytest.mark.parametrize(
+    ("name", "seed"), [("cluttered", 1), ("cluttered", 2), ("noisy", 2), ("long_loop", 2)]
+)
 def test_isam2_jcbb_whole_runs_within_the_aims(name, seed):
     """Whole runs where iSAM2 with JCBB missed the aims (1.2x batch LM with the ids, the landmark count within
     10 % of the landmarks seen): clutter confirmed tentative landmarks (cluttered seed 1: 57 for 50), and the
