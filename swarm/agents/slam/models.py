@@ -166,7 +166,7 @@ class SlamConfig:
             (:func:`~swarm.agents.slam.calibration.estimate_odometry_scale`: variance component estimation on the
             graph iSAM2 with JCBB builds over this many first steps; ``swarm slam`` applies it unless a scale is
             given). 0 (the default) trusts the stated noise: the estimate cannot tell association errors from
-            odometry noise (long_loop seed 0 reads 3.7 where the truth is 1), and on Victoria Park the x5.35 it
+            odometry noise (long_loop seed 0 read 3.7 where the truth is 1, while JCBB failed there), and on Victoria Park the x5.35 it
             finds (4.2-5.4 on the graph with the ids) loses the track without ids.
         new_landmark_likelihood_test: iSAM2 with ``"nn"``/``"jcbb"``: a pairing the gates accept is undone, and
             its detection may start a landmark, when its likelihood ``N(nu; 0, S)`` is below the density of a
