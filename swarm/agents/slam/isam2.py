@@ -582,6 +582,7 @@ class Isam2Slam:
         gate = chi2_quantile(cfg.new_landmark_prob, 2)
         gap = cfg.loop_closure_window_steps
         affected: set[int] = set()
+        settled: set[int] = set()  # landmarks left as they are (a single sighting)
         for _ in range(int(gap)):
             est = self.isam.calculateEstimate()
             factors = self.isam.getFactorsUnsafe()
@@ -595,7 +596,11 @@ class Isam2Slam:
                 if chr(sx.chr()) != "x" or chr(sl.chr()) != "l":
                     continue
                 by_landmark.setdefault(int(sl.index()), []).append((i, int(sx.index()), 2.0 * f.error(est)))
-            excess = {j: sum(e - gate for _, _, e in fs if e > gate) for j, fs in by_landmark.items()}
+            excess = {
+                j: sum(e - gate for _, _, e in fs if e > gate)
+                for j, fs in by_landmark.items()
+                if j not in settled
+            }
             worst = max(excess, key=excess.get, default=None)
             if worst is None or excess[worst] <= 0:
                 break
@@ -623,8 +628,13 @@ class Isam2Slam:
                 moved = [x for x in fs if x[2] > gate]
                 if len(moved) == len(fs):  # keep the best-fitting sighting
                     moved = [x for x in moved if x is not min(fs, key=lambda y: y[2])]
+                if not moved:
+                    settled.add(worst)
+                    continue
                 self._scans_by_key[worst] -= {k for _, k, _ in moved}
                 self._relabel_sightings(worst, [k for _, k, _ in moved], -1)
+                first = min(k for _, k, _ in fs if all(k != m for _, m, _ in moved))
+                self._relabel_sightings(worst, [first], worst)  # the earliest sighting left started it
                 self.n_dropped_sightings += len(moved)
             params.removeFactorIndices = sorted(i for i, _, _ in moved)
             self.isam.update(graph, values, params)
@@ -641,7 +651,7 @@ class Isam2Slam:
 
     def _relabel_sightings(self, key: int, poses: list[int], new: int) -> None:
         """In the log, the sightings of landmark ``key`` from pose indices ``poses`` become landmark ``new``
-        (-1: unassociated); the first one of a new landmark started it."""
+        (-1: unassociated); the first one of ``new`` started it."""
         for n, k in enumerate(sorted(poses)):
             scan = self.log.keys[k - 1]  # pose k is the one the scan of step k was seen from
             for d, kk in enumerate(scan):
