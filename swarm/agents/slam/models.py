@@ -114,10 +114,14 @@ class SlamConfig:
         recover_unambiguous: ``"jcbb"`` only: after the search, a detection left out by the ``gate_prob`` gate
             whose only candidate within the ``new_landmark_prob`` gate is a landmark no other detection took is
             paired with it if the hypothesis stays jointly compatible at ``new_landmark_prob`` (the 1 % of true
-            pairings a 99 % gate rejects are not lost). Off by default: "only candidate" says nothing against
-            the other reading, a landmark not mapped yet, and when a loop closes with a pose uncertainty of
-            metres the wide gate around an old landmark takes in new ones (on the ``long_loop`` regime, seed 1,
-            a tree never seen before was paired with a mapped one 4.8 m away, and the map split 72 landmarks).
+            pairings a 99 % gate rejects are not lost: they are the largest innovations, the ones that correct
+            the estimate, and on the ``cluttered`` regime, seed 2, restoring a single one rejected at step 5
+            takes iSAM2 from 1.52x batch LM with the ids to 1.07x). ``None`` (the default): on in iSAM2, off in
+            the EKF. In iSAM2 a recovered pairing still passes ``new_landmark_likelihood_test`` and the merges
+            ``merge_likelihood_test``; in the EKF, without them, "only candidate" says nothing against the other
+            reading, a landmark not mapped yet: when a loop closes with a pose uncertainty of metres the wide gate
+            around an old landmark takes in new ones (on the ``long_loop`` regime, seed 1, a tree never seen
+            before was paired with a mapped one 4.8 m away, and the map split 72 landmarks).
         odometry_yaw_bias_walk_rad_s_sqrt_s: iSAM2 (smoothing mode) only: online self-calibration of a
             yaw-rate bias in the odometry (a heading error that is not white: a steering offset, a tyre radius),
             modelled as a random walk of this intensity (rad/s per sqrt(s)); 0 turns it off. The bias is a
@@ -149,11 +153,20 @@ class SlamConfig:
             test counts every motion tried, so a wider search needs a stronger match.
         loop_closure_tolerance_m: Largest distance of a matched pair after the alignment (m).
         loop_closure_false_alarms: Largest accepted expected number of false alarms (NFA) of a match.
+        loop_closure_recheck: After a loop closure, re-associate what the drift paired wrongly
+            (:meth:`~swarm.agents.slam.isam2.Isam2Slam._recheck_after_closure`): at the closed estimate, the
+            landmark whose sightings lie furthest outside the ``new_landmark_prob`` gate is split, the sightings of
+            its latest visit (after a gap of more than ``loop_closure_window_steps``) moved onto a new landmark,
+            and the smoother relinearises, until every sighting is consistent; the landmarks split then pass the
+            duplicate merge. On ``long_loop`` seed 0 the pose was 3 m off (1.3 m sigma) when the loop closed:
+            two trees seen for the first time had been paired with the neighbours mapped at the start; the
+            closure laid the loop back but kept those pairings (5.9x batch LM with the ids); with the recheck,
+            2 splits and 2 merges, 0.92x.
         odometry_scale_steps: Without ids, estimate the odometry noise a dataset states rather than trust it
             (:func:`~swarm.agents.slam.calibration.estimate_odometry_scale`: variance component estimation on the
             graph iSAM2 with JCBB builds over this many first steps; ``swarm slam`` applies it unless a scale is
             given). 0 (the default) trusts the stated noise: the estimate cannot tell association errors from
-            odometry noise (long_loop seed 0 reads 3.7 where the truth is 1), and on Victoria Park the x5.35 it
+            odometry noise (long_loop seed 0 read 3.7 where the truth is 1, while JCBB failed there), and on Victoria Park the x5.35 it
             finds (4.2-5.4 on the graph with the ids) loses the track without ids.
         new_landmark_likelihood_test: iSAM2 with ``"nn"``/``"jcbb"``: a pairing the gates accept is undone, and
             its detection may start a landmark, when its likelihood ``N(nu; 0, S)`` is below the density of a
@@ -163,6 +176,19 @@ class SlamConfig:
             pose uncertainty and, once the heading has drifted, pair an unmapped tree with a mapped one metres
             away (Victoria Park at x3: every wrong pairing around the lost track at step 4908 had exactly one
             landmark in its gate, the right one outside every gate).
+        tentative_fusion: iSAM2 with ``"jcbb"`` (``min_hits`` > 1): a tentative landmark's position is the
+            Kalman fusion of its sightings (each projected from the pose it was seen from, the odometry noise
+            since the last one added), and a detection re-observes it within the ``gate_prob`` gate, as the
+            EKF's tentative landmarks, in its state, are associated. False: the last sighting's position and the
+            ``new_landmark_prob`` gate (before): on the ``cluttered`` regime (seeds 0/1/2) clutter then confirmed
+            4-7 landmarks (54/57/54 for 50, against 50/51/51), and a clutter detection near a tree being
+            started entered its tentative, its sighting a factor for good.
+        merge_likelihood_test: iSAM2 ``merge_duplicates``: two landmarks within the gate are fused only if the
+            likelihood ``N(l_a - l_b; 0, S)`` of one landmark exceeds the density of distinct ones at that spot
+            (the map's own within ``candidate_radius_m`` of ``l_a``), the test ``new_landmark_likelihood_test``
+            makes of a pairing. A chi-square gate widens with ``S``: when a loop closes with the pose uncertain
+            by metres, a tree just started lies within the gate of an old one 4.4 m away (``long_loop`` seed 2,
+            step 609, with recovery on: fused, 70x batch LM with the ids; with this test, 1.03x).
         odometry_scale_passes: Association passes of the estimate (each re-runs the prefix with the last scale).
         odometry_scale_iterations: Largest number of variance component iterations per pass.
     """
@@ -179,7 +205,7 @@ class SlamConfig:
     candidate_radius_m: float = 5.0
     initial_pose_sigma: tuple[float, float, float] = (1e-3, 1e-3, 1e-4)
     merge_duplicates: bool = True
-    recover_unambiguous: bool = False
+    recover_unambiguous: bool | None = None
     odometry_yaw_bias_walk_rad_s_sqrt_s: float = 0.0
     odometry_yaw_bias_segment_steps: int = 10
     odometry_yaw_bias_sigma_rad_s: float = 0.01
@@ -188,8 +214,11 @@ class SlamConfig:
     loop_closure_sigmas: float = 10.0
     loop_closure_tolerance_m: float = 1.5
     loop_closure_false_alarms: float = 0.03
+    loop_closure_recheck: bool = True
     odometry_scale_steps: int = 0
     new_landmark_likelihood_test: bool = True
+    tentative_fusion: bool = True
+    merge_likelihood_test: bool = True
     odometry_scale_passes: int = 2
     odometry_scale_iterations: int = 20
 
