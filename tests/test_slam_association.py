@@ -60,12 +60,17 @@ def test_ekf_jcbb_within_1_25x_of_the_ekf_with_true_ids(regime):
         assert d["matched_clutter"] <= 0.05 * d["clutter"]  # clutter is left out
 
 
-def test_isam2_jcbb_within_1_2x_of_batch_lm_with_true_ids(regime):
-    name, ds = regime
+def _isam2_jcbb_over_batch_lm(ds):
+    """(iSAM2 with JCBB's ATE over GTSAM batch LM's with the true ids, the iSAM2 run)."""
     cfg = config_for(ds, "jcbb")
     lm = batch_with_ids(ds, cfg)
     res = run_slam(ds, make_estimator("isam2", cfg, ds.initial_pose, track_pose_cov=False))
-    ratio = ate(res.poses, ds.true_poses) / ate(lm, ds.true_poses)
+    return ate(res.poses, ds.true_poses) / ate(lm, ds.true_poses), res
+
+
+def test_isam2_jcbb_within_1_2x_of_batch_lm_with_true_ids(regime):
+    name, ds = regime
+    ratio, res = _isam2_jcbb_over_batch_lm(ds)
     assert ratio <= 1.2, f"{name}: iSAM2 JCBB ATE {ratio:.2f}x batch LM with ids"
     assert abs(len(res.landmarks) - seen(ds)) <= 0.1 * seen(ds)
     assert res.diagnostics["duplicates"] == 0
@@ -260,10 +265,7 @@ def test_isam2_jcbb_whole_runs_within_the_aims(name, seed):
     likelihood test (``merge_likelihood_test``: without it the recovery fused a new tree with an old one 4.4 m
     away when the long loop closed)."""
     ds = regime_dataset(name, seed)
-    cfg = config_for(ds, "jcbb")
-    lm = batch_with_ids(ds, cfg)
-    res = run_slam(ds, make_estimator("isam2", cfg, ds.initial_pose, track_pose_cov=False))
-    ratio = ate(res.poses, ds.true_poses) / ate(lm, ds.true_poses)
+    ratio, res = _isam2_jcbb_over_batch_lm(ds)
     assert ratio <= 1.2, f"{name} seed {seed}: iSAM2 JCBB ATE {ratio:.2f}x batch LM with ids"
     assert abs(len(res.landmarks) - seen(ds)) <= 0.1 * seen(ds)
     d = res.diagnostics
