@@ -72,15 +72,25 @@ def test_the_check_finds_a_forbidden_import(tmp_path, monkeypatch):
 _RAW_STATE_INDEX = re.compile(r"\b(?:states|state|truth_states)\[:, *\d")
 
 
-def _raw_state_indexing(folder: str) -> list[str]:
+def _lines_matching(folder: str, pattern: re.Pattern, home: tuple[str, ...]) -> list[tuple[str, int, str]]:
+    """(path, line number, line) of every source line under ``folder`` that matches ``pattern``, except in the
+    ``home`` modules (paths relative to the repository), where the one definition lives."""
     hits = []
     for path in sorted((ROOT / folder).rglob("*.py")):
-        if path.name == "state.py" and path.parent.name == "world":
-            continue  # the layout itself
+        rel = str(path.relative_to(ROOT))
+        if rel in home:
+            continue
         for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-            if _RAW_STATE_INDEX.search(line):
-                hits.append(f"{path.relative_to(ROOT)}:{k}: {line.strip()}")
+            if pattern.search(line):
+                hits.append((rel, k, line.strip()))
     return hits
+
+
+def _raw_state_indexing(folder: str) -> list[str]:
+    return [
+        f"{p}:{k}: {line}"
+        for p, k, line in _lines_matching(folder, _RAW_STATE_INDEX, ("swarm/world/state.py",))
+    ]
 
 
 def test_state_is_read_through_the_named_layout():
@@ -102,14 +112,8 @@ _HAND_WRAP = re.compile(
 
 
 def _hand_wraps(folder: str) -> list[str]:
-    hits = []
-    for path in sorted((ROOT / folder).rglob("*.py")):
-        if path.parent.name == "swarm" and path.name in ("geometry.py", "geometry_kernels.py"):
-            continue  # the one wrap and its compiled twin
-        for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-            if _HAND_WRAP.search(line):
-                hits.append(f"{path.relative_to(ROOT)}:{k}")
-    return hits
+    home = ("swarm/geometry.py", "swarm/geometry_kernels.py")  # the one wrap and its compiled twin
+    return [f"{p}:{k}" for p, k, _ in _lines_matching(folder, _HAND_WRAP, home)]
 
 
 def test_angles_are_wrapped_in_one_place():

@@ -655,7 +655,7 @@ class Isam2Slam:
         for n, k in enumerate(sorted(poses)):
             scan = self.log.keys[k - 1]  # pose k is the one the scan of step k was seen from
             for d, kk in enumerate(scan):
-                if kk >= 0 and self.log._final(int(kk)) == key:
+                if kk >= 0 and self._final_key(int(kk)) == key:
                     scan[d] = new
                     self.log.spawned[k - 1][d] = new >= 0 and n == 0
 
