@@ -178,6 +178,6 @@ def test_armed_sleep_takes_off_like_the_bridge_without_it(world):
     )  # asleep through the first 0.1 s of the spin-up only with it
     assert a_on.sum() >= 4 * 15 and not a_on[-1].any()  # then all woke and flew
     assert s_on[-1, :, 2].min() > 0.5
-    # Measured: 5.1 mm (after the 1.4 m climb; 1.3 mm at lift-off) and 6.1 mm/s.
+    # Measured: 5.5 mm (after the 1.4 m climb) and 7.0 mm/s (5.1 mm and 7.0 mm/s with a 0.1 leg-load margin).
     assert np.abs(s_on[:, :, :3] - s_off[:, :, :3]).max() < 1e-2  # m
     assert np.abs(s_on[:, :, 6:9] - s_off[:, :, 6:9]).max() < 1e-2  # m/s

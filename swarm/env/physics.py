@@ -80,7 +80,11 @@ DEEP_SLEEP_AFTER_S = 5.0
 #: With its rotors turning, a drone level on its legs sleeps while the statics of its legs hold
 #: (:func:`swarm.world.plant_kernels.legs_hold`): every leg keeps this share of its part of the weight or more,
 #: and friction holds the horizontal force and the yaw torque within this fraction of the Coulomb limit.
-LEG_LOAD_MARGIN = 0.1
+#: The load check is exact for the coming step (its held force), so the margin is small: a drone wakes when its
+#: rotors carry 98 % of its share on some leg, close to lift-off. With 0.1 a 100-drone fleet's take-off from
+#: its pads solved 1404 leg contacts over 10 periods; with 0.02 (the same as 0.0) it solves 784, and the
+#: take-off is the one without armed sleep to 5.5 mm (``tests/test_sleep.py``; 5.1 mm with 0.1).
+LEG_LOAD_MARGIN = 0.02
 FRICTION_MARGIN = 0.5
 #: Its leg tips within this of a support (the ground or a roof under it; m) for it to sleep so.
 SUPPORT_TOLERANCE_M = 0.005
