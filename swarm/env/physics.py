@@ -19,7 +19,7 @@ the forces the coming step applies), keeps its pose at zero velocity without con
 the period in which its legs stop holding it (or, with its rotors stopped, its command turns non-zero), or a
 moving drone comes within :data:`WAKE_RADIUS_M` of it; a drone woken on its legs starts at the equilibrium of
 the load left on them (their sink under the full weight is 2 mm). A take-off thus costs no contact solving
-until the rotors carry most of the weight: the flight is the one without armed sleep to 5 mm after a 1.4 m
+until the rotors carry most of the weight: the flight is the one without armed sleep to 6 mm after a 1.4 m
 open-loop climb (``tests/test_sleep.py``). A drone level and clear of every wall and other drone sleeps
 *light*: its joint locked and its body held :data:`LIGHT_SLEEP_LIFT_M` above its resting pose, clear of its
 contacts, its collision geometry kept (the states report the resting pose, and it wakes exactly there). After
