@@ -13,7 +13,8 @@ first second so the fleet flies (the peers always hover); ``--random`` sends uni
 (seeded), as an RL agent exploring does: most drones skid on their legs, armed, and the Drake plant then solves
 every leg contact.
 Both physics paths are measured: ``drake`` (the default: one ``MultibodyPlant``) and ``fast`` (the compiled
-batched path, :mod:`swarm.world.fleet_physics`). Reported per case:
+batched path, :mod:`swarm.world.fleet_physics`); ``--threads 1 2`` also runs the fast path with its compiled
+control loop on two of numba's threads (the env's ``threads`` argument; labelled ``fast/2t``). Reported per case:
 
 * ``RTF``: simulated seconds per wall second of ``env.step`` (construction and ``reset`` apart, as ``build_s``);
   with ``--repeats R`` every case (swarm and peers, size by size) runs R times and the fastest counts
@@ -82,8 +83,9 @@ def run_swarm(
     stages = dict(env.stage_clock.seconds)
     total = sum(stages.values()) or 1.0
     env.close()
+    threads = int(env_kwargs.get("threads", 1))
     return {
-        "sim": "swarm", "physics": physics, "drones": n, "sim_s": sim, "steps": steps, "build_s": build_s,
+        "sim": "swarm", "physics": physics if threads == 1 else f"{physics}/{threads}t", "threads": threads, "drones": n, "sim_s": sim, "steps": steps, "build_s": build_s,
         "wall_s": wall, "rtf": sim / max(wall, 1e-12), "us_per_drone_step": 1e6 * wall / max(steps * n, 1),
         "stage_share": {k: stages.get(k, 0.0) / total for k in STAGES},
         "stage_us_per_drone_step": {k: 1e6 * stages.get(k, 0.0) / max(steps * n, 1) for k in STAGES},
@@ -104,6 +106,11 @@ def _best(rows: list[dict[str, Any]], key: tuple[str, ...]) -> list[dict[str, An
     return [dict(best[k], repeats=len(seen[k]), rtf_all=seen[k]) for k in best]
 
 
+def _cases(a) -> list[tuple[str, int]]:
+    """(physics, threads) of every swarm run per size: the Drake path once, the fast path per thread count."""
+    return [(ph, t) for ph in a.physics for t in (a.threads if ph == "fast" else a.threads[:1])]
+
+
 def _fmt(x: float | None) -> str:
     return "-" if x is None else (f"{x:.2f}x" if x < 10 else f"{x:.1f}x")
 
@@ -115,6 +122,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--drones", type=int, nargs="+", default=[1, 10, 30, 100, 1000])
     p.add_argument("--physics", nargs="+", default=["drake", "fast"], choices=["drake", "fast"])
     p.add_argument("--drake-max", type=int, default=100, help="largest fleet run on the Drake path")
+    p.add_argument(
+        "--threads", type=int, nargs="+", default=[1],
+        help="numba threads of the fast path's control loop (the env's threads argument), one run per count",
+    )  # fmt: skip
     p.add_argument("--seconds-scale", type=float, default=1.0)
     p.add_argument("--hover", action="store_true", help="climb for the first second: the fleet flies")
     p.add_argument(
@@ -149,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(
             a.repeats
         ):  # the best of the repeats counts (timeit's rule: noise only ever slows down)
-            for physics in a.physics:
+            for physics, threads in _cases(a):
                 if physics == "drake" and n > a.drake_max:
                     continue
                 r = run_swarm(
@@ -158,16 +169,18 @@ def main(argv: list[str] | None = None) -> int:
                     physics=physics,
                     hover=a.hover,
                     random=a.random,
+                    threads=threads,
                 )
                 rows.append(r)
-                print(f"swarm/{physics:5s} {n:5d} drones: {_fmt(r['rtf'])} real time, "
+                print(f"swarm/{r['physics']:7s} {n:5d} drones: {_fmt(r['rtf'])} real time, "
                       f"{r['us_per_drone_step']:.1f} us/drone-step", file=sys.stderr, flush=True)  # fmt: skip
             if run_peers is not None and n in a.peer_drones:
                 peers += run_peers([n], 10.0 * a.seconds_scale, wall_cap_s=a.peer_wall_cap)
     rows = _best(rows, ("physics", "drones"))
     peers = _best(peers, ("peer", "drones"))
     # table: real-time factor per fleet size
-    names = [f"swarm {ph}" for ph in a.physics] + sorted({q.get("peer", "?") for q in peers})
+    labels = [ph if t == 1 else f"{ph}/{t}t" for ph, t in _cases(a)]
+    names = [f"swarm {ph}" for ph in labels] + sorted({q.get("peer", "?") for q in peers})
     print("\n| drones | " + " | ".join(names) + " |")
     print("|---" * (len(names) + 1) + "|")
     for n in a.drones:

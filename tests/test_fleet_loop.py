@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from swarm.env.delivery import DeliveryEnv
+from swarm.jit import max_threads
 from swarm.scenario import Drone, Scenario
 from swarm.world.airframe import Airframe
 from swarm.world.fleet_physics import FleetPhysics
@@ -61,9 +62,14 @@ def _snapshot(env: DeliveryEnv) -> np.ndarray:
     return np.concatenate([np.asarray(r, float).ravel() for r in rows] + [[env.time_s]])
 
 
-def _flight(fused: bool, feedback: str, rates: tuple[float, float], steps: int = 34, physics: str = "fast"):
+def _flight(fused: bool, feedback: str, rates: tuple[float, float], steps: int = 34, physics: str = "fast",
+            threads: int = 1):  # fmt: skip
     env = DeliveryEnv(
-        _scenario(*rates), action_mode="velocity", physics=physics, controller_feedback=feedback
+        _scenario(*rates),
+        action_mode="velocity",
+        physics=physics,
+        controller_feedback=feedback,
+        threads=threads,
     )
     env.control.fused = fused
     env.reset(seed=5)
@@ -98,6 +104,23 @@ def test_fused_loop_equals_the_python_loop(feedback, rates):
     if rates[1] < rates[0]:  # the slower IMU: some periods hold the last sample
         slots = env_f.perception.begin_periods([env_f.time_s + 0.02 * k for k in (1, 2, 3, 4, 5)], 0.0).slot
         assert (slots < 0).any() and (slots >= 0).any()
+
+
+@pytest.mark.skipif(max_threads() < 2, reason="numba has one thread here (NUMBA_NUM_THREADS)")
+def test_the_fused_loop_gives_the_same_flight_on_any_number_of_threads():
+    """The compiled loop shares its drones among numba's threads (a prange over drones, each writing its own
+    rows): two threads fly the parity flight (a roof, a rotor failure, a disarm, a landing) bit for bit as one,
+    and the caller's thread count is restored after every step."""
+    import numba
+
+    before = numba.get_num_threads()
+    one, landed_1, rew_1, _, used_1 = _flight(True, "estimate", (100.0, 100.0), threads=1)
+    two, landed_2, rew_2, env_2, used_2 = _flight(True, "estimate", (100.0, 100.0), threads=2)
+    assert used_1 and used_2 and env_2.control.threads == 2
+    np.testing.assert_array_equal(one, two)
+    np.testing.assert_array_equal(landed_1, landed_2)
+    np.testing.assert_array_equal(rew_1, rew_2)
+    assert numba.get_num_threads() == before
 
 
 @pytest.mark.parametrize("feedback, rates", [("estimate", (100.0, 100.0)), ("truth", (50.0, 40.0))])

@@ -8,6 +8,8 @@ one env step. With the compiled controller (the default) in compiled calls
 period's ``advance``. Otherwise (the numpy controller, or ``fused = False``) period by period
 (:meth:`FleetControl.period`, the reference the fused calls are held equal to by ``tests/test_fleet_loop.py``):
 controller on the navigation solution (or the truth), physics, then the IMU sample and the INS strapdown.
+``threads`` of numba's threads run the fast path's compiled call, its drones shared among them
+(:func:`swarm.jit.fleet_threads`; the same result for any count).
 """
 
 from __future__ import annotations
@@ -19,15 +21,19 @@ import numpy as np
 from swarm.env.actions import take
 from swarm.env.builder import WorldModel, make_controllers
 from swarm.env.fleet_loop import FusedControlLoop
+from swarm.jit import fleet_threads
 from swarm.world.state import STATE
 
 
 class FleetControl:
-    """See the module docstring. ``truth_feedback``: the controllers fly on the true state (control studies)."""
+    """See the module docstring. ``truth_feedback``: the controllers fly on the true state (control studies);
+    ``threads``: numba's threads for the fast path's compiled call (0: every one, :func:`swarm.jit.max_threads`)."""
 
-    def __init__(self, world: WorldModel, rate_hz: float, periods: int, truth_feedback: bool = False) -> None:
+    def __init__(
+        self, world: WorldModel, rate_hz: float, periods: int, truth_feedback: bool = False, threads: int = 1
+    ) -> None:
         self.world, self.periods, self.dt_s = world, int(periods), 1.0 / float(rate_hz)
-        self.truth_feedback = bool(truth_feedback)
+        self.truth_feedback, self.threads = bool(truth_feedback), int(threads)
         self.controllers = make_controllers(world, rate_hz)
         self.fused = True  # the compiled call where it applies (False: always the per-period reference)
         self._kernel: FusedControlLoop | bool | None = None
@@ -67,8 +73,9 @@ class FleetControl:
             speeds = [self.period(physics, perception, sp_groups, mass_kg, off, rotor_failed, alive, t, clock)
                       for t in times]  # fmt: skip
             return np.stack(speeds), times[-1]
-        speeds = self._kernel.run(physics, perception, self.cstate, sp, mass_kg, off, rotor_failed, alive,
-                                  self.last_velocity, times, self.dt_s, self.truth_feedback, clock)  # fmt: skip
+        with fleet_threads(self.threads):
+            speeds = self._kernel.run(physics, perception, self.cstate, sp, mass_kg, off, rotor_failed, alive,
+                                      self.last_velocity, times, self.dt_s, self.truth_feedback, clock)  # fmt: skip
         return speeds, times[-1]
 
     def position(self, states: np.ndarray, perception) -> np.ndarray:

@@ -64,6 +64,7 @@ class DeliveryEnv(ParallelEnv):
         max_neighbors: int = 4,
         record: bool = False,
         physics: str = "drake",
+        threads: int = 1,
     ) -> None:
         self._init_kwargs = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         check_env_args(**self._init_kwargs)
@@ -86,9 +87,8 @@ class DeliveryEnv(ParallelEnv):
         self.dt_s = float(sc.rates.env_step_s)
         self.control_dt_s = 1.0 / sc.rates.control_hz
         self._substeps = int(round(self.dt_s / self.control_dt_s))
-        self.control = FleetControl(
-            self.world, sc.rates.control_hz, self._substeps, controller_feedback == "truth"
-        )
+        truth = controller_feedback == "truth"
+        self.control = FleetControl(self.world, sc.rates.control_hz, self._substeps, truth, threads)
         self.items = self.world.items
         self.layout = ObservationLayout(self.items, max_visible_requests, max_neighbors)
         cam = (sc.camera.height_px, sc.camera.width_px) if sc.camera.enabled and sc.camera.in_observations else None  # fmt: skip

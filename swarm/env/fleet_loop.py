@@ -4,7 +4,8 @@
 On the Drake path (and with the numpy controller) it loops over them in Python, one batched call per stage
 and period (the reference). On the fast path (:class:`swarm.world.fleet_physics.FleetPhysics` with the
 compiled controller of every group) :func:`control_periods` runs them all in one call, drone after drone
-(the drones do not interact within a step), each period:
+(the drones do not interact within a step: a ``prange`` shares them among the env's ``threads`` of numba's
+threads, :func:`swarm.jit.fleet_threads`, each drone with scratch of its own), each period:
 
 1. the controller (:func:`swarm.agents.control_kernel.control_step_drone`, each drone with its own packed
    gains) on the INS nominal state and the bias-corrected gyro (:func:`~swarm.agents.estimation.strapdown.
@@ -56,7 +57,7 @@ from swarm.world.fleet_physics import (
 from swarm.world.imu_kinematics import imu_kinematics_drone, imu_sample_drone
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def control_periods(
     n_periods, n_wind, truth_feedback, dt_s, gravity, G, P, cs, sp, mass_kg, off, rotor_failed, fb, cmd, n_sub,
     dt_sub, pos, quat, vel, omega, speed, body_mass, P_com, P_uinertia, P_uinv, P_rotors, P_kf, P_kyaw, P_spin,
@@ -79,14 +80,6 @@ def control_periods(
     place; ``speeds_out`` (n_periods, N, 4) receives the rotor speeds at each period's end.
     """
     n = pos.shape[0]
-    R = np.empty((3, 3))
-    J = np.empty((3, 3))
-    Jinv = np.empty((3, 3))
-    f_leg = np.empty(3)
-    p_leg = np.empty(3)
-    v_leg = np.empty(3)
-    cmd4 = np.empty(4)
-    anchor = np.empty(2)
     now = np.empty((n, 12))
     f_true = np.empty((n, 3))
     w_true = np.empty((n, 3))
@@ -94,7 +87,17 @@ def control_periods(
         pos, vel, reach_m, accel_max, n_periods * n_wind * n_sub * dt_sub, BROAD_PHASE_MARGIN_M, boxes_c,
         boxes_h, boxes_cos, boxes_sin,
     )  # fmt: skip
-    for i in range(n):
+    # The drones do not interact within a step: each runs on one of numba's threads (prange), with scratch of
+    # its own, and writes only its own rows, so the result does not depend on the number of threads.
+    for i in numba.prange(n):
+        R = np.empty((3, 3))
+        J = np.empty((3, 3))
+        Jinv = np.empty((3, 3))
+        f_leg = np.empty(3)
+        p_leg = np.empty(3)
+        v_leg = np.empty(3)
+        cmd4 = np.empty(4)
+        anchor = np.empty(2)
         anchor[0], anchor[1] = pos[i, 0], pos[i, 1]
         nc = start[i + 1] - start[i]
         cand = index[start[i] :]

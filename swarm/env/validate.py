@@ -38,7 +38,7 @@ FLAGS = ("observe_truth", "record")
 ENV_ARGS = (
     "scenario", "num_drones", "action_mode", "render_mode", "max_duration_s", "velocity_frame", "observe_truth",
     "slam", "association", "controller_feedback", "camera", "random_requests_per_min", "reward_weights",
-    "max_visible_requests", "max_neighbors", "record", "physics",
+    "max_visible_requests", "max_neighbors", "record", "physics", "threads",
 )  # fmt: skip
 
 
@@ -206,7 +206,8 @@ def check_env_args(**kwargs: Any) -> dict[str, Any]:
         SwarmInputError: naming the argument: an unknown argument, ``num_drones`` that is not an integer
             1..100 000 (``"3"`` is refused, not parsed), ``max_duration_s`` not in (0, 86 400] s,
             ``random_requests_per_min`` not a finite rate in [0, 10 000], ``max_visible_requests`` or
-            ``max_neighbors`` not an integer 0..1000, a choice outside its values, a flag that is not a bool,
+            ``max_neighbors`` not an integer 0..1000, ``threads`` not an integer 0..numba's thread count
+            (:func:`swarm.jit.max_threads`), a choice outside its values, a flag that is not a bool,
             ``camera`` not ``None`` or a bool, ``reward_weights`` not a ``RewardWeights``, ``scenario`` not
             ``None``, a path or a ``Scenario``.
     """
@@ -224,6 +225,10 @@ def check_env_args(**kwargs: Any) -> dict[str, Any]:
             out[name] = _real_arg(name, value, 0.0, MAX_REQUESTS_PER_MIN)
         elif name in ("max_visible_requests", "max_neighbors"):
             out[name] = _int_arg(name, value, 0, MAX_SLOTS)
+        elif name == "threads":
+            from swarm.jit import max_threads
+
+            out[name] = _int_arg(name, value, 0, max_threads())
         elif name in CHOICES:
             allowed = CHOICES[name]
             if not (value is None or isinstance(value, str)) or value not in allowed:
