@@ -95,3 +95,36 @@ def test_the_compiled_nav_view_equals_the_estimate_read_out_piece_by_piece():
     np.testing.assert_array_equal(view.velocity_m_s, per.ins.velocity_m_s)
     np.testing.assert_array_equal(view.landed, per.landed_estimate(states))
     assert view.landed[4:].all() and not view.landed[:4].any()  # two parked, four flying
+
+
+def test_the_fused_perception_step_flies_the_same_flight_as_its_calls_one_by_one():
+    """The aids, the camera's scan and clutter, the INS's two camera passes and the log's sums in their few
+    fused compiled calls (the default) against the same compiled calls made one by one (``fused = False``):
+    the same flight bit for bit (estimates, maps, true states, observations), the log's sums to rounding."""
+    envs = []
+    for fused in (True, False):
+        env = DeliveryEnv(None, num_drones=8, action_mode="velocity", physics="fast")
+        env.reset(seed=4)
+        env.perception.fused = fused
+        envs.append(env)
+    rng = np.random.default_rng(0)
+    for k in range(45):  # six fly about (climb, then random velocities and turns), two stay on their pads
+        acts = {a: np.array([*rng.uniform(-1.0, 1.0, 2), 1.0 if k < 10 else rng.uniform(-0.3, 0.3),
+                             rng.uniform(-0.5, 0.5)], dtype=np.float32) for a in envs[0].agents[:6]}  # fmt: skip
+        outs = [env.step(acts) for env in envs]
+        for a in outs[0][0]:
+            np.testing.assert_array_equal(outs[0][0][a], outs[1][0][a])
+    fused, ref = (env.perception for env in envs)
+    for f in ("position_m", "velocity_m_s", "quat_wxyz", "accel_bias_m_s2", "gyro_bias_rad_s", "baro_bias_m",
+              "mag_offset_rad", "cov"):  # fmt: skip
+        np.testing.assert_array_equal(getattr(fused.ins, f), getattr(ref.ins, f), err_msg=f)
+    np.testing.assert_array_equal(fused.slams.mu, ref.slams.mu)
+    np.testing.assert_array_equal(fused.slams.P, ref.slams.P)
+    np.testing.assert_array_equal(envs[0].true_states().array, envs[1].true_states().array)
+    for f in ("sq_pos", "sq_vel", "sq_att", "nees_sum", "count"):
+        np.testing.assert_allclose(getattr(fused.errors, f), getattr(ref.errors, f), rtol=1e-12, err_msg=f)
+    # the flight exercised what the fused calls do: maps built, drones at rest and flying, camera fixes
+    assert (fused.slams.count > 0).sum() >= 3
+    assert fused.landed_estimate(envs[0].true_states().array)[6:].all()
+    assert (envs[0].true_states().array[:6, 2] > 1.0).all()
+    assert np.linalg.norm(fused.ins.position_m[:6] - envs[0].true_states().array[:6, :3], axis=1).max() < 0.5

@@ -44,7 +44,11 @@ from swarm.env import safety
 from swarm.env.builder import ground_markers
 from swarm.env.observations import NavView
 from swarm.env.perception_kernels import (
+    aid_step,
+    camera_scan,
     contact_switches,
+    landmark_passes,
+    log_errors,
     nav_view_rows,
     nearest_detections,
     planar_odometry_cov,
@@ -78,6 +82,10 @@ INS_LANDMARKS = 8
 LANDMARK_GATE_NIS = 4.0
 #: Zero-velocity aiding while landed (contact switches closed and the accelerometer quiet).
 ZERO_VELOCITY_SIGMA_M_S = 0.02
+#: At rest (zero-velocity aiding) the step's mean specific force is within this of gravity (m/s^2) ...
+QUIET_FORCE_M_S2 = 0.3
+#: ... and its mean rate under this (rad/s): not at take-off or touch-down.
+QUIET_RATE_RAD_S = 0.05
 #: A contact switch in each leg closes below this height of the legs above the ground.
 CONTACT_HEIGHT_M = 0.01
 #: A drone with its contact switches closed believes it has landed below this estimated speed (m/s): the
@@ -96,6 +104,12 @@ class FleetPerception:
         association: ``"known"``, ``"nn"`` or ``"jcbb"``.
         compiled: The camera frame and the batched EKF-SLAM in their compiled kernels (default) or in numpy
             (the reference paths; the same results to rounding).
+
+    With ``compiled``, the per-step work around the filters also runs fused (``fused``, True): the INS's aids
+    (contact switches, rest, covariance, barometer, magnetometer, zero velocity, odometry noise) in one compiled
+    call, the camera's scan with its clutter in one, its two INS passes in one, and the estimation log's sums in
+    one, on the same noise draws in the same order. ``fused = False`` makes the same calls one by one (the
+    reference ``tests/test_perception.py`` holds the fused calls bit for bit equal to).
     """
 
     def __init__(self, world, start_states: np.ndarray, rng: np.random.Generator, *, slam: str = "ekf",
@@ -151,6 +165,7 @@ class FleetPerception:
         )  # fmt: skip
         self.association = association
         self.compiled = bool(compiled)
+        self.fused = self.compiled  # the per-step glue fused into a few compiled calls (False: call by call)
         self.slam_period_s = 1.0 / sc.rates.slam_hz
         self._slam_next_t = self.slam_period_s
         self._slam_anchor = np.ascontiguousarray(st[:, [0, 1, 5]])  # INS pose at the previous SLAM update
@@ -174,6 +189,7 @@ class FleetPerception:
         # the building footprints as the contact kernel reads them (built on first use)
         self._landmarks_3d_c = np.ascontiguousarray(self.landmarks_3d, dtype=float).reshape(-1, 3)
         self.errors = EstimationLog(n)
+        self._aid_constants = None  # the compiled aid step's noise model (built on first use)
 
     # ----- every control period ----------------------------------------------------------------------
     def integrate(
@@ -222,15 +238,55 @@ class FleetPerception:
         if self._sum_t <= 0.0:
             return
         dt = self._sum_t
-        f_mean, w_mean = self._sum_f / dt, self._sum_w / dt
-        self._sum_f[:], self._sum_w[:], self._sum_t = 0.0, 0.0, 0.0
+        self._sum_t = 0.0
         rng = self.rng_aid
         z_baro = self.baro.measure(states[:, STATE.z], rng, dt_s=dt)
         yaw_mag = self.mag.measure(states[:, STATE.yaw], rng)
+        if self.fused:  # the same as below in one compiled call
+            ins = self._aid_step_compiled(states, alive, dt, z_baro, yaw_mag)
+        else:
+            ins = self._aid_step(states, alive, dt, z_baro, yaw_mag)
+        if t_s + 1e-9 >= self._slam_next_t:
+            self._slam_next_t += self.slam_period_s
+            ins = self._slam_step(states, ins, alive)
+        self._cov_state = ins
+        # the strapdown advances the nominal in place: give it arrays of its own
+        self.ins = dataclasses.replace(ins, position_m=ins.position_m.copy(), velocity_m_s=ins.velocity_m_s.copy(),
+                                       quat_wxyz=ins.quat_wxyz.copy())  # fmt: skip
+        self.errors.record(states, ins, alive, fused=self.fused)
+
+    def _aid_step_compiled(self, states, alive, dt: float, z_baro, yaw_mag):
+        n, ins, cs, b = self.n, self.ins, self._cov_state, self.boxes.columns
+        if self._aid_constants is None:  # per fleet: the filter's noise model as the kernel reads it
+            cfg = self.config
+            self._aid_constants = (
+                1.0 / cfg.baro_bias_time_constant_s, nav.noise_rates(cfg), float(cfg.baro_bias_sigma_m**2),
+                np.full(n, float(self.baro_cfg.noise_sigma_m)) ** 2, np.full(n, float(self.mag_cfg.heading_sigma_rad)) ** 2,
+                float(ZERO_VELOCITY_SIGMA_M_S**2),
+                float(((self.imu_noise_scale * cfg.gyro_noise_density) ** 2) * self.imu_part.rate_hz),
+            )  # fmt: skip
+        inv_tau, q_rates, baro_var, var_baro, var_mag, var_zupt, yaw_rate_var = self._aid_constants
+        pos, vel, quat, ba, bg, bb, bm, cov = aid_step(
+            _c(states), self.legs_z_m, b.center, b.cos_yaw, b.sin_yaw, b.half, b.height, CONTACT_HEIGHT_M,
+            self._sum_f, self._sum_w, float(dt), float(self.config.gravity_m_s2), QUIET_FORCE_M_S2, QUIET_RATE_RAD_S,
+            *(_c(a) for a in (ins.position_m, ins.velocity_m_s, ins.quat_wxyz, ins.accel_bias_m_s2,
+                              ins.gyro_bias_rad_s, ins.mag_offset_rad, cs.quat_wxyz, cs.accel_bias_m_s2,
+                              cs.gyro_bias_rad_s, cs.baro_bias_m, cs.cov)),
+            inv_tau, q_rates, baro_var, np.ascontiguousarray(alive, dtype=bool), _c(z_baro), var_baro, _c(yaw_mag),
+            var_mag, var_zupt, yaw_rate_var, self._slam_odo_cov,
+        )  # fmt: skip
+        self._slam_t += dt
+        return nav.InsState(position_m=pos, velocity_m_s=vel, quat_wxyz=quat, accel_bias_m_s2=ba, gyro_bias_rad_s=bg,
+                            baro_bias_m=bb, mag_offset_rad=bm, cov=cov)  # fmt: skip
+
+    def _aid_step(self, states, alive, dt: float, z_baro, yaw_mag):
+        """Zero velocity at rest, then :func:`nav.env_step` and the odometry's covariance (the reference)."""
+        f_mean, w_mean = self._sum_f / dt, self._sum_w / dt
+        self._sum_f[:], self._sum_w[:] = 0.0, 0.0
         contact = self.contact(states)
         # at rest: the specific force is gravity alone and the gyro is still (not at take-off or touch-down)
-        quiet = (np.abs(np.linalg.norm(f_mean, axis=1) - self.config.gravity_m_s2) < 0.3) & (
-            np.linalg.norm(w_mean, axis=1) < 0.05
+        quiet = (np.abs(np.linalg.norm(f_mean, axis=1) - self.config.gravity_m_s2) < QUIET_FORCE_M_S2) & (
+            np.linalg.norm(w_mean, axis=1) < QUIET_RATE_RAD_S
         )
         rest = alive & contact & quiet
         # covariance over the step (from the last covariance step's state) on the strapdown's nominal, then
@@ -241,14 +297,7 @@ class FleetPerception:
             zero_velocity=rest, zero_velocity_var=ZERO_VELOCITY_SIGMA_M_S**2,
         )  # fmt: skip
         self._accumulate_odometry(ins, dt)
-        if t_s + 1e-9 >= self._slam_next_t:
-            self._slam_next_t += self.slam_period_s
-            ins = self._slam_step(states, ins, alive)
-        self._cov_state = ins
-        # the strapdown advances the nominal in place: give it arrays of its own
-        self.ins = dataclasses.replace(ins, position_m=ins.position_m.copy(), velocity_m_s=ins.velocity_m_s.copy(),
-                                       quat_wxyz=ins.quat_wxyz.copy())  # fmt: skip
-        self.errors.record(states, ins, alive)
+        return ins
 
     def contact(self, states: np.ndarray) -> np.ndarray:
         """(N,) the legs' contact switches: some leg tip within :data:`CONTACT_HEIGHT_M` of the ground or a roof."""
@@ -290,7 +339,19 @@ class FleetPerception:
         if self.slam_kind == "none":
             return ins
         frame, (r, b, valid, ids) = self.observe(states, ins)
-        if frame is not None:  # the INS: camera bearings and depth to the surveyed city landmarks
+        if frame is not None and self.fused:  # the same two passes as below, in one compiled call
+            k = min(INS_LANDMARKS, frame.ids.shape[1])
+            pos, vel, quat, ba, bg, bb, bm, cov = landmark_passes(
+                frame.valid, frame.ids, frame.range_m, frame.azimuth_rad, frame.elevation_rad,
+                np.asarray(alive, dtype=bool), self._landmarks_3d_c, k, self.camera.depth_sigma_at_1m_m,
+                *(_c(a) for a in (ins.position_m, ins.velocity_m_s, ins.quat_wxyz, ins.accel_bias_m_s2,
+                                  ins.gyro_bias_rad_s, ins.baro_bias_m, ins.mag_offset_rad, ins.cov)),
+                float(self.camera.bearing_sigma_rad) ** 2, np.asarray(frame.mount_xyz_m, dtype=float),
+                float(LANDMARK_GATE_NIS * 3 * k),
+            )  # fmt: skip
+            ins = nav.InsState(position_m=pos, velocity_m_s=vel, quat_wxyz=quat, accel_bias_m_s2=ba,
+                               gyro_bias_rad_s=bg, baro_bias_m=bb, mag_offset_rad=bm, cov=cov)  # fmt: skip
+        elif frame is not None:  # the INS: camera bearings and depth to the surveyed city landmarks
             k = min(INS_LANDMARKS, frame.ids.shape[1])
             ok, pts, rng_m, az, el, sig_r = nearest_detections(
                 frame.valid, frame.ids, frame.range_m, frame.azimuth_rad, frame.elevation_rad,
@@ -333,17 +394,28 @@ class FleetPerception:
         frame = observe_landmarks(cfg, self.landmarks_3d, self.boxes, states[:, STATE.position],
                                   rpy_to_rotation(states[:, STATE.rpy]), rng, compiled=self.compiled)  # fmt: skip
         K = frame.valid.shape[1]
+        half_fov = math.atan(math.tan(cfg.camera.fov_y_rad / 2) * cfg.camera.width / cfg.camera.height)
+        r, b = np.empty((n, K + k_clutter)), np.empty((n, K + k_clutter))
+        valid, ids = np.empty((n, K + k_clutter), dtype=bool), np.full((n, K + k_clutter), -1, dtype=np.int64)
+        if self.fused:  # the same draws, in the same order, and the same scan in one compiled call
+            miss_u = rng.random(frame.valid.shape)
+            counts = rng.poisson(s.clutter_rate, n)
+            clutter_r = rng.uniform(1.0, cfg.max_range_m, (n, k_clutter))
+            clutter_b = rng.uniform(-half_fov, half_fov, (n, k_clutter))
+            seen = np.empty(frame.valid.shape, dtype=bool)
+            camera_scan(frame.azimuth_rad, frame.elevation_rad, frame.range_m, frame.valid, frame.ids,
+                        np.asarray(frame.mount_xyz_m, dtype=float), _c(ins.quat_wxyz), miss_u,
+                        float(s.miss_probability), len(self.boxes), counts, clutter_r, clutter_b, r, b, valid, ids,
+                        seen)  # fmt: skip
+            return dataclasses.replace(frame, valid=seen), (r, b, valid, ids)
         missed = rng.random(frame.valid.shape) < s.miss_probability
         # one scan: the frame's detections (levelled with the drone's own attitude estimate; the camera's own
         # noise, pixels and depth, is in the frame already), then the clutter columns
-        r, b = np.empty((n, K + k_clutter)), np.empty((n, K + k_clutter))
-        valid, ids = np.empty((n, K + k_clutter), dtype=bool), np.full((n, K + k_clutter), -1, dtype=np.int64)
         r[:, :K], b[:, :K], valid[:, :K], ids[:, :K] = planar_scan(
             frame, nav.euler_rpy(ins)[:, :2], missed, len(self.boxes), compiled=self.compiled
         )
         # clutter: Poisson false detections inside the horizontal field of view
         counts = np.minimum(rng.poisson(s.clutter_rate, n), k_clutter)
-        half_fov = math.atan(math.tan(cfg.camera.fov_y_rad / 2) * cfg.camera.width / cfg.camera.height)
         valid[:, K:] = np.arange(k_clutter)[None, :] < counts[:, None]
         r[:, K:] = rng.uniform(1.0, cfg.max_range_m, (n, k_clutter))
         b[:, K:] = rng.uniform(-half_fov, half_fov, (n, k_clutter))
@@ -434,8 +506,15 @@ class EstimationLog:
         self.nees_sum, self.count = np.zeros(n), np.zeros(n)
         self.series: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (errors (N, 9), 3-sigma (N, 9))
 
-    def record(self, states: np.ndarray, ins, alive: np.ndarray) -> None:
+    def record(self, states: np.ndarray, ins, alive: np.ndarray, fused: bool = True) -> None:
+        """Add one step's errors of the live drones (``fused``: the sums in one compiled call; else numpy)."""
         s = FleetState(states)
+        if fused:
+            err, sd3 = log_errors(_c(ins.position_m), _c(ins.velocity_m_s), _c(ins.quat_wxyz), _c(ins.cov),
+                                  _c(s.position), _c(s.velocity), _c(s.rpy), np.ascontiguousarray(alive, dtype=bool),
+                                  self.sq_pos, self.sq_vel, self.sq_att, self.nees_sum, self.count)  # fmt: skip
+            self.series.append((err, sd3, alive.copy()))
+            return
         err, nees, sd = nav.navigation_errors(ins, s.position, s.velocity, s.rpy)
         m = alive.astype(float)
         sq = np.einsum("nkj,nkj->nk", err.reshape(-1, 3, 3), err.reshape(-1, 3, 3))  # (N, 3): pos, vel, att

@@ -1,4 +1,5 @@
-"""The env's per-step perception helpers compiled (numba): contact switches, odometry noise, detection gather.
+"""The env's per-step perception helpers compiled (numba): contact switches, odometry noise, the camera's scan
+and the INS's landmark fusion.
 
 Scalar loops over the drones doing what :class:`swarm.env.perception.FleetPerception` did in numpy (the same
 arithmetic, in the same order per drone): ``tests/test_perception.py`` and the seeded env runs hold the results.
@@ -11,7 +12,9 @@ import math
 import numba
 import numpy as np
 
+from swarm.agents.estimation.ins_kernels import env_step_fleet, landmark_fleet, nav_errors_fleet, rpy_fleet
 from swarm.geometry_kernels import wrap_angle_scalar
+from swarm.world.camera_landmark_kernels import planar_scan
 
 
 @numba.njit(cache=True)
@@ -135,3 +138,106 @@ def nearest_detections(valid, ids, range_m, az, el, alive, landmarks_3d, k, dept
             sg = depth_sigma_at_1m_m * r * r
             sig[i, j] = 1.0 if math.isnan(sg) else min(max(sg, -big), big)  # numpy's nan_to_num
     return ok, pts, rng, a, e, sig
+
+
+@numba.njit(cache=True)
+def camera_scan(az, el, range_m, valid, ids, mount, quat, miss_u, miss_probability, n_boxes, counts, clutter_r,
+                clutter_b, r, b, v, scan_ids, frame_valid) -> None:  # fmt: skip
+    """The scan the SLAM consumes from one camera frame per drone, every drone at once
+    (``FleetPerception.observe``): a detection is missed where its uniform draw ``miss_u`` (N, K) is under
+    ``miss_probability``; the frame's detections levelled with the drone's own attitude estimate (``quat``,
+    ``ins.euler_rpy``'s roll and pitch) as ``camera_landmark_kernels.planar_scan`` gives them in the first K
+    columns of ``r``, ``b``, ``v``, ``scan_ids`` (N, K + C); then ``counts[i]`` (at most C) clutter columns at
+    the drawn ``clutter_r``, ``clutter_b`` (N, C). ``frame_valid`` (N, K): the frame's detections not missed."""
+    n, K = valid.shape
+    C = clutter_r.shape[1]
+    drop = np.empty((n, K), dtype=np.bool_)
+    for i in range(n):
+        for k in range(K):
+            drop[i, k] = miss_u[i, k] < miss_probability
+            frame_valid[i, k] = valid[i, k] and not drop[i, k]
+    rpy = rpy_fleet(quat)
+    planar_scan(az, el, range_m, valid, ids, mount, rpy[:, :2], drop, n_boxes, r[:, :K], b[:, :K], v[:, :K],
+                scan_ids[:, :K])  # fmt: skip
+    for i in range(n):
+        for c in range(C):
+            v[i, K + c] = c < counts[i]
+            r[i, K + c] = clutter_r[i, c]
+            b[i, K + c] = clutter_b[i, c]
+            scan_ids[i, K + c] = -1
+
+
+@numba.njit(cache=True)
+def landmark_passes(valid, ids, range_m, az, el, alive, landmarks_3d, k, depth_sigma_at_1m_m, pos, vel, quat, ba,
+                    bg, bb, bm, cov, var_angle, mount, gate):  # fmt: skip
+    """The INS's camera update, every drone at once (``FleetPerception._slam_step``): the ``k`` nearest
+    detections (:func:`nearest_detections`) fused as ``ins.update_landmark_bearings`` fuses them (bearing,
+    elevation and range rows, ``var_angle``, the depth's variance, the camera centre ``mount``, the scan's
+    ``gate``), in two passes: the nearest first, then the rest, relinearised about the first's correction.
+    Returns the state arrays after both (the inputs where no pass had a detection to fuse)."""
+    ok, pts, rg, a, e, sig = nearest_detections(valid, ids, range_m, az, el, alive, landmarks_3d, k,
+                                                depth_sigma_at_1m_m)  # fmt: skip
+    n = ok.shape[0]
+    var_r = sig * sig
+    state = (pos, vel, quat, ba, bg, bb, bm, cov)
+    for first, last in ((0, 1), (1, k)):
+        m = np.zeros((n, k), dtype=np.bool_)
+        some = False
+        for i in range(n):
+            for j in range(first, last):
+                m[i, j] = ok[i, j]
+                some = some or ok[i, j]
+        if some:
+            out, _, _, _, _ = landmark_fleet(state[0], state[1], state[2], state[3], state[4], state[5], state[6],
+                                             state[7], pts, a, e, rg, var_angle, var_r, True, mount, m, gate)  # fmt: skip
+            state = out
+    return state
+
+
+@numba.njit(cache=True)
+def aid_step(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_height_m, sum_f, sum_w, dt,
+             gravity, quiet_force_m_s2, quiet_rate_rad_s, pos, vel, quat, ba, bg, bm, cquat, cba, cbg, cbb, ccov,
+             inv_tau, q_rates, baro_var, alive, z_baro, var_baro, z_mag, var_mag, var_zupt, yaw_rate_var,
+             odo_acc):  # fmt: skip
+    """The INS's once-per-step work before the camera, every drone at once (``FleetPerception.step_update``):
+    the step's mean IMU sample from its sums ``sum_f``, ``sum_w`` over ``dt`` (then zeroed); at rest where
+    alive, the contact switches (:func:`contact_switches`) closed and the sample quiet (specific force within
+    ``quiet_force_m_s2`` of gravity, rate under ``quiet_rate_rad_s``); ``ins_kernels.env_step_fleet`` on them
+    (``ins.env_step``: covariance, barometer, magnetometer, zero velocity at rest); then the planar odometry's
+    covariance over the step added to ``odo_acc`` (:func:`planar_odometry_cov`). Returns the new state arrays."""
+    n = states.shape[0]
+    contact = np.empty(n, dtype=np.bool_)
+    contact_switches(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_height_m, contact)
+    f_mean, w_mean = sum_f / dt, sum_w / dt
+    rest = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        f = math.sqrt(f_mean[i, 0] * f_mean[i, 0] + f_mean[i, 1] * f_mean[i, 1] + f_mean[i, 2] * f_mean[i, 2])
+        w = math.sqrt(w_mean[i, 0] * w_mean[i, 0] + w_mean[i, 1] * w_mean[i, 1] + w_mean[i, 2] * w_mean[i, 2])
+        rest[i] = alive[i] and contact[i] and abs(f - gravity) < quiet_force_m_s2 and w < quiet_rate_rad_s
+    for i in range(n):
+        for k in range(3):
+            sum_f[i, k] = 0.0
+            sum_w[i, k] = 0.0
+    out = env_step_fleet(pos, vel, quat, ba, bg, bm, cquat, cba, cbg, cbb, ccov, f_mean, w_mean, np.full(n, dt),
+                         gravity, inv_tau, q_rates, baro_var, alive, z_baro, var_baro, z_mag, var_mag, rest, var_zupt)  # fmt: skip
+    planar_odometry_cov(out[2], out[7], yaw_rate_var, dt, odo_acc)
+    return out
+
+
+@numba.njit(cache=True)
+def log_errors(
+    pos, vel, quat, cov, true_pos, true_vel, true_rpy, alive, sq_pos, sq_vel, sq_att, nees_sum, count
+):
+    """One step of ``EstimationLog.record``: ``ins_kernels.nav_errors_fleet`` against the true state and the sums of squared position, velocity and attitude errors, NEES and steps, each drone's weighted by
+    ``alive`` (added to in place). Returns the errors (N, 9) and their three sigmas (N, 9)."""
+    n = pos.shape[0]
+    err, nees, sd = nav_errors_fleet(pos, vel, quat, cov, true_pos, true_vel, true_rpy)
+    for i in range(n):
+        m = 1.0 if alive[i] else 0.0
+        e = err[i]
+        sq_pos[i] += m * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        sq_vel[i] += m * (e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
+        sq_att[i] += m * (e[6] * e[6] + e[7] * e[7] + e[8] * e[8])
+        nees_sum[i] += m * nees[i]
+        count[i] += m
+    return err, 3.0 * sd

@@ -302,7 +302,7 @@ _DIAG = np.arange(DIM)
 
 
 @functools.lru_cache(maxsize=64)
-def _noise_rates(config: InsConfig) -> np.ndarray:
+def noise_rates(config: InsConfig) -> np.ndarray:
     """(17,) continuous noise intensities of the error state (per second), IMU terms scaled."""
     k = config.imu_noise_scale
     q = np.zeros(DIM)
@@ -395,7 +395,7 @@ def ins_predict(
             _f(state.position_m), _f(state.velocity_m_s), _f(state.quat_wxyz), _f(state.accel_bias_m_s2),
             _f(state.gyro_bias_rad_s), _f(state.baro_bias_m), _f(state.cov), _f(accel_m_s2).reshape(n, 3),
             _f(gyro_rad_s).reshape(n, 3), _f(dt), float(config.gravity_m_s2),
-            1.0 / config.baro_bias_time_constant_s, _noise_rates(config), float(config.baro_bias_sigma_m**2),
+            1.0 / config.baro_bias_time_constant_s, noise_rates(config), float(config.baro_bias_sigma_m**2),
             _active(active, n),
         )  # fmt: skip
         return replace(state, position_m=pos, velocity_m_s=vel, quat_wxyz=quat, baro_bias_m=baro, cov=P)
@@ -428,7 +428,7 @@ def ins_predict(
     T += np.swapaxes(T, 1, 2).copy()
     T *= 0.5
     P += T
-    q_diag = _noise_rates(config) * dt[:, None]  # white-noise and random-walk terms: density^2 dt
+    q_diag = noise_rates(config) * dt[:, None]  # white-noise and random-walk terms: density^2 dt
     q_diag[:, BARO_BIAS] = config.baro_bias_sigma_m**2 * (1.0 - phi_b**2)  # exact Gauss-Markov
     P[:, _DIAG, _DIAG] += q_diag
     new = replace(state, position_m=pos, velocity_m_s=vel, quat_wxyz=quat, baro_bias_m=baro, cov=P)
@@ -756,7 +756,7 @@ def env_step(
         _f(nominal.gyro_bias_rad_s), _f(nominal.mag_offset_rad), _f(cov_state.quat_wxyz),
         _f(cov_state.accel_bias_m_s2), _f(cov_state.gyro_bias_rad_s), _f(cov_state.baro_bias_m), _f(cov_state.cov),
         _f(accel_m_s2).reshape(n, 3), _f(gyro_rad_s).reshape(n, 3), np.full(n, float(dt_s)),
-        float(config.gravity_m_s2), 1.0 / config.baro_bias_time_constant_s, _noise_rates(config),
+        float(config.gravity_m_s2), 1.0 / config.baro_bias_time_constant_s, noise_rates(config),
         float(config.baro_bias_sigma_m**2), _active(alive, n), _f(baro_m).reshape(n),
         _variance(baro_sigma_m, n) ** 2, _f(mag_yaw_rad).reshape(n), _variance(mag_sigma_rad, n) ** 2,
         _active(zero_velocity, n), float(_variance(zero_velocity_var, 1)[0]),
