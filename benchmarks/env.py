@@ -13,8 +13,9 @@ first second so the fleet flies (the peers always hover); ``--random`` sends uni
 (seeded), as an RL agent exploring does: most drones skid on their legs, armed, and the Drake plant then solves
 every leg contact.
 Both physics paths are measured: ``drake`` (the default: one ``MultibodyPlant``) and ``fast`` (the compiled
-batched path, :mod:`swarm.world.fleet_physics`); ``--threads 1 2`` also runs the fast path with its compiled
-control loop on two of numba's threads (the env's ``threads`` argument; labelled ``fast/2t``). Reported per case:
+batched path, :mod:`swarm.world.fleet_physics`); ``--threads 1 2`` also runs both on two of numba's threads (the
+env's ``threads`` argument: the fast path's compiled control loop and, on either path, the estimators' fused
+filter updates; labelled ``fast/2t``, ``drake/2t``). Reported per case:
 
 * ``RTF``: simulated seconds per wall second of ``env.step`` (construction and ``reset`` apart, as ``build_s``);
   with ``--repeats R`` every case (swarm and peers, size by size) runs R times and the fastest counts
@@ -107,8 +108,8 @@ def _best(rows: list[dict[str, Any]], key: tuple[str, ...]) -> list[dict[str, An
 
 
 def _cases(a) -> list[tuple[str, int]]:
-    """(physics, threads) of every swarm run per size: the Drake path once, the fast path per thread count."""
-    return [(ph, t) for ph in a.physics for t in (a.threads if ph == "fast" else a.threads[:1])]
+    """(physics, threads) of every swarm run per size: each path per thread count."""
+    return [(ph, t) for ph in a.physics for t in a.threads]
 
 
 def _fmt(x: float | None) -> str:
@@ -124,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--drake-max", type=int, default=100, help="largest fleet run on the Drake path")
     p.add_argument(
         "--threads", type=int, nargs="+", default=[1],
-        help="numba threads of the fast path's control loop (the env's threads argument), one run per count",
+        help="numba threads of the env (its threads argument), one run of each path per count",
     )  # fmt: skip
     p.add_argument("--seconds-scale", type=float, default=1.0)
     p.add_argument("--hover", action="store_true", help="climb for the first second: the fleet flies")

@@ -132,9 +132,10 @@ Arguments
 ``physics``                ``drake`` (default: the ``MultibodyPlant`` reference world; cameras render) or
                            ``fast`` (the compiled batched path, :mod:`swarm.world.fleet_physics`: same model,
                            held equal to Drake by tests; crashes by analytic rules; no camera frames)
-``threads``                numba threads sharing the fast path's drones in its compiled control loop (default
-                           1; 0: every core numba has, ``NUMBA_NUM_THREADS``); the flight is the same for any
-                           count. Keep 1 when running one env per core (vectorised RL envs)
+``threads``                numba threads sharing the drones in the fast path's compiled control loop and in
+                           the estimators' fused filter updates on either path (default 1; 0: every core numba
+                           has, ``NUMBA_NUM_THREADS``); the flight is the same for any count. Keep 1 when
+                           running one env per core (vectorised RL envs)
 ========================== ==============================================================================
 
 Version history

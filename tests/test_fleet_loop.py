@@ -109,14 +109,15 @@ def test_fused_loop_equals_the_python_loop(feedback, rates):
 @pytest.mark.skipif(max_threads() < 2, reason="numba has one thread here (NUMBA_NUM_THREADS)")
 def test_the_fused_loop_gives_the_same_flight_on_any_number_of_threads():
     """The compiled loop shares its drones among numba's threads (a prange over drones, each writing its own
-    rows): two threads fly the parity flight (a roof, a rotor failure, a disarm, a landing) bit for bit as one,
+    rows), and so do the fused perception's filter updates (blocks of drones): two threads fly the parity
+    flight (a roof, a rotor failure, a disarm, a landing; the controllers on the estimate) bit for bit as one,
     and the caller's thread count is restored after every step."""
     import numba
 
     before = numba.get_num_threads()
     one, landed_1, rew_1, _, used_1 = _flight(True, "estimate", (100.0, 100.0), threads=1)
     two, landed_2, rew_2, env_2, used_2 = _flight(True, "estimate", (100.0, 100.0), threads=2)
-    assert used_1 and used_2 and env_2.control.threads == 2
+    assert used_1 and used_2 and env_2.control.threads == 2 and env_2.perception.chunks == 2
     np.testing.assert_array_equal(one, two)
     np.testing.assert_array_equal(landed_1, landed_2)
     np.testing.assert_array_equal(rew_1, rew_2)

@@ -292,3 +292,51 @@ def test_compiled_equals_numpy_batched(association, min_hits, cap):
         assert tentative_seen > 0
     if cap is not None:
         assert d["dropped_total"] > 0
+
+
+@pytest.mark.parametrize(
+    ("association", "compiled"), [("nn", True), ("known", True), ("nn", False), ("jcbb", True)]
+)
+def test_predict_update_is_predict_then_update(association, compiled):
+    """``predict_update`` (prediction and association in one compiled call) against ``predict`` then
+    ``update``: the same pairings, map, covariances and counters, bit for bit (the same kernels, in turn)."""
+    rng = np.random.default_rng(17)
+    n, steps = 12, 30
+    cfg = SlamConfig(association=association, min_hits=2)
+    world = rng.uniform(-25, 25, (60, 2))
+    true = np.column_stack([rng.uniform(-8, 8, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    vel = np.column_stack([rng.uniform(0.5, 2.5, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.5, 0.5, n)])
+    one = BatchedEkfSlam(cfg, true, max_landmarks=8, compiled=compiled)
+    two = BatchedEkfSlam(cfg, true, max_landmarks=8, compiled=compiled)
+    for t in range(steps):
+        active = rng.random(n) > 0.1
+        u = vel + np.array([0.05, 0.05, 0.02]) * rng.standard_normal((n, 3))
+        u_cov = np.einsum("n,ij->nij", rng.uniform(0.5, 2.0, n), cfg.Q) if t % 2 else None
+        c, s = np.cos(true[:, 2]), np.sin(true[:, 2])
+        true[:, 0] += DT_S * (c * vel[:, 0] - s * vel[:, 1])
+        true[:, 1] += DT_S * (s * vel[:, 0] + c * vel[:, 1])
+        true[:, 2] = wrap_angle(true[:, 2] + DT_S * vel[:, 2])
+        ranges, bearings, valid, ids, *_ = fleet_scans(rng, true, world, clutter=1.5)
+        got = one.predict_update(u, DT_S, ranges, bearings, valid, ids, active=active, u_cov=u_cov)
+        two.predict(u, DT_S, active=active, u_cov=u_cov)
+        want = two.update(ranges, bearings, valid, ids, active=active)
+        np.testing.assert_array_equal(got, want, err_msg=f"pairings, step {t}")
+        for key, a in one.diagnostics().items():
+            np.testing.assert_array_equal(a, two.diagnostics()[key], err_msg=f"{key}, step {t}")
+        np.testing.assert_array_equal(one.pose, two.pose)
+        np.testing.assert_array_equal(one.pose_cov, two.pose_cov)
+        for i in range(n):
+            np.testing.assert_array_equal(one.covariance(i), two.covariance(i))
+    assert one.landmark_count.sum() > n and one.diagnostics()["dropped_total"] > 0  # maps built, then full
+
+
+def test_predict_update_checks_everything_before_it_changes_anything():
+    slam = BatchedEkfSlam(SlamConfig(association="known"), np.zeros((3, 3)))
+    before = slam.pose.copy(), slam.pose_cov.copy()
+    with pytest.raises(ValueError, match=r"^bearings: "):
+        slam.predict_update(np.ones((3, 3)), 0.1, np.ones((3, 4)), np.ones((3, 5)), np.ones((3, 4), bool),
+                            np.ones((3, 4), int))  # fmt: skip
+    with pytest.raises(ValueError, match=r"^ids: "):
+        slam.predict_update(np.ones((3, 3)), 0.1, np.ones((3, 4)), np.ones((3, 4)), np.ones((3, 4), bool))
+    np.testing.assert_array_equal(slam.pose, before[0])  # nothing predicted
+    np.testing.assert_array_equal(slam.pose_cov, before[1])

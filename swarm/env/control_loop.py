@@ -73,10 +73,12 @@ class FleetControl:
             speeds = [self.period(physics, perception, sp_groups, mass_kg, off, rotor_failed, alive, t, clock)
                       for t in times]  # fmt: skip
             return np.stack(speeds), times[-1]
+        args = (physics, perception, self.cstate, sp, mass_kg, off, rotor_failed, alive, self.last_velocity, times,
+                self.dt_s, self.truth_feedback, clock)  # fmt: skip
+        if self._kernel.external:  # the Drake path: no parallel kernel to give threads to
+            return self._kernel.run(*args), times[-1]
         with fleet_threads(self.threads):
-            speeds = self._kernel.run(physics, perception, self.cstate, sp, mass_kg, off, rotor_failed, alive,
-                                      self.last_velocity, times, self.dt_s, self.truth_feedback, clock)  # fmt: skip
-        return speeds, times[-1]
+            return self._kernel.run(*args), times[-1]
 
     def position(self, states: np.ndarray, perception) -> np.ndarray:
         """(N, 3) the position the controllers fly on: the INS's estimate, or the true ``states`` (N, 12)."""

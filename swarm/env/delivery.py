@@ -127,9 +127,8 @@ class DeliveryEnv(ParallelEnv):
         self._physics = self._physics or make_physics(w, self.physics_kind)
         self._physics.reset(int(rng_physics.integers(2**31 - 1)))
         states = FleetState(self._physics.states())
-        self.perception = FleetPerception(
-            w, states.array, rng_sensors, slam=self.slam_kind, association=self.association
-        )
+        self.perception = FleetPerception(w, states.array, rng_sensors, slam=self.slam_kind,
+                                          association=self.association, threads=self.control.threads)  # fmt: skip
         self.board = RequestBoard.from_scenario(
             sc, rng_board, random_rate_per_min=self.random_requests_per_min
         )

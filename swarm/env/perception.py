@@ -55,6 +55,7 @@ from swarm.env.perception_kernels import (
     planar_pose,
     slam_odometry,
 )
+from swarm.jit import fleet_threads, max_threads
 from swarm.world.barometer import Barometer, BarometerConfig
 from swarm.world.camera import CameraConfig
 from swarm.world.camera_landmarks import (
@@ -105,6 +106,9 @@ class FleetPerception:
         compiled: The camera frame and the batched EKF-SLAM in their compiled kernels (default) or in numpy
             (the reference paths; the same results to rounding).
 
+        threads: numba's threads the fused calls' filter updates share the drones among (0: every one,
+            :func:`swarm.jit.max_threads`; the same result for any count).
+
     With ``compiled``, the per-step work around the filters also runs fused (``fused``, True): the INS's aids
     (contact switches, rest, covariance, barometer, magnetometer, zero velocity, odometry noise) in one compiled
     call, the camera's scan with its clutter in one, its two INS passes in one, and the estimation log's sums in
@@ -113,7 +117,7 @@ class FleetPerception:
     """
 
     def __init__(self, world, start_states: np.ndarray, rng: np.random.Generator, *, slam: str = "ekf",
-                 association: str = "nn", compiled: bool = True) -> None:  # fmt: skip
+                 association: str = "nn", compiled: bool = True, threads: int = 1) -> None:  # fmt: skip
         sc = world.scenario
         s = sc.sensors
         n = world.n
@@ -166,6 +170,10 @@ class FleetPerception:
         self.association = association
         self.compiled = bool(compiled)
         self.fused = self.compiled  # the per-step glue fused into a few compiled calls (False: call by call)
+        self.threads = int(threads)
+        self.chunks = (
+            max_threads() if self.threads == 0 else self.threads
+        )  # blocks of drones of the fused filters
         self.slam_period_s = 1.0 / sc.rates.slam_hz
         self._slam_next_t = self.slam_period_s
         self._slam_anchor = np.ascontiguousarray(st[:, [0, 1, 5]])  # INS pose at the previous SLAM update
@@ -237,6 +245,12 @@ class FleetPerception:
         """Covariance propagation over the step, then the aids (baro, mag, contact, SLAM fix)."""
         if self._sum_t <= 0.0:
             return
+        if self.threads != 1 and self.fused:
+            with fleet_threads(self.threads):
+                return self._step_update(states, alive, t_s)
+        return self._step_update(states, alive, t_s)
+
+    def _step_update(self, states: np.ndarray, alive: np.ndarray, t_s: float) -> None:
         dt = self._sum_t
         self._sum_t = 0.0
         rng = self.rng_aid
@@ -273,7 +287,7 @@ class FleetPerception:
                               ins.gyro_bias_rad_s, ins.mag_offset_rad, cs.quat_wxyz, cs.accel_bias_m_s2,
                               cs.gyro_bias_rad_s, cs.baro_bias_m, cs.cov)),
             inv_tau, q_rates, baro_var, np.ascontiguousarray(alive, dtype=bool), _c(z_baro), var_baro, _c(yaw_mag),
-            var_mag, var_zupt, yaw_rate_var, self._slam_odo_cov,
+            var_mag, var_zupt, yaw_rate_var, self._slam_odo_cov, self.chunks,
         )  # fmt: skip
         self._slam_t += dt
         return nav.InsState(position_m=pos, velocity_m_s=vel, quat_wxyz=quat, accel_bias_m_s2=ba, gyro_bias_rad_s=bg,
@@ -347,7 +361,7 @@ class FleetPerception:
                 *(_c(a) for a in (ins.position_m, ins.velocity_m_s, ins.quat_wxyz, ins.accel_bias_m_s2,
                                   ins.gyro_bias_rad_s, ins.baro_bias_m, ins.mag_offset_rad, ins.cov)),
                 float(self.camera.bearing_sigma_rad) ** 2, np.asarray(frame.mount_xyz_m, dtype=float),
-                float(LANDMARK_GATE_NIS * 3 * k),
+                float(LANDMARK_GATE_NIS * 3 * k), self.chunks,
             )  # fmt: skip
             ins = nav.InsState(position_m=pos, velocity_m_s=vel, quat_wxyz=quat, accel_bias_m_s2=ba,
                                gyro_bias_rad_s=bg, baro_bias_m=bb, mag_offset_rad=bm, cov=cov)  # fmt: skip
@@ -369,7 +383,10 @@ class FleetPerception:
                     mount_xyz_m=frame.mount_xyz_m, gate_nis=LANDMARK_GATE_NIS * 3 * k,
                 )  # fmt: skip
         # the SLAM (the paper's map and its own pose), on the same detections, predicted with the INS's motion
-        if self.slams is not None:
+        if self.slams is not None and self.fused:  # the same, the prediction and association in one call
+            self.slams.predict_update(u, dt, r, b, valid, ids if self.association == "known" else None, active=alive,
+                                      u_cov=u_cov)  # fmt: skip
+        elif self.slams is not None:
             self.slams.predict(u, dt, active=alive, u_cov=u_cov)
             self.slams.update(r, b, valid, ids if self.association == "known" else None, active=alive)
         elif self.isams is not None:

@@ -167,14 +167,15 @@ def camera_scan(az, el, range_m, valid, ids, mount, quat, miss_u, miss_probabili
             scan_ids[i, K + c] = -1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def landmark_passes(valid, ids, range_m, az, el, alive, landmarks_3d, k, depth_sigma_at_1m_m, pos, vel, quat, ba,
-                    bg, bb, bm, cov, var_angle, mount, gate):  # fmt: skip
+                    bg, bb, bm, cov, var_angle, mount, gate, chunks):  # fmt: skip
     """The INS's camera update, every drone at once (``FleetPerception._slam_step``): the ``k`` nearest
     detections (:func:`nearest_detections`) fused as ``ins.update_landmark_bearings`` fuses them (bearing,
     elevation and range rows, ``var_angle``, the depth's variance, the camera centre ``mount``, the scan's
     ``gate``), in two passes: the nearest first, then the rest, relinearised about the first's correction.
-    Returns the state arrays after both (the inputs where no pass had a detection to fuse)."""
+    Returns the state arrays after both (the inputs where no pass had a detection to fuse). The updates run
+    in ``chunks`` blocks of drones on numba's threads (the same result for any count)."""
     ok, pts, rg, a, e, sig = nearest_detections(valid, ids, range_m, az, el, alive, landmarks_3d, k,
                                                 depth_sigma_at_1m_m)  # fmt: skip
     n = ok.shape[0]
@@ -188,38 +189,61 @@ def landmark_passes(valid, ids, range_m, az, el, alive, landmarks_3d, k, depth_s
                 m[i, j] = ok[i, j]
                 some = some or ok[i, j]
         if some:
-            out, _, _, _, _ = landmark_fleet(state[0], state[1], state[2], state[3], state[4], state[5], state[6],
-                                             state[7], pts, a, e, rg, var_angle, var_r, True, mount, m, gate)  # fmt: skip
+            out = (np.empty_like(pos), np.empty_like(vel), np.empty_like(quat), np.empty_like(ba), np.empty_like(bg),
+                   np.empty_like(bb), np.empty_like(bm), np.empty_like(cov))  # fmt: skip
+            nc = max(1, min(chunks, n))
+            for c in numba.prange(nc):
+                lo, hi = (n * c) // nc, (n * (c + 1)) // nc
+                o, _, _, _, _ = landmark_fleet(state[0][lo:hi], state[1][lo:hi], state[2][lo:hi], state[3][lo:hi],
+                                               state[4][lo:hi], state[5][lo:hi], state[6][lo:hi], state[7][lo:hi],
+                                               pts[lo:hi], a[lo:hi], e[lo:hi], rg[lo:hi], var_angle, var_r[lo:hi],
+                                               True, mount, m[lo:hi], gate)  # fmt: skip
+                out[0][lo:hi], out[1][lo:hi], out[2][lo:hi], out[3][lo:hi] = o[0], o[1], o[2], o[3]
+                out[4][lo:hi], out[5][lo:hi], out[6][lo:hi], out[7][lo:hi] = o[4], o[5], o[6], o[7]
             state = out
     return state
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def aid_step(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_height_m, sum_f, sum_w, dt,
              gravity, quiet_force_m_s2, quiet_rate_rad_s, pos, vel, quat, ba, bg, bm, cquat, cba, cbg, cbb, ccov,
              inv_tau, q_rates, baro_var, alive, z_baro, var_baro, z_mag, var_mag, var_zupt, yaw_rate_var,
-             odo_acc):  # fmt: skip
+             odo_acc, chunks):  # fmt: skip
     """The INS's once-per-step work before the camera, every drone at once (``FleetPerception.step_update``):
     the step's mean IMU sample from its sums ``sum_f``, ``sum_w`` over ``dt`` (then zeroed); at rest where
     alive, the contact switches (:func:`contact_switches`) closed and the sample quiet (specific force within
     ``quiet_force_m_s2`` of gravity, rate under ``quiet_rate_rad_s``); ``ins_kernels.env_step_fleet`` on them
     (``ins.env_step``: covariance, barometer, magnetometer, zero velocity at rest); then the planar odometry's
-    covariance over the step added to ``odo_acc`` (:func:`planar_odometry_cov`). Returns the new state arrays."""
+    covariance over the step added to ``odo_acc`` (:func:`planar_odometry_cov`). Returns the new state arrays.
+
+    The filter's work runs in ``chunks`` blocks of drones on numba's threads (the drones' filters are
+    independent: the same result for any count)."""
     n = states.shape[0]
     contact = np.empty(n, dtype=np.bool_)
     contact_switches(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_height_m, contact)
-    f_mean, w_mean = sum_f / dt, sum_w / dt
+    f_mean, w_mean = np.empty((n, 3)), np.empty((n, 3))
     rest = np.empty(n, dtype=np.bool_)
     for i in range(n):
+        for k in range(3):
+            f_mean[i, k] = sum_f[i, k] / dt
+            w_mean[i, k] = sum_w[i, k] / dt
+            sum_f[i, k] = 0.0
+            sum_w[i, k] = 0.0
         f = math.sqrt(f_mean[i, 0] * f_mean[i, 0] + f_mean[i, 1] * f_mean[i, 1] + f_mean[i, 2] * f_mean[i, 2])
         w = math.sqrt(w_mean[i, 0] * w_mean[i, 0] + w_mean[i, 1] * w_mean[i, 1] + w_mean[i, 2] * w_mean[i, 2])
         rest[i] = alive[i] and contact[i] and abs(f - gravity) < quiet_force_m_s2 and w < quiet_rate_rad_s
-    for i in range(n):
-        for k in range(3):
-            sum_f[i, k] = 0.0
-            sum_w[i, k] = 0.0
-    out = env_step_fleet(pos, vel, quat, ba, bg, bm, cquat, cba, cbg, cbb, ccov, f_mean, w_mean, np.full(n, dt),
-                         gravity, inv_tau, q_rates, baro_var, alive, z_baro, var_baro, z_mag, var_mag, rest, var_zupt)  # fmt: skip
+    dts = np.full(n, dt)
+    out = (np.empty_like(pos), np.empty_like(vel), np.empty_like(quat), np.empty_like(ba), np.empty_like(bg),
+           np.empty_like(cbb), np.empty_like(bm), np.empty_like(ccov))  # fmt: skip
+    m = max(1, min(chunks, n))
+    for c in numba.prange(m):
+        a, b = (n * c) // m, (n * (c + 1)) // m
+        o = env_step_fleet(pos[a:b], vel[a:b], quat[a:b], ba[a:b], bg[a:b], bm[a:b], cquat[a:b], cba[a:b], cbg[a:b],
+                           cbb[a:b], ccov[a:b], f_mean[a:b], w_mean[a:b], dts[a:b], gravity, inv_tau, q_rates,
+                           baro_var, alive[a:b], z_baro[a:b], var_baro[a:b], z_mag[a:b], var_mag[a:b], rest[a:b],
+                           var_zupt)  # fmt: skip
+        out[0][a:b], out[1][a:b], out[2][a:b], out[3][a:b] = o[0], o[1], o[2], o[3]
+        out[4][a:b], out[5][a:b], out[6][a:b], out[7][a:b] = o[4], o[5], o[6], o[7]
     planar_odometry_cov(out[2], out[7], yaw_rate_var, dt, odo_acc)
     return out
 

@@ -449,6 +449,44 @@ class BatchedEkfSlam:
         self.mu[sel, :3] = new
         self.step[sel] += 1
 
+    def predict_update(
+        self,
+        u: np.ndarray,
+        dt_s: float,
+        ranges: np.ndarray,
+        bearings: np.ndarray,
+        valid: np.ndarray,
+        ids: np.ndarray | None = None,
+        active: np.ndarray | None = None,
+        u_cov: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """:meth:`predict` then :meth:`update` (the same arguments, results and errors), the prediction and the
+        association in one compiled call where both run compiled."""
+        if not self.compiled or self._fallback is not None:
+            self.predict(u, dt_s, active=active, u_cov=u_cov)
+            return self.update(ranges, bearings, valid, ids, active=active)
+        n = self.n
+        u = _floats("u", u, (n, 3))
+        try:
+            dt = float(dt_s)
+        except (TypeError, ValueError):
+            raise SwarmInputError("dt_s", f"must be a number, got {dt_s!r}") from None
+        if not np.isfinite(dt):
+            raise SwarmInputError("dt_s", f"must be finite, got {dt_s}")
+        act = self._active(active)
+        Q = self.config.Q if u_cov is None else _floats("u_cov", u_cov, (n, 3, 3))
+        r, b, mask, ids, known = self._scan(ranges, bearings, valid, ids, act)
+        Qn = np.ascontiguousarray(np.broadcast_to(Q, (n, 3, 3)), dtype=float)
+        r, b, lids, slot, new = self._association_arrays(r, b, mask, ids if known else None)
+        cfg = self.config
+        kernels.predict_associate_fleet(
+            self.mu, self.P, self.count, self.slot_ids, self.step, u, dt, Qn, act, r, b, mask, lids, known,
+            self._gate, self._explained, cfg.candidate_radius_m, np.asarray(cfg.R, float), cfg.min_hits,
+            cfg.tentative_radius_m, cfg.tentative_window_steps, self._tent_pts, self._tent_hits, self._tent_last,
+            self._tent_n, slot, new,
+        )  # fmt: skip
+        return self._correct_compiled(r, b, mask, lids, slot, new)
+
     def update(
         self,
         ranges: np.ndarray,
@@ -464,28 +502,11 @@ class BatchedEkfSlam:
         with or started (-1: none, including dropped new landmarks).
         """
         n = self.n
-        r = _floats("ranges", ranges, (n, None), finite=False)
-        k = r.shape[1]
-        b = _floats("bearings", bearings, (n, k), finite=False)
-        v = _bools("valid", valid, (n, k))
         act = self._active(active)
-        known = self.config.association == "known"
-        if ids is not None:
-            ids = _ints("ids", ids, (n, k))
-        elif known:
-            raise SwarmInputError(
-                "ids", "association 'known' needs landmark ids", "pass ids (N, K) or use nn"
-            )
-        mask = v & act[:, None]
-        if not np.all(np.isfinite(r[mask])):
-            raise SwarmInputError("ranges", "valid entries must be finite")
-        if not np.all(np.isfinite(b[mask])):
-            raise SwarmInputError("bearings", "valid entries must be finite")
+        r, b, mask, ids, known = self._scan(ranges, bearings, valid, ids, act)
+        k = r.shape[1]
+        v = np.asarray(valid)
         out = np.full((n, k), -1, dtype=np.int64)
-        self._nis[act] = np.nan
-        self._nis_dof[act] = 0
-        self._paired[act] = 0
-        self._new[act] = 0
         if self._fallback is not None:
             self._update_per_drone(r, b, v, ids, act, out)
             return out
@@ -515,25 +536,60 @@ class BatchedEkfSlam:
         out[drones] = sub
         return out
 
-    def _update_compiled(self, r, b, mask, ids, known) -> np.ndarray:
-        """``update`` in the compiled kernels: association, then growth of the slots, then correction."""
-        cfg = self.config
+    def _scan(self, ranges, bearings, valid, ids, act):
+        """``update``'s checks of one padded scan: ``(r, b, mask, ids, known)``, ``mask`` the valid entries of
+        active drones; the per-update counters of the active drones reset."""
+        n = self.n
+        r = _floats("ranges", ranges, (n, None), finite=False)
+        k = r.shape[1]
+        b = _floats("bearings", bearings, (n, k), finite=False)
+        v = _bools("valid", valid, (n, k))
+        known = self.config.association == "known"
+        if ids is not None:
+            ids = _ints("ids", ids, (n, k))
+        elif known:
+            raise SwarmInputError(
+                "ids", "association 'known' needs landmark ids", "pass ids (N, K) or use nn"
+            )
+        mask = v & act[:, None]
+        if not np.all(np.isfinite(r[mask])):
+            raise SwarmInputError("ranges", "valid entries must be finite")
+        if not np.all(np.isfinite(b[mask])):
+            raise SwarmInputError("bearings", "valid entries must be finite")
+        self._nis[act] = np.nan
+        self._nis_dof[act] = 0
+        self._paired[act] = 0
+        self._new[act] = 0
+        return r, b, mask, ids, known
+
+    def _association_arrays(self, r, b, mask, ids):
+        """The compiled association's inputs and outputs: ``(r, b, lids, slot, new)``; the tentative arrays
+        given room for every detection to start one."""
         n, k = r.shape
         r = np.where(mask, r, 0.0)
         b = np.where(mask, b, 0.0)
         lids = np.full((n, k), -1, dtype=np.int64) if ids is None else ids
         need = int(self._tent_n.max()) + k
-        if not known and self._tent_pts.shape[1] < need:  # room for every detection to start a tentative one
+        if self.config.association != "known" and self._tent_pts.shape[1] < need:
             grow = need - self._tent_pts.shape[1]
             self._tent_pts = np.concatenate([self._tent_pts, np.zeros((n, grow, 2))], axis=1)
             self._tent_hits = np.concatenate([self._tent_hits, np.zeros((n, grow), np.int64)], axis=1)
             self._tent_last = np.concatenate([self._tent_last, np.zeros((n, grow), np.int64)], axis=1)
-        slot = np.empty((n, k), dtype=np.int64)
-        new = np.empty((n, k), dtype=bool)
+        return r, b, lids, np.empty((n, k), dtype=np.int64), np.empty((n, k), dtype=bool)
+
+    def _update_compiled(self, r, b, mask, ids, known) -> np.ndarray:
+        """``update`` in the compiled kernels: association, then growth of the slots, then correction."""
+        cfg = self.config
+        r, b, lids, slot, new = self._association_arrays(r, b, mask, ids)
         kernels.associate_fleet(self.mu, self.P, self.count, self.slot_ids, self.step, r, b, mask, lids, known,
                                 self._gate, self._explained, cfg.candidate_radius_m, np.asarray(cfg.R, float),
                                 cfg.min_hits, cfg.tentative_radius_m, cfg.tentative_window_steps, self._tent_pts,
                                 self._tent_hits, self._tent_last, self._tent_n, slot, new)  # fmt: skip
+        return self._correct_compiled(r, b, mask, lids, slot, new)
+
+    def _correct_compiled(self, r, b, mask, lids, slot, new) -> np.ndarray:
+        """Growth of the slots for the new landmarks, then the compiled correction; the slots per detection."""
+        n, k = r.shape
         new &= mask
         if new.any():
             need = int(np.minimum(self.count + new.sum(axis=1), self.max_landmarks).max())

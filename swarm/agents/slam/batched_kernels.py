@@ -304,6 +304,16 @@ def associate_fleet(mu, P, count, slot_ids, step, r, b, mask, ids, known, gate, 
 
 
 @numba.njit(cache=True)
+def predict_associate_fleet(mu, P, count, slot_ids, step, u, dt, Q, act, r, b, mask, ids, known, gate, explained,
+                            cand_radius, R, min_hits, tent_radius, window, tent_pts, tent_hits, tent_last, tent_n,
+                            slot, new):  # fmt: skip
+    """:func:`predict_fleet` then :func:`associate_fleet` in one call (``BatchedEkfSlam.predict_update``)."""
+    predict_fleet(mu, P, count, step, u, dt, Q, act)
+    associate_fleet(mu, P, count, slot_ids, step, r, b, mask, ids, known, gate, explained, cand_radius, R, min_hits,
+                    tent_radius, window, tent_pts, tent_hits, tent_last, tent_n, slot, new)  # fmt: skip
+
+
+@numba.njit(cache=True)
 def _cholesky_solve(S, B):
     """``S^-1 B`` for symmetric positive definite ``S`` (in place in ``B``); False if not positive definite."""
     m = S.shape[0]
