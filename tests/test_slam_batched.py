@@ -233,6 +233,21 @@ def test_bad_input_names_the_argument(call, field):
         call(slam)
 
 
+def _moves(rng, steps, cfg, world, true, vel):
+    """Per step: ``(t, active, u, u_cov, (ranges, bearings, valid, ids))`` of a fleet driving at ``vel`` (``true``
+    moved in place), 10 % of the drones inactive, a per-drone odometry covariance every other step."""
+    n = len(true)
+    for t in range(steps):
+        active = rng.random(n) > 0.1
+        u = vel + np.array([0.05, 0.05, 0.02]) * rng.standard_normal((n, 3))
+        u_cov = np.einsum("n,ij->nij", rng.uniform(0.5, 2.0, n), cfg.Q) if t % 2 else None
+        c, s = np.cos(true[:, 2]), np.sin(true[:, 2])
+        true[:, 0] += DT_S * (c * vel[:, 0] - s * vel[:, 1])
+        true[:, 1] += DT_S * (s * vel[:, 0] + c * vel[:, 1])
+        true[:, 2] = wrap_angle(true[:, 2] + DT_S * vel[:, 2])
+        yield t, active, u, u_cov, fleet_scans(rng, true, world, clutter=1.5)[:4]
+
+
 @pytest.mark.parametrize(
     ("association", "min_hits", "cap"), [("nn", 3, None), ("nn", 2, 12), ("known", 3, 9)]
 )
@@ -253,15 +268,7 @@ def test_compiled_equals_numpy_batched(association, min_hits, cap):
     fast = BatchedEkfSlam(cfg, true, max_landmarks=big, compiled=True)
     ref = BatchedEkfSlam(cfg, true, max_landmarks=big, compiled=False)
     tentative_seen = paired_total = 0
-    for t in range(steps):
-        active = rng.random(n) > 0.1
-        u = vel + np.array([0.05, 0.05, 0.02]) * rng.standard_normal((n, 3))
-        u_cov = np.einsum("n,ij->nij", rng.uniform(0.5, 2.0, n), cfg.Q) if t % 2 else None
-        c, s = np.cos(true[:, 2]), np.sin(true[:, 2])
-        true[:, 0] += DT_S * (c * vel[:, 0] - s * vel[:, 1])
-        true[:, 1] += DT_S * (s * vel[:, 0] + c * vel[:, 1])
-        true[:, 2] = wrap_angle(true[:, 2] + DT_S * vel[:, 2])
-        ranges, bearings, valid, ids, *_ = fleet_scans(rng, true, world, clutter=1.5)
+    for t, active, u, u_cov, (ranges, bearings, valid, ids) in _moves(rng, steps, cfg, world, true, vel):
         for slam in (fast, ref):
             slam.predict(u, DT_S, active=active, u_cov=u_cov)
         got = fast.update(ranges, bearings, valid, ids, active=active)
@@ -308,15 +315,7 @@ def test_predict_update_is_predict_then_update(association, compiled):
     vel = np.column_stack([rng.uniform(0.5, 2.5, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.5, 0.5, n)])
     one = BatchedEkfSlam(cfg, true, max_landmarks=8, compiled=compiled)
     two = BatchedEkfSlam(cfg, true, max_landmarks=8, compiled=compiled)
-    for t in range(steps):
-        active = rng.random(n) > 0.1
-        u = vel + np.array([0.05, 0.05, 0.02]) * rng.standard_normal((n, 3))
-        u_cov = np.einsum("n,ij->nij", rng.uniform(0.5, 2.0, n), cfg.Q) if t % 2 else None
-        c, s = np.cos(true[:, 2]), np.sin(true[:, 2])
-        true[:, 0] += DT_S * (c * vel[:, 0] - s * vel[:, 1])
-        true[:, 1] += DT_S * (s * vel[:, 0] + c * vel[:, 1])
-        true[:, 2] = wrap_angle(true[:, 2] + DT_S * vel[:, 2])
-        ranges, bearings, valid, ids, *_ = fleet_scans(rng, true, world, clutter=1.5)
+    for t, active, u, u_cov, (ranges, bearings, valid, ids) in _moves(rng, steps, cfg, world, true, vel):
         got = one.predict_update(u, DT_S, ranges, bearings, valid, ids, active=active, u_cov=u_cov)
         two.predict(u, DT_S, active=active, u_cov=u_cov)
         want = two.update(ranges, bearings, valid, ids, active=active)

@@ -398,15 +398,7 @@ class BatchedEkfSlam:
         ``u_cov`` ``(N, 3, 3)``: this step's odometry covariance per drone (default ``config.Q``).
         """
         n = self.n
-        u = _floats("u", u, (n, 3))
-        try:
-            dt = float(dt_s)
-        except (TypeError, ValueError):
-            raise SwarmInputError("dt_s", f"must be a number, got {dt_s!r}") from None
-        if not np.isfinite(dt):
-            raise SwarmInputError("dt_s", f"must be finite, got {dt_s}")
-        act = self._active(active)
-        Q = None if u_cov is None else _floats("u_cov", u_cov, (n, 3, 3))
+        u, dt, act, Q = self._odometry(u, dt_s, active, u_cov)
         if self._fallback is not None:
             for i in np.flatnonzero(act):
                 self._fallback[i].predict(u[i], dt, None if Q is None else Q[i])
@@ -466,15 +458,8 @@ class BatchedEkfSlam:
             self.predict(u, dt_s, active=active, u_cov=u_cov)
             return self.update(ranges, bearings, valid, ids, active=active)
         n = self.n
-        u = _floats("u", u, (n, 3))
-        try:
-            dt = float(dt_s)
-        except (TypeError, ValueError):
-            raise SwarmInputError("dt_s", f"must be a number, got {dt_s!r}") from None
-        if not np.isfinite(dt):
-            raise SwarmInputError("dt_s", f"must be finite, got {dt_s}")
-        act = self._active(active)
-        Q = self.config.Q if u_cov is None else _floats("u_cov", u_cov, (n, 3, 3))
+        u, dt, act, Q = self._odometry(u, dt_s, active, u_cov)
+        Q = self.config.Q if Q is None else Q
         r, b, mask, ids, known = self._scan(ranges, bearings, valid, ids, act)
         Qn = np.ascontiguousarray(np.broadcast_to(Q, (n, 3, 3)), dtype=float)
         r, b, lids, slot, new = self._association_arrays(r, b, mask, ids if known else None)
@@ -535,6 +520,18 @@ class BatchedEkfSlam:
         np.put_along_axis(sub, order, res, axis=1)
         out[drones] = sub
         return out
+
+    def _odometry(self, u, dt_s, active, u_cov):
+        """``predict``'s checks: ``(u, dt, act, Q)``, ``Q`` None where ``u_cov`` is."""
+        u = _floats("u", u, (self.n, 3))
+        try:
+            dt = float(dt_s)
+        except (TypeError, ValueError):
+            raise SwarmInputError("dt_s", f"must be a number, got {dt_s!r}") from None
+        if not np.isfinite(dt):
+            raise SwarmInputError("dt_s", f"must be finite, got {dt_s}")
+        act = self._active(active)
+        return u, dt, act, None if u_cov is None else _floats("u_cov", u_cov, (self.n, 3, 3))
 
     def _scan(self, ranges, bearings, valid, ids, act):
         """``update``'s checks of one padded scan: ``(r, b, mask, ids, known)``, ``mask`` the valid entries of
