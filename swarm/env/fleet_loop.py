@@ -22,7 +22,9 @@ threads, :func:`swarm.jit.fleet_threads`, each drone with scratch of its own), e
 
 On the Drake path the world steps outside numba: each period runs :func:`command_fleet` (steps 1's
 controller for every drone), the plant's ``advance``, then :func:`sense_fleet` (steps 3 and 4), the same
-per-drone functions (:func:`command_drone`, :func:`sense_drone`) the fast path's loop calls.
+per-drone functions (:func:`command_drone`, :func:`sense_drone`) the fast path's loop calls; a period's
+sensors and the next period's controller run in one call (:func:`sense_command_fleet`, booked to the clock's
+``sensors`` stage).
 
 ``tests/test_fleet_loop.py`` holds both fused paths equal to the Python loop (to 1e-9) over seeded flights.
 """
@@ -192,13 +194,24 @@ def sense_fleet(now, dt_s, gravity, last_vel, q_prev, m, imu_draws, imu_scales, 
                     w_true)  # fmt: skip
 
 
+@numba.njit(cache=True)
+def sense_command_fleet(now, dt_s, gravity, last_vel, q_prev, m, imu_draws, imu_scales, accel_bias, gyro_bias, accel,
+                        gyro, ins_pos, ins_vel, ins_quat, ins_accel_bias, ins_gyro_bias, alive, sum_f, sum_w, f_true,
+                        w_true, truth_feedback, G, P, cs, sp, mass_kg, off, rotor_failed, fb, cmd):  # fmt: skip
+    """:func:`sense_fleet` at a period's end, then :func:`command_fleet` for the next period, in one call."""
+    sense_fleet(now, dt_s, gravity, last_vel, q_prev, m, imu_draws, imu_scales, accel_bias, gyro_bias, accel, gyro,
+                ins_pos, ins_vel, ins_quat, ins_accel_bias, ins_gyro_bias, alive, sum_f, sum_w, f_true, w_true)  # fmt: skip
+    command_fleet(truth_feedback, G, P, cs, now, sp, mass_kg, off, rotor_failed, ins_pos, ins_vel, ins_quat, gyro,
+                  ins_gyro_bias, fb, cmd)  # fmt: skip
+
+
 class FusedControlLoop:
     """An env step's control periods with the compiled controller of every group, in compiled calls.
 
     On the fast path (:class:`~swarm.world.fleet_physics.FleetPhysics`) the whole step is one
-    :func:`control_periods` call. On an external world (the Drake plant) each period is three calls:
-    :func:`command_fleet`, the world's ``advance``, :func:`sense_fleet` (the world steps between the
-    controller and the sensors). Built by :meth:`build` once per env (the per-drone packed gains); :meth:`run`
+    :func:`control_periods` call. On an external world (the Drake plant) each period is :func:`command_fleet`,
+    the world's ``advance``, :func:`sense_fleet` (the world steps between the controller and the sensors),
+    with the sensors of one period and the controller of the next in one call (:func:`sense_command_fleet`). Built by :meth:`build` once per env (the per-drone packed gains); :meth:`run`
     reads the physics' and perception's arrays afresh on every call (a reset replaces them).
     """
 
@@ -285,16 +298,22 @@ def _run_external(loop, physics, perception, cs, sp, mass_kg, off, rotor_failed,
     speeds = np.empty((k, n, 4))
     states = physics.state_rows_view()  # read in place each period (the bridge's buffer, updated by advance)
     clock.lap("physics")
+    command_fleet(truth_feedback, loop.G, loop.P, cs, states, sp, mass_kg, off, rotor_failed, ins.position_m,
+                  ins.velocity_m_s, ins.quat_wxyz, imu.gyro, ins_gb, fb, cmd)  # fmt: skip
+    clock.lap("controller")
     for j, t_s in enumerate(times_s):
-        command_fleet(truth_feedback, loop.G, loop.P, cs, states, sp, mass_kg, off, rotor_failed, ins.position_m,
-                      ins.velocity_m_s, ins.quat_wxyz, imu.gyro, ins_gb, fb, cmd)  # fmt: skip
-        clock.lap("controller")
         physics.advance(t_s, cmd)
         states = physics.state_rows_view()
         speeds[j] = physics.rotor_speeds_view()
         clock.lap("physics")
-        sense_fleet(states, dt_s, GRAVITY_M_S2, last_velocity, imu.q_prev, int(imu.slot[j]), imu.draws, imu.scales,
-                    imu.accel_bias, imu.gyro_bias, imu.accel, imu.gyro, ins.position_m, ins.velocity_m_s,
-                    ins.quat_wxyz, ins_ab, ins_gb, alive, imu.sum_f, imu.sum_w, f_true, w_true)  # fmt: skip
+        sensed = (states, dt_s, GRAVITY_M_S2, last_velocity, imu.q_prev, int(imu.slot[j]), imu.draws, imu.scales,
+                  imu.accel_bias, imu.gyro_bias, imu.accel, imu.gyro, ins.position_m, ins.velocity_m_s, ins.quat_wxyz,
+                  ins_ab, ins_gb, alive, imu.sum_f, imu.sum_w, f_true, w_true)  # fmt: skip
+        if j + 1 < k:  # this period's sensors and the next one's controller in one call (booked to sensors)
+            sense_command_fleet(
+                *sensed, truth_feedback, loop.G, loop.P, cs, sp, mass_kg, off, rotor_failed, fb, cmd
+            )
+        else:
+            sense_fleet(*sensed)
         clock.lap("sensors")
     return speeds
