@@ -19,7 +19,10 @@ filter updates; labelled ``fast/2t``, ``drake/2t``). Reported per case:
 
 * ``RTF``: simulated seconds per wall second of ``env.step`` (construction and ``reset`` apart, as ``build_s``);
   with ``--repeats R`` every case (swarm and peers, size by size) runs R times and the fastest counts
-  (``rtf_all`` in the JSON has each), since on a shared machine noise only ever slows a run down;
+  (``rtf_all`` in the JSON has each), since on a shared machine noise only ever slows a run down; the ratios
+  against gym-pybullet-drones and crazyflow are printed both as best over best and as the median of each
+  repeat's back-to-back ratio (a repeat runs the swarm's cases and then the peers, so its pair shares the
+  machine's speed of the moment); ``--from-json RUN.json`` prints a saved run's tables again;
 * ``us/drone-step``: wall time per drone per env step (0.1 s simulated);
 * the share of each pipeline stage (``env.stage_clock``: actions, controller, physics, sensors, energy,
   estimators, sites, safety, rewards, observations, plumbing; on the fast path the controller, physics and
@@ -116,6 +119,54 @@ def _fmt(x: float | None) -> str:
     return "-" if x is None else (f"{x:.2f}x" if x < 10 else f"{x:.1f}x")
 
 
+def paired_ratios(row: dict[str, Any], peer: dict[str, Any] | None) -> list[float]:
+    """The swarm case's real-time factor over the peer's, repeat by repeat: each repeat of a size runs the swarm's
+    cases and then the peers back to back, so these pairs share the machine's speed of the moment."""
+    if not peer:
+        return []
+    return [s / q for s, q in zip(row.get("rtf_all") or [], peer.get("rtf_all") or []) if s and q]
+
+
+def report(rows: list[dict[str, Any]], peers: list[dict[str, Any]]) -> None:
+    """Print the tables of a run (best-of rows, :func:`_best`): real-time factors, the ratios against
+    gym-pybullet-drones and crazyflow, the per-stage shares."""
+    labels = list(dict.fromkeys(r["physics"] for r in rows))
+    drones = sorted({r["drones"] for r in rows} | {q["drones"] for q in peers if q.get("drones")})
+    names = [f"swarm {ph}" for ph in labels] + sorted({q.get("peer", "?") for q in peers})
+    print("\n| drones | " + " | ".join(names) + " |")
+    print("|---" * (len(names) + 1) + "|")
+    for n in drones:
+        cells = []
+        for name in names:
+            if name.startswith("swarm "):
+                hit = [r for r in rows if r["drones"] == n and r["physics"] == name.split()[1]]
+            else:
+                hit = [q for q in peers if q.get("peer") == name and q.get("drones") == n]
+            cells.append(_fmt(hit[0].get("rtf")) if hit and hit[0].get("rtf") else "-")
+        print(f"| {n} | " + " | ".join(cells) + " |")
+    for peer in ("gym-pybullet-drones", "crazyflow"):
+        by_n = {q["drones"]: q for q in peers if q.get("peer") == peer and q.get("rtf")}
+        if not by_n:
+            continue
+        print(f"\nagainst {peer} (best of each over best of the peer; in brackets the median of the repeats' "
+              "back-to-back ratios):")  # fmt: skip
+        for n in drones:
+            if n not in by_n:
+                continue
+            cells = []
+            for r in (r for r in rows if r["drones"] == n and r.get("rtf")):
+                pr = paired_ratios(r, by_n[n])
+                med = f" ({float(np.median(pr)):.2f}x)" if pr else ""
+                cells.append(f"{r['physics']} {r['rtf'] / by_n[n]['rtf']:.2f}x{med}")
+            print(f"  {n} drones: " + ", ".join(cells))
+    print("\nper-stage share of env.step (swarm):")
+    print("| physics | drones | us/drone-step | " + " | ".join(STAGES) + " |")
+    print("|---" * (len(STAGES) + 3) + "|")
+    for r in rows:
+        share = " | ".join(f"{100 * r['stage_share'][k]:.0f}%" for k in STAGES)
+        print(f"| {r['physics']} | {r['drones']} | {r['us_per_drone_step']:.1f} | {share} |")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         description="Delivery env speed next to gym-pybullet-drones, PyFlyt, crazyflow"
@@ -145,7 +196,20 @@ def main(argv: list[str] | None = None) -> int:
         "--repeats", type=int, default=1, help="runs of every case (size by size); the best counts"
     )
     p.add_argument("--out", type=Path, default=RESULTS / "env.json")
+    p.add_argument("--from-json", type=Path, help="print the tables of a run's JSON (runs nothing)")
     a = p.parse_args(argv)
+    if a.from_json is not None:
+        try:
+            saved = json.loads(a.from_json.read_text())
+            rows, peers = saved["swarm"], saved["peers"]
+        except (OSError, ValueError, KeyError) as e:
+            print(
+                f"--from-json: cannot read {a.from_json} ({e}); give a JSON this script wrote",
+                file=sys.stderr,
+            )
+            return 2
+        report(rows, peers)
+        return 0
     rows: list[dict[str, Any]] = []
     peers: list[dict[str, Any]] = []
     run_peers = None
@@ -179,31 +243,7 @@ def main(argv: list[str] | None = None) -> int:
                 peers += run_peers([n], 10.0 * a.seconds_scale, wall_cap_s=a.peer_wall_cap)
     rows = _best(rows, ("physics", "drones"))
     peers = _best(peers, ("peer", "drones"))
-    # table: real-time factor per fleet size
-    labels = [ph if t == 1 else f"{ph}/{t}t" for ph, t in _cases(a)]
-    names = [f"swarm {ph}" for ph in labels] + sorted({q.get("peer", "?") for q in peers})
-    print("\n| drones | " + " | ".join(names) + " |")
-    print("|---" * (len(names) + 1) + "|")
-    for n in a.drones:
-        cells = []
-        for name in names:
-            if name.startswith("swarm "):
-                hit = [r for r in rows if r["drones"] == n and r["physics"] == name.split()[1]]
-            else:
-                hit = [q for q in peers if q.get("peer") == name and q.get("drones") == n]
-            cells.append(_fmt(hit[0].get("rtf")) if hit and hit[0].get("rtf") else "-")
-        print(f"| {n} | " + " | ".join(cells) + " |")
-    gym = {q["drones"]: q["rtf"] for q in peers if q.get("peer") == "gym-pybullet-drones" and q.get("rtf")}
-    if gym:
-        print("\nagainst gym-pybullet-drones (measured back to back): " + "; ".join(
-            f"{n} drones: " + ", ".join(f"{r['physics']} {r['rtf'] / gym[n]:.1f}x" for r in rows if r["drones"] == n)
-            for n in a.drones if n in gym))  # fmt: skip
-    print("\nper-stage share of env.step (swarm):")
-    print("| physics | drones | us/drone-step | " + " | ".join(STAGES) + " |")
-    print("|---" * (len(STAGES) + 3) + "|")
-    for r in rows:
-        share = " | ".join(f"{100 * r['stage_share'][k]:.0f}%" for k in STAGES)
-        print(f"| {r['physics']} | {r['drones']} | {r['us_per_drone_step']:.1f} | {share} |")
+    report(rows, peers)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = a.out.with_suffix(".json.tmp")
     tmp.write_text(json.dumps({"swarm": rows, "peers": peers}, indent=2))
