@@ -45,9 +45,11 @@ from swarm.env.builder import ground_markers
 from swarm.env.observations import NavView
 from swarm.env.perception_kernels import (
     aid_step,
+    aid_step_threads,
     camera_scan,
     contact_switches,
     landmark_passes,
+    landmark_passes_threads,
     log_errors,
     nav_view_rows,
     nearest_detections,
@@ -245,7 +247,7 @@ class FleetPerception:
         """Covariance propagation over the step, then the aids (baro, mag, contact, SLAM fix)."""
         if self._sum_t <= 0.0:
             return
-        if self.threads != 1 and self.fused:
+        if self.chunks > 1 and self.fused:  # the parallel kernels, on the env's count of numba's threads
             with fleet_threads(self.threads):
                 return self._step_update(states, alive, t_s)
         return self._step_update(states, alive, t_s)
@@ -280,14 +282,16 @@ class FleetPerception:
                 float(((self.imu_noise_scale * cfg.gyro_noise_density) ** 2) * self.imu_part.rate_hz),
             )  # fmt: skip
         inv_tau, q_rates, baro_var, var_baro, var_mag, var_zupt, yaw_rate_var = self._aid_constants
-        pos, vel, quat, ba, bg, bb, bm, cov = aid_step(
+        serial = self.chunks == 1  # no parallel kernel on one thread: numba's thread pool is not woken
+        kernel, more = (aid_step, ()) if serial else (aid_step_threads, (self.chunks,))
+        pos, vel, quat, ba, bg, bb, bm, cov = kernel(
             _c(states), self.legs_z_m, b.center, b.cos_yaw, b.sin_yaw, b.half, b.height, CONTACT_HEIGHT_M,
             self._sum_f, self._sum_w, float(dt), float(self.config.gravity_m_s2), QUIET_FORCE_M_S2, QUIET_RATE_RAD_S,
             *(_c(a) for a in (ins.position_m, ins.velocity_m_s, ins.quat_wxyz, ins.accel_bias_m_s2,
                               ins.gyro_bias_rad_s, ins.mag_offset_rad, cs.quat_wxyz, cs.accel_bias_m_s2,
                               cs.gyro_bias_rad_s, cs.baro_bias_m, cs.cov)),
             inv_tau, q_rates, baro_var, np.ascontiguousarray(alive, dtype=bool), _c(z_baro), var_baro, _c(yaw_mag),
-            var_mag, var_zupt, yaw_rate_var, self._slam_odo_cov, self.chunks,
+            var_mag, var_zupt, yaw_rate_var, self._slam_odo_cov, *more,
         )  # fmt: skip
         self._slam_t += dt
         return nav.InsState(position_m=pos, velocity_m_s=vel, quat_wxyz=quat, accel_bias_m_s2=ba, gyro_bias_rad_s=bg,
@@ -355,13 +359,16 @@ class FleetPerception:
         frame, (r, b, valid, ids) = self.observe(states, ins)
         if frame is not None and self.fused:  # the same two passes as below, in one compiled call
             k = min(INS_LANDMARKS, frame.ids.shape[1])
-            pos, vel, quat, ba, bg, bb, bm, cov = landmark_passes(
+            kernel, more = (
+                (landmark_passes, ()) if self.chunks == 1 else (landmark_passes_threads, (self.chunks,))
+            )
+            pos, vel, quat, ba, bg, bb, bm, cov = kernel(
                 frame.valid, frame.ids, frame.range_m, frame.azimuth_rad, frame.elevation_rad,
                 np.asarray(alive, dtype=bool), self._landmarks_3d_c, k, self.camera.depth_sigma_at_1m_m,
                 *(_c(a) for a in (ins.position_m, ins.velocity_m_s, ins.quat_wxyz, ins.accel_bias_m_s2,
                                   ins.gyro_bias_rad_s, ins.baro_bias_m, ins.mag_offset_rad, ins.cov)),
                 float(self.camera.bearing_sigma_rad) ** 2, np.asarray(frame.mount_xyz_m, dtype=float),
-                float(LANDMARK_GATE_NIS * 3 * k), self.chunks,
+                float(LANDMARK_GATE_NIS * 3 * k), *more,
             )  # fmt: skip
             ins = nav.InsState(position_m=pos, velocity_m_s=vel, quat_wxyz=quat, accel_bias_m_s2=ba,
                                gyro_bias_rad_s=bg, baro_bias_m=bb, mag_offset_rad=bm, cov=cov)  # fmt: skip

@@ -167,27 +167,60 @@ def camera_scan(az, el, range_m, valid, ids, mount, quat, miss_u, miss_probabili
             scan_ids[i, K + c] = -1
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
+def _nearest_rows(valid, ids, range_m, az, el, alive, landmarks_3d, k, depth_sigma_at_1m_m):
+    """:func:`nearest_detections` with the range's variance in place of its sigma."""
+    ok, pts, rg, a, e, sig = nearest_detections(valid, ids, range_m, az, el, alive, landmarks_3d, k,
+                                                depth_sigma_at_1m_m)  # fmt: skip
+    return ok, pts, rg, a, e, sig * sig
+
+
+@numba.njit(cache=True)
+def _pass_mask(ok, first, last):
+    """The detections of columns ``first..last-1`` that a pass fuses, and whether there is any."""
+    n, k = ok.shape
+    m = np.zeros((n, k), dtype=np.bool_)
+    some = False
+    for i in range(n):
+        for j in range(first, last):
+            m[i, j] = ok[i, j]
+            some = some or ok[i, j]
+    return m, some
+
+
+@numba.njit(cache=True)
 def landmark_passes(valid, ids, range_m, az, el, alive, landmarks_3d, k, depth_sigma_at_1m_m, pos, vel, quat, ba,
-                    bg, bb, bm, cov, var_angle, mount, gate, chunks):  # fmt: skip
+                    bg, bb, bm, cov, var_angle, mount, gate):  # fmt: skip
     """The INS's camera update, every drone at once (``FleetPerception._slam_step``): the ``k`` nearest
     detections (:func:`nearest_detections`) fused as ``ins.update_landmark_bearings`` fuses them (bearing,
     elevation and range rows, ``var_angle``, the depth's variance, the camera centre ``mount``, the scan's
     ``gate``), in two passes: the nearest first, then the rest, relinearised about the first's correction.
-    Returns the state arrays after both (the inputs where no pass had a detection to fuse). The updates run
-    in ``chunks`` blocks of drones on numba's threads (the same result for any count)."""
-    ok, pts, rg, a, e, sig = nearest_detections(valid, ids, range_m, az, el, alive, landmarks_3d, k,
-                                                depth_sigma_at_1m_m)  # fmt: skip
-    n = ok.shape[0]
-    var_r = sig * sig
+    Returns the state arrays after both (the inputs where no pass had a detection to fuse)."""
+    ok, pts, rg, a, e, var_r = _nearest_rows(
+        valid, ids, range_m, az, el, alive, landmarks_3d, k, depth_sigma_at_1m_m
+    )
     state = (pos, vel, quat, ba, bg, bb, bm, cov)
     for first, last in ((0, 1), (1, k)):
-        m = np.zeros((n, k), dtype=np.bool_)
-        some = False
-        for i in range(n):
-            for j in range(first, last):
-                m[i, j] = ok[i, j]
-                some = some or ok[i, j]
+        m, some = _pass_mask(ok, first, last)
+        if some:
+            out, _, _, _, _ = landmark_fleet(state[0], state[1], state[2], state[3], state[4], state[5], state[6],
+                                             state[7], pts, a, e, rg, var_angle, var_r, True, mount, m, gate)  # fmt: skip
+            state = out
+    return state
+
+
+@numba.njit(cache=True, parallel=True)
+def landmark_passes_threads(valid, ids, range_m, az, el, alive, landmarks_3d, k, depth_sigma_at_1m_m, pos, vel,
+                            quat, ba, bg, bb, bm, cov, var_angle, mount, gate, chunks):  # fmt: skip
+    """:func:`landmark_passes` with each pass's updates in ``chunks`` blocks of drones on numba's threads (the
+    drones' filters are independent: the same result for any count)."""
+    ok, pts, rg, a, e, var_r = _nearest_rows(
+        valid, ids, range_m, az, el, alive, landmarks_3d, k, depth_sigma_at_1m_m
+    )
+    n = ok.shape[0]
+    state = (pos, vel, quat, ba, bg, bb, bm, cov)
+    for first, last in ((0, 1), (1, k)):
+        m, some = _pass_mask(ok, first, last)
         if some:
             out = (np.empty_like(pos), np.empty_like(vel), np.empty_like(quat), np.empty_like(ba), np.empty_like(bg),
                    np.empty_like(bb), np.empty_like(bm), np.empty_like(cov))  # fmt: skip
@@ -204,25 +237,16 @@ def landmark_passes(valid, ids, range_m, az, el, alive, landmarks_3d, k, depth_s
     return state
 
 
-@numba.njit(cache=True, parallel=True)
-def aid_step(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_height_m, sum_f, sum_w, dt,
-             gravity, quiet_force_m_s2, quiet_rate_rad_s, pos, vel, quat, ba, bg, bm, cquat, cba, cbg, cbb, ccov,
-             inv_tau, q_rates, baro_var, alive, z_baro, var_baro, z_mag, var_mag, var_zupt, yaw_rate_var,
-             odo_acc, chunks):  # fmt: skip
-    """The INS's once-per-step work before the camera, every drone at once (``FleetPerception.step_update``):
-    the step's mean IMU sample from its sums ``sum_f``, ``sum_w`` over ``dt`` (then zeroed); at rest where
-    alive, the contact switches (:func:`contact_switches`) closed and the sample quiet (specific force within
-    ``quiet_force_m_s2`` of gravity, rate under ``quiet_rate_rad_s``); ``ins_kernels.env_step_fleet`` on them
-    (``ins.env_step``: covariance, barometer, magnetometer, zero velocity at rest); then the planar odometry's
-    covariance over the step added to ``odo_acc`` (:func:`planar_odometry_cov`). Returns the new state arrays.
-
-    The filter's work runs in ``chunks`` blocks of drones on numba's threads (the drones' filters are
-    independent: the same result for any count)."""
+@numba.njit(cache=True)
+def _aid_inputs(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_height_m, sum_f, sum_w, dt,
+                gravity, quiet_force_m_s2, quiet_rate_rad_s, alive):  # fmt: skip
+    """The step's mean IMU sample (``sum_f``, ``sum_w`` over ``dt``, then zeroed), the drones at rest, and a
+    column of ``dt``: ``(f_mean, w_mean, rest, dts)`` (see :func:`aid_step`)."""
     n = states.shape[0]
     contact = np.empty(n, dtype=np.bool_)
     contact_switches(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_height_m, contact)
     f_mean, w_mean = np.empty((n, 3)), np.empty((n, 3))
-    rest = np.empty(n, dtype=np.bool_)
+    rest, dts = np.empty(n, dtype=np.bool_), np.empty(n)
     for i in range(n):
         for k in range(3):
             f_mean[i, k] = sum_f[i, k] / dt
@@ -232,7 +256,41 @@ def aid_step(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_
         f = math.sqrt(f_mean[i, 0] * f_mean[i, 0] + f_mean[i, 1] * f_mean[i, 1] + f_mean[i, 2] * f_mean[i, 2])
         w = math.sqrt(w_mean[i, 0] * w_mean[i, 0] + w_mean[i, 1] * w_mean[i, 1] + w_mean[i, 2] * w_mean[i, 2])
         rest[i] = alive[i] and contact[i] and abs(f - gravity) < quiet_force_m_s2 and w < quiet_rate_rad_s
-    dts = np.full(n, dt)
+        dts[i] = dt
+    return f_mean, w_mean, rest, dts
+
+
+@numba.njit(cache=True)
+def aid_step(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_height_m, sum_f, sum_w, dt,
+             gravity, quiet_force_m_s2, quiet_rate_rad_s, pos, vel, quat, ba, bg, bm, cquat, cba, cbg, cbb, ccov,
+             inv_tau, q_rates, baro_var, alive, z_baro, var_baro, z_mag, var_mag, var_zupt, yaw_rate_var,
+             odo_acc):  # fmt: skip
+    """The INS's once-per-step work before the camera, every drone at once (``FleetPerception.step_update``):
+    the step's mean IMU sample from its sums ``sum_f``, ``sum_w`` over ``dt`` (then zeroed); at rest where
+    alive, the contact switches (:func:`contact_switches`) closed and the sample quiet (specific force within
+    ``quiet_force_m_s2`` of gravity, rate under ``quiet_rate_rad_s``); ``ins_kernels.env_step_fleet`` on them
+    (``ins.env_step``: covariance, barometer, magnetometer, zero velocity at rest); then the planar odometry's
+    covariance over the step added to ``odo_acc`` (:func:`planar_odometry_cov`). Returns the new state arrays."""
+    f_mean, w_mean, rest, dts = _aid_inputs(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height,
+                                            contact_height_m, sum_f, sum_w, dt, gravity, quiet_force_m_s2,
+                                            quiet_rate_rad_s, alive)  # fmt: skip
+    out = env_step_fleet(pos, vel, quat, ba, bg, bm, cquat, cba, cbg, cbb, ccov, f_mean, w_mean, dts, gravity, inv_tau,
+                         q_rates, baro_var, alive, z_baro, var_baro, z_mag, var_mag, rest, var_zupt)  # fmt: skip
+    planar_odometry_cov(out[2], out[7], yaw_rate_var, dt, odo_acc)
+    return out
+
+
+@numba.njit(cache=True, parallel=True)
+def aid_step_threads(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height, contact_height_m, sum_f, sum_w, dt,
+                     gravity, quiet_force_m_s2, quiet_rate_rad_s, pos, vel, quat, ba, bg, bm, cquat, cba, cbg, cbb,
+                     ccov, inv_tau, q_rates, baro_var, alive, z_baro, var_baro, z_mag, var_mag, var_zupt,
+                     yaw_rate_var, odo_acc, chunks):  # fmt: skip
+    """:func:`aid_step` with the filters' work in ``chunks`` blocks of drones on numba's threads (the drones'
+    filters are independent: the same result for any count)."""
+    f_mean, w_mean, rest, dts = _aid_inputs(states, legs_z, center, cos_yaw, sin_yaw, half_xy, height,
+                                            contact_height_m, sum_f, sum_w, dt, gravity, quiet_force_m_s2,
+                                            quiet_rate_rad_s, alive)  # fmt: skip
+    n = states.shape[0]
     out = (np.empty_like(pos), np.empty_like(vel), np.empty_like(quat), np.empty_like(ba), np.empty_like(bg),
            np.empty_like(cbb), np.empty_like(bm), np.empty_like(ccov))  # fmt: skip
     m = max(1, min(chunks, n))
