@@ -17,7 +17,9 @@ batched path, :mod:`swarm.world.fleet_physics`); ``--threads 1 2`` also runs bot
 env's ``threads`` argument: the fast path's compiled control loop and, on either path, the estimators' fused
 filter updates; labelled ``fast/2t``, ``drake/2t``). Reported per case:
 
-* ``RTF``: simulated seconds per wall second of ``env.step`` (construction and ``reset`` apart, as ``build_s``);
+* ``RTF``: simulated seconds per wall second of ``env.step`` (construction and ``reset`` apart, as ``build_s``),
+  over as many seeded episodes of the size's simulated seconds as take one wall second of steps (a short
+  window is one sample of this machine's noise: 50 steps of 10 parked drones take about 60 ms);
   with ``--repeats R`` every case (swarm and peers, size by size) runs R times and the fastest counts
   (``rtf_all`` in the JSON has each), since on a shared machine noise only ever slows a run down; the ratios
   against gym-pybullet-drones and crazyflow are printed both as best over best and as the median of each
@@ -55,9 +57,12 @@ def run_swarm(
     hover: bool = False,
     random: bool = False,
     seed: int = 0,
+    min_wall_s: float = 1.0,
     **env_kwargs,
 ) -> dict[str, Any]:
-    """``sim_s`` simulated seconds of the env with ``n`` drones in velocity mode; ``env.step`` timed apart."""
+    """Episodes of ``sim_s`` simulated seconds of the env with ``n`` drones in velocity mode (seeds ``seed``,
+    ``seed + 1``, ...), until their ``env.step`` wall time adds up to ``min_wall_s`` (at most 50); each episode's
+    first step (its first-call costs) and the construction and resets are timed apart."""
     from swarm.env.delivery import DeliveryEnv
 
     t_build = time.perf_counter()
@@ -66,30 +71,39 @@ def run_swarm(
     build_s = time.perf_counter() - t_build
     zero = np.zeros(4, dtype=np.float32)
     climb = np.array([0.0, 0.0, 1.0, 0.0], dtype=np.float32)
-    env.step({a: zero for a in env.agents})  # warm-up (first-call costs) outside the timing
-    env.stage_clock.reset()
-    steps, wall = 0, 0.0
-    t0 = env.time_s
-    rng = np.random.default_rng(seed)
     space = env.action_space(env.agents[0])
-    while env.agents and env.time_s - t0 < sim_s - 1e-9:
-        if random:  # uniform over the action space, drawn outside the timing
-            draws = rng.uniform(space.low, space.high, (len(env.agents), space.shape[0])).astype(np.float32)
-            actions = dict(zip(env.agents, draws, strict=True))
-        else:
-            act = climb if hover and env.time_s - t0 < 1.0 else zero
-            actions = {a: act for a in env.agents}
-        w = time.perf_counter()
-        env.step(actions)
-        wall += time.perf_counter() - w
-        steps += 1
-    sim = env.time_s - t0
-    stages = dict(env.stage_clock.seconds)
+    steps, wall, sim, episodes = 0, 0.0, 0.0, 0
+    stages: dict[str, float] = {}
+    while episodes == 0 or (wall < min_wall_s and episodes < 50):
+        if episodes:
+            env.reset(seed=seed + episodes)
+        env.step({a: zero for a in env.agents})  # warm-up outside the timing
+        env.stage_clock.reset()
+        t0 = env.time_s
+        rng = np.random.default_rng(seed + episodes)
+        while env.agents and env.time_s - t0 < sim_s - 1e-9:
+            if random:  # uniform over the action space, drawn outside the timing
+                draws = rng.uniform(space.low, space.high, (len(env.agents), space.shape[0])).astype(
+                    np.float32
+                )
+                actions = dict(zip(env.agents, draws, strict=True))
+            else:
+                act = climb if hover and env.time_s - t0 < 1.0 else zero
+                actions = {a: act for a in env.agents}
+            w = time.perf_counter()
+            env.step(actions)
+            wall += time.perf_counter() - w
+            steps += 1
+        sim += env.time_s - t0
+        for k, v in env.stage_clock.seconds.items():
+            stages[k] = stages.get(k, 0.0) + v
+        episodes += 1
     total = sum(stages.values()) or 1.0
     env.close()
     threads = int(env_kwargs.get("threads", 1))
     return {
-        "sim": "swarm", "physics": physics if threads == 1 else f"{physics}/{threads}t", "threads": threads, "drones": n, "sim_s": sim, "steps": steps, "build_s": build_s,
+        "sim": "swarm", "physics": physics if threads == 1 else f"{physics}/{threads}t", "threads": threads, "drones": n,
+        "sim_s": sim, "episodes": episodes, "steps": steps, "build_s": build_s,
         "wall_s": wall, "rtf": sim / max(wall, 1e-12), "us_per_drone_step": 1e6 * wall / max(steps * n, 1),
         "stage_share": {k: stages.get(k, 0.0) / total for k in STAGES},
         "stage_us_per_drone_step": {k: 1e6 * stages.get(k, 0.0) / max(steps * n, 1) for k in STAGES},
