@@ -107,7 +107,6 @@ class FleetPerception:
         association: ``"known"``, ``"nn"`` or ``"jcbb"``.
         compiled: The camera frame and the batched EKF-SLAM in their compiled kernels (default) or in numpy
             (the reference paths; the same results to rounding).
-
         threads: numba's threads the fused calls' filter updates share the drones among (0: every one,
             :func:`swarm.jit.max_threads`; the same result for any count).
 
@@ -173,9 +172,8 @@ class FleetPerception:
         self.compiled = bool(compiled)
         self.fused = self.compiled  # the per-step glue fused into a few compiled calls (False: call by call)
         self.threads = int(threads)
-        self.chunks = (
-            max_threads() if self.threads == 0 else self.threads
-        )  # blocks of drones of the fused filters
+        # the fused filter updates run in this many blocks of drones (one: the serial kernels)
+        self.chunks = max_threads() if self.threads == 0 else self.threads
         self.slam_period_s = 1.0 / sc.rates.slam_hz
         self._slam_next_t = self.slam_period_s
         self._slam_anchor = np.ascontiguousarray(st[:, [0, 1, 5]])  # INS pose at the previous SLAM update
