@@ -133,10 +133,17 @@ def test_a_large_fleet_parked_at_the_stations_takes_off_without_collisions():
 
 def test_sixteen_drones_packed_at_one_station_queue_for_its_pads_and_fly_without_collisions():
     # dense_station: 16 empty drones parked 1.5 m apart around one station, ten requests that need loading there
-    # first (the fast physics path; before the lift-off and landing clearance and the pads, 2 drones collided)
-    s = run_mission(SCENARIOS / "dense_station.toml", seed=0, progress=False, replay=False,
+    # first (the fast physics path; before the lift-off and landing clearance and the pads, 2 drones collided).
+    # The seeded heuristic plans: the default (HiGHS with a wall-clock limit per replan) can return another plan
+    # on a busier machine, and this test is about the pads and clearances, not the planner (in one fresh-clone CI
+    # run the default's plans left a request unserved within the episode).
+    s = run_mission(SCENARIOS / "dense_station.toml", seed=0, progress=False, replay=False, solver="heuristic",
                     env_kwargs={"num_drones": 16, "physics": "fast"})  # fmt: skip
-    assert s["all_served"] and s["collisions"] == 0 and not s["crashes"], (s["collisions"], s["crashes"])
+    assert s["all_served"] and s["collisions"] == 0 and not s["crashes"], (
+        s["requests_served"],
+        s["collisions"],
+        s["crashes"],
+    )
     # within 0.5 m in height no two drones came closer than a drone's width (0.6 m) horizontally
     assert s["min_horizontal_separation_m"] is None or s["min_horizontal_separation_m"] > 0.6
 
